@@ -1,0 +1,41 @@
+"""Device helpers (``@wp.func``) shared by the kernel modules.
+
+Conventions: column vectors, Warp quaternions stored (x, y, z, w), lengths in scene units.
+"""
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def closest_t_on_segment(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
+    """Parameter t in [0, 1] of the point of segment head->tail closest to ``point`` (0 for a point bone)."""
+    axis = tail - head
+    length_sq = wp.dot(axis, axis)
+    if length_sq <= 0.0:
+        return 0.0
+    return wp.clamp(wp.dot(point - head, axis) / length_sq, 0.0, 1.0)
+
+
+@wp.func
+def segment_overshoot(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
+    """Distance along the bone axis by which ``point`` lies beyond either end of the segment (0 inside)."""
+    axis = tail - head
+    length_sq = wp.dot(axis, axis)
+    if length_sq <= 0.0:
+        return 0.0
+    length = wp.sqrt(length_sq)
+    along = wp.dot(point - head, axis) / length
+    if along < 0.0:
+        return -along
+    if along > length:
+        return along - length
+    return 0.0
+
+
+@wp.func
+def dual_quat_translation(real: wp.quat, dual: wp.quat) -> wp.vec3:
+    """Translation 2 * imag(dual * conj(real)) of a unit dual quaternion."""
+    t = dual * wp.quat_inverse(real)
+    return 2.0 * wp.vec3(t[0], t[1], t[2])

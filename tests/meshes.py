@@ -1,0 +1,128 @@
+"""Code-generated test geometry: skeleton chains, tubes around them, poses, and small USD stages."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warpdeform.io_usd import author_skinned_stage
+from warpdeform.synthetic import quat_axis_angle, rotation_matrix, translation_matrix, tube_mesh
+from warpdeform.types import Skeleton, SkinnedMesh
+
+
+def chain_skeleton(positions, names=None, parents=None, path="/Rig/Skeleton") -> Skeleton:
+    """A skeleton with identity-oriented joints at ``positions`` (a chain unless ``parents`` is given)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    count = len(positions)
+    if parents is None:
+        parents = np.arange(-1, count - 1)
+    if names is None:
+        names, paths = [], {}
+        for j, p in enumerate(parents):
+            paths[j] = f"j{j}" if p < 0 else f"{paths[p]}/j{j}"
+            names.append(paths[j])
+    bind = np.stack([translation_matrix(p) for p in positions])
+    return Skeleton(path=path, joint_names=list(names), joint_parent=np.asarray(parents, np.int32), joint_bind=bind)
+
+
+def tube_around_chain(x_stops, radius=0.5, rings_per_unit=6, segments=16):
+    """Points, counts, indices of a capped tube along +x from x_stops[0] to x_stops[-1]."""
+    length = x_stops[-1] - x_stops[0]
+    x = np.linspace(x_stops[0], x_stops[-1], max(int(length * rings_per_unit), 2) + 1)
+    r = np.full_like(x, radius)
+    points, counts, indices, _ = tube_mesh(x, r, r, segments)
+    return points, counts, indices
+
+
+def smooth_weights(points_x, joint_x, half_width=0.5):
+    """Two influences per point, smoothstep across each joint of a chain along x."""
+    n = len(points_x)
+    joint_count = len(joint_x)
+    weights = np.zeros((n, joint_count))
+    weights[:, 0] = 1.0
+    for j in range(1, joint_count - 1):
+        s = np.clip((points_x - (joint_x[j] - half_width)) / (2 * half_width), 0, 1)
+        s = s * s * (3 - 2 * s)
+        moved = weights[:, j - 1] * s
+        weights[:, j - 1] -= moved
+        weights[:, j] += moved
+    order = np.argsort(-weights, axis=1, kind="stable")[:, :2]
+    w = np.take_along_axis(weights, order, axis=1)
+    w /= w.sum(axis=1, keepdims=True)
+    return order.astype(np.int32), w.astype(np.float32)
+
+
+def chain_mesh(skeleton: Skeleton, radius=0.5, path="/Rig/Mesh") -> SkinnedMesh:
+    """A tube skinned to a chain along x (bind pose in skeleton space, identity geomBind)."""
+    joint_x = skeleton.joint_position[:, 0]
+    points, counts, indices = tube_around_chain([joint_x[0] - 0.5, joint_x[-1] + 1.0], radius=radius)
+    ji, jw = smooth_weights(points[:, 0], joint_x)
+    return SkinnedMesh(
+        path=path, points=points.astype(np.float32), face_vertex_counts=counts, face_vertex_indices=indices,
+        left_handed=False, geom_bind=np.eye(4), joint_indices=ji, joint_weights=jw,
+    )
+
+
+def local_to_skel(parents, local):
+    """Concatenate joint-local row-vector transforms down the hierarchy."""
+    skel = np.empty_like(local)
+    for j, p in enumerate(parents):
+        skel[j] = local[j] if p < 0 else local[j] @ skel[p]
+    return skel
+
+
+def random_pose(skeleton: Skeleton, rng, max_angle=1.2, stretch=False):
+    """Joint-to-skeleton transforms of a random pose (random local rotations, optional bone stretch)."""
+    parents = skeleton.joint_parent
+    bind = skeleton.joint_bind
+    local = np.empty_like(bind)
+    for j, p in enumerate(parents):
+        rest_local = bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p])
+        axis = rng.normal(size=3)
+        rot = rotation_matrix(axis, rng.uniform(-max_angle, max_angle))
+        rest_local = rest_local.copy()
+        if stretch and p >= 0:
+            rest_local[3, :3] *= rng.uniform(0.6, 1.6)
+        local[j] = rot @ rest_local
+    return local_to_skel(parents, local)
+
+
+def write_chain_stage(path, *, joint_x=(0.0, 2.0, 4.0), times=(1.0, 2.0, 3.0), bend=np.pi / 3,
+                      mesh_xform=None, skeleton_xform=None, rotations=None, translations=None, root_name="Rig"):
+    """A small UsdSkel stage: a chain along x, a tube skinned to it, an elbow bend animation."""
+    joint_x = np.asarray(joint_x, float)
+    positions = np.stack([joint_x, np.zeros_like(joint_x), np.zeros_like(joint_x)], axis=1)
+    names = []
+    for j in range(len(joint_x)):
+        names.append("j0" if j == 0 else f"{names[-1]}/j{j}")
+    bind = np.stack([translation_matrix(p) for p in positions])
+    rest_local = np.stack([translation_matrix(positions[0])] + [translation_matrix(positions[j] - positions[j - 1]) for j in range(1, len(positions))])
+    points, counts, indices = tube_around_chain([joint_x[0] - 0.5, joint_x[-1] + 1.0])
+    ji, jw = smooth_weights(points[:, 0], joint_x)
+    geom_bind = np.eye(4)
+    local_points = points
+    if mesh_xform is not None:
+        # Author points in the mesh's own frame: mesh-to-skeleton = mesh_xform * inv(skeleton_xform).
+        skel_xf = np.eye(4) if skeleton_xform is None else skeleton_xform
+        geom_bind = mesh_xform @ np.linalg.inv(skel_xf)
+        inv = np.linalg.inv(geom_bind)
+        local_points = points @ inv[:3, :3] + inv[3, :3]
+    times = np.asarray(times, float)
+    if rotations is None:
+        rotations = np.zeros((len(times), len(joint_x), 4))
+        rotations[..., 3] = 1.0
+        for i, t in enumerate(times):
+            f = (t - times[0]) / max(times[-1] - times[0], 1.0)
+            rotations[i, 1] = quat_axis_angle([0, 0, 1], bend * f)
+    if translations is None:
+        translations = np.repeat(rest_local[None, :, 3, :3], len(times), axis=0)
+    author_skinned_stage(
+        str(path), root_name=root_name, joint_names=names, joint_bind=bind, joint_rest_local=rest_local,
+        meshes=[{
+            "name": "Tube", "points": local_points, "face_vertex_counts": counts, "face_vertex_indices": indices,
+            "joint_indices": ji, "joint_weights": jw, "geom_bind": geom_bind, "xform": mesh_xform,
+        }],
+        animation={"times": times, "translations": np.asarray(translations), "rotations": np.asarray(rotations),
+                   "scales": np.ones((len(times), len(joint_x), 3))},
+        skeleton_xform=skeleton_xform, meters_per_unit=0.01, time_range=(float(times[0]), float(times[-1])),
+    )
+    return str(path)

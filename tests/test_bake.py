@@ -1,0 +1,190 @@
+"""End-to-end bakes: layer structure, metadata, skinning switched off, validation, normals, parity."""
+
+import os
+
+import numpy as np
+import pytest
+from meshes import write_chain_stage
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
+from reference import corner_normals, vertex_normals
+from tolerances import NORMAL_ATOL, USDSKEL_PARITY_RELATIVE
+from usd_checks import file_hash, folder_listing, skinning_targets, validation_issues, world_points
+
+from warpdeform import bake
+
+
+@pytest.fixture(scope="module")
+def baked_example(tmp_path_factory):
+    """The packaged example baked once with the default method, as text so it can be inspected."""
+    from warpdeform.cli import example_path
+
+    folder = tmp_path_factory.mktemp("bake")
+    output = str(folder / "arm.baked.usda")
+    report = bake(example_path(), output)
+    return example_path(), output, report
+
+
+def test_layer_sublayers_input_and_holds_only_overs(baked_example):
+    """Verify the output sublayers the input by a relative path and every prim spec is an over."""
+    source, output, _ = baked_example
+    layer = Sdf.Layer.FindOrOpen(output)
+    assert list(layer.subLayerPaths) == [os.path.relpath(source, os.path.dirname(output))]
+    specs = []
+    layer.Traverse(layer.pseudoRoot.path, lambda p: specs.append(p) if p.IsPrimPath() else None)
+    assert specs
+    for path in specs:
+        assert layer.GetPrimAtPath(path).specifier == Sdf.SpecifierOver, path
+
+
+def test_stage_metadata_is_copied(baked_example):
+    """Verify up axis, meters per unit, default prim, time range and rates come from the source."""
+    source, output, _ = baked_example
+    src = Usd.Stage.Open(source)
+    layer = Sdf.Layer.FindOrOpen(output)
+    assert layer.pseudoRoot.GetInfo("upAxis") == UsdGeom.GetStageUpAxis(src)
+    assert layer.pseudoRoot.GetInfo("metersPerUnit") == UsdGeom.GetStageMetersPerUnit(src) == 0.1
+    assert layer.defaultPrim == "TwistingArm"
+    assert (layer.startTimeCode, layer.endTimeCode) == (1.0, 48.0)
+    assert layer.timeCodesPerSecond == src.GetTimeCodesPerSecond()
+    assert layer.framesPerSecond == src.GetFramesPerSecond()
+
+
+def test_points_and_extent_sampled_at_frames_and_keys(baked_example):
+    """Verify every frame 1..48 plus the key 24.5 is sampled, and extents bound the points."""
+    _, output, report = baked_example
+    stage = Usd.Stage.Open(output)
+    for mesh_path in ("/TwistingArm/Arm", "/TwistingArm/Bracelet"):
+        mesh = UsdGeom.Mesh(stage.GetPrimAtPath(mesh_path))
+        times = mesh.GetPointsAttr().GetTimeSamples()
+        assert times == [float(t) for t in range(1, 25)] + [24.5] + [float(t) for t in range(25, 49)]
+        assert mesh.GetExtentAttr().GetTimeSamples() == times
+        for time in (1.0, 24.5, 40.0):
+            points = np.array(mesh.GetPointsAttr().Get(time))
+            extent = np.array(mesh.GetExtentAttr().Get(time))
+            np.testing.assert_array_equal(extent, [points.min(0), points.max(0)])
+    assert report.sample_count == 49
+
+
+def test_skinning_is_switched_off(baked_example):
+    """Verify each baked mesh has an empty skel:skeleton, so UsdSkel no longer skins it."""
+    source, output, _ = baked_example
+    assert sorted(skinning_targets(source)) == ["/TwistingArm/Arm", "/TwistingArm/Bracelet"]
+    assert skinning_targets(output) == []
+    stage = Usd.Stage.Open(output)
+    for mesh_path in ("/TwistingArm/Arm", "/TwistingArm/Bracelet"):
+        rel = UsdSkel.BindingAPI(stage.GetPrimAtPath(mesh_path)).GetSkeletonRel()
+        assert rel.HasAuthoredTargets() and rel.GetTargets() == []
+    assert stage.GetPrimAtPath("/TwistingArm").IsA(UsdSkel.Root)  # not retyped, unlike BakeSkinning
+
+
+def test_validation_adds_no_issue(baked_example):
+    """Verify every pxr.UsdValidation validator finds nothing new in the composed output."""
+    source, output, _ = baked_example
+    assert validation_issues(output) - validation_issues(source) == set()
+
+
+def test_normals_are_recomputed_not_stale(baked_example):
+    """Verify faceVarying (indexed) and vertex normals are recomputed from the baked points."""
+    _, output, _ = baked_example
+    stage = Usd.Stage.Open(output)
+    arm = UsdGeom.Mesh(stage.GetPrimAtPath("/TwistingArm/Arm"))
+    primvar = UsdGeom.PrimvarsAPI(arm.GetPrim()).GetPrimvar("normals")
+    assert not primvar.IsIndexed()  # source indices are blocked: flat per-corner values
+    assert primvar.GetInterpolation() == "faceVarying"
+    assert arm.GetNormalsAttr().Get(12.0) is None  # the weaker normals attribute is blocked too
+    counts = np.array(arm.GetFaceVertexCountsAttr().Get())
+    indices = np.array(arm.GetFaceVertexIndicesAttr().Get())
+    rest_source = Usd.Stage.Open(stage.GetRootLayer().subLayerPaths[0] if os.path.isabs(stage.GetRootLayer().subLayerPaths[0])
+                                 else os.path.join(os.path.dirname(output), stage.GetRootLayer().subLayerPaths[0]))
+    rest_corner = np.array(UsdGeom.PrimvarsAPI(rest_source.GetPrimAtPath("/TwistingArm/Arm")).GetPrimvar("normals").ComputeFlattened())
+    for time in (1.0, 24.5):
+        points = np.array(arm.GetPointsAttr().Get(time), dtype=float)
+        expected = corner_normals(points, counts, indices, rest_corner)
+        np.testing.assert_allclose(np.array(primvar.Get(time)), expected, atol=NORMAL_ATOL)
+    bracelet = UsdGeom.Mesh(stage.GetPrimAtPath("/TwistingArm/Bracelet"))
+    points = np.array(bracelet.GetPointsAttr().Get(30.0), dtype=float)
+    expected = vertex_normals(points, np.array(bracelet.GetFaceVertexCountsAttr().Get()),
+                              np.array(bracelet.GetFaceVertexIndicesAttr().Get()))
+    np.testing.assert_allclose(np.array(bracelet.GetNormalsAttr().Get(30.0)), expected, atol=NORMAL_ATOL)
+
+
+def test_lbs_bake_matches_usdskel_bake_skinning(tmp_path):
+    """Verify our lbs bake equals UsdSkel.BakeSkinning in world space at every time code of the example."""
+    from warpdeform.cli import example_path
+
+    ours = str(tmp_path / "ours.usdc")
+    bake(example_path(), ours, method="lbs")
+    theirs_layer = Sdf.Layer.CreateNew(str(tmp_path / "theirs.usda"))
+    theirs_layer.subLayerPaths.append(example_path())
+    theirs_layer.Save()
+    theirs = Usd.Stage.Open(theirs_layer)
+    assert UsdSkel.BakeSkinning(theirs.Traverse(), Gf.Interval(1.0, 48.0))
+    mine = Usd.Stage.Open(ours)
+    for mesh_path in ("/TwistingArm/Arm", "/TwistingArm/Bracelet"):
+        # BakeSkinning samples the animation keys (the rigid bracelet as an animated transform); ours
+        # holds those times too, plus every frame.
+        ours_times = UsdGeom.Mesh(mine.GetPrimAtPath(mesh_path)).GetPointsAttr().GetTimeSamples()
+        prim = theirs.GetPrimAtPath(mesh_path)
+        times = UsdGeom.Mesh(prim).GetPointsAttr().GetTimeSamples() or UsdGeom.Xformable(prim).GetTimeSamples()
+        assert len(times) == 9 and set(times) <= set(ours_times)
+        rest = world_points(Usd.Stage.Open(example_path()), mesh_path, 1.0)
+        diag = np.linalg.norm(rest.max(0) - rest.min(0))
+        for time in times:
+            error = np.abs(world_points(mine, mesh_path, time) - world_points(theirs, mesh_path, time)).max()
+            assert error <= USDSKEL_PARITY_RELATIVE * diag, (mesh_path, time, error / diag)
+
+
+@pytest.mark.parametrize(("extension", "header"), [(".usda", b"#usda"), (".usdc", b"PXR-USDC"), (".usd", b"PXR-USDC")])
+def test_output_format_follows_extension(tmp_path, extension, header):
+    """Verify .usda is text and .usdc/.usd are crate files, and no temporary file is left."""
+    source = write_chain_stage(tmp_path / "in.usda")
+    output = tmp_path / f"out{extension}"
+    bake(source, str(output))
+    assert output.read_bytes().startswith(header)
+    assert folder_listing(str(tmp_path)) == sorted(["in.usda", f"out{extension}"])
+
+
+def test_input_is_never_modified(tmp_path):
+    """Verify baking leaves the input byte for byte unchanged."""
+    source = write_chain_stage(tmp_path / "in.usda")
+    before = file_hash(source)
+    bake(source, str(tmp_path / "out.usdc"), method="attach")
+    bake(source, str(tmp_path / "out.usdc"), method="dqs", force=True)
+    assert file_hash(source) == before
+
+
+def test_several_skeletons_are_all_baked(tmp_path):
+    """Verify a stage with two SkelRoots gets baked points for both meshes."""
+    write_chain_stage(tmp_path / "a.usda", root_name="A")
+    write_chain_stage(tmp_path / "b.usda", root_name="B", joint_x=(0.0, 1.0, 2.0, 3.0), bend=1.0)
+    layer = Sdf.Layer.CreateNew(str(tmp_path / "both.usda"))
+    layer.subLayerPaths[:] = ["a.usda", "b.usda"]
+    layer.Save()
+    report = bake(str(tmp_path / "both.usda"), str(tmp_path / "both.baked.usda"))
+    assert sorted(m["path"] for m in report.meshes) == ["/A/Tube", "/B/Tube"]
+    stage = Usd.Stage.Open(str(tmp_path / "both.baked.usda"))
+    for path in ("/A/Tube", "/B/Tube"):
+        assert UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr().GetNumTimeSamples() == 3
+
+
+def test_skel_root_extent_is_updated_when_authored(tmp_path):
+    """Verify an authored SkelRoot extent gets baked samples that bound every baked mesh."""
+    source = write_chain_stage(tmp_path / "in.usda")
+    stage = Usd.Stage.Open(source)
+    UsdGeom.Boundable(stage.GetPrimAtPath("/Rig")).CreateExtentAttr([(-1, -1, -1), (1, 1, 1)])
+    stage.GetRootLayer().Save()
+    bake(source, str(tmp_path / "out.usda"))
+    out = Usd.Stage.Open(str(tmp_path / "out.usda"))
+    extent = np.array(UsdGeom.Boundable(out.GetPrimAtPath("/Rig")).GetExtentAttr().Get(3.0))
+    points = world_points(out, "/Rig/Tube", 3.0)
+    assert np.all(points.min(0) >= extent[0] - 1e-5) and np.all(points.max(0) <= extent[1] + 1e-5)
+
+
+def test_attach_bake_on_the_device(tmp_path, device):
+    """Verify a bake on each test device equals the CPU bake within float32 rounding."""
+    source = write_chain_stage(tmp_path / "in.usda")
+    bake(source, str(tmp_path / "cpu.usdc"), device="cpu")
+    bake(source, str(tmp_path / "dev.usdc"), device=device)
+    a, b = Usd.Stage.Open(str(tmp_path / "cpu.usdc")), Usd.Stage.Open(str(tmp_path / "dev.usdc"))
+    for time in (1.0, 2.0, 3.0):
+        np.testing.assert_allclose(world_points(b, "/Rig/Tube", time), world_points(a, "/Rig/Tube", time), atol=1e-5)

@@ -1,0 +1,64 @@
+"""Closest-projection binding: reference agreement, invariants, determinism, driving joints."""
+
+import numpy as np
+from meshes import chain_mesh, chain_skeleton
+from reference import closest_projection
+from tolerances import KERNEL_ATOL, KERNEL_RTOL
+
+from warpdeform.binding import bind_closest
+from warpdeform.deform import driving_joints
+
+
+def test_bind_closest_matches_reference(device):
+    """Verify the binding equals brute-force closest projection on the final bones."""
+    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [5, 0, 0]])
+    mesh = chain_mesh(skel)
+    binding = bind_closest(mesh.points_skel, skel, device=device)
+    bones = binding.bones
+    ref_bone, ref_t, ref_s = closest_projection(mesh.points_skel, bones.bone_head, bones.bone_tail, bones.bone_candidate)
+    np.testing.assert_array_equal(binding.vertex_bone, ref_bone)
+    np.testing.assert_allclose(binding.vertex_t, ref_t, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(binding.vertex_offset, ref_s, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_binding_invariants(device):
+    """Verify 0 <= t <= 1, a + s reproduces the vertex, and every vertex has a candidate bone."""
+    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [4, 0, 0]])
+    mesh = chain_mesh(skel)
+    binding = bind_closest(mesh.points_skel, skel, device=device)
+    assert binding.vertex_t.min() >= 0.0 and binding.vertex_t.max() <= 1.0
+    bones = binding.bones
+    b = binding.vertex_bone
+    assert b.min() >= 0 and np.all(bones.bone_candidate[b] == 1)
+    attach = bones.bone_head[b] + binding.vertex_t[:, None] * (bones.bone_tail[b] - bones.bone_head[b])
+    np.testing.assert_allclose(attach + binding.vertex_offset, mesh.points_skel, atol=KERNEL_ATOL)
+
+
+def test_binding_is_deterministic_across_threads_and_devices(device, monkeypatch):
+    """Verify one-thread, four-thread and repeated bindings agree (tie-breaking is deterministic)."""
+    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [4, 0, 0]])
+    rng = np.random.default_rng(0)
+    points = np.round(rng.uniform(-1, 5, size=(120_000, 3)), 2)  # many exact ties on a grid
+    monkeypatch.setenv("WARPDEFORM_CPU_THREADS", "4")
+    first = bind_closest(points, skel, device=device)
+    second = bind_closest(points, skel, device=device)
+    np.testing.assert_array_equal(first.vertex_bone, second.vertex_bone)
+    monkeypatch.setenv("WARPDEFORM_CPU_THREADS", "1")
+    single = bind_closest(points, skel, device="cpu")
+    np.testing.assert_array_equal(first.vertex_bone, single.vertex_bone)
+    if device == "cpu":
+        np.testing.assert_array_equal(first.vertex_t, single.vertex_t)
+    else:  # CUDA may contract to FMA: same bones, t within float32 rounding
+        np.testing.assert_allclose(first.vertex_t, single.vertex_t, atol=KERNEL_ATOL)
+
+
+def test_driving_joints_restrict_the_candidates():
+    """Verify a mesh weighted only to the last joint binds only to bones that joint drives."""
+    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [4, 0, 0]])
+    mesh = chain_mesh(skel)
+    mesh.joint_indices = np.full_like(mesh.joint_indices, 2)
+    mesh.joint_weights = np.tile(np.array([[1.0, 0.0]], np.float32), (mesh.point_count, 1))
+    drivers = driving_joints(mesh, skel.joint_count)
+    np.testing.assert_array_equal(drivers, [2])
+    binding = bind_closest(mesh.points_skel, skel, driving_joints=drivers, device="cpu")
+    np.testing.assert_array_equal(np.unique(binding.bones.bone_joint[binding.vertex_bone]), [2])

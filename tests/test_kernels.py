@@ -1,0 +1,310 @@
+"""Every Warp kernel against its NumPy reference (tests/reference.py), on every test device."""
+
+import numpy as np
+import pytest
+import warp as wp
+from reference import (
+    attachment_deform,
+    closest_projection,
+    dual_quaternion_blend,
+    face_normals,
+    linear_blend,
+    vertex_normals,
+)
+from tolerances import KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
+
+from warpdeform.device import column_matrices, launch_per_vertex, warp_mat44
+from warpdeform.kernels.binding import project_closest_bone_kernel
+from warpdeform.kernels.geometry import (
+    compute_extent_kernel,
+    compute_face_normal_kernel,
+    gather_normal_kernel,
+)
+from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
+from warpdeform.kernels.skinning import deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
+from warpdeform.synthetic import rotation_matrix, translation_matrix
+
+
+def _random_quats(rng, n):
+    q = rng.normal(size=(n, 4))
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _random_affine(rng, n, scale=False):
+    mats = []
+    for _ in range(n):
+        m = rotation_matrix(rng.normal(size=3), rng.uniform(-np.pi, np.pi)) @ translation_matrix(rng.normal(size=3))
+        if scale:
+            s = np.eye(4)
+            s[:3, :3] = np.diag(rng.uniform(0.5, 1.5, size=3))
+            m = s @ m
+        mats.append(m)
+    return np.stack(mats)
+
+
+def test_segment_funcs_from_python():
+    """Verify the @wp.func helpers give the clamped parameter and the axial overshoot."""
+    head, tail = wp.vec3(0.0, 0.0, 0.0), wp.vec3(2.0, 0.0, 0.0)
+    assert closest_t_on_segment(wp.vec3(1.0, 5.0, 0.0), head, tail) == pytest.approx(0.5)
+    assert closest_t_on_segment(wp.vec3(-3.0, 0.0, 0.0), head, tail) == 0.0
+    assert closest_t_on_segment(wp.vec3(9.0, 0.0, 0.0), head, tail) == 1.0
+    assert closest_t_on_segment(wp.vec3(9.0, 0.0, 0.0), head, head) == 0.0  # point bone
+    assert segment_overshoot(wp.vec3(3.5, 1.0, 0.0), head, tail) == pytest.approx(1.5)
+    assert segment_overshoot(wp.vec3(-0.25, 1.0, 0.0), head, tail) == pytest.approx(0.25)
+    assert segment_overshoot(wp.vec3(1.0, 1.0, 0.0), head, tail) == 0.0
+
+
+def test_project_closest_bone_kernel(device):
+    """Verify closest projection (bone, t, s) against the brute-force reference, ties included."""
+    rng = np.random.default_rng(0)
+    head = rng.normal(size=(7, 3))
+    tail = head + rng.normal(size=(7, 3))
+    tail[3] = head[3]  # a point bone
+    candidate = np.array([1, 1, 0, 1, 1, 1, 1], np.int32)
+    points = rng.normal(size=(300, 3)) * 2.0
+    bone_out = wp.empty(len(points), dtype=wp.int32, device=device)
+    t_out = wp.empty(len(points), dtype=float, device=device)
+    s_out = wp.empty(len(points), dtype=wp.vec3, device=device)
+    wp.launch(
+        project_closest_bone_kernel, dim=len(points),
+        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
+                wp.array(tail, dtype=wp.vec3, device=device), wp.array(candidate, dtype=wp.int32, device=device), 1e-6],
+        outputs=[bone_out, t_out, s_out], device=device,
+    )
+    ref_bone, ref_t, ref_s = closest_projection(points, head, tail, candidate)
+    np.testing.assert_array_equal(bone_out.numpy(), ref_bone)
+    np.testing.assert_allclose(t_out.numpy(), ref_t, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(s_out.numpy(), ref_s, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    assert not np.any(bone_out.numpy() == 2)
+
+
+def test_project_closest_bone_kernel_ties(device):
+    """Verify equidistant points behind a joint go to the bone they overshoot least, then the lower index."""
+    head = np.array([[0.0, 0, 0], [1.0, 0, 0]])
+    tail = np.array([[1.0, 0, 0], [1.0, 1, 0]])
+    # All four are exactly as far from both bones (their closest point is the joint at (1, 0, 0)).
+    points = np.array([[1.3, -0.1, 0.0], [1.1, -0.3, 0.0], [1.2, -0.2, 0.0], [1.2, -0.2, 0.5]])
+    bone_out = wp.empty(len(points), dtype=wp.int32, device=device)
+    t_out = wp.empty(len(points), dtype=float, device=device)
+    s_out = wp.empty(len(points), dtype=wp.vec3, device=device)
+    wp.launch(
+        project_closest_bone_kernel, dim=len(points),
+        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
+                wp.array(tail, dtype=wp.vec3, device=device), wp.array(np.ones(2, np.int32), dtype=wp.int32, device=device),
+                1e-6],
+        outputs=[bone_out, t_out, s_out], device=device,
+    )
+    np.testing.assert_array_equal(bone_out.numpy(), [1, 0, 0, 0])
+    np.testing.assert_array_equal(closest_projection(points, head, tail, np.ones(2))[0], [1, 0, 0, 0])
+    np.testing.assert_allclose(t_out.numpy(), [0.0, 1.0, 1.0, 1.0])
+
+
+def test_deform_attachment_kernel(device):
+    """Verify v' = p' + t (c' - p') + Q s and the output transform against the reference."""
+    rng = np.random.default_rng(1)
+    n, b = 500, 6
+    vertex_bone = rng.integers(0, b, n).astype(np.int32)
+    vertex_t = rng.uniform(0, 1, n).astype(np.float32)
+    vertex_offset = rng.normal(size=(n, 3)).astype(np.float32)
+    head, tail = rng.normal(size=(b, 3)), rng.normal(size=(b, 3))
+    rotation = _random_quats(rng, b)
+    output = _random_affine(rng, 1)[0]
+    out = wp.empty(n, dtype=wp.vec3, device=device)
+    wp.launch(
+        deform_attachment_kernel, dim=n,
+        inputs=[0, wp.array(vertex_bone, dtype=wp.int32, device=device), wp.array(vertex_t, dtype=float, device=device),
+                wp.array(vertex_offset, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
+                wp.array(tail, dtype=wp.vec3, device=device), wp.array(rotation, dtype=wp.quat, device=device),
+                warp_mat44(output)],
+        outputs=[out], device=device,
+    )
+    expected = attachment_deform(vertex_bone, vertex_t, vertex_offset, head.astype(np.float32).astype(float),
+                                 tail.astype(np.float32).astype(float), rotation, output)
+    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_launch_split_matches_single_launch():
+    """Verify a CPU launch split over threads gives exactly the single-launch result."""
+    rng = np.random.default_rng(2)
+    n, b = 200_000, 4
+    args = [
+        wp.array(rng.integers(0, b, n).astype(np.int32), dtype=wp.int32, device="cpu"),
+        wp.array(rng.uniform(0, 1, n).astype(np.float32), dtype=float, device="cpu"),
+        wp.array(rng.normal(size=(n, 3)).astype(np.float32), dtype=wp.vec3, device="cpu"),
+        wp.array(rng.normal(size=(b, 3)), dtype=wp.vec3, device="cpu"),
+        wp.array(rng.normal(size=(b, 3)), dtype=wp.vec3, device="cpu"),
+        wp.array(_random_quats(rng, b), dtype=wp.quat, device="cpu"),
+        warp_mat44(np.eye(4)),
+    ]
+    device = wp.get_device("cpu")
+    single = wp.empty(n, dtype=wp.vec3, device=device)
+    split = wp.empty(n, dtype=wp.vec3, device=device)
+    launch_per_vertex(deform_attachment_kernel, n, args, [single], device, threads=1)
+    launch_per_vertex(deform_attachment_kernel, n, args, [split], device, threads=4)
+    np.testing.assert_array_equal(split.numpy(), single.numpy())
+
+
+def test_skin_lbs_kernel(device):
+    """Verify LBS (zero weights skipped, no renormalisation) against the reference."""
+    rng = np.random.default_rng(3)
+    n, joints, k = 400, 9, 4
+    rest = rng.normal(size=(n, 3))
+    ji = rng.integers(0, joints, (n, k)).astype(np.int32)
+    jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
+    jw[:, 3] = 0.0
+    jw[:50] *= 0.7  # not normalised: must not be renormalised
+    skinning = _random_affine(rng, joints, scale=True)
+    output = _random_affine(rng, 1)[0]
+    out = wp.empty(n, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_lbs_kernel, dim=n,
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(column_matrices(skinning), dtype=wp.mat44, device=device), warp_mat44(output)],
+        outputs=[out], device=device,
+    )
+    expected = linear_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), skinning, output)
+    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+@pytest.mark.parametrize("with_scale", [False, True])
+def test_skin_dqs_kernel(device, with_scale):
+    """Verify DQS (pivot sign alignment, stretch blended first) against the reference."""
+    rng = np.random.default_rng(4)
+    n, joints, k = 400, 7, 3
+    rest = rng.normal(size=(n, 3))
+    ji = rng.integers(0, joints, (n, k)).astype(np.int32)
+    jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
+    jw /= jw.sum(1, keepdims=True)
+    skinning = _random_affine(rng, joints, scale=with_scale)
+    real, dual, stretch, has_stretch = dual_quaternion_pose(skinning)
+    assert has_stretch == with_scale
+    real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
+    dual[::2] *= -1.0
+    output = _random_affine(rng, 1)[0]
+    out = wp.empty(n, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_dqs_kernel, dim=n,
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
+                wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
+                int(has_stretch), warp_mat44(output)],
+        outputs=[out], device=device,
+    )
+    expected = dual_quaternion_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), real, dual, stretch,
+                                     has_stretch, output)
+    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_dqs_of_rigid_joint_is_rigid(device):
+    """Verify a point with one influence moves exactly by that joint's rigid transform."""
+    rng = np.random.default_rng(5)
+    skinning = _random_affine(rng, 2)
+    real, dual, stretch, has_stretch = dual_quaternion_pose(skinning)
+    rest = rng.normal(size=(20, 3))
+    ji = np.zeros((20, 2), np.int32)
+    jw = np.zeros((20, 2), np.float32)
+    jw[:, 0] = 1.0
+    out = wp.empty(20, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_dqs_kernel, dim=20,
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
+                wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
+                int(has_stretch), warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    expected = rest @ skinning[0, :3, :3] + skinning[0, 3, :3]
+    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def _polygon_mesh():
+    """A bumpy grid of quads plus one pentagon and one triangle fan, with a non-planar quad."""
+    rng = np.random.default_rng(6)
+    gx, gy = np.meshgrid(np.arange(5.0), np.arange(4.0), indexing="ij")
+    points = np.stack([gx.ravel(), gy.ravel(), 0.2 * rng.normal(size=gx.size)], axis=1)
+    quads = []
+    for i in range(4):
+        for j in range(3):
+            a = i * 4 + j
+            quads.append([a, a + 4, a + 5, a + 1])
+    counts = [4] * len(quads)
+    indices = [v for q in quads for v in q]
+    points = np.concatenate([points, [[2.0, -1.0, 0.1], [1.0, -1.5, 0.0]]])
+    counts += [5, 3]
+    indices += [0, 4, 8, 20, 21][::-1] + [0, 21, 20][::-1]
+    return points, np.array(counts, np.int32), np.array(indices, np.int32)
+
+
+@pytest.mark.parametrize("left_handed", [False, True])
+def test_face_and_vertex_normal_kernels(device, left_handed):
+    """Verify Newell face normals and gathered vertex normals against the reference, both orientations."""
+    points, counts, indices = _polygon_mesh()
+    face_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    face_normal = wp.empty(len(counts), dtype=wp.vec3, device=device)
+    wp.launch(
+        compute_face_normal_kernel, dim=len(counts),
+        inputs=[wp.array(points, dtype=wp.vec3, device=device), wp.array(face_start, dtype=wp.int32, device=device),
+                wp.array(indices, dtype=wp.int32, device=device), -1.0 if left_handed else 1.0],
+        outputs=[face_normal], device=device,
+    )
+    np.testing.assert_allclose(face_normal.numpy(), face_normals(points, counts, indices, left_handed), rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+    face_of_corner = np.repeat(np.arange(len(counts)), counts)
+    order = np.argsort(indices, kind="stable")
+    start = np.concatenate([[0], np.cumsum(np.bincount(indices, minlength=len(points)))]).astype(np.int32)
+    normals = wp.empty(len(points), dtype=wp.vec3, device=device)
+    wp.launch(
+        gather_normal_kernel, dim=len(points),
+        inputs=[face_normal, wp.array(start, dtype=wp.int32, device=device),
+                wp.array(face_of_corner[order].astype(np.int32), dtype=wp.int32, device=device),
+                wp.zeros(len(points), dtype=wp.vec3, device=device)],
+        outputs=[normals], device=device,
+    )
+    np.testing.assert_allclose(normals.numpy(), vertex_normals(points, counts, indices, left_handed), atol=NORMAL_ATOL)
+
+
+def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
+    """Verify an element whose faces cancel (or that has none) gets its fallback normal."""
+    face_normal = wp.array(np.array([[0, 0, 1], [0, 0, -1]], np.float32), dtype=wp.vec3, device=device)
+    start = wp.array(np.array([0, 2, 2], np.int32), dtype=wp.int32, device=device)
+    faces = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
+    fallback = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
+    out = wp.empty(2, dtype=wp.vec3, device=device)
+    wp.launch(gather_normal_kernel, dim=2, inputs=[face_normal, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
+              outputs=[out], device=device)
+    np.testing.assert_array_equal(out.numpy(), fallback)
+
+
+@pytest.mark.parametrize("count", [1, 4095, 4096, 10_001])
+def test_compute_extent_kernel(device, count):
+    """Verify the chunked min/max reduction equals NumPy's, for partial and exact chunks."""
+    rng = np.random.default_rng(count)
+    points = (rng.normal(size=(count, 3)) * 10).astype(np.float32)
+    low = wp.array(np.full((1, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
+    high = wp.array(np.full((1, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
+    chunk = 4096
+    wp.launch(compute_extent_kernel, dim=(count + chunk - 1) // chunk,
+              inputs=[wp.array(points, dtype=wp.vec3, device=device), chunk], outputs=[low, high], device=device)
+    np.testing.assert_array_equal(low.numpy()[0], points.min(0))
+    np.testing.assert_array_equal(high.numpy()[0], points.max(0))
+
+
+def test_polar_decompose_and_quaternions_match_gf():
+    """Verify the host rotation extraction matches Gf's Factor/ExtractRotationQuat on scaled matrices."""
+    from pxr import Gf
+
+    rng = np.random.default_rng(7)
+    mats = _random_affine(rng, 10, scale=True)
+    rotation, stretch = polar_decompose(mats[:, :3, :3])
+    np.testing.assert_allclose(stretch @ rotation, mats[:, :3, :3], atol=1e-12)
+    quats = quat_from_rotation(rotation)
+    for m, q in zip(mats, quats, strict=True):
+        ok, _r, _s, u, _t, _p = Gf.Matrix4d(m.tolist()).Factor()
+        assert ok
+        u.Orthonormalize()
+        gq = u.ExtractRotationQuat()
+        gfq = np.array([*gq.GetImaginary(), gq.GetReal()])
+        gfq *= np.sign(gfq[3]) if gfq[3] != 0 else 1.0
+        np.testing.assert_allclose(q, gfq, atol=1e-9)

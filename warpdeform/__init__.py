@@ -1,0 +1,62 @@
+"""warpdeform: attachment-based character deformation (Toothman & Neff, SCA 2017) on NVIDIA Warp.
+
+Typical use::
+
+    import warpdeform as wd
+
+    report = wd.bake("hero.usd", "hero.baked.usdc", frames="1:48", method="attach", device="cpu")
+
+    source = wd.SkelStage("hero.usd")                  # rigs, read through UsdSkel
+    rig = source.rigs[0]
+    mesh = rig.meshes[0]
+    deformer = wd.make_deformer("attach", rig.skeleton, mesh, device="cuda:0")
+    points = deformer.deform(source.joint_transforms(0, 12.0), source.skel_to_mesh(0, 0, 12.0))
+    host_points = deformer.download()                  # (point_count, 3) float32, mesh space
+"""
+
+__version__ = "0.1.0"
+
+from .bake import BakeReport, bake, default_output_path
+from .binding import bind_closest, project_closest
+from .deform import (
+    METHODS,
+    AttachmentDeformer,
+    Deformer,
+    DualQuaternionDeformer,
+    LinearBlendDeformer,
+    make_deformer,
+)
+from .errors import InputError, WarpdeformError
+from .io_usd import SkelStage, StageInfo, open_stage, parse_frame_spec
+from .rig import pose_bones, skinning_transforms
+from .types import AttachmentBinding, BonePose, Bones, NormalsSpec, Rig, Skeleton, SkinnedMesh
+
+__all__ = [
+    "METHODS",
+    "AttachmentBinding",
+    "AttachmentDeformer",
+    "BakeReport",
+    "BonePose",
+    "Bones",
+    "Deformer",
+    "DualQuaternionDeformer",
+    "InputError",
+    "LinearBlendDeformer",
+    "NormalsSpec",
+    "Rig",
+    "SkelStage",
+    "Skeleton",
+    "SkinnedMesh",
+    "StageInfo",
+    "WarpdeformError",
+    "__version__",
+    "bake",
+    "bind_closest",
+    "default_output_path",
+    "make_deformer",
+    "open_stage",
+    "parse_frame_spec",
+    "pose_bones",
+    "project_closest",
+    "skinning_transforms",
+]

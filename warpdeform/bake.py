@@ -1,0 +1,210 @@
+"""``bake``: deform every skinned mesh of a UsdSkel stage over a frame range into a new USD layer.
+
+The data's path: USD stage -> rigs (io_usd) -> per-mesh deformer (binding + kernels) -> per-frame
+points, normals, extent (geometry) -> a layer of ``over``s beside the output (io_usd), renamed into
+place only when complete. Bad input raises :class:`~warpdeform.errors.InputError` before anything is
+written; the input file is only ever opened for reading.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from . import __version__
+from .deform import METHODS, make_deformer
+from .device import init_warp, resolve_device
+from .errors import InputError
+from .geometry import MeshGeometry
+from .io_usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
+
+__all__ = ["BakeReport", "bake", "default_output_path"]
+
+
+@dataclass
+class BakeReport:
+    """What a bake did; ``asdict(report)`` is the CLI's ``--json`` object."""
+
+    input: str
+    output: str
+    method: str
+    device: str
+    meshes: list[dict] = field(default_factory=list)
+    """Per baked mesh: ``path``, ``points``, ``normals`` (attribute or None)."""
+    frame_range: tuple[float, float] = (0.0, 0.0)
+    sample_count: int = 0
+    """Time codes written per mesh (frames plus animation keys inside the range)."""
+    point_count: int = 0
+    seconds: float = 0.0
+    seconds_setup: float = 0.0
+    """Reading the stage, binding and allocating device buffers."""
+    seconds_frames: float = 0.0
+    """Deforming, normals, extents and authoring the samples."""
+    seconds_save: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        meshes = len(self.meshes)
+        return (
+            f"baked {meshes} mesh{'es' if meshes != 1 else ''}, {self.point_count} points, "
+            f"{self.sample_count} time samples ({self.frame_range[0]:g}-{self.frame_range[1]:g}) "
+            f"with {self.method} on {self.device} in {self.seconds:.2f} s -> {self.output}"
+        )
+
+    def to_json_dict(self) -> dict:
+        data = asdict(self)
+        data["frame_range"] = list(self.frame_range)
+        return data
+
+
+def default_output_path(input_path: str, folder: str | None = None) -> str:
+    """``<stem>.baked.usdc`` beside the input (or in ``folder``)."""
+    stem = os.path.splitext(os.path.basename(input_path))[0]
+    return os.path.join(folder if folder is not None else os.path.dirname(os.path.abspath(input_path)), f"{stem}.baked.usdc")
+
+
+def check_output_path(input_path: str, output_path: str, *, force: bool) -> str:
+    """Validate where a bake may write, before any work. Returns the absolute output path.
+
+    Raises:
+        InputError: wrong extension, output equals input, exists without ``force``, or the folder is
+            missing or not writable.
+    """
+    output = os.path.abspath(output_path)
+    extension = os.path.splitext(output)[1].lower()
+    if extension not in OUTPUT_EXTENSIONS:
+        raise InputError(f"{output_path}: the output must end in {', '.join(OUTPUT_EXTENSIONS)}")
+    source = os.path.abspath(input_path)
+    if output == source or (os.path.exists(output) and os.path.exists(source) and os.path.samefile(output, source)):
+        raise InputError(f"{output_path}: the output is the input file; choose another -o OUTPUT")
+    if os.path.exists(output) and not force:
+        raise InputError(f"{output_path}: already exists (use --force to replace it)")
+    if os.path.isdir(output):
+        raise InputError(f"{output_path}: is a folder")
+    folder = os.path.dirname(output)
+    if not os.path.isdir(folder):
+        raise InputError(f"{folder}: the output folder does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: the output folder is not writable")
+    return output
+
+
+def bake(
+    input_path: str,
+    output_path: str | None = None,
+    *,
+    frames: str | None = None,
+    method: str = "attach",
+    device: str | None = "cpu",
+    force: bool = False,
+    progress: bool = False,
+) -> BakeReport:
+    """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
+
+    Args:
+        input_path: a USD file with at least one SkelRoot and skinned Mesh (never modified).
+        output_path: ``.usda``, ``.usdc`` or ``.usd`` file to create; default ``<stem>.baked.usdc``
+            beside the input.
+        frames: usdrecord-style FRAMESPEC (``1:48x1``); default the stage's start to end time code.
+        method: ``attach`` (attachment deformation, default), ``lbs`` or ``dqs`` (the asset's weights).
+        device: Warp device (``cpu``, ``cuda:0``).
+        force: replace an existing output.
+        progress: show a progress bar on stderr.
+
+    Raises:
+        InputError: bad input or output; nothing is written.
+    """
+    started = _time.perf_counter()
+    if method not in METHODS:
+        raise InputError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
+    if output_path is None:
+        output_path = default_output_path(input_path)
+    output = check_output_path(input_path, output_path, force=force)
+    init_warp()
+    warp_device = resolve_device(device)
+
+    source = SkelStage(input_path)
+    times, frame_range = source.sample_times(frames)
+    # Read and check every joint transform before any output exists (NaN/inf animation is bad input).
+    joint_samples = [np.stack([source.joint_transforms(r, t) for t in times]) for r in range(len(source.rigs))]
+
+    report = BakeReport(
+        input=os.path.abspath(input_path),
+        output=output,
+        method=method,
+        device=str(warp_device),
+        frame_range=frame_range,
+        sample_count=len(times),
+        warnings=list(source.warnings),
+    )
+    jobs = []
+    for r, rig in enumerate(source.rigs):
+        for m, mesh in enumerate(rig.meshes):
+            deformer = make_deformer(method, rig.skeleton, mesh, device=warp_device)
+            geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
+            jobs.append((r, m, mesh, deformer, geometry))
+            report.meshes.append({
+                "path": mesh.path,
+                "points": mesh.point_count,
+                "normals": mesh.normals.attribute if mesh.normals is not None else None,
+            })
+            report.point_count += mesh.point_count
+
+    writer = BakeLayerWriter(
+        output,
+        input_path,
+        source.info,
+        frame_range,
+        custom_data={"warpdeform": {"version": __version__, "method": method}},
+    )
+    try:
+        mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _) in jobs]
+        root_slots = {
+            r: writer.add_root_extent(rig.skel_root_path)
+            for r, rig in enumerate(source.rigs)
+            if source.root_has_authored_extent(r)
+        }
+        report.seconds_setup = _time.perf_counter() - started
+
+        frame_started = _time.perf_counter()
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(times), unit="frame", desc="bake", leave=False, dynamic_ncols=True)
+        for ti, time_code in enumerate(times):
+            root_bounds: dict[int, list[np.ndarray]] = {}
+            for slot, (r, m, _mesh, deformer, geometry) in zip(mesh_slots, jobs, strict=True):
+                points_device = deformer.deform(joint_samples[r][ti], source.skel_to_mesh(r, m, time_code))
+                normals = geometry.normals(points_device) if geometry.with_normals else None
+                extent = geometry.extent(points_device)
+                writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
+                if r in root_slots:
+                    root_bounds.setdefault(r, []).append(_transform_box(extent, source.mesh_to_root(r, m, time_code)))
+            for r, boxes in root_bounds.items():
+                corners = np.concatenate(boxes)
+                writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        report.seconds_frames = _time.perf_counter() - frame_started
+
+        save_started = _time.perf_counter()
+        writer.commit()
+        report.seconds_save = _time.perf_counter() - save_started
+    except BaseException:
+        writer.abort()
+        raise
+    report.seconds = _time.perf_counter() - started
+    return report
+
+
+def _transform_box(extent: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """The 8 corners of an axis-aligned box moved by a row-vector transform, (8, 3)."""
+    low, high = extent.astype(np.float64)
+    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1]) for z in (low[2], high[2])])
+    return corners @ matrix[:3, :3] + matrix[3, :3]

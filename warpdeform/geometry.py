@@ -1,0 +1,124 @@
+"""Per-frame mesh geometry for baked layers: recomputed normals and extent, as Warp kernels.
+
+Normals are recomputed from the deformed polygons (area-weighted, Newell's method) in the
+interpolation the source authored, so no stale rest normals survive a bake:
+
+- ``vertex``/``varying``: one normal per point, summed over the faces around it;
+- ``faceVarying``: one normal per face corner, summed over the faces of the corner's *smoothing group*:
+  the corners around the same point whose authored rest normals agree (to 1e-4), so authored hard
+  edges stay hard;
+- ``uniform``: one normal per face.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .device import Readback, to_device
+from .kernels.geometry import compute_extent_kernel, compute_face_normal_kernel, gather_normal_kernel
+from .types import SkinnedMesh
+
+__all__ = ["MeshGeometry", "normal_groups"]
+
+_EXTENT_CHUNK = 4096
+
+
+def _csr(element_of_entry: np.ndarray, face_of_entry: np.ndarray, element_count: int):
+    order = np.argsort(element_of_entry, kind="stable")
+    counts = np.bincount(element_of_entry, minlength=element_count)
+    start = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
+    return start, face_of_entry[order].astype(np.int32)
+
+
+def normal_groups(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray]:
+    """CSR (element_face_start, element_face) listing, per normal element, the faces it sums.
+
+    Elements follow ``mesh.normals.interpolation`` (points when the mesh authors no normals).
+    """
+    counts = mesh.face_vertex_counts.astype(np.int64)
+    face_count = len(counts)
+    face_of_corner = np.repeat(np.arange(face_count), counts)
+    point_of_corner = mesh.face_vertex_indices.astype(np.int64)
+    interpolation = mesh.normals.interpolation if mesh.normals is not None else "vertex"
+    if interpolation == "uniform":
+        return np.arange(face_count + 1, dtype=np.int32), np.arange(face_count, dtype=np.int32)
+    if interpolation in ("vertex", "varying"):
+        return _csr(point_of_corner, face_of_corner, mesh.point_count)
+    if interpolation != "faceVarying":
+        raise ValueError(f"unsupported normals interpolation {interpolation!r}")
+    # Smoothing group of a corner: same point, same authored normal (quantised to 1e-4).
+    key = np.round(mesh.normals.rest_normals.astype(np.float64) * 1e4).astype(np.int64)
+    rows = np.concatenate([point_of_corner[:, None], key], axis=1)
+    _, group = np.unique(rows, axis=0, return_inverse=True)
+    group = group.ravel()
+    group_count = int(group.max()) + 1 if len(group) else 0
+    group_start, group_face = _csr(group, face_of_corner, group_count)
+    # Expand to one list per corner (corners of a group share its list).
+    sizes = np.diff(group_start)[group]
+    start = np.concatenate(([0], np.cumsum(sizes))).astype(np.int32)
+    offsets = np.arange(int(sizes.sum())) - np.repeat(start[:-1], sizes) + np.repeat(group_start[group], sizes)
+    return start, group_face[offsets].astype(np.int32)
+
+
+class MeshGeometry:
+    """Preallocated normals and extent computation for one mesh on one device."""
+
+    def __init__(self, mesh: SkinnedMesh, device, *, with_normals: bool):
+        self.device = device
+        self.with_normals = with_normals
+        counts = mesh.face_vertex_counts.astype(np.int64)
+        self.face_count = len(counts)
+        self._orientation_sign = -1.0 if mesh.left_handed else 1.0
+        if with_normals:
+            start, faces = normal_groups(mesh)
+            self.element_count = len(start) - 1
+            self._face_start = to_device(np.concatenate(([0], np.cumsum(counts))).astype(np.int32), wp.int32, device)
+            self._face_vertex_indices = to_device(mesh.face_vertex_indices.astype(np.int32), wp.int32, device)
+            self._element_face_start = to_device(start, wp.int32, device)
+            self._element_face = to_device(faces, wp.int32, device)
+            if mesh.normals is not None and len(mesh.normals.rest_normals) == self.element_count:
+                fallback = mesh.normals.rest_normals
+            else:
+                fallback = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (self.element_count, 1))
+            self._fallback = to_device(fallback, wp.vec3, device)
+            self._face_normal = wp.empty(self.face_count, dtype=wp.vec3, device=device)
+            self._normals = Readback(self.element_count, wp.vec3, device)
+        self._extent_low_start = to_device(np.full((1, 3), np.inf, np.float32), wp.vec3, device)
+        self._extent_high_start = to_device(np.full((1, 3), -np.inf, np.float32), wp.vec3, device)
+        self._extent_min = Readback(1, wp.vec3, device)
+        self._extent_max = Readback(1, wp.vec3, device)
+
+    def normals(self, points: wp.array) -> np.ndarray:
+        """Normals of the posed ``points`` (mesh space), host view (element_count, 3), reused per call."""
+        wp.launch(
+            compute_face_normal_kernel,
+            dim=self.face_count,
+            inputs=[points, self._face_start, self._face_vertex_indices, self._orientation_sign],
+            outputs=[self._face_normal],
+            device=self.device,
+        )
+        wp.launch(
+            gather_normal_kernel,
+            dim=self.element_count,
+            inputs=[self._face_normal, self._element_face_start, self._element_face, self._fallback],
+            outputs=[self._normals.array],
+            device=self.device,
+        )
+        return self._normals.download()
+
+    def extent(self, points: wp.array) -> np.ndarray:
+        """Axis-aligned bounds [[min], [max]] of ``points``, (2, 3) float32 (a new small array)."""
+        count = points.shape[0]
+        if count == 0:
+            return np.zeros((2, 3), np.float32)
+        wp.copy(self._extent_min.array, self._extent_low_start)
+        wp.copy(self._extent_max.array, self._extent_high_start)
+        wp.launch(
+            compute_extent_kernel,
+            dim=(count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK,
+            inputs=[points, _EXTENT_CHUNK],
+            outputs=[self._extent_min.array, self._extent_max.array],
+            device=self.device,
+        )
+        return np.stack([self._extent_min.download()[0], self._extent_max.download()[0]]).astype(np.float32)

@@ -1,0 +1,186 @@
+"""Plain data records passed between USD I/O, binding and deformation.
+
+Units and conventions (all modules):
+- lengths are in the stage's scene units; angles in radians (USD rotate ops use degrees, converted in io_usd);
+- host transforms are float64 USD matrices in *row-vector* form: ``p' = p @ M[:3, :3] + M[3, :3]``;
+  device code uses column vectors, converted in ``warpdeform.device``;
+- "skeleton space" is the space of the Skeleton prim (UsdSkel skinning happens there); "mesh space" is
+  the mesh prim's own local space, the space its ``points`` are authored in;
+- quaternions on the host are (x, y, z, w) arrays, as Warp stores them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "AttachmentBinding",
+    "BonePose",
+    "Bones",
+    "NormalsSpec",
+    "Rig",
+    "Skeleton",
+    "SkinnedMesh",
+]
+
+
+@dataclass
+class Skeleton:
+    """A UsdSkel skeleton: joint topology and bind pose."""
+
+    path: str
+    """Prim path of the Skeleton."""
+    joint_names: list[str]
+    """Joint paths as authored in ``skel:joints`` (``"hip/knee"``), length joint_count."""
+    joint_parent: np.ndarray
+    """Parent joint index per joint, shape (joint_count,), int32; -1 for a root."""
+    joint_bind: np.ndarray
+    """Joint-to-skeleton-space bind transforms, shape (joint_count, 4, 4), float64, row-vector."""
+
+    @property
+    def joint_count(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def joint_position(self) -> np.ndarray:
+        """Bind-pose joint positions in skeleton space, shape (joint_count, 3), float64."""
+        return self.joint_bind[:, 3, :3]
+
+    def joint_children(self) -> list[list[int]]:
+        children: list[list[int]] = [[] for _ in range(self.joint_count)]
+        for j, p in enumerate(self.joint_parent):
+            if p >= 0:
+                children[p].append(j)
+        return children
+
+
+@dataclass
+class NormalsSpec:
+    """Where and how a mesh authors normals, so a bake can replace them instead of leaving them stale."""
+
+    attribute: str
+    """``"normals"`` or ``"primvars:normals"``."""
+    interpolation: str
+    """``vertex``, ``varying``, ``faceVarying`` or ``uniform``."""
+    indexed: bool
+    """True when the primvar has ``:indices``; the bake then writes flat values and blocks the indices."""
+    rest_normals: np.ndarray
+    """Authored rest normals expanded to one per element (point, face corner or face), float32 (m, 3)."""
+
+
+@dataclass
+class SkinnedMesh:
+    """A mesh skinned by a skeleton, in its own topology (polygons are kept; see ``triangles``)."""
+
+    path: str
+    """Prim path of the Mesh."""
+    points: np.ndarray
+    """Rest points in mesh space, shape (point_count, 3), float32."""
+    face_vertex_counts: np.ndarray
+    """Vertices per face, shape (face_count,), int32."""
+    face_vertex_indices: np.ndarray
+    """Point index per face corner, shape (corner_count,), int32."""
+    left_handed: bool
+    """True when ``orientation`` is ``leftHanded`` (face normals flip)."""
+    geom_bind: np.ndarray
+    """``primvars:skel:geomBindTransform``: mesh space -> skeleton space at bind time, (4, 4) float64."""
+    joint_indices: np.ndarray
+    """Influencing joint per point and slot in *skeleton* joint order, shape (point_count, influence_count),
+    int32. Joints of the mesh's own ``skel:joints`` order that the skeleton lacks map to joint_count, an
+    identity slot (UsdSkel's mapper does the same)."""
+    joint_weights: np.ndarray
+    """Weight per point and slot, shape (point_count, influence_count), float32 (as authored)."""
+    skinning_method: str = "classicLinear"
+    """The asset's own ``primvars:skel:skinningMethod``."""
+    normals: NormalsSpec | None = None
+    """Authored normals, or None."""
+
+    @property
+    def point_count(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def points_skel(self) -> np.ndarray:
+        """Bind-pose points in skeleton space (geomBindTransform applied), (point_count, 3), float64."""
+        p = self.points.astype(np.float64)
+        return p @ self.geom_bind[:3, :3] + self.geom_bind[3, :3]
+
+    def triangles(self) -> np.ndarray:
+        """Fan triangulation for internal queries only, shape (triangle_count, 3), int32."""
+        counts = self.face_vertex_counts.astype(np.int64)
+        starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+        tri_per_face = np.maximum(counts - 2, 0)
+        face_of_tri = np.repeat(np.arange(len(counts)), tri_per_face)
+        k = np.arange(tri_per_face.sum()) - np.repeat(np.cumsum(tri_per_face) - tri_per_face, tri_per_face)
+        base = starts[face_of_tri]
+        fvi = self.face_vertex_indices
+        return np.stack([fvi[base], fvi[base + k + 1], fvi[base + k + 2]], axis=1).astype(np.int32)
+
+
+@dataclass
+class Rig:
+    """One skeleton binding of a stage: a SkelRoot's skeleton and the meshes it skins."""
+
+    skel_root_path: str
+    skeleton: Skeleton
+    meshes: list[SkinnedMesh]
+    animation_path: str | None
+    """Prim path of the bound SkelAnimation, or None when the skeleton only has its rest pose."""
+    key_times: list[float] = field(default_factory=list)
+    """Time codes at which the animation (or a transform above skeleton or meshes) has samples."""
+
+
+@dataclass
+class Bones:
+    """Bones derived from joints, in skeleton space at bind time (see ``warpdeform.rig`` for the rules)."""
+
+    bone_joint: np.ndarray
+    """Joint whose frame drives the bone (its proximal joint p), shape (bone_count,), int32."""
+    bone_child: np.ndarray
+    """Distal joint c, or -1 for the extension bone of a leaf joint, shape (bone_count,), int32."""
+    bone_head: np.ndarray
+    """Proximal end (joint p), shape (bone_count, 3), float64."""
+    bone_tail: np.ndarray
+    """Distal end (joint c, or the end of a leaf extension), shape (bone_count, 3), float64."""
+    bone_candidate: np.ndarray
+    """1 where vertices may bind to the bone, shape (bone_count,), int32. Zero-length bones are 0."""
+    bone_name: list[str]
+
+    @property
+    def bone_count(self) -> int:
+        return int(self.bone_joint.shape[0])
+
+    @property
+    def bone_length(self) -> np.ndarray:
+        return np.linalg.norm(self.bone_tail - self.bone_head, axis=1)
+
+
+@dataclass
+class BonePose:
+    """Bones at one pose, in skeleton space."""
+
+    bone_head: np.ndarray
+    """Posed proximal ends p', (bone_count, 3), float64."""
+    bone_tail: np.ndarray
+    """Posed distal ends c', (bone_count, 3), float64 (a stretched bone has |c' - p'| != |c - p|)."""
+    bone_rotation: np.ndarray
+    """Rest-to-posed rotation Q_b of each bone, twist included, (bone_count, 4) float64 quaternions (x, y, z, w)."""
+
+
+@dataclass
+class AttachmentBinding:
+    """Per-vertex attachment a = p + t (c - p) and scale vector s = v - a (Toothman & Neff), skeleton space."""
+
+    bones: Bones
+    vertex_bone: np.ndarray
+    """Bone index per vertex, shape (vertex_count,), int32."""
+    vertex_t: np.ndarray
+    """Attachment parameter t in [0, 1] per vertex, shape (vertex_count,), float32."""
+    vertex_offset: np.ndarray
+    """Scale vector s = v - a per vertex, shape (vertex_count, 3), float32."""
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.vertex_bone.shape[0])
