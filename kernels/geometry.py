@@ -7,6 +7,7 @@ wp.set_module_options({"enable_backward": False})
 
 @wp.kernel
 def compute_face_normal_kernel(
+    first_face: int,
     points: wp.array[wp.vec3],
     face_start: wp.array[wp.int32],
     face_vertex_indices: wp.array[wp.int32],
@@ -15,7 +16,7 @@ def compute_face_normal_kernel(
     face_normal: wp.array[wp.vec3],
 ):
     # Newell's method about the first corner: an area-weighted normal of any planar or non-planar polygon.
-    f = wp.tid()
+    f = first_face + wp.tid()
     start = face_start[f]
     end = face_start[f + 1]
     origin = points[face_vertex_indices[start]]
@@ -27,6 +28,7 @@ def compute_face_normal_kernel(
 
 @wp.kernel
 def gather_normal_kernel(
+    first_element: int,
     face_normal: wp.array[wp.vec3],
     element_face_start: wp.array[wp.int32],
     element_face: wp.array[wp.int32],
@@ -35,7 +37,7 @@ def gather_normal_kernel(
     element_normal: wp.array[wp.vec3],
 ):
     # One thread per normal element (point, face corner or face) sums the faces of its smoothing group.
-    e = wp.tid()
+    e = first_element + wp.tid()
     normal = wp.vec3(0.0, 0.0, 0.0)
     for k in range(element_face_start[e], element_face_start[e + 1]):
         normal += face_normal[element_face[k]]

@@ -39,3 +39,23 @@ def dual_quat_translation(real: wp.quat, dual: wp.quat) -> wp.vec3:
     """Translation 2 * imag(dual * conj(real)) of a unit dual quaternion."""
     t = dual * wp.quat_inverse(real)
     return 2.0 * wp.vec3(t[0], t[1], t[2])
+
+
+@wp.func
+def polar_rotation(linear: wp.mat33) -> wp.mat33:
+    """Orthogonal polar factor U of ``linear`` = U P (column vectors), a reflection turned into a rotation."""
+    u, _sigma, v = wp.svd3(linear)
+    rotation = u * wp.transpose(v)
+    if wp.determinant(rotation) < 0.0:
+        rotation = -rotation
+    return rotation
+
+
+@wp.func
+def upper_left(m: wp.mat44) -> wp.mat33:
+    return wp.mat33(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+
+
+@wp.func
+def translation_of(m: wp.mat44) -> wp.vec3:
+    return wp.vec3(m[0, 3], m[1, 3], m[2, 3])

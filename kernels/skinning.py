@@ -65,7 +65,7 @@ def skin_dqs_kernel(
     joint_real: wp.array[wp.quat],
     joint_dual: wp.array[wp.quat],
     joint_stretch: wp.array[wp.mat33],
-    has_stretch: int,
+    any_stretch: wp.array[wp.int32],
     output_transform: wp.mat44,
     # outputs
     vertex_out: wp.array[wp.vec3],
@@ -94,14 +94,14 @@ def skin_dqs_kernel(
         w = influence_weight[i, k]
         if w != 0.0:
             j = influence_joint[i, k]
-            if has_stretch != 0:
+            if any_stretch[0] != 0:
                 stretched += w * (joint_stretch[j] * rest)
             real = joint_real[j]
             if wp.dot(real, pivot_real) < 0.0:
                 w = -w
             real_sum += w * real
             dual_sum += w * joint_dual[j]
-    if has_stretch == 0:
+    if any_stretch[0] == 0:
         stretched = rest
 
     real_length = wp.length(real_sum)

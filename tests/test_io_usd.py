@@ -20,6 +20,7 @@ def test_example_rig_is_read_through_usdskel(example_usda):
     assert rig.skeleton.joint_names == ["shoulder", "shoulder/elbow", "shoulder/elbow/wrist"]
     np.testing.assert_array_equal(rig.skeleton.joint_parent, [-1, 0, 1])
     np.testing.assert_allclose(rig.skeleton.joint_position, [[0, 0, 0], [3, 0, 0], [5.8, 0, 0]])
+    np.testing.assert_allclose(rig.skeleton.joint_rest[:, 3, :3], [[0, 0, 0], [3, 0, 0], [2.8, 0, 0]])  # local
     arm, bracelet = rig.meshes
     assert arm.path == "/TwistingArm/Arm" and bracelet.path == "/TwistingArm/Bracelet"
     assert set(arm.face_vertex_counts.tolist()) == {4, 24}  # quads and two 24-gon caps, kept as authored

@@ -13,7 +13,7 @@ from reference import (
 )
 from tolerances import KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
 
-from warpdeform.device import column_matrices, launch_per_vertex, warp_mat44
+from warpdeform.device import column_matrices, launch_range, warp_mat44
 from warpdeform.kernels.binding import project_closest_bone_kernel
 from warpdeform.kernels.geometry import (
     compute_extent_kernel,
@@ -21,6 +21,7 @@ from warpdeform.kernels.geometry import (
     gather_normal_kernel,
 )
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
+from warpdeform.kernels.pose import pose_bones_kernel, pose_dual_quaternion_kernel
 from warpdeform.kernels.skinning import deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
 from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
 from warpdeform.synthetic import rotation_matrix, translation_matrix
@@ -140,8 +141,8 @@ def test_launch_split_matches_single_launch():
     device = wp.get_device("cpu")
     single = wp.empty(n, dtype=wp.vec3, device=device)
     split = wp.empty(n, dtype=wp.vec3, device=device)
-    launch_per_vertex(deform_attachment_kernel, n, args, [single], device, threads=1)
-    launch_per_vertex(deform_attachment_kernel, n, args, [split], device, threads=4)
+    launch_range(deform_attachment_kernel, n, args, [single], device, threads=1)
+    launch_range(deform_attachment_kernel, n, args, [split], device, threads=4)
     np.testing.assert_array_equal(split.numpy(), single.numpy())
 
 
@@ -189,7 +190,7 @@ def test_skin_dqs_kernel(device, with_scale):
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
-                int(has_stretch), warp_mat44(output)],
+                wp.array([int(has_stretch)], dtype=wp.int32, device=device), warp_mat44(output)],
         outputs=[out], device=device,
     )
     expected = dual_quaternion_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), real, dual, stretch,
@@ -212,7 +213,7 @@ def test_dqs_of_rigid_joint_is_rigid(device):
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
-                int(has_stretch), warp_mat44(np.eye(4))],
+                wp.array([int(has_stretch)], dtype=wp.int32, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
     expected = rest @ skinning[0, :3, :3] + skinning[0, 3, :3]
@@ -245,7 +246,7 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     face_normal = wp.empty(len(counts), dtype=wp.vec3, device=device)
     wp.launch(
         compute_face_normal_kernel, dim=len(counts),
-        inputs=[wp.array(points, dtype=wp.vec3, device=device), wp.array(face_start, dtype=wp.int32, device=device),
+        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(face_start, dtype=wp.int32, device=device),
                 wp.array(indices, dtype=wp.int32, device=device), -1.0 if left_handed else 1.0],
         outputs=[face_normal], device=device,
     )
@@ -257,7 +258,7 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     normals = wp.empty(len(points), dtype=wp.vec3, device=device)
     wp.launch(
         gather_normal_kernel, dim=len(points),
-        inputs=[face_normal, wp.array(start, dtype=wp.int32, device=device),
+        inputs=[0, face_normal, wp.array(start, dtype=wp.int32, device=device),
                 wp.array(face_of_corner[order].astype(np.int32), dtype=wp.int32, device=device),
                 wp.zeros(len(points), dtype=wp.vec3, device=device)],
         outputs=[normals], device=device,
@@ -272,7 +273,7 @@ def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
     faces = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
     fallback = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
     out = wp.empty(2, dtype=wp.vec3, device=device)
-    wp.launch(gather_normal_kernel, dim=2, inputs=[face_normal, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
+    wp.launch(gather_normal_kernel, dim=2, inputs=[0, face_normal, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     np.testing.assert_array_equal(out.numpy(), fallback)
 
@@ -308,3 +309,68 @@ def test_polar_decompose_and_quaternions_match_gf():
         gfq = np.array([*gq.GetImaginary(), gq.GetReal()])
         gfq *= np.sign(gfq[3]) if gfq[3] != 0 else 1.0
         np.testing.assert_allclose(q, gfq, atol=1e-9)
+
+
+def _pose_case(rng, scale):
+    from meshes import chain_skeleton, random_pose
+
+    from warpdeform.binding import bind_closest
+
+    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [3.5, 2.0, 0.5]], parents=[-1, 0, 1, 1])
+    bones = bind_closest(rng.normal(size=(200, 3)) + np.array([2, 0.5, 0]), skel, device="cpu").bones
+    pose = random_pose(skel, rng, stretch=True)
+    if scale:
+        pose[1] = np.diag([1.4, 0.7, 1.1, 1.0]) @ pose[1]
+    return skel, bones, pose
+
+
+@pytest.mark.parametrize("scale", [False, True])
+def test_pose_bones_kernel(device, scale):
+    """Verify posed bone ends and polar rotations against rig.pose_bones (float64 reference)."""
+    from warpdeform.rig import pose_bones
+
+    rng = np.random.default_rng(20 + scale)
+    skel, bones, pose = _pose_case(rng, scale)
+    heads = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+    tails = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+    rotations = wp.empty(bones.bone_count, dtype=wp.quat, device=device)
+    wp.launch(
+        pose_bones_kernel, dim=bones.bone_count,
+        inputs=[wp.array(column_matrices(pose), dtype=wp.mat44, device=device),
+                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device),
+                wp.array(bones.bone_joint, dtype=wp.int32, device=device), wp.array(bones.bone_child, dtype=wp.int32, device=device),
+                wp.array(bones.bone_tail.astype(np.float32), dtype=wp.vec3, device=device)],
+        outputs=[heads, tails, rotations], device=device,
+    )
+    expected = pose_bones(bones, skel, pose)
+    np.testing.assert_allclose(heads.numpy(), expected.bone_head, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(tails.numpy(), expected.bone_tail, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    got = rotations.numpy()
+    got *= np.where(np.sum(got * expected.bone_rotation, axis=1) < 0, -1.0, 1.0)[:, None]  # q and -q are one rotation
+    np.testing.assert_allclose(got, expected.bone_rotation, atol=1e-5)
+
+
+@pytest.mark.parametrize("scale", [False, True])
+def test_pose_dual_quaternion_kernel(device, scale):
+    """Verify per-joint dual quaternions, stretch and the stretch flag against rig.dual_quaternion_pose."""
+    from warpdeform.rig import skinning_transforms
+
+    rng = np.random.default_rng(30 + scale)
+    skel, _, pose = _pose_case(rng, scale)
+    real_ref, dual_ref, stretch_ref, any_ref = dual_quaternion_pose(skinning_transforms(skel.joint_bind, pose))
+    n = skel.joint_count
+    real = wp.empty(n, dtype=wp.quat, device=device)
+    dual = wp.empty(n, dtype=wp.quat, device=device)
+    stretch = wp.empty(n, dtype=wp.mat33, device=device)
+    flag = wp.zeros(1, dtype=wp.int32, device=device)
+    wp.launch(
+        pose_dual_quaternion_kernel, dim=n,
+        inputs=[wp.array(column_matrices(pose), dtype=wp.mat44, device=device),
+                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device), 1e-6],
+        outputs=[real, dual, stretch, flag], device=device,
+    )
+    sign = np.where(np.sum(real.numpy() * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
+    np.testing.assert_allclose(real.numpy() * sign, real_ref, atol=1e-5)
+    np.testing.assert_allclose(dual.numpy() * sign, dual_ref, atol=1e-5)
+    np.testing.assert_allclose(stretch.numpy(), stretch_ref, atol=1e-5)
+    assert bool(flag.numpy()[0]) == any_ref == scale

@@ -133,3 +133,18 @@ def test_quat_multiply_composes_rotations():
     a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
     v = rng.normal(size=3)
     np.testing.assert_allclose(quat_rotate(quat_multiply(a, b), v), quat_rotate(a, quat_rotate(b, v)), atol=1e-12)
+
+
+def test_quaternions_of_half_turns_keep_their_axis():
+    """Verify 180-degree rotations about mixed-sign axes convert to quaternions that rotate the same way."""
+    from reference import quat_rotate
+
+    from warpdeform.rig import quat_from_rotation
+
+    axes = np.array([[1, -1, 0], [0, 1, -1], [-1, 0, 1], [1, -2, 3], [1, 0, 0]], dtype=float)
+    angles = [np.pi, np.pi, np.pi, np.pi - 1e-9, np.pi]
+    matrices = np.stack([rotation_matrix(a, t)[:3, :3] for a, t in zip(axes, angles, strict=True)])
+    quats = quat_from_rotation(matrices)
+    v = np.array([0.3, -0.7, 0.2])
+    for matrix, q in zip(matrices, quats, strict=True):
+        np.testing.assert_allclose(quat_rotate(q, v), v @ matrix, atol=1e-9)

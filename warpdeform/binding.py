@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .device import launch_per_vertex, resolve_device, to_device
+from .device import launch_range, resolve_device, to_device
 from .errors import InputError
 from .kernels.binding import project_closest_bone_kernel
 from .rig import ZERO_LENGTH_TOLERANCE, joint_pair_bones, leaf_extension, rig_scale
@@ -49,7 +49,7 @@ def project_closest(
     vertex_bone = wp.empty(vertex_count, dtype=wp.int32, device=device)
     vertex_t = wp.empty(vertex_count, dtype=float, device=device)
     vertex_offset = wp.empty(vertex_count, dtype=wp.vec3, device=device)
-    launch_per_vertex(
+    launch_range(
         project_closest_bone_kernel,
         vertex_count,
         inputs=[position, head, tail, candidate, float(tie_tolerance)],

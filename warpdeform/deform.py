@@ -1,12 +1,15 @@
 """Per-frame deformers: attachment (the default), linear blend and dual quaternion skinning.
 
-A deformer is built once per mesh (all device buffers allocated up front) and called every frame with
-the skeleton's pose; ``deform`` writes into a preallocated output and allocates nothing per frame. CPU
-and CUDA run the same kernels; the device is chosen at construction.
+A deformer is built once per mesh (all device buffers allocated and its launches recorded up front)
+and called every frame with the skeleton's pose; ``deform`` writes into a preallocated output and
+allocates no device memory per frame. CPU and CUDA run the same kernels; the device is chosen at
+construction.
 
 The pose is given as joint-to-skeleton-space transforms (what ``UsdSkel.SkeletonQuery.
 ComputeJointSkelTransforms`` returns) plus the skeleton-space -> mesh-space transform of the frame,
-so the output is in the mesh's own space, ready to author as its ``points``.
+so the output is in the mesh's own space, ready to author as its ``points``. Per frame the host only
+uploads the joint transforms; bone ends, rotations and dual quaternions are computed by kernels
+(``kernels/pose.py``).
 """
 
 from __future__ import annotations
@@ -15,18 +18,10 @@ import numpy as np
 import warp as wp
 
 from .binding import bind_closest
-from .device import (
-    Readback,
-    Staging,
-    column_matrices,
-    launch_per_vertex,
-    resolve_device,
-    to_device,
-    warp_mat44,
-)
+from .device import RangeLaunch, Readback, Staging, column_matrices, resolve_device, to_device, warp_mat44
 from .errors import InputError
+from .kernels.pose import pose_bones_kernel, pose_dual_quaternion_kernel
 from .kernels.skinning import deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
-from .rig import dual_quaternion_pose, pose_bones, skinning_transforms
 from .types import AttachmentBinding, Skeleton, SkinnedMesh
 
 __all__ = [
@@ -35,6 +30,7 @@ __all__ = [
     "Deformer",
     "DualQuaternionDeformer",
     "LinearBlendDeformer",
+    "driving_joints",
     "make_deformer",
 ]
 
@@ -42,18 +38,21 @@ METHODS = ("attach", "lbs", "dqs")
 
 _IDENTITY = np.eye(4)
 
+# UsdSkel's threshold (GfIsClose) for treating a joint's scale/shear part as the identity.
+_STRETCH_TOLERANCE = 1e-6
+
 
 class Deformer:
     """Common interface: ``deform(joint_skel, skel_to_mesh) -> wp.array`` and ``download()``."""
 
     method: str = ""
 
-    def __init__(self, skeleton: Skeleton, vertex_count: int, *, device=None, threads: int | None = None):
+    def __init__(self, skeleton: Skeleton, vertex_count: int, *, device=None):
         self.skeleton = skeleton
         self.device = resolve_device(device)
         self.vertex_count = int(vertex_count)
-        self.threads = threads
         self._output = Readback(self.vertex_count, wp.vec3, self.device)
+        self._command: RangeLaunch | None = None
 
     @property
     def points(self) -> wp.array:
@@ -73,16 +72,33 @@ class Deformer:
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
         if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
             raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
-        output_transform = warp_mat44(_IDENTITY if skel_to_mesh is None else skel_to_mesh)
-        self._launch(joint_skel, output_transform)
+        self._stage(joint_skel)
+        self._command.set_param("output_transform", warp_mat44(_IDENTITY if skel_to_mesh is None else skel_to_mesh))
+        self._command.launch()
         return self._output.array
 
     def download(self) -> np.ndarray:
         """Host view (vertex_count, 3) float32 of the last output; reused by the next frame."""
         return self._output.download()
 
-    def _launch(self, joint_skel: np.ndarray, output_transform) -> None:
+    def _stage(self, joint_skel: np.ndarray) -> None:
+        """Refresh the device inputs of the recorded launch ``self._command`` for this pose."""
         raise NotImplementedError
+
+
+class _JointPoseInputs:
+    """Device copies of a skeleton's inverse bind transforms and, per frame, its posed joints."""
+
+    def __init__(self, skeleton: Skeleton, device, *, slots: int):
+        self.joint_count = skeleton.joint_count
+        self.joint_skel = Staging(slots, wp.mat44, device)
+        self.joint_skel.host_view[...] = np.eye(4, dtype=np.float32)  # extra slots stay the identity
+        inverse = np.repeat(np.eye(4)[None], slots, axis=0)
+        inverse[: self.joint_count] = skeleton.joint_bind_inverse
+        self.joint_bind_inverse = to_device(column_matrices(inverse), wp.mat44, device)
+
+    def upload(self, joint_skel: np.ndarray) -> None:
+        self.joint_skel.upload(np.swapaxes(joint_skel, -1, -2), count=self.joint_count)  # to column vectors
 
 
 class AttachmentDeformer(Deformer):
@@ -91,41 +107,55 @@ class AttachmentDeformer(Deformer):
     method = "attach"
 
     def __init__(self, skeleton: Skeleton, binding: AttachmentBinding, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, binding.vertex_count, device=device, threads=threads)
+        super().__init__(skeleton, binding.vertex_count, device=device)
         self.binding = binding
-        bone_count = binding.bones.bone_count
-        self._vertex_bone = to_device(binding.vertex_bone, wp.int32, self.device)
-        self._vertex_t = to_device(binding.vertex_t, float, self.device)
-        self._vertex_offset = to_device(binding.vertex_offset, wp.vec3, self.device)
-        self._bone_head = Staging(bone_count, wp.vec3, self.device)
-        self._bone_tail = Staging(bone_count, wp.vec3, self.device)
-        self._bone_rotation = Staging(bone_count, wp.quat, self.device)
-
-    def _launch(self, joint_skel, output_transform):
-        pose = pose_bones(self.binding.bones, self.skeleton, joint_skel)
-        launch_per_vertex(
+        bones = binding.bones
+        device = self.device
+        self._joints = _JointPoseInputs(skeleton, device, slots=skeleton.joint_count)
+        self._bone_head = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+        self._bone_tail = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+        self._bone_rotation = wp.empty(bones.bone_count, dtype=wp.quat, device=device)
+        self._pose = wp.launch(
+            pose_bones_kernel,
+            dim=bones.bone_count,
+            inputs=[
+                self._joints.joint_skel.array,
+                self._joints.joint_bind_inverse,
+                to_device(bones.bone_joint, wp.int32, device),
+                to_device(bones.bone_child, wp.int32, device),
+                to_device(bones.bone_tail, wp.vec3, device),
+            ],
+            outputs=[self._bone_head, self._bone_tail, self._bone_rotation],
+            device=device,
+            record_cmd=True,
+        )
+        self._command = RangeLaunch(
             deform_attachment_kernel,
             self.vertex_count,
             inputs=[
-                self._vertex_bone,
-                self._vertex_t,
-                self._vertex_offset,
-                self._bone_head.upload(pose.bone_head),
-                self._bone_tail.upload(pose.bone_tail),
-                self._bone_rotation.upload(pose.bone_rotation),
-                output_transform,
+                to_device(binding.vertex_bone, wp.int32, device),
+                to_device(binding.vertex_t, float, device),
+                to_device(binding.vertex_offset, wp.vec3, device),
+                self._bone_head,
+                self._bone_tail,
+                self._bone_rotation,
+                warp_mat44(_IDENTITY),
             ],
             outputs=[self._output.array],
-            device=self.device,
-            threads=self.threads,
+            device=device,
+            threads=threads,
         )
+
+    def _stage(self, joint_skel):
+        self._joints.upload(joint_skel)
+        self._pose.launch()
 
 
 class _WeightedDeformer(Deformer):
     """Shared set-up of the weight-based baselines: rest points in skeleton space and influences."""
 
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh.point_count, device=device, threads=threads)
+    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None):
+        super().__init__(skeleton, mesh.point_count, device=device)
         if mesh.joint_indices.size == 0:
             raise InputError(f"mesh {mesh.path}: has no joint influences, so --method {self.method} cannot skin it")
         self._rest = to_device(mesh.points_skel, wp.vec3, self.device)
@@ -134,12 +164,6 @@ class _WeightedDeformer(Deformer):
         # One slot past the skeleton's joints holds the identity, for mesh joints the skeleton lacks.
         self._slot_count = skeleton.joint_count + 1
 
-    def _skinning(self, joint_skel: np.ndarray) -> np.ndarray:
-        skinning = np.empty((self._slot_count, 4, 4))
-        skinning[:-1] = skinning_transforms(self.skeleton.joint_bind, joint_skel)
-        skinning[-1] = _IDENTITY
-        return skinning
-
 
 class LinearBlendDeformer(_WeightedDeformer):
     """Linear blend skinning from the asset's joint weights, matching ``UsdSkel.SkinPointsLBS``."""
@@ -147,19 +171,22 @@ class LinearBlendDeformer(_WeightedDeformer):
     method = "lbs"
 
     def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh, device=device, threads=threads)
+        super().__init__(skeleton, mesh, device=device)
         self._joint_matrix = Staging(self._slot_count, wp.mat44, self.device)
-
-    def _launch(self, joint_skel, output_transform):
-        matrices = self._joint_matrix.upload(column_matrices(self._skinning(joint_skel)))
-        launch_per_vertex(
+        self._joint_matrix.host_view[...] = np.eye(4, dtype=np.float32)
+        self._command = RangeLaunch(
             skin_lbs_kernel,
             self.vertex_count,
-            inputs=[self._rest, self._influence_joint, self._influence_weight, matrices, output_transform],
+            inputs=[self._rest, self._influence_joint, self._influence_weight, self._joint_matrix.array, warp_mat44(_IDENTITY)],
             outputs=[self._output.array],
             device=self.device,
-            threads=self.threads,
+            threads=threads,
         )
+
+    def _stage(self, joint_skel):
+        # Skinning transforms inv(bind) * skel in float64 on the host (a few joints), then float32 columns.
+        skinning = self.skeleton.joint_bind_inverse @ joint_skel
+        self._joint_matrix.upload(np.swapaxes(skinning, -1, -2), count=self.skeleton.joint_count)
 
 
 class DualQuaternionDeformer(_WeightedDeformer):
@@ -168,30 +195,45 @@ class DualQuaternionDeformer(_WeightedDeformer):
     method = "dqs"
 
     def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh, device=device, threads=threads)
-        self._joint_real = Staging(self._slot_count, wp.quat, self.device)
-        self._joint_dual = Staging(self._slot_count, wp.quat, self.device)
-        self._joint_stretch = Staging(self._slot_count, wp.mat33, self.device)
-
-    def _launch(self, joint_skel, output_transform):
-        real, dual, stretch, has_stretch = dual_quaternion_pose(self._skinning(joint_skel))
-        launch_per_vertex(
+        super().__init__(skeleton, mesh, device=device)
+        device = self.device
+        slots = self._slot_count
+        self._joints = _JointPoseInputs(skeleton, device, slots=slots)
+        identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (slots, 1))
+        self._joint_real = to_device(identity_real, wp.quat, device)
+        self._joint_dual = wp.zeros(slots, dtype=wp.quat, device=device)
+        self._joint_stretch = to_device(np.repeat(np.eye(3, dtype=np.float32)[None], slots, axis=0), wp.mat33, device)
+        self._any_stretch = wp.zeros(1, dtype=wp.int32, device=device)
+        self._pose = wp.launch(
+            pose_dual_quaternion_kernel,
+            dim=skeleton.joint_count,
+            inputs=[self._joints.joint_skel.array, self._joints.joint_bind_inverse, _STRETCH_TOLERANCE],
+            outputs=[self._joint_real, self._joint_dual, self._joint_stretch, self._any_stretch],
+            device=device,
+            record_cmd=True,
+        )
+        self._command = RangeLaunch(
             skin_dqs_kernel,
             self.vertex_count,
             inputs=[
                 self._rest,
                 self._influence_joint,
                 self._influence_weight,
-                self._joint_real.upload(real),
-                self._joint_dual.upload(dual),
-                self._joint_stretch.upload(stretch),
-                int(has_stretch),
-                output_transform,
+                self._joint_real,
+                self._joint_dual,
+                self._joint_stretch,
+                self._any_stretch,
+                warp_mat44(_IDENTITY),
             ],
             outputs=[self._output.array],
-            device=self.device,
-            threads=self.threads,
+            device=device,
+            threads=threads,
         )
+
+    def _stage(self, joint_skel):
+        self._joints.upload(joint_skel)
+        self._any_stretch.zero_()
+        self._pose.launch()
 
 
 def driving_joints(mesh: SkinnedMesh, joint_count: int) -> np.ndarray | None:

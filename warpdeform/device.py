@@ -3,9 +3,10 @@
 Notes for callers:
 - On the CPU device a ``wp.array`` made from NumPy, and ``.numpy()`` of a CPU array, may alias host
   memory; on CUDA both are copies. Code here never relies on either: per-frame buffers are explicit.
-- Warp's CPU backend runs a launch on one thread. :func:`launch_per_vertex` splits CPU launches of
-  per-vertex kernels over Python threads (Warp releases the GIL during a launch); each thread covers a
-  disjoint vertex range through the kernel's ``first_vertex`` argument.
+- Warp's CPU backend runs a launch on one thread. :class:`RangeLaunch` splits CPU launches of
+  per-vertex (or per-face) kernels over Python threads (the GIL is released during a launch); each thread covers a
+  disjoint vertex range through the kernel's ``first_vertex`` argument. Launches are recorded once and
+  replayed per frame, which keeps the per-frame Python overhead to a few microseconds.
 """
 
 from __future__ import annotations
@@ -23,12 +24,13 @@ import warp as wp
 from .errors import InputError
 
 __all__ = [
+    "RangeLaunch",
     "Readback",
     "Staging",
     "column_matrices",
     "cpu_thread_count",
     "init_warp",
-    "launch_per_vertex",
+    "launch_range",
     "resolve_device",
     "to_device",
     "warp_mat44",
@@ -36,11 +38,10 @@ __all__ = [
 
 _init_lock = threading.Lock()
 _initialised = False
-_loaded_modules: set[tuple[str, str]] = set()
 _pool: ThreadPoolExecutor | None = None
 
-# Below this many vertices per thread, thread start-up costs more than it saves.
-_MIN_VERTICES_PER_THREAD = 32768
+# Below this many elements per thread, handing work to a thread costs more than it saves.
+_MIN_ELEMENTS_PER_THREAD = 32768
 
 
 @contextlib.contextmanager
@@ -134,11 +135,15 @@ class Staging:
         self._copied = wp.Event(device) if device.is_cuda else None
         self._pending = False
 
-    def upload(self, values: np.ndarray) -> wp.array:
+    def upload(self, values: np.ndarray, *, count: int | None = None) -> wp.array:
+        """Copy ``values`` (cast to the array's dtype) into the first ``count`` elements (default all)."""
         if self._pending:
             # The previous host -> device copy is asynchronous: let it finish before reusing the buffer.
             wp.synchronize_event(self._copied)
-        self.host_view[...] = values
+        if count is None:
+            self.host_view[...] = values
+        else:
+            self.host_view[:count] = values
         if self.device.is_cuda:
             wp.copy(self.array, self._host)
             wp.record_event(self._copied)
@@ -166,39 +171,49 @@ class Readback:
         return self.host_view
 
 
-def _ensure_loaded(kernel, device) -> None:
-    key = (kernel.module.name, str(device))
-    if key not in _loaded_modules:
-        wp.load_module(kernel.module, device=device)
-        _loaded_modules.add(key)
+class RangeLaunch:
+    """A kernel launch over a 1-D range (vertices, faces, ...), recorded once and replayed every frame.
 
-
-def launch_per_vertex(kernel, vertex_count: int, inputs: list, outputs: list, device, *, threads: int | None = None):
-    """Launch a kernel whose first parameter is ``first_vertex`` over ``vertex_count`` vertices.
-
-    On the CPU the range is split into contiguous chunks launched from ``threads`` Python threads
-    (default :func:`cpu_thread_count`); on CUDA it is one launch.
+    The kernel's first parameter is the offset of the range it covers (``first_vertex``, ``first_face``).
+    Every thread must write only its own elements (no atomics). On the CPU the range is split into
+    contiguous chunks, one recorded launch each, run from ``threads`` Python threads (default
+    :func:`cpu_thread_count`); on CUDA it is one launch. Arrays passed at construction are bound for
+    good (refresh them in place, e.g. with :class:`Staging`); scalars and matrices can be changed per
+    frame with :meth:`set_param`.
     """
-    if vertex_count == 0:
-        return
-    if device.is_cuda:
-        wp.launch(kernel, dim=vertex_count, inputs=[0, *inputs], outputs=outputs, device=device)
-        return
-    thread_count = cpu_thread_count() if threads is None else max(1, threads)
-    thread_count = min(thread_count, max(1, vertex_count // _MIN_VERTICES_PER_THREAD))
-    if thread_count == 1:
-        wp.launch(kernel, dim=vertex_count, inputs=[0, *inputs], outputs=outputs, device=device)
-        return
-    _ensure_loaded(kernel, device)
-    global _pool
-    if _pool is None or _pool._max_workers < thread_count:
-        _pool = ThreadPoolExecutor(max_workers=thread_count, thread_name_prefix="warpdeform-cpu")
-    bounds = np.linspace(0, vertex_count, thread_count + 1).astype(np.int64)
-    futures = [
-        _pool.submit(
-            wp.launch, kernel, dim=int(hi - lo), inputs=[int(lo), *inputs], outputs=outputs, device=device
-        )
-        for lo, hi in itertools.pairwise(bounds)
-    ]
-    for future in futures:
-        future.result()
+
+    def __init__(self, kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None):
+        self.device = device
+        self.count = int(count)
+        thread_count = 1
+        if not device.is_cuda:
+            thread_count = cpu_thread_count() if threads is None else max(1, threads)
+            thread_count = min(thread_count, max(1, self.count // _MIN_ELEMENTS_PER_THREAD))
+        bounds = np.linspace(0, self.count, thread_count + 1).astype(np.int64)
+        self._commands = [
+            wp.launch(kernel, dim=int(hi - lo), inputs=[int(lo), *inputs], outputs=outputs, device=device, record_cmd=True)
+            for lo, hi in itertools.pairwise(bounds)
+            if hi > lo
+        ]
+        if len(self._commands) > 1:
+            global _pool
+            with _init_lock:
+                if _pool is None or _pool._max_workers < len(self._commands):
+                    _pool = ThreadPoolExecutor(max_workers=len(self._commands), thread_name_prefix="warpdeform-cpu")
+            self._pool = _pool
+
+    def set_param(self, name: str, value) -> None:
+        for command in self._commands:
+            command.set_param_by_name(name, value)
+
+    def launch(self) -> None:
+        if len(self._commands) == 1:
+            self._commands[0].launch()
+        elif self._commands:
+            for future in [self._pool.submit(command.launch) for command in self._commands]:
+                future.result()
+
+
+def launch_range(kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None):
+    """Launch a range kernel once (see :class:`RangeLaunch`)."""
+    RangeLaunch(kernel, count, inputs, outputs, device, threads=threads).launch()

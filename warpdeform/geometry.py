@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .device import Readback, to_device
+from .device import RangeLaunch, Readback, to_device
 from .kernels.geometry import compute_extent_kernel, compute_face_normal_kernel, gather_normal_kernel
 from .types import SkinnedMesh
 
@@ -67,7 +67,10 @@ class MeshGeometry:
     def __init__(self, mesh: SkinnedMesh, device, *, with_normals: bool):
         self.device = device
         self.with_normals = with_normals
+        self.point_count = mesh.point_count
         counts = mesh.face_vertex_counts.astype(np.int64)
+        # Launches are recorded against this placeholder; each call passes the frame's points instead.
+        self._points_in = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
         self.face_count = len(counts)
         self._orientation_sign = -1.0 if mesh.left_handed else 1.0
         if with_normals:
@@ -84,41 +87,49 @@ class MeshGeometry:
             self._fallback = to_device(fallback, wp.vec3, device)
             self._face_normal = wp.empty(self.face_count, dtype=wp.vec3, device=device)
             self._normals = Readback(self.element_count, wp.vec3, device)
+            self._face_command = RangeLaunch(
+                compute_face_normal_kernel,
+                self.face_count,
+                inputs=[self._points_in, self._face_start, self._face_vertex_indices, self._orientation_sign],
+                outputs=[self._face_normal],
+                device=device,
+            )
+            self._gather_command = RangeLaunch(
+                gather_normal_kernel,
+                self.element_count,
+                inputs=[self._face_normal, self._element_face_start, self._element_face, self._fallback],
+                outputs=[self._normals.array],
+                device=device,
+            )
         self._extent_low_start = to_device(np.full((1, 3), np.inf, np.float32), wp.vec3, device)
         self._extent_high_start = to_device(np.full((1, 3), -np.inf, np.float32), wp.vec3, device)
         self._extent_min = Readback(1, wp.vec3, device)
         self._extent_max = Readback(1, wp.vec3, device)
+        # One launch: atomics are not thread-safe across split CPU launches.
+        self._extent_command = wp.launch(
+            compute_extent_kernel,
+            dim=(mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK,
+            inputs=[self._points_in, _EXTENT_CHUNK],
+            outputs=[self._extent_min.array, self._extent_max.array],
+            device=device,
+            record_cmd=True,
+        )
 
     def normals(self, points: wp.array) -> np.ndarray:
         """Normals of the posed ``points`` (mesh space), host view (element_count, 3), reused per call."""
-        wp.launch(
-            compute_face_normal_kernel,
-            dim=self.face_count,
-            inputs=[points, self._face_start, self._face_vertex_indices, self._orientation_sign],
-            outputs=[self._face_normal],
-            device=self.device,
-        )
-        wp.launch(
-            gather_normal_kernel,
-            dim=self.element_count,
-            inputs=[self._face_normal, self._element_face_start, self._element_face, self._fallback],
-            outputs=[self._normals.array],
-            device=self.device,
-        )
+        self._face_command.set_param("points", points)
+        self._face_command.launch()
+        self._gather_command.launch()
         return self._normals.download()
 
     def extent(self, points: wp.array) -> np.ndarray:
         """Axis-aligned bounds [[min], [max]] of ``points``, (2, 3) float32 (a new small array)."""
-        count = points.shape[0]
-        if count == 0:
+        if points.shape[0] != self.point_count:
+            raise ValueError(f"expected {self.point_count} points, got {points.shape[0]}")
+        if self.point_count == 0:
             return np.zeros((2, 3), np.float32)
         wp.copy(self._extent_min.array, self._extent_low_start)
         wp.copy(self._extent_max.array, self._extent_high_start)
-        wp.launch(
-            compute_extent_kernel,
-            dim=(count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK,
-            inputs=[points, _EXTENT_CHUNK],
-            outputs=[self._extent_min.array, self._extent_max.array],
-            device=self.device,
-        )
+        self._extent_command.set_param_by_name("points", points)
+        self._extent_command.launch()
         return np.stack([self._extent_min.download()[0], self._extent_max.download()[0]]).astype(np.float32)

@@ -224,7 +224,11 @@ class SkelStage:
         singular = np.flatnonzero(np.abs(np.linalg.det(bind[:, :3, :3])) < 1e-12)
         if len(singular):
             raise InputError(f"{self.path}: skeleton {path}: joint '{names[singular[0]]}' has a singular bind transform")
-        return Skeleton(path=path, joint_names=names, joint_parent=parents, joint_bind=bind)
+        rest = None
+        if skel_query.HasRestPose():
+            rest = np.array(skel_query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), True), dtype=np.float64)
+            rest = rest.reshape(-1, 4, 4) if rest.size == len(names) * 16 else None
+        return Skeleton(path=path, joint_names=names, joint_parent=parents, joint_bind=bind, joint_rest=rest)
 
     def _read_mesh(self, target: UsdSkel.SkinningQuery, skeleton: Skeleton) -> SkinnedMesh:
         prim = target.GetPrim()

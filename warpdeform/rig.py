@@ -66,6 +66,11 @@ def polar_decompose(linear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         (rotation, stretch), each (n, 3, 3) row-vector, with linear = stretch @ rotation.
     """
+    linear = np.asarray(linear, dtype=np.float64)
+    gram = linear @ np.swapaxes(linear, -1, -2)
+    if np.all(np.abs(gram - np.eye(3)) <= 1e-5) and np.all(np.linalg.det(linear) > 0):
+        # Rotations up to float32 animation noise (the common case: no joint scale): skip the SVD.
+        return linear.copy(), np.broadcast_to(np.eye(3), linear.shape).copy()
     w, _, vt = np.linalg.svd(linear)
     rotation = w @ vt
     flip = np.linalg.det(rotation) < 0
@@ -174,8 +179,7 @@ def pose_bones(bones: Bones, skeleton: Skeleton, joint_skel: np.ndarray) -> Bone
         skeleton: the skeleton they come from.
         joint_skel: joint-to-skeleton-space transforms at the pose, (joint_count, 4, 4) float64.
     """
-    skinning = skinning_transforms(skeleton.joint_bind, joint_skel)
-    driver = skinning[bones.bone_joint]
+    driver = skeleton.joint_bind_inverse[bones.bone_joint] @ joint_skel[bones.bone_joint]
     head = joint_skel[bones.bone_joint, 3, :3]
     is_pair = bones.bone_child >= 0
     tail = np.empty_like(bones.bone_tail)

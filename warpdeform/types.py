@@ -12,6 +12,7 @@ Units and conventions (all modules):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -38,10 +39,18 @@ class Skeleton:
     """Parent joint index per joint, shape (joint_count,), int32; -1 for a root."""
     joint_bind: np.ndarray
     """Joint-to-skeleton-space bind transforms, shape (joint_count, 4, 4), float64, row-vector."""
+    joint_rest: np.ndarray | None = None
+    """Joint-to-parent rest transforms (``restTransforms``), (joint_count, 4, 4) float64, or None if unauthored.
+    The pose used when no animation is bound."""
 
     @property
     def joint_count(self) -> int:
         return len(self.joint_names)
+
+    @cached_property
+    def joint_bind_inverse(self) -> np.ndarray:
+        """Inverse bind transforms (skeleton space -> joint space), (joint_count, 4, 4) float64."""
+        return np.linalg.inv(self.joint_bind)
 
     @property
     def joint_position(self) -> np.ndarray:
