@@ -128,8 +128,12 @@ def bake(
 
     source = SkelStage(input_path)
     times, frame_range = source.sample_times(frames)
-    # Read and check every joint transform before any output exists (NaN/inf animation is bad input).
+    # Read and check every transform before any output exists (NaN/inf animation is bad input).
     joint_samples = [np.stack([source.joint_transforms(r, t) for t in times]) for r in range(len(source.rigs))]
+    to_mesh_samples = [
+        [np.stack([source.skel_to_mesh(r, m, t) for t in times]) for m in range(len(rig.meshes))]
+        for r, rig in enumerate(source.rigs)
+    ]
 
     report = BakeReport(
         input=os.path.abspath(input_path),
@@ -178,7 +182,7 @@ def bake(
         for ti, time_code in enumerate(times):
             root_bounds: dict[int, list[np.ndarray]] = {}
             for slot, (r, m, _mesh, deformer, geometry) in zip(mesh_slots, jobs, strict=True):
-                points_device = deformer.deform(joint_samples[r][ti], source.skel_to_mesh(r, m, time_code))
+                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti])
                 normals = geometry.normals(points_device) if geometry.with_normals else None
                 extent = geometry.extent(points_device)
                 writer.write_mesh(slot, time_code, deformer.download(), extent, normals)

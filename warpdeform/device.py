@@ -118,11 +118,8 @@ def warp_mat44(row_matrix: np.ndarray) -> wp.mat44:
     return wp.mat44(*column_matrices(np.asarray(row_matrix, dtype=np.float64)).ravel().tolist())
 
 
-class Staging:
-    """A device array refreshed from host values every frame, without allocating.
-
-    On CUDA the values go through a pinned host buffer; on the CPU the host view is the device array.
-    """
+class _Mirrored:
+    """A device array with a preallocated host mirror: pinned memory on CUDA, the array itself on the CPU."""
 
     def __init__(self, shape, dtype, device):
         self.device = device
@@ -132,6 +129,13 @@ class Staging:
         else:
             self._host = self.array
         self.host_view = self._host.numpy()
+
+
+class Staging(_Mirrored):
+    """A device array refreshed from host values every frame, without allocating."""
+
+    def __init__(self, shape, dtype, device):
+        super().__init__(shape, dtype, device)
         self._copied = wp.Event(device) if device.is_cuda else None
         self._pending = False
 
@@ -151,17 +155,8 @@ class Staging:
         return self.array
 
 
-class Readback:
-    """A device output array with a preallocated host mirror (pinned on CUDA)."""
-
-    def __init__(self, shape, dtype, device):
-        self.device = device
-        self.array = wp.empty(shape, dtype=dtype, device=device)
-        if device.is_cuda:
-            self._host = wp.empty(shape, dtype=dtype, device="cpu", pinned=True)
-        else:
-            self._host = self.array
-        self.host_view = self._host.numpy()
+class Readback(_Mirrored):
+    """A device output array read back to its host mirror on demand."""
 
     def download(self) -> np.ndarray:
         """Host view of the array's current values. The view is reused: copy it to keep a frame."""
