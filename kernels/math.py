@@ -59,3 +59,43 @@ def upper_left(m: wp.mat44) -> wp.mat33:
 @wp.func
 def translation_of(m: wp.mat44) -> wp.vec3:
     return wp.vec3(m[0, 3], m[1, 3], m[2, 3])
+
+
+@wp.func
+def quat_power(q: wp.quat, exponent: float) -> wp.quat:
+    """q^exponent for a unit quaternion: the same axis, ``exponent`` times the angle.
+
+    The angle is taken from q's own hemisphere (w < 0 means a rotation past 180 degrees), so a
+    temporally coherent sign keeps fractional rotations continuous through half turns.
+    """
+    v = wp.vec3(q[0], q[1], q[2])
+    sin_half = wp.length(v)
+    if sin_half < 1.0e-9:
+        return wp.quat_identity()
+    half = wp.atan2(sin_half, q[3]) * exponent
+    axis = v / sin_half
+    s = wp.sin(half)
+    return wp.quat(axis[0] * s, axis[1] * s, axis[2] * s, wp.cos(half))
+
+
+@wp.func
+def zone_profile(x: float, smooth: int) -> float:
+    """Profile S on [0, 1]: linear, or smoothstep 3x^2 - 2x^3 when ``smooth`` is non-zero."""
+    x = wp.clamp(x, 0.0, 1.0)
+    if smooth != 0:
+        return x * x * (3.0 - 2.0 * x)
+    return x
+
+
+@wp.func
+def smoothstep01(x: float) -> float:
+    x = wp.clamp(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@wp.func
+def align_sign(q: wp.quat, reference: wp.quat) -> wp.quat:
+    """q or -q, whichever lies in reference's hemisphere (the same rotation, a continuous sign)."""
+    if wp.dot(q, reference) < 0.0:
+        return -q
+    return q

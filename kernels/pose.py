@@ -1,13 +1,15 @@
-"""Per-frame posing kernels: bone ends and rotations for attachment deformation, joint dual quaternions.
+"""Per-frame posing kernels: joint rotations (with their joint-relative, swing and twist parts), bone
+ends and rotations for attachment deformation, and joint dual quaternions for DQS.
 
 Inputs are column-vector joint-to-skeleton transforms at the pose and inverse bind transforms; the
 skinning transform of joint j is M_j = S_j * inv(B_j) (column vectors; USD's row-vector inv(B) * S).
-Host references: ``warpdeform.rig.pose_bones`` and ``warpdeform.rig.dual_quaternion_pose``.
+Host references: ``warpdeform.rig.pose_bones``, ``warpdeform.rig.pose_joint_rotations`` and
+``warpdeform.rig.dual_quaternion_pose``.
 """
 
 import warp as wp
 
-from warpdeform.kernels.math import polar_rotation, translation_of, upper_left
+from warpdeform.kernels.math import align_sign, polar_rotation, translation_of, upper_left
 
 wp.set_module_options({"enable_backward": False})
 
@@ -70,3 +72,107 @@ def pose_dual_quaternion_kernel(
             deviation = wp.max(deviation, wp.abs(stretch[r, c] - target))
     if deviation > stretch_tolerance:
         wp.atomic_max(any_stretch_out, 0, 1)
+
+
+@wp.func
+def joint_rotation(joint_skel: wp.array[wp.mat44], joint_bind_inverse: wp.array[wp.mat44], j: int) -> wp.quat:
+    return wp.quat_from_matrix(polar_rotation(upper_left(joint_skel[j] * joint_bind_inverse[j])))
+
+
+@wp.func
+def keep_turning(q: wp.quat, previous: wp.quat) -> wp.quat:
+    """A full turn (vector part ~0, w < 0) keeps last frame's axis, so its fractions stay defined."""
+    v = wp.vec3(q[0], q[1], q[2])
+    if q[3] < 0.0 and wp.length(v) < 1.0e-6:
+        axis = wp.vec3(previous[0], previous[1], previous[2])
+        if wp.length(axis) > 0.0:
+            v = 1.0e-6 * wp.normalize(axis)
+            return wp.normalize(wp.quat(v[0], v[1], v[2], q[3]))
+    return q
+
+
+@wp.kernel
+def pose_joint_rotations_kernel(
+    joint_skel: wp.array[wp.mat44],
+    joint_bind_inverse: wp.array[wp.mat44],
+    joint_parent: wp.array[wp.int32],
+    joint_has_parent_bone: wp.array[wp.int32],
+    split_twist: int,
+    coherent: int,
+    # state: last frame's values (read for continuity, then overwritten)
+    joint_relative_prev: wp.array[wp.quat],
+    joint_swing_prev: wp.array[wp.quat],
+    joint_twist_angle_prev: wp.array[float],
+    # outputs
+    joint_rotation_out: wp.array[wp.quat],
+    joint_relative_out: wp.array[wp.quat],
+    joint_swing_out: wp.array[wp.quat],
+    joint_twist_angle_out: wp.array[float],
+):
+    # Q_j: the rotation part of joint j's skinning transform (its rest-to-posed frame delta).
+    # D_j = Q_j Q_parent^-1 (world frame); split as D_j = Sw_j Tw_j with Tw_j the twist about the posed
+    # parent bone's axis (METHOD.md 3.4), kept as a signed angle. Signs follow last frame's (w >= 0 and
+    # angles in (-pi, pi] on the first frame) and the twist angle is unwrapped over time, so fractional
+    # rotations stay continuous through half and full turns, multi-turn twists included.
+    j = wp.tid()
+    rotation = joint_rotation(joint_skel, joint_bind_inverse, j)
+    joint_rotation_out[j] = rotation
+    parent = joint_parent[j]
+    identity = wp.quat_identity()
+    relative = identity
+    if parent >= 0:
+        relative = rotation * wp.quat_inverse(joint_rotation(joint_skel, joint_bind_inverse, parent))
+    if coherent != 0:
+        relative = keep_turning(align_sign(relative, joint_relative_prev[j]), joint_relative_prev[j])
+    elif relative[3] < 0.0:
+        relative = -relative
+    swing = relative
+    angle = float(0.0)
+    if split_twist != 0 and joint_has_parent_bone[j] != 0:
+        axis = translation_of(joint_skel[j]) - translation_of(joint_skel[parent])
+        length = wp.length(axis)
+        if length > 0.0:
+            axis = axis / length
+            along = wp.dot(wp.vec3(relative[0], relative[1], relative[2]), axis)
+            if wp.abs(along) > 0.0 or relative[3] != 0.0:
+                angle = 2.0 * wp.atan2(along, relative[3])
+                if coherent != 0:
+                    # Unwrap by the quaternion's 4 pi period towards last frame's angle.
+                    previous = joint_twist_angle_prev[j]
+                    turns = wp.round((previous - angle) / (4.0 * wp.pi))
+                    angle = angle + 4.0 * wp.pi * turns
+                swing = relative * wp.quat_inverse(wp.quat_from_axis_angle(axis, angle))
+    if coherent != 0:
+        swing = keep_turning(align_sign(swing, joint_swing_prev[j]), joint_swing_prev[j])
+    elif swing[3] < 0.0:
+        swing = -swing
+    joint_relative_out[j] = relative
+    joint_swing_out[j] = swing
+    joint_twist_angle_out[j] = angle
+    joint_relative_prev[j] = relative
+    joint_swing_prev[j] = swing
+    joint_twist_angle_prev[j] = angle
+
+
+@wp.kernel
+def pose_bone_ends_kernel(
+    joint_skel: wp.array[wp.mat44],
+    joint_bind_inverse: wp.array[wp.mat44],
+    bone_joint: wp.array[wp.int32],
+    bone_child: wp.array[wp.int32],
+    bone_tail_rest: wp.array[wp.vec3],
+    # outputs
+    bone_head_out: wp.array[wp.vec3],
+    bone_tail_out: wp.array[wp.vec3],
+):
+    # Pair bones end at the posed joints (so they stretch with the pose); a leaf extension's tail rides
+    # on its joint's skinning transform.
+    b = wp.tid()
+    j = bone_joint[b]
+    posed = joint_skel[j]
+    bone_head_out[b] = translation_of(posed)
+    child = bone_child[b]
+    if child >= 0:
+        bone_tail_out[b] = translation_of(joint_skel[child])
+    else:
+        bone_tail_out[b] = wp.transform_point(posed * joint_bind_inverse[j], bone_tail_rest[b])

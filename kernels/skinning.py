@@ -1,15 +1,85 @@
-"""Per-frame skinning kernels: attachment deformation (METHOD.md section 3.2), LBS and DQS.
+"""Per-frame skinning kernels: attachment deformation (METHOD.md sections 3-4), LBS and DQS.
 
 All three read rest data in skeleton space and write points in the mesh's own space through
 ``output_transform`` (skeleton space -> mesh space, column-vector mat44). ``first_vertex`` offsets the
 thread index so that a CPU launch can be split over several threads on disjoint vertex ranges.
+
+Attachment deformation of a vertex on bone b = (p -> c) with parameter t and scale vector s:
+
+- a' = p' + t (c' - p'): the attachment slides with a stretched bone;
+- s is scaled by the bone's thickness/bulge/squash factor, blended geometrically across joints;
+- S2 (default): s'' = Sw_c^(th-/2) Tw_c^t Sw_p^(-th+/2) Q_b s, with th+ = 1 - S(t / rho+) near p and
+  th- = 1 - S((1 - t) / rho-) near c, Sw/Tw the swing and twist of the joints' relative rotations
+  (without the twist split, Sw = D and Tw = I); S1: s'' = D_p^(-th) Q_b s; none: s'' = Q_b s;
+- length adjustment (LA-out) on the convex side of a bent joint restores the rest distance to the
+  vertex's own bone (cylinder) or to the joint (sphere), removing the tip;
+- crease rigidity on the concave side keeps the flesh in contact instead of tilting it away: the
+  vertex is pulled towards its unsmoothed position a' + Tw_c^t Q_b s except in a band next to the
+  joint (``crease_width`` of the zone) where it stays smooth, so both sides still meet at the joint;
+- the optional concave clamp (LA-in) shortens scale vectors that cross the bisector plane.
 """
 
 import warp as wp
 
-from warpdeform.kernels.math import dual_quat_translation
+from warpdeform.kernels.math import dual_quat_translation, quat_power, smoothstep01, zone_profile
 
 wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class AttachmentBones:
+    bone_joint: wp.array[wp.int32]
+    bone_child: wp.array[wp.int32]
+    bone_rest_length: wp.array[float]
+    bone_rho_plus: wp.array[float]
+    bone_rho_minus: wp.array[float]
+    bone_head: wp.array[wp.vec3]
+    bone_tail: wp.array[wp.vec3]
+
+
+@wp.struct
+class AttachmentJoints:
+    joint_parent_bone: wp.array[wp.int32]
+    joint_rotation: wp.array[wp.quat]
+    joint_relative: wp.array[wp.quat]
+    joint_swing: wp.array[wp.quat]
+    joint_twist_angle: wp.array[float]
+    joint_thickness: wp.array[float]
+    joint_bulge: wp.array[float]
+    joint_bulge_center: wp.array[float]
+    joint_bulge_width: wp.array[float]
+
+
+@wp.struct
+class AttachmentOptions:
+    smoothing: int  # 0 none (rigid bones), 1 S1 (one-sided), 2 S2 (symmetric half-angle)
+    smooth_profile: int  # 0 linear, 1 smoothstep
+    split_twist: int
+    length_adjust: int
+    concave_clamp: int
+    crease_width: float  # 0 turns crease rigidity off
+    squash: int
+
+
+@wp.func
+def bone_axis(bones: AttachmentBones, joints: AttachmentJoints, b: int, fallback: wp.vec3) -> wp.vec3:
+    """Posed unit direction of bone b; a point bone uses ``fallback`` turned by its joint's relative rotation."""
+    axis = bones.bone_tail[b] - bones.bone_head[b]
+    length = wp.length(axis)
+    if length > 0.0:
+        return axis / length
+    return wp.quat_rotate(joints.joint_relative[bones.bone_joint[b]], fallback)
+
+
+@wp.func
+def bone_scale(bones: AttachmentBones, joints: AttachmentJoints, options: AttachmentOptions, b: int) -> float:
+    """Radial factor of bone b: its driving joint's thickness, times k^-1/2 under squash (k = stretch)."""
+    scale = wp.max(joints.joint_thickness[bones.bone_joint[b]], 1.0e-3)
+    rest_length = bones.bone_rest_length[b]
+    if options.squash != 0 and rest_length > 0.0:
+        stretch = wp.length(bones.bone_tail[b] - bones.bone_head[b]) / rest_length
+        scale = scale / wp.sqrt(wp.max(stretch, 1.0e-3))
+    return scale
 
 
 @wp.kernel
@@ -18,19 +88,126 @@ def deform_attachment_kernel(
     vertex_bone: wp.array[wp.int32],
     vertex_t: wp.array[float],
     vertex_offset: wp.array[wp.vec3],
-    bone_head: wp.array[wp.vec3],
-    bone_tail: wp.array[wp.vec3],
-    bone_rotation: wp.array[wp.quat],
+    vertex_partner: wp.array[wp.int32],
+    bones: AttachmentBones,
+    joints: AttachmentJoints,
+    options: AttachmentOptions,
     output_transform: wp.mat44,
     # outputs
     vertex_out: wp.array[wp.vec3],
 ):
-    # a' = p' + t (c' - p'): the attachment slides with a stretched bone; v' = a' + Q_b s.
     i = first_vertex + wp.tid()
     b = vertex_bone[i]
-    head = bone_head[b]
-    attach = head + vertex_t[i] * (bone_tail[b] - head)
-    posed = attach + wp.quat_rotate(bone_rotation[b], vertex_offset[i])
+    t = vertex_t[i]
+    p = bones.bone_joint[b]
+    c = bones.bone_child[b]
+    head = bones.bone_head[b]
+    tail = bones.bone_tail[b]
+    attach = head + t * (tail - head)
+    parent_bone = joints.joint_parent_bone[p]
+    partner = vertex_partner[i]
+
+    # Zone weights: 1 at the joint, 0 at the zone's end (a fraction rho of the bone from the joint).
+    near_p = float(0.0)
+    near_c = float(0.0)
+    if options.smoothing != 0:
+        if parent_bone >= 0:
+            near_p = 1.0 - zone_profile(t / bones.bone_rho_plus[b], options.smooth_profile)
+        if c >= 0:
+            near_c = 1.0 - zone_profile((1.0 - t) / bones.bone_rho_minus[b], options.smooth_profile)
+
+    # Radial scale: thickness / squash blended geometrically towards the neighbour bone across joints.
+    log_scale = wp.log(bone_scale(bones, joints, options, b))
+    if near_p > 0.0:
+        log_scale = log_scale + 0.5 * near_p * (wp.log(bone_scale(bones, joints, options, parent_bone)) - log_scale)
+    if near_c > 0.0 and partner >= 0:
+        log_scale = log_scale + 0.5 * near_c * (wp.log(bone_scale(bones, joints, options, partner)) - log_scale)
+    scale = wp.exp(log_scale)
+    width = wp.min(joints.joint_bulge_width[p], wp.min(joints.joint_bulge_center[p], 1.0 - joints.joint_bulge_center[p]))
+    if width > 0.0:
+        scale = scale * (1.0 + joints.joint_bulge[p] * smoothstep01(1.0 - wp.abs(t - joints.joint_bulge_center[p]) / width))
+    offset = vertex_offset[i] * scale
+
+    # Rotation: the bone's own (twist distributed along it when split), then the joint smoothing factors.
+    base = joints.joint_rotation[p]
+    if options.split_twist != 0 and c >= 0:
+        base = wp.quat_from_axis_angle(bone_axis(bones, joints, b, wp.vec3(1.0, 0.0, 0.0)), t * joints.joint_twist_angle[c]) * base
+    rotation = base
+    if options.smoothing == 2:
+        proximal = joints.joint_relative[p]
+        distal = joints.joint_relative[wp.max(c, 0)]
+        if options.split_twist != 0:
+            proximal = joints.joint_swing[p]
+            distal = joints.joint_swing[wp.max(c, 0)]
+        if near_p > 0.0:
+            rotation = quat_power(proximal, -0.5 * near_p) * rotation
+        if near_c > 0.0:
+            rotation = quat_power(distal, 0.5 * near_c) * rotation
+    elif options.smoothing == 1 and near_p > 0.0:
+        rotation = quat_power(joints.joint_relative[p], -near_p) * rotation
+    turned = wp.quat_rotate(rotation, offset)
+    posed = attach + turned
+
+    # Length adjustment and crease rigidity, against the joint of the zone the vertex is nearest to.
+    weight = wp.max(near_p, near_c)
+    shaping = options.length_adjust != 0 or options.crease_width > 0.0 or options.concave_clamp != 0
+    if weight > 0.0 and shaping:
+        child_side = near_p >= near_c
+        joint_position = tail
+        other = partner
+        if child_side:
+            joint_position = head
+            other = parent_bone
+        if other >= 0:
+            rest_length = wp.length(offset)
+            own_fallback = wp.vec3(1.0, 0.0, 0.0)
+            if child_side:
+                own_fallback = bone_axis(bones, joints, other, own_fallback)
+            own_axis = bone_axis(bones, joints, b, own_fallback)
+            other_axis = bone_axis(bones, joints, other, own_axis)
+            parent_axis = own_axis
+            child_axis = other_axis
+            if child_side:
+                parent_axis = other_axis
+                child_axis = own_axis
+            difference = parent_axis - child_axis
+            if wp.length(difference) > 1.0e-6 and wp.length(turned) > 0.0:
+                outward = wp.normalize(difference)
+                direction = wp.normalize(turned)
+                side = wp.dot(direction, outward)
+                if options.length_adjust != 0 and side > 0.0:
+                    # Convex side: back to the rest distance from the own bone, or from the joint past its end.
+                    across = direction - wp.dot(direction, own_axis) * own_axis
+                    reach = rest_length / wp.max(wp.length(across), 1.0e-6)
+                    probe = attach + reach * direction
+                    along = wp.dot(probe - head, tail - head)
+                    length_sq = wp.dot(tail - head, tail - head)
+                    past = False
+                    if child_side:
+                        past = along < 0.0
+                    elif length_sq > 0.0:
+                        past = along > length_sq
+                    if past:
+                        w = attach - joint_position
+                        sw = wp.dot(direction, w)
+                        reach = -sw + wp.sqrt(wp.max(sw * sw - wp.dot(w, w) + rest_length * rest_length, 0.0))
+                    posed = attach + reach * direction
+                if options.crease_width > 0.0 and side < 0.0:
+                    # Concave side: towards the unsmoothed position, except in the band next to the joint.
+                    band = options.crease_width
+                    rigid = (1.0 - smoothstep01((weight - (1.0 - band)) / band)) * smoothstep01(-2.0 * side)
+                    posed = posed + rigid * (attach + wp.quat_rotate(base, offset) - (attach + turned))
+                if options.concave_clamp != 0:
+                    normal = wp.normalize(parent_axis + child_axis)
+                    reach_out = posed - attach
+                    crossing = wp.dot(normal, posed - joint_position)
+                    crosses = crossing < 0.0
+                    if not child_side:
+                        crosses = crossing > 0.0
+                    denominator = wp.dot(normal, reach_out)
+                    if crosses and wp.abs(denominator) > 1.0e-9:
+                        keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
+                        posed = attach + keep * reach_out
     vertex_out[i] = wp.transform_point(output_transform, posed)
 
 

@@ -126,3 +126,30 @@ def write_chain_stage(path, *, joint_x=(0.0, 2.0, 4.0), times=(1.0, 2.0, 3.0), b
         skeleton_xform=skeleton_xform, meters_per_unit=0.01, time_range=(float(times[0]), float(times[-1])),
     )
     return str(path)
+
+
+def limb_skeleton(rig: dict) -> Skeleton:
+    """The chain skeleton of a ``warpdeform.synthetic.limb_rig`` dict."""
+    return chain_skeleton(rig["joint_position"])
+
+
+def triangulated(rig: dict) -> np.ndarray:
+    """Fan triangulation of a synthetic rig's polygons, (m, 3)."""
+    mesh = SkinnedMesh("/m", np.asarray(rig["points"], np.float32), rig["face_vertex_counts"], rig["face_vertex_indices"],
+                       False, np.eye(4), np.zeros((0, 0), np.int32), np.zeros((0, 0), np.float32))
+    return mesh.triangles()
+
+
+def pose_local_rotations(skeleton: Skeleton, rotations: dict) -> np.ndarray:
+    """Joint-to-skeleton transforms with ``rotations`` {joint: (axis, radians)} applied to joint-local frames."""
+    bind, parents = skeleton.joint_bind, skeleton.joint_parent
+    local = np.empty_like(bind)
+    for j, p in enumerate(parents):
+        rest_local = bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p])
+        if j in rotations:
+            axis, angle = rotations[j]
+            rot = rotation_matrix(axis, angle)
+            rot[3, :3] = 0.0
+            rest_local = rot @ rest_local
+        local[j] = rest_local
+    return local_to_skel(parents, local)

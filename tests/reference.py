@@ -152,3 +152,222 @@ def corner_normals(points, counts, indices, rest_corner_normals, left_handed=Fal
                 acc += fn[face_of_corner[d]]
         out[c] = acc / np.linalg.norm(acc)
     return out
+
+
+# -- attachment deformation with smoothing, twist split, length adjustment, crease, controls --------
+
+
+def qmul(a, b):
+    return _qmul(a, b)
+
+
+def qconj(q):
+    return np.array([-q[0], -q[1], -q[2], q[3]])
+
+
+def qpow(q, exponent):
+    """Same axis, ``exponent`` times the angle, the angle read from q's own hemisphere."""
+    v = np.asarray(q[:3], float)
+    n = np.linalg.norm(v)
+    if n < 1e-9:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    half = np.arctan2(n, q[3]) * exponent
+    return np.concatenate([np.sin(half) * v / n, [np.cos(half)]])
+
+
+def rotation_quat(row_matrix3):
+    """Quaternion of the orthogonal polar factor of a row-vector 3x3 matrix (via SVD)."""
+    w, _, vt = np.linalg.svd(row_matrix3)
+    r = w @ vt
+    if np.linalg.det(r) < 0:
+        r = -r
+    c = r.T  # column-vector form
+    tr = np.trace(c)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = np.array([(c[2, 1] - c[1, 2]) / s, (c[0, 2] - c[2, 0]) / s, (c[1, 0] - c[0, 1]) / s, 0.25 * s])
+    else:
+        k = int(np.argmax(np.diag(c)))
+        i, j, m = k, (k + 1) % 3, (k + 2) % 3
+        s = np.sqrt(1.0 + c[i, i] - c[j, j] - c[m, m]) * 2
+        q = np.zeros(4)
+        q[i] = 0.25 * s
+        q[j] = (c[j, i] + c[i, j]) / s
+        q[m] = (c[m, i] + c[i, m]) / s
+        q[3] = (c[m, j] - c[j, m]) / s
+    return q / np.linalg.norm(q)
+
+
+def axis_angle_quat(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.concatenate([np.sin(angle / 2) * axis, [np.cos(angle / 2)]])
+
+
+def joint_frames(skeleton, joint_skel, parent_bone, split_twist, previous=None):
+    """Per joint: Q_j, D_j = Q_j Q_parent^-1, and D_j = Sw_j Tw_j, the twist a signed angle about the
+    posed parent bone axis.
+
+    Signs of D and Sw follow ``previous`` (a dict from the last frame) when given, else w >= 0; the twist
+    angle is unwrapped (period 4 pi) towards the previous one.
+    """
+    count = skeleton.joint_count
+    skinning = np.linalg.inv(skeleton.joint_bind) @ joint_skel
+    rotation = np.array([rotation_quat(m[:3, :3]) for m in skinning])
+    relative = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
+    swing = relative.copy()
+    twist_angle = np.zeros(count)
+    for j in range(count):
+        p = skeleton.joint_parent[j]
+        d = qmul(rotation[j], qconj(rotation[p])) if p >= 0 else np.array([0.0, 0.0, 0.0, 1.0])
+        if previous is not None:
+            d = d if d @ previous["relative"][j] >= 0 else -d
+        elif d[3] < 0:
+            d = -d
+        sw = d
+        angle = 0.0
+        if split_twist and parent_bone[j] >= 0:
+            axis = joint_skel[j, 3, :3] - joint_skel[p, 3, :3]
+            axis = axis / np.linalg.norm(axis)
+            angle = 2 * np.arctan2(d[:3] @ axis, d[3])
+            if previous is not None:
+                angle += 4 * np.pi * np.round((previous["twist_angle"][j] - angle) / (4 * np.pi))
+            sw = qmul(d, qconj(axis_angle_quat(axis, angle)))
+        if previous is not None:
+            sw = sw if sw @ previous["swing"][j] >= 0 else -sw
+        elif sw[3] < 0:
+            sw = -sw
+        relative[j], swing[j], twist_angle[j] = d, sw, angle
+    return {"rotation": rotation, "relative": relative, "swing": swing, "twist_angle": twist_angle,
+            "skinning": skinning}
+
+
+def _profile(x, smooth):
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3 - 2 * x) if smooth else x
+
+
+def _smoothstep(x):
+    return _profile(x, True)
+
+
+def attachment_full(skeleton, binding, joint_skel, settings, influence, partner, parent_bone, controls=None,
+                    output=np.eye(4), previous=None):
+    """Slow per-vertex NumPy version of the attachment model of kernels/skinning.py (float64).
+
+    Returns (points in mesh space, joint frames for the next call's ``previous``).
+    """
+    bones = binding.bones
+    frames = joint_frames(skeleton, joint_skel, parent_bone, settings.split_twist, previous)
+    head = joint_skel[bones.bone_joint, 3, :3].copy()
+    tail = np.empty_like(head)
+    for b in range(bones.bone_count):
+        if bones.bone_child[b] >= 0:
+            tail[b] = joint_skel[bones.bone_child[b], 3, :3]
+        else:
+            m = frames["skinning"][bones.bone_joint[b]]
+            tail[b] = bones.bone_tail[b] @ m[:3, :3] + m[3, :3]
+    length = bones.bone_length
+    rho_plus = np.clip(np.where(length > 0, influence[bones.bone_joint] / np.where(length > 0, length, 1), 0.5), 0.05, 0.5)
+    rho_minus = np.clip(np.where(length > 0, influence[np.maximum(bones.bone_child, 0)] / np.where(length > 0, length, 1), 0.5),
+                        0.05, 0.5)
+    count = skeleton.joint_count
+    if controls is None:
+        controls = {"thickness": np.ones(count), "bulge": np.zeros(count), "bulge_center": np.full(count, 0.5),
+                    "bulge_width": np.zeros(count)}
+    else:
+        controls = {k: np.asarray(getattr(controls, k), float) for k in ("thickness", "bulge", "bulge_center", "bulge_width")}
+    smoothing = {"none": 0, "s1": 1, "s2": 2}[settings.smoothing]
+    smooth = settings.profile == "smoothstep"
+
+    def axis_of(b, fallback):
+        a = tail[b] - head[b]
+        n = np.linalg.norm(a)
+        return a / n if n > 0 else quat_rotate(frames["relative"][bones.bone_joint[b]], fallback)
+
+    def scale_of(b):
+        s = max(controls["thickness"][bones.bone_joint[b]], 1e-3)
+        if settings.squash and length[b] > 0:
+            s /= np.sqrt(max(np.linalg.norm(tail[b] - head[b]) / length[b], 1e-3))
+        return s
+
+    out = np.zeros((binding.vertex_count, 3))
+    for i in range(binding.vertex_count):
+        b = binding.vertex_bone[i]
+        t = float(binding.vertex_t[i])
+        p, c = bones.bone_joint[b], bones.bone_child[b]
+        attach = head[b] + t * (tail[b] - head[b])
+        pb, other_child = parent_bone[p], partner[i]
+        near_p = near_c = 0.0
+        if smoothing:
+            if pb >= 0:
+                near_p = 1 - _profile(t / rho_plus[b], smooth)
+            if c >= 0:
+                near_c = 1 - _profile((1 - t) / rho_minus[b], smooth)
+        log_s = np.log(scale_of(b))
+        if near_p > 0:
+            log_s += 0.5 * near_p * (np.log(scale_of(pb)) - log_s)
+        if near_c > 0 and other_child >= 0:
+            log_s += 0.5 * near_c * (np.log(scale_of(other_child)) - log_s)
+        scale = np.exp(log_s)
+        centre = controls["bulge_center"][p]
+        width = min(controls["bulge_width"][p], centre, 1 - centre)
+        if width > 0:
+            scale *= 1 + controls["bulge"][p] * _smoothstep(1 - abs(t - centre) / width)
+        offset = binding.vertex_offset[i].astype(float) * scale
+        base = frames["rotation"][p]
+        if settings.split_twist and c >= 0:
+            base = qmul(axis_angle_quat(axis_of(b, np.array([1.0, 0, 0])), t * frames["twist_angle"][c]), base)
+        q = base
+        if smoothing == 2:
+            key = "swing" if settings.split_twist else "relative"
+            if near_p > 0:
+                q = qmul(qpow(frames[key][p], -0.5 * near_p), q)
+            if near_c > 0:
+                q = qmul(qpow(frames[key][c], 0.5 * near_c), q)
+        elif smoothing == 1 and near_p > 0:
+            q = qmul(qpow(frames["relative"][p], -near_p), q)
+        turned = quat_rotate(q, offset)
+        posed = attach + turned
+        weight = max(near_p, near_c)
+        if weight > 0:
+            child_side = near_p >= near_c
+            joint = head[b] if child_side else tail[b]
+            other = pb if child_side else other_child
+            if other >= 0:
+                rest_len = np.linalg.norm(offset)
+                fallback = axis_of(other, np.array([1.0, 0, 0])) if child_side else np.array([1.0, 0, 0])
+                own = axis_of(b, fallback)
+                oth = axis_of(other, own)
+                u_parent, u_child = (oth, own) if child_side else (own, oth)
+                diff = u_parent - u_child
+                if np.linalg.norm(diff) > 1e-6 and np.linalg.norm(turned) > 0:
+                    outward = diff / np.linalg.norm(diff)
+                    direction = turned / np.linalg.norm(turned)
+                    side = direction @ outward
+                    if settings.length_adjust and side > 0:
+                        across = direction - (direction @ own) * own
+                        reach = rest_len / max(np.linalg.norm(across), 1e-6)
+                        probe = attach + reach * direction
+                        along = (probe - head[b]) @ (tail[b] - head[b])
+                        lsq = (tail[b] - head[b]) @ (tail[b] - head[b])
+                        past = along < 0 if child_side else (lsq > 0 and along > lsq)
+                        if past:
+                            w = attach - joint
+                            sw = direction @ w
+                            reach = -sw + np.sqrt(max(sw * sw - w @ w + rest_len ** 2, 0.0))
+                        posed = attach + reach * direction
+                    if settings.crease_width > 0 and side < 0:
+                        band = settings.crease_width
+                        rigid = (1 - _smoothstep((weight - (1 - band)) / band)) * _smoothstep(-2 * side)
+                        posed = posed + rigid * (quat_rotate(base, offset) - turned)
+                    if settings.concave_clamp:
+                        normal = (u_parent + u_child) / np.linalg.norm(u_parent + u_child)
+                        reach_out = posed - attach
+                        crossing = normal @ (posed - joint)
+                        crosses = crossing < 0 if child_side else crossing > 0
+                        den = normal @ reach_out
+                        if crosses and abs(den) > 1e-9:
+                            keep = min(max(-(normal @ (attach - joint)) / den, 0.0), 1.0)
+                            posed = attach + keep * reach_out
+        out[i] = transform_point(output, posed)
+    return out, frames

@@ -6,7 +6,7 @@ from meshes import chain_mesh, chain_skeleton, random_pose
 from reference import attachment_deform, dual_quaternion_blend, linear_blend
 from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE, RIGID_RELATIVE
 
-from warpdeform import SkelStage, make_deformer
+from warpdeform import AttachmentSettings, SkelStage, make_deformer
 from warpdeform.rig import dual_quaternion_pose, pose_bones, skinning_transforms
 from warpdeform.synthetic import rotation_matrix, translation_matrix
 
@@ -55,11 +55,11 @@ def test_rigid_motion_of_whole_skeleton_moves_mesh_rigidly(device, method):
     assert error <= RIGID_RELATIVE * _diag(mesh.points)
 
 
-def test_attach_matches_reference_under_random_stretched_poses(device):
-    """Verify the attachment deformer equals the NumPy reference for random poses with stretched bones."""
+def test_rigid_attach_matches_reference_under_random_stretched_poses(device):
+    """Verify smoothing="none" without twist split is v' = p' + t (c' - p') + Q_b s for random poses with stretched bones."""
     rng = np.random.default_rng(11)
     skel, mesh = _rig()
-    deformer = make_deformer("attach", skel, mesh, device=device)
+    deformer = make_deformer("attach", skel, mesh, settings=AttachmentSettings(smoothing="none", split_twist=False), device=device)
     binding = deformer.binding
     output = rotation_matrix([0, 1, 0], 0.3) @ translation_matrix([0.0, 1.0, 0.0])
     for _ in range(3):

@@ -101,43 +101,74 @@ def test_project_closest_bone_kernel_ties(device):
     np.testing.assert_allclose(t_out.numpy(), [0.0, 1.0, 1.0, 1.0])
 
 
-def test_deform_attachment_kernel(device):
-    """Verify v' = p' + t (c' - p') + Q s and the output transform against the reference."""
-    rng = np.random.default_rng(1)
-    n, b = 500, 6
-    vertex_bone = rng.integers(0, b, n).astype(np.int32)
-    vertex_t = rng.uniform(0, 1, n).astype(np.float32)
-    vertex_offset = rng.normal(size=(n, 3)).astype(np.float32)
+def _rigid_attachment_inputs(rng, n, b, device):
+    """Inputs of deform_attachment_kernel for random bones with smoothing and twist split off."""
+    from warpdeform.kernels.skinning import AttachmentBones, AttachmentJoints, AttachmentOptions
+
     head, tail = rng.normal(size=(b, 3)), rng.normal(size=(b, 3))
     rotation = _random_quats(rng, b)
+    data = {
+        "vertex_bone": rng.integers(0, b, n).astype(np.int32),
+        "vertex_t": rng.uniform(0, 1, n).astype(np.float32),
+        "vertex_offset": rng.normal(size=(n, 3)).astype(np.float32),
+        "head": head, "tail": tail, "rotation": rotation,
+    }
+    bones = AttachmentBones()
+    bones.bone_joint = wp.array(np.arange(b, dtype=np.int32), dtype=wp.int32, device=device)  # bone k driven by joint k
+    bones.bone_child = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
+    bones.bone_rest_length = wp.array(np.linalg.norm(tail - head, axis=1), dtype=float, device=device)
+    bones.bone_rho_plus = wp.array(np.full(b, 0.3, np.float32), dtype=float, device=device)
+    bones.bone_rho_minus = wp.array(np.full(b, 0.3, np.float32), dtype=float, device=device)
+    bones.bone_head = wp.array(head, dtype=wp.vec3, device=device)
+    bones.bone_tail = wp.array(tail, dtype=wp.vec3, device=device)
+    joints = AttachmentJoints()
+    joints.joint_parent_bone = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
+    joints.joint_rotation = wp.array(rotation, dtype=wp.quat, device=device)
+    identity = np.tile([0.0, 0.0, 0.0, 1.0], (b, 1))
+    joints.joint_relative = wp.array(identity, dtype=wp.quat, device=device)
+    joints.joint_swing = wp.array(identity, dtype=wp.quat, device=device)
+    joints.joint_twist_angle = wp.zeros(b, dtype=float, device=device)
+    joints.joint_thickness = wp.array(np.ones(b, np.float32), dtype=float, device=device)
+    joints.joint_bulge = wp.zeros(b, dtype=float, device=device)
+    joints.joint_bulge_center = wp.array(np.full(b, 0.5, np.float32), dtype=float, device=device)
+    joints.joint_bulge_width = wp.zeros(b, dtype=float, device=device)
+    options = AttachmentOptions()
+    options.smoothing = 0
+    options.smooth_profile = 0
+    options.split_twist = 0
+    options.length_adjust = 1
+    options.concave_clamp = 0
+    options.crease_width = 0.3
+    options.squash = 0
+    arrays = [
+        wp.array(data["vertex_bone"], dtype=wp.int32, device=device),
+        wp.array(data["vertex_t"], dtype=float, device=device),
+        wp.array(data["vertex_offset"], dtype=wp.vec3, device=device),
+        wp.array(np.full(n, -1, np.int32), dtype=wp.int32, device=device),
+        bones, joints, options,
+    ]
+    return data, arrays
+
+
+def test_deform_attachment_kernel_rigid(device):
+    """Verify with smoothing off the kernel is v' = p' + t (c' - p') + Q s, then the output transform."""
+    rng = np.random.default_rng(1)
+    data, inputs = _rigid_attachment_inputs(rng, 500, 6, device)
     output = _random_affine(rng, 1)[0]
-    out = wp.empty(n, dtype=wp.vec3, device=device)
-    wp.launch(
-        deform_attachment_kernel, dim=n,
-        inputs=[0, wp.array(vertex_bone, dtype=wp.int32, device=device), wp.array(vertex_t, dtype=float, device=device),
-                wp.array(vertex_offset, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
-                wp.array(tail, dtype=wp.vec3, device=device), wp.array(rotation, dtype=wp.quat, device=device),
-                warp_mat44(output)],
-        outputs=[out], device=device,
-    )
-    expected = attachment_deform(vertex_bone, vertex_t, vertex_offset, head.astype(np.float32).astype(float),
-                                 tail.astype(np.float32).astype(float), rotation, output)
+    out = wp.empty(500, dtype=wp.vec3, device=device)
+    wp.launch(deform_attachment_kernel, dim=500, inputs=[0, *inputs, warp_mat44(output)], outputs=[out], device=device)
+    expected = attachment_deform(data["vertex_bone"], data["vertex_t"], data["vertex_offset"],
+                                 data["head"].astype(np.float32).astype(float), data["tail"].astype(np.float32).astype(float),
+                                 data["rotation"], output)
     np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 def test_launch_split_matches_single_launch():
     """Verify a CPU launch split over threads gives exactly the single-launch result."""
     rng = np.random.default_rng(2)
-    n, b = 200_000, 4
-    args = [
-        wp.array(rng.integers(0, b, n).astype(np.int32), dtype=wp.int32, device="cpu"),
-        wp.array(rng.uniform(0, 1, n).astype(np.float32), dtype=float, device="cpu"),
-        wp.array(rng.normal(size=(n, 3)).astype(np.float32), dtype=wp.vec3, device="cpu"),
-        wp.array(rng.normal(size=(b, 3)), dtype=wp.vec3, device="cpu"),
-        wp.array(rng.normal(size=(b, 3)), dtype=wp.vec3, device="cpu"),
-        wp.array(_random_quats(rng, b), dtype=wp.quat, device="cpu"),
-        warp_mat44(np.eye(4)),
-    ]
+    n = 200_000
+    _, inputs = _rigid_attachment_inputs(rng, n, 4, "cpu")
+    args = [*inputs, warp_mat44(np.eye(4))]
     device = wp.get_device("cpu")
     single = wp.empty(n, dtype=wp.vec3, device=device)
     split = wp.empty(n, dtype=wp.vec3, device=device)

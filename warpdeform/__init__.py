@@ -17,7 +17,7 @@ Typical use::
 __version__ = "0.1.0"
 
 from .bake import BakeReport, bake, default_output_path
-from .binding import bind_closest, project_closest
+from .binding import bind_closest, default_influence, project_closest
 from .deform import (
     METHODS,
     AttachmentDeformer,
@@ -29,18 +29,30 @@ from .deform import (
 from .errors import InputError, WarpdeformError
 from .io_usd import SkelStage, StageInfo, open_stage, parse_frame_spec
 from .rig import pose_bones, skinning_transforms
-from .types import AttachmentBinding, BonePose, Bones, NormalsSpec, Rig, Skeleton, SkinnedMesh
+from .types import (
+    AttachmentBinding,
+    AttachmentSettings,
+    BonePose,
+    Bones,
+    JointControls,
+    NormalsSpec,
+    Rig,
+    Skeleton,
+    SkinnedMesh,
+)
 
 __all__ = [
     "METHODS",
     "AttachmentBinding",
     "AttachmentDeformer",
+    "AttachmentSettings",
     "BakeReport",
     "BonePose",
     "Bones",
     "Deformer",
     "DualQuaternionDeformer",
     "InputError",
+    "JointControls",
     "LinearBlendDeformer",
     "NormalsSpec",
     "Rig",
@@ -52,6 +64,7 @@ __all__ = [
     "__version__",
     "bake",
     "bind_closest",
+    "default_influence",
     "default_output_path",
     "make_deformer",
     "open_stage",

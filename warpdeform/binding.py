@@ -15,7 +15,15 @@ from .kernels.binding import project_closest_bone_kernel
 from .rig import ZERO_LENGTH_TOLERANCE, joint_pair_bones, leaf_extension, rig_scale
 from .types import AttachmentBinding, Bones, Skeleton
 
-__all__ = ["bind_closest", "project_closest"]
+__all__ = [
+    "INFLUENCE_PER_RADIUS",
+    "bind_closest",
+    "default_influence",
+    "distal_partners",
+    "joint_parent_bones",
+    "joint_radius",
+    "project_closest",
+]
 
 
 def project_closest(
@@ -121,9 +129,110 @@ def bind_closest(
     vertex_bone, vertex_t, vertex_offset = project_closest(
         points, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance=tolerance, device=device
     )
-    return AttachmentBinding(
+    binding = AttachmentBinding(
         bones=bones,
         vertex_bone=vertex_bone.astype(np.int32),
         vertex_t=vertex_t.astype(np.float32),
         vertex_offset=vertex_offset.astype(np.float32),
     )
+    binding.joint_influence = default_influence(binding, skeleton)
+    return binding
+
+
+def joint_parent_bones(bones: Bones, skeleton: Skeleton) -> np.ndarray:
+    """Per joint, the candidate pair bone ending at it (its parent bone), or -1 (root, or zero length)."""
+    parent_bone = np.full(skeleton.joint_count, -1, dtype=np.int32)
+    for b in np.flatnonzero((bones.bone_child >= 0) & (bones.bone_candidate != 0)):
+        parent_bone[bones.bone_child[b]] = b
+    return parent_bone
+
+
+INFLUENCE_PER_RADIUS = 1.5
+"""Default influence length in limb radii (METHOD.md 3.3: L >= r theta / 2 avoids inner folds to ~170 deg)."""
+
+
+def default_influence(binding: AttachmentBinding, skeleton: Skeleton) -> np.ndarray:
+    """Default influence length per joint: L_j = 1.5 r_j, r_j the local limb radius (:func:`joint_radius`).
+
+    A joint with no vertex nearby gets a quarter of its mean adjacent bone length.
+
+    Returns:
+        (joint_count,) float64, scene units.
+    """
+    radius, fallback = _joint_radius(binding, skeleton)
+    return np.where(radius > 0, INFLUENCE_PER_RADIUS * radius, fallback)
+
+
+def joint_radius(binding: AttachmentBinding, skeleton: Skeleton) -> np.ndarray:
+    """Local limb radius r_j per joint (0 where no vertex is near the joint), scene units.
+
+    r_j is the median rest distance |s| of the vertices attached within 0.5 r_j of joint j on its
+    adjacent bones, found by fixed-point iteration from a window of a quarter of the longest adjacent
+    bone (METHOD.md 3.3).
+    """
+    return _joint_radius(binding, skeleton)[0]
+
+
+def _joint_radius(binding: AttachmentBinding, skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
+    bones = binding.bones
+    length = bones.bone_length[binding.vertex_bone]
+    l0 = np.linalg.norm(binding.vertex_offset.astype(np.float64), axis=1)
+    t = binding.vertex_t.astype(np.float64)
+    from_head = t * length
+    from_tail = (1.0 - t) * length
+    order = np.argsort(binding.vertex_bone, kind="stable")
+    starts = np.searchsorted(binding.vertex_bone[order], np.arange(bones.bone_count + 1))
+    members = [order[starts[b]:starts[b + 1]] for b in range(bones.bone_count)]
+    parent_bone = joint_parent_bones(bones, skeleton)
+    radii = np.zeros(skeleton.joint_count)
+    fallback = np.zeros(skeleton.joint_count)
+    for j in range(skeleton.joint_count):
+        outgoing = [b for b in np.flatnonzero(bones.bone_joint == j) if bones.bone_candidate[b]]
+        incoming = [parent_bone[j]] if parent_bone[j] >= 0 else []
+        lengths = [bones.bone_length[b] for b in outgoing + incoming]
+        if not lengths:
+            continue
+        distance = np.concatenate([from_head[members[b]] for b in outgoing] + [from_tail[members[b]] for b in incoming])
+        radius = np.concatenate([l0[members[b]] for b in outgoing] + [l0[members[b]] for b in incoming])
+        fallback[j] = 0.25 * float(np.mean(lengths))
+        window = 0.25 * max(lengths)
+        for _ in range(4):
+            near = radius[distance <= window]
+            if len(near) == 0:
+                break
+            radii[j] = float(np.median(near))
+            window = 0.5 * radii[j]
+    return radii, fallback
+
+
+def distal_partners(binding: AttachmentBinding, skeleton: Skeleton) -> np.ndarray:
+    """Per vertex, the bone leaving its bone's distal joint c that is nearest to the rest vertex (-1 if none).
+
+    This is the partner the joint's smoothing, length adjustment and crease pair it with on the parent
+    side of c (a branching joint has several child bones to choose from).
+    """
+    bones = binding.bones
+    child = bones.bone_child[binding.vertex_bone]
+    partner = np.full(binding.vertex_count, -1, dtype=np.int32)
+    rest = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None] * (
+        bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone]
+    ) + binding.vertex_offset
+    for c in np.unique(child[child >= 0]):
+        leaving = [b for b in np.flatnonzero(bones.bone_joint == c) if bones.bone_candidate[b] or bones.bone_child[b] < 0]
+        if not leaving:
+            continue
+        vertices = np.flatnonzero(child == c)
+        if len(leaving) == 1:
+            partner[vertices] = leaving[0]
+            continue
+        best = np.full(len(vertices), np.inf)
+        for b in leaving:
+            head, tail = bones.bone_head[b], bones.bone_tail[b]
+            axis = tail - head
+            length_sq = axis @ axis
+            s = np.zeros(len(vertices)) if length_sq == 0 else np.clip((rest[vertices] - head) @ axis / length_sq, 0, 1)
+            distance = np.linalg.norm(rest[vertices] - (head + s[:, None] * axis), axis=1)
+            closer = distance < best
+            partner[vertices[closer]] = b
+            best[closer] = distance[closer]
+    return partner

@@ -17,12 +17,19 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .binding import bind_closest
+from .binding import bind_closest, default_influence, distal_partners, joint_parent_bones
 from .device import RangeLaunch, Readback, Staging, column_matrices, resolve_device, to_device, warp_mat44
 from .errors import InputError
-from .kernels.pose import pose_bones_kernel, pose_dual_quaternion_kernel
-from .kernels.skinning import deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
-from .types import AttachmentBinding, Skeleton, SkinnedMesh
+from .kernels.pose import pose_bone_ends_kernel, pose_dual_quaternion_kernel, pose_joint_rotations_kernel
+from .kernels.skinning import (
+    AttachmentBones,
+    AttachmentJoints,
+    AttachmentOptions,
+    deform_attachment_kernel,
+    skin_dqs_kernel,
+    skin_lbs_kernel,
+)
+from .types import AttachmentBinding, AttachmentSettings, JointControls, Skeleton, SkinnedMesh
 
 __all__ = [
     "METHODS",
@@ -30,8 +37,10 @@ __all__ = [
     "Deformer",
     "DualQuaternionDeformer",
     "LinearBlendDeformer",
+    "bone_influence_fractions",
     "driving_joints",
     "make_deformer",
+    "resolve_influence",
 ]
 
 METHODS = ("attach", "lbs", "dqs")
@@ -59,12 +68,16 @@ class Deformer:
         """The output array, (vertex_count,) wp.vec3 on the deformer's device, mesh space."""
         return self._output.array
 
-    def deform(self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None = None) -> wp.array:
+    def deform(
+        self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None = None, controls: JointControls | None = None
+    ) -> wp.array:
         """Pose the mesh.
 
         Args:
             joint_skel: joint-to-skeleton-space transforms, (joint_count, 4, 4) float64 row-vector.
             skel_to_mesh: skeleton space -> mesh space at this frame, (4, 4) row-vector; None = identity.
+            controls: per-joint shape controls for this frame (attachment deformation only; None keeps
+                the last ones, neutral at first).
 
         Returns:
             The deformer's output array (reused every call), (vertex_count,) wp.vec3, mesh space.
@@ -72,7 +85,7 @@ class Deformer:
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
         if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
             raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
-        self._stage(joint_skel)
+        self._stage(joint_skel, controls)
         self._command.set_param("output_transform", warp_mat44(_IDENTITY if skel_to_mesh is None else skel_to_mesh))
         self._command.launch()
         return self._output.array
@@ -81,7 +94,7 @@ class Deformer:
         """Host view (vertex_count, 3) float32 of the last output; reused by the next frame."""
         return self._output.download()
 
-    def _stage(self, joint_skel: np.ndarray) -> None:
+    def _stage(self, joint_skel: np.ndarray, controls: JointControls | None) -> None:
         """Refresh the device inputs of the recorded launch ``self._command`` for this pose."""
         raise NotImplementedError
 
@@ -102,33 +115,115 @@ class _JointPoseInputs:
 
 
 class AttachmentDeformer(Deformer):
-    """Attachment deformation v' = p' + t (c' - p') + Q_b s (Toothman & Neff; METHOD.md section 3.2)."""
+    """Attachment deformation (Toothman & Neff; METHOD.md sections 3-4): v' = a' + s'' per vertex.
+
+    Per frame: the joint transforms are uploaded once; a joint kernel computes each joint's rotation,
+    its joint-relative rotation and that rotation's swing/twist split (with signs kept coherent from
+    frame to frame, so blends stay continuous through half turns); a bone kernel computes the posed
+    bone ends; the vertex kernel applies smoothing, twist distribution, length adjustment, crease
+    rigidity and thickness controls (``kernels/skinning.py``). Call :meth:`reset_history` before
+    jumping to an unrelated frame.
+    """
 
     method = "attach"
 
-    def __init__(self, skeleton: Skeleton, binding: AttachmentBinding, *, device=None, threads: int | None = None):
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        binding: AttachmentBinding,
+        *,
+        settings: AttachmentSettings | None = None,
+        device=None,
+        threads: int | None = None,
+    ):
         super().__init__(skeleton, binding.vertex_count, device=device)
         self.binding = binding
+        self.settings = settings = settings or AttachmentSettings()
+        _check_settings(settings)
         bones = binding.bones
         device = self.device
-        self._joints = _JointPoseInputs(skeleton, device, slots=skeleton.joint_count)
-        self._bone_head = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-        self._bone_tail = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-        self._bone_rotation = wp.empty(bones.bone_count, dtype=wp.quat, device=device)
-        self._pose = wp.launch(
-            pose_bones_kernel,
-            dim=bones.bone_count,
+        joint_count = skeleton.joint_count
+        self.joint_influence = resolve_influence(skeleton, binding, settings.influence)
+        rho_plus, rho_minus = bone_influence_fractions(bones, self.joint_influence)
+        parent_bone = joint_parent_bones(bones, skeleton)
+
+        self._joints_in = _JointPoseInputs(skeleton, device, slots=joint_count)
+        joint_rotation = wp.empty(joint_count, dtype=wp.quat, device=device)
+        joint_relative = wp.empty(joint_count, dtype=wp.quat, device=device)
+        joint_swing = wp.empty(joint_count, dtype=wp.quat, device=device)
+        joint_twist_angle = wp.empty(joint_count, dtype=float, device=device)
+        identity = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (joint_count, 1))
+        self._relative_history = to_device(identity, wp.quat, device)
+        self._swing_history = to_device(identity, wp.quat, device)
+        self._twist_history = wp.zeros(joint_count, dtype=float, device=device)
+        self._coherent = False
+        self._pose_joints = wp.launch(
+            pose_joint_rotations_kernel,
+            dim=joint_count,
             inputs=[
-                self._joints.joint_skel.array,
-                self._joints.joint_bind_inverse,
-                to_device(bones.bone_joint, wp.int32, device),
-                to_device(bones.bone_child, wp.int32, device),
-                to_device(bones.bone_tail, wp.vec3, device),
+                self._joints_in.joint_skel.array,
+                self._joints_in.joint_bind_inverse,
+                to_device(skeleton.joint_parent.astype(np.int32), wp.int32, device),
+                to_device((parent_bone >= 0).astype(np.int32), wp.int32, device),
+                int(settings.split_twist),
+                0,
+                self._relative_history,
+                self._swing_history,
+                self._twist_history,
             ],
-            outputs=[self._bone_head, self._bone_tail, self._bone_rotation],
+            outputs=[joint_rotation, joint_relative, joint_swing, joint_twist_angle],
             device=device,
             record_cmd=True,
         )
+        bone_head = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+        bone_tail = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+        bone_joint = to_device(bones.bone_joint, wp.int32, device)
+        bone_child = to_device(bones.bone_child, wp.int32, device)
+        self._pose_bones = wp.launch(
+            pose_bone_ends_kernel,
+            dim=bones.bone_count,
+            inputs=[
+                self._joints_in.joint_skel.array,
+                self._joints_in.joint_bind_inverse,
+                bone_joint,
+                bone_child,
+                to_device(bones.bone_tail, wp.vec3, device),
+            ],
+            outputs=[bone_head, bone_tail],
+            device=device,
+            record_cmd=True,
+        )
+
+        bone_data = AttachmentBones()
+        bone_data.bone_joint = bone_joint
+        bone_data.bone_child = bone_child
+        bone_data.bone_rest_length = to_device(bones.bone_length, float, device)
+        bone_data.bone_rho_plus = to_device(rho_plus, float, device)
+        bone_data.bone_rho_minus = to_device(rho_minus, float, device)
+        bone_data.bone_head = bone_head
+        bone_data.bone_tail = bone_tail
+        self._controls = {
+            name: Staging(joint_count, float, device) for name in ("thickness", "bulge", "bulge_center", "bulge_width")
+        }
+        self._upload_controls(JointControls.neutral(joint_count))
+        joint_data = AttachmentJoints()
+        joint_data.joint_parent_bone = to_device(parent_bone, wp.int32, device)
+        joint_data.joint_rotation = joint_rotation
+        joint_data.joint_relative = joint_relative
+        joint_data.joint_swing = joint_swing
+        joint_data.joint_twist_angle = joint_twist_angle
+        joint_data.joint_thickness = self._controls["thickness"].array
+        joint_data.joint_bulge = self._controls["bulge"].array
+        joint_data.joint_bulge_center = self._controls["bulge_center"].array
+        joint_data.joint_bulge_width = self._controls["bulge_width"].array
+        options = AttachmentOptions()
+        options.smoothing = {"none": 0, "s1": 1, "s2": 2}[settings.smoothing]
+        options.smooth_profile = int(settings.profile == "smoothstep")
+        options.split_twist = int(settings.split_twist)
+        options.length_adjust = int(settings.length_adjust)
+        options.concave_clamp = int(settings.concave_clamp)
+        options.crease_width = float(settings.crease_width)
+        options.squash = int(settings.squash)
         self._command = RangeLaunch(
             deform_attachment_kernel,
             self.vertex_count,
@@ -136,9 +231,10 @@ class AttachmentDeformer(Deformer):
                 to_device(binding.vertex_bone, wp.int32, device),
                 to_device(binding.vertex_t, float, device),
                 to_device(binding.vertex_offset, wp.vec3, device),
-                self._bone_head,
-                self._bone_tail,
-                self._bone_rotation,
+                to_device(distal_partners(binding, skeleton), wp.int32, device),
+                bone_data,
+                joint_data,
+                options,
                 warp_mat44(_IDENTITY),
             ],
             outputs=[self._output.array],
@@ -146,9 +242,70 @@ class AttachmentDeformer(Deformer):
             threads=threads,
         )
 
-    def _stage(self, joint_skel):
-        self._joints.upload(joint_skel)
-        self._pose.launch()
+    def reset_history(self) -> None:
+        """Forget last frame's rotation signs (the next frame starts from the w >= 0 hemisphere)."""
+        self._coherent = False
+
+    def _upload_controls(self, controls: JointControls) -> None:
+        for name, staging in self._controls.items():
+            staging.upload(getattr(controls, name))
+
+    def _stage(self, joint_skel, controls=None):
+        self._joints_in.upload(joint_skel)
+        if controls is not None:
+            self._upload_controls(controls)
+        self._pose_joints.set_param_by_name("coherent", int(self._coherent))
+        self._pose_joints.launch()
+        self._pose_bones.launch()
+        self._coherent = True
+
+
+def _check_settings(settings: AttachmentSettings) -> None:
+    if settings.smoothing not in ("none", "s1", "s2"):
+        raise InputError(f"smoothing {settings.smoothing!r}: choose s2, s1 or none")
+    if settings.profile not in ("linear", "smoothstep"):
+        raise InputError(f"profile {settings.profile!r}: choose linear or smoothstep")
+    if not 0.0 <= settings.crease_width <= 1.0:
+        raise InputError(f"crease width {settings.crease_width}: must lie in [0, 1]")
+
+
+def resolve_influence(skeleton: Skeleton, binding: AttachmentBinding, overrides: dict[str, float]) -> np.ndarray:
+    """Influence length per joint: the binding's (or the default rule's), with ``overrides`` applied.
+
+    Raises:
+        InputError: an override names no joint of the skeleton, or is not a positive length.
+    """
+    influence = binding.joint_influence
+    if influence is None:
+        influence = default_influence(binding, skeleton)
+    influence = np.array(influence, dtype=np.float64)
+    if overrides:
+        by_name: dict[str, list[int]] = {}
+        for j, name in enumerate(skeleton.joint_names):
+            by_name.setdefault(name, []).append(j)
+            by_name.setdefault(name.rsplit("/", 1)[-1], []).append(j)
+        for name, value in overrides.items():
+            if name not in by_name:
+                raise InputError(f"influence: skeleton {skeleton.path} has no joint '{name}'")
+            if not (value > 0.0 and np.isfinite(value)):
+                raise InputError(f"influence of joint '{name}': {value} is not a positive length")
+            influence[by_name[name]] = value
+    return influence
+
+
+def bone_influence_fractions(bones, joint_influence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """rho+ and rho- per bone: the fraction of the bone each end joint's smoothing covers, in [0.05, 0.5].
+
+    rho+ = L_p / l_b from the proximal joint, rho- = L_c / l_b from the distal one; a point bone gets 0.5.
+    """
+    length = bones.bone_length
+    with np.errstate(divide="ignore", invalid="ignore"):
+        plus = np.where(length > 0, joint_influence[bones.bone_joint] / length, np.inf)
+        child_influence = joint_influence[np.maximum(bones.bone_child, 0)]
+        minus = np.where(length > 0, child_influence / length, np.inf)
+    plus = np.clip(np.nan_to_num(plus, nan=0.5, posinf=0.5), 0.05, 0.5)
+    minus = np.clip(np.nan_to_num(minus, nan=0.5, posinf=0.5), 0.05, 0.5)
+    return plus.astype(np.float32), minus.astype(np.float32)
 
 
 class _WeightedDeformer(Deformer):
@@ -183,7 +340,7 @@ class LinearBlendDeformer(_WeightedDeformer):
             threads=threads,
         )
 
-    def _stage(self, joint_skel):
+    def _stage(self, joint_skel, controls=None):
         # Skinning transforms inv(bind) * skel in float64 on the host (a few joints), then float32 columns.
         skinning = self.skeleton.joint_bind_inverse @ joint_skel
         self._joint_matrix.upload(np.swapaxes(skinning, -1, -2), count=self.skeleton.joint_count)
@@ -230,7 +387,7 @@ class DualQuaternionDeformer(_WeightedDeformer):
             threads=threads,
         )
 
-    def _stage(self, joint_skel):
+    def _stage(self, joint_skel, controls=None):
         self._joints.upload(joint_skel)
         self._any_stretch.zero_()
         self._pose.launch()
@@ -251,6 +408,7 @@ def make_deformer(
     mesh: SkinnedMesh,
     *,
     binding: AttachmentBinding | None = None,
+    settings: AttachmentSettings | None = None,
     device=None,
     threads: int | None = None,
 ) -> Deformer:
@@ -264,7 +422,7 @@ def make_deformer(
             binding = bind_closest(
                 mesh.points_skel, skeleton, driving_joints=driving_joints(mesh, skeleton.joint_count), device=device
             )
-        return AttachmentDeformer(skeleton, binding, device=device, threads=threads)
+        return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)
     if method == "lbs":
         return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads)
     if method == "dqs":

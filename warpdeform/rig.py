@@ -12,8 +12,10 @@ Bones from joints (the rules, tested in tests/test_rig.py):
    extension bone driven by its own frame, from x_j towards the centroid of the vertices that lie
    beyond it (those whose closest joint-pair point is x_j, i.e. t clamped at 1 on the bone into j; for
    a skeleton without joint pairs, every vertex is beyond its nearest root), long enough to reach the
-   farthest of them along that direction. With no vertex beyond it the extension is a point bone at
-   x_j (t = 0), so the joint still drives vertices that bind to it.
+   farthest of them along that direction. When those vertices surround the joint evenly (their
+   centroid is within 10 % of their mean distance from it, like a flat end cap) the extension
+   continues the parent bone's direction instead. With no vertex beyond it the extension is a point
+   bone at x_j (t = 0), so the joint still drives vertices that bind to it.
 """
 
 from __future__ import annotations
@@ -37,6 +39,10 @@ __all__ = [
 
 # Relative size (of the rig's bounding-box diagonal) below which a bone counts as zero length.
 ZERO_LENGTH_TOLERANCE = 1e-6
+
+# A leaf extension points at the centroid of the vertices beyond the leaf only when that centroid is at
+# least this fraction of their mean distance away from the joint (else the direction is noise).
+LEAF_CENTROID_FRACTION = 0.1
 
 
 def rig_scale(skeleton: Skeleton, points_skel: np.ndarray | None = None) -> float:
@@ -162,12 +168,21 @@ def leaf_extension(skeleton: Skeleton, joint: int, beyond_points: np.ndarray) ->
     origin = skeleton.joint_position[joint]
     if len(beyond_points) == 0:
         return origin.copy()
-    toward = beyond_points.mean(axis=0) - origin
-    norm = np.linalg.norm(toward)
-    if norm == 0.0:  # points centred on the joint: nothing to extend along
+    offsets = beyond_points - origin
+    toward = offsets.mean(axis=0)
+    spread = float(np.mean(np.linalg.norm(offsets, axis=1)))
+    direction = None
+    if np.linalg.norm(toward) > LEAF_CENTROID_FRACTION * spread:
+        direction = toward / np.linalg.norm(toward)
+    else:  # points spread evenly around the joint (a flat end cap): continue the parent bone instead
+        parent = int(skeleton.joint_parent[joint])
+        if parent >= 0:
+            axis = origin - skeleton.joint_position[parent]
+            if np.linalg.norm(axis) > 0.0:
+                direction = axis / np.linalg.norm(axis)
+    if direction is None:
         return origin.copy()
-    direction = toward / norm
-    reach = float(np.max((beyond_points - origin) @ direction))
+    reach = float(np.max(offsets @ direction))
     return origin + max(reach, 0.0) * direction
 
 

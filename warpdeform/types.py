@@ -18,8 +18,10 @@ import numpy as np
 
 __all__ = [
     "AttachmentBinding",
+    "AttachmentSettings",
     "BonePose",
     "Bones",
+    "JointControls",
     "NormalsSpec",
     "Rig",
     "Skeleton",
@@ -189,7 +191,57 @@ class AttachmentBinding:
     """Attachment parameter t in [0, 1] per vertex, shape (vertex_count,), float32."""
     vertex_offset: np.ndarray
     """Scale vector s = v - a per vertex, shape (vertex_count, 3), float32."""
+    joint_influence: np.ndarray | None = None
+    """Influence length L_j per joint (scene units): how far along each adjacent bone joint j's
+    smoothing reaches (the poster's p_i as a length; rho = L / bone length). None = computed by
+    :func:`warpdeform.binding.default_influence` when a deformer needs it."""
 
     @property
     def vertex_count(self) -> int:
         return int(self.vertex_bone.shape[0])
+
+
+@dataclass
+class AttachmentSettings:
+    """How attachment deformation treats joints. The defaults are the measured best (docs/JOINTS.md)."""
+
+    smoothing: str = "s2"
+    """``s2`` (symmetric half-angle blend), ``s1`` (one-sided) or ``none`` (rigid bones)."""
+    profile: str = "linear"
+    """Blend profile S across a zone: ``linear`` or ``smoothstep``."""
+    split_twist: bool = True
+    """Distribute each joint's twist along its parent bone (swing/twist decomposition)."""
+    length_adjust: bool = True
+    """LA-out: restore the rest distance on the convex side of bent joints (removes the tip)."""
+    crease_width: float = 0.3
+    """Concave side of a bent joint: keep the flesh unsmoothed (in contact) except in this fraction of
+    the zone next to the joint, where it blends into the smooth half rotation. 0 turns it off."""
+    concave_clamp: bool = False
+    """LA-in: shorten concave-side scale vectors that cross the joint's bisector plane."""
+    squash: bool = False
+    """Volume-preserving stretch: scale vectors shrink by k^-1/2 when a bone stretches by k."""
+    influence: dict[str, float] = field(default_factory=dict)
+    """Per-joint influence length overrides (scene units), by joint path or by its last name."""
+
+
+@dataclass
+class JointControls:
+    """Animatable per-joint shape controls, applied to the bones each joint drives (all (joint_count,))."""
+
+    thickness: np.ndarray
+    """Scale of the scale vectors (1 = as modelled), blended across joints."""
+    bulge: np.ndarray
+    """Extra relative thickness at the bulge centre (0 = none; 0.2 = 20 % thicker there)."""
+    bulge_center: np.ndarray
+    """Where along the bone the bulge peaks, t in (0, 1)."""
+    bulge_width: np.ndarray
+    """Half-width of the bulge in t; kept inside the bone so the ends are untouched."""
+
+    @classmethod
+    def neutral(cls, joint_count: int) -> JointControls:
+        return cls(
+            thickness=np.ones(joint_count, np.float32),
+            bulge=np.zeros(joint_count, np.float32),
+            bulge_center=np.full(joint_count, 0.5, np.float32),
+            bulge_width=np.zeros(joint_count, np.float32),
+        )

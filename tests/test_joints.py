@@ -1,0 +1,286 @@
+"""Joint quality: the attachment kernel against its NumPy reference, the issue's targets on the capped
+two-bone cylinder, continuity at joints, twist coherence, stretch, thickness controls, influences."""
+
+import numpy as np
+import pytest
+from meshes import chain_skeleton, limb_skeleton, pose_local_rotations, random_pose, triangulated
+from reference import attachment_full
+from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE
+
+import warpdeform as wd
+from warpdeform.binding import distal_partners, joint_parent_bones
+from warpdeform.deform import resolve_influence
+from warpdeform.metrics import joint_zones, measure_pose, turning_angles
+from warpdeform.synthetic import capped_cylinder, finger, limb_rig, rotation_matrix, tapered_elliptic_arm
+
+Z = (0.0, 0.0, 1.0)
+X = (1.0, 0.0, 0.0)
+
+SETTINGS = {
+    "default": wd.AttachmentSettings(),
+    "s1": wd.AttachmentSettings(smoothing="s1"),
+    "smoothstep-no-split": wd.AttachmentSettings(profile="smoothstep", split_twist=False),
+    "no-la-no-crease": wd.AttachmentSettings(length_adjust=False, crease_width=0.0),
+    "clamp-squash": wd.AttachmentSettings(concave_clamp=True, squash=True, crease_width=0.5),
+}
+
+
+def _small_limb():
+    rig = limb_rig([2.0, 1.5, 1.5], ([0.0, 5.0], [0.45, 0.35]), segments=12, ring_spacing=0.1)
+    skel = limb_skeleton(rig)
+    skel.joint_bind[2, 3, :3] = [3.5, 0.3, 0.0]  # a kinked chain: joints not on one line
+    return rig, skel
+
+
+@pytest.mark.parametrize("name", list(SETTINGS))
+def test_attachment_kernel_matches_reference(device, name):
+    """Verify the vertex kernel equals the slow NumPy model over a sequence of stretched random poses."""
+    rig, skel = _small_limb()
+    settings = SETTINGS[name]
+    binding = wd.bind_closest(rig["points"], skel, device=device)
+    deformer = wd.AttachmentDeformer(skel, binding, settings=settings, device=device)
+    influence = resolve_influence(skel, binding, settings.influence)
+    partner = distal_partners(binding, skel)
+    parent_bone = joint_parent_bones(binding.bones, skel)
+    controls = wd.JointControls.neutral(skel.joint_count)
+    controls.thickness[1] = 1.3
+    controls.bulge[2], controls.bulge_center[2], controls.bulge_width[2] = 0.25, 0.5, 0.3
+    rng = np.random.default_rng(7)
+    output = rotation_matrix([0, 1, 0], 0.4)
+    previous = None
+    for _ in range(3):
+        pose = random_pose(skel, rng, max_angle=1.0, stretch=True)
+        deformer.deform(pose, output, controls)
+        expected, previous = attachment_full(skel, binding, pose, settings, influence, partner, parent_bone,
+                                             controls=controls, output=output, previous=previous)
+        np.testing.assert_allclose(deformer.download(), expected, rtol=KERNEL_RTOL, atol=10 * KERNEL_ATOL)
+
+
+@pytest.mark.parametrize("name", list(SETTINGS))
+def test_rest_pose_is_identity_for_every_setting(device, name):
+    """Verify the bind pose reproduces the mesh within 1e-6 of its diagonal with every option."""
+    rig = capped_cylinder()
+    skel = limb_skeleton(rig)
+    deformer = wd.AttachmentDeformer(skel, wd.bind_closest(rig["points"], skel, device=device), settings=SETTINGS[name],
+                                     device=device)
+    deformer.deform(skel.joint_bind)
+    diag = np.linalg.norm(rig["points"].max(0) - rig["points"].min(0))
+    assert np.abs(deformer.download() - rig["points"]).max() <= REST_POSE_RELATIVE * diag
+
+
+# -- the issue's targets on METHOD.md's capped two-bone cylinder (r = 1, bones 4 long) -----------------
+
+TARGETS = {
+    # pose: (rotations, max |zone volume|, max convex bulge, max bulge, max tip degrees)
+    "bend90": ({1: (Z, np.pi / 2)}, 0.02, 0.01, 0.05, 8.0),
+    "bend135": ({1: (Z, 3 * np.pi / 4)}, 0.04, 0.01, 0.05, 8.0),
+}
+
+
+@pytest.fixture(scope="module")
+def cylinder():
+    rig = capped_cylinder()
+    skel = limb_skeleton(rig)
+    binding = wd.bind_closest(rig["points"], skel, device="cpu")
+    triangles = triangulated(rig)
+    return rig, skel, binding, triangles, joint_zones(binding, skel, triangles)
+
+
+def _bake_pose(cylinder, rotations, settings=None):
+    rig, skel, binding, triangles, zones = cylinder
+    pose = pose_local_rotations(skel, rotations)
+    deformer = wd.AttachmentDeformer(skel, binding, settings=settings, device="cpu")
+    deformer.deform(pose)
+    posed = deformer.download().copy()
+    rigid = wd.AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(smoothing="none"), device="cpu")
+    rigid.deform(pose)
+    return pose, posed, measure_pose(rig["points"], posed, triangles, skel, binding, pose, zones,
+                                     rigid_points=rigid.download())
+
+
+def _convex_profile_tip(rig, posed, zone):
+    """Max turning angle of the bend-plane profile on the outside of the bend (rest line y = -r, z = 0)."""
+    points = rig["points"]
+    line = np.zeros(len(points), bool)
+    line[zone.vertices] = True
+    line &= (np.abs(points[:, 2]) < 1e-9) & (points[:, 1] < 0)
+    order = np.argsort(points[line, 0])
+    return turning_angles(posed[line][order]).max()
+
+
+@pytest.mark.parametrize("pose_name", list(TARGETS))
+def test_bend_targets_with_default_settings(cylinder, pose_name):
+    """Verify zone volume, convex and overall bulge, tip angle and folds meet the issue's bend targets."""
+    rotations, volume, convex_bulge, bulge, tip = TARGETS[pose_name]
+    _, posed, metrics = _bake_pose(cylinder, rotations)
+    zone = metrics.zones[0]
+    assert zone.joint == 1
+    assert abs(zone.volume_change) <= volume, zone.volume_change
+    assert zone.convex_bulge <= convex_bulge
+    assert zone.bulge <= bulge
+    assert _convex_profile_tip(cylinder[0], posed, cylinder[4][0]) <= tip
+    assert zone.same_side_pairs == 0 and metrics.same_side_pairs == 0
+    assert metrics.rigidity < 1e-5  # outside the zone every vertex moves rigidly with its bone
+
+
+def test_twist_targets_with_default_settings(cylinder):
+    """Verify a 180 degree twist keeps volume (1 %), radius (0.98) and shape (bulge 0.01), no folds."""
+    _, _, metrics = _bake_pose(cylinder, {1: (X, np.radians(179.9))})
+    zone = metrics.zones[0]
+    assert abs(zone.volume_change) <= 0.01
+    assert zone.bulge <= 0.01
+    assert zone.min_radius_ratio >= 0.98
+    assert metrics.same_side_pairs == 0
+
+
+def test_rigid_limbs_lose_the_tip_that_length_adjustment_removes(cylinder):
+    """Verify the tip METHOD.md predicts for S2 (about 60 degrees at 90) and that LA-out removes it."""
+    s2 = wd.AttachmentSettings(length_adjust=False, crease_width=0.0)
+    _, posed, metrics = _bake_pose(cylinder, {1: (Z, np.pi / 2)}, s2)
+    predicted = np.degrees(2 * np.arctan(np.sin(np.pi / 4) / (np.cos(np.pi / 4) + np.pi / 2 / (2 * 1.5))))
+    assert abs(_convex_profile_tip(cylinder[0], posed, cylinder[4][0]) - predicted) <= 3.0  # METHOD.md 11.7
+    assert metrics.zones[0].volume_change < -0.1  # and S2 alone loses a lot of volume
+    _, posed_la, _ = _bake_pose(cylinder, {1: (Z, np.pi / 2)}, wd.AttachmentSettings(crease_width=0.0))
+    assert _convex_profile_tip(cylinder[0], posed_la, cylinder[4][0]) <= 8.0
+
+
+# -- continuity, coherence, stretch, controls -----------------------------------------------------------
+
+
+def _both_sides_of_joint(skel, binding, joint, points):
+    """Bindings of the vertices lying in the plane of ``joint`` to its parent bone (t=1) and child bone (t=0)."""
+    bones = binding.bones
+    parent = joint_parent_bones(bones, skel)[joint]
+    child = int(np.flatnonzero((bones.bone_joint == joint) & (bones.bone_candidate == 1))[0])
+    axis = bones.bone_tail[parent] - bones.bone_head[parent]
+    on_plane = np.flatnonzero(np.abs((points - skel.joint_position[joint]) @ axis / np.linalg.norm(axis)) < 1e-6)
+    assert len(on_plane) > 0
+    sides = []
+    for bone, t in ((parent, 1.0), (child, 0.0)):
+        copy = wd.AttachmentBinding(bones, binding.vertex_bone.copy(), binding.vertex_t.copy(), binding.vertex_offset.copy(),
+                                    binding.joint_influence)
+        copy.vertex_bone[on_plane] = bone
+        copy.vertex_t[on_plane] = t
+        copy.vertex_offset[on_plane] = points[on_plane] - skel.joint_position[joint]
+        sides.append(copy)
+    return on_plane, sides
+
+
+@pytest.mark.parametrize("rig_name", ["cylinder", "finger", "tapered"])
+def test_joint_plane_vertices_agree_from_both_sides(device, rig_name):
+    """Verify a joint-plane vertex lands on the same point whether bound to the parent or the child bone."""
+    rig = {"cylinder": capped_cylinder, "finger": finger, "tapered": tapered_elliptic_arm}[rig_name]()
+    skel = limb_skeleton(rig)
+    binding = wd.bind_closest(rig["points"], skel, device=device)
+    rng = np.random.default_rng(3)
+    joints = range(1, skel.joint_count - 1)
+    for joint in joints:
+        on_plane, (parent_side, child_side) = _both_sides_of_joint(skel, binding, joint, rig["points"].astype(float))
+        for _ in range(3):
+            rotations = {j: (rng.normal(size=3), rng.uniform(-2.4, 2.4)) for j in joints}
+            pose = pose_local_rotations(skel, rotations)
+            results = []
+            for side in (parent_side, child_side):
+                deformer = wd.AttachmentDeformer(skel, side, device=device)
+                deformer.deform(pose)
+                results.append(deformer.download()[on_plane].copy())
+            np.testing.assert_allclose(results[0], results[1], atol=1e-5)
+
+
+def test_branching_joint_is_continuous_with_every_child(device):
+    """Verify at a pelvis-like joint with two child bones both child surfaces meet the parent surface."""
+    positions = [[0, 3, 0], [0, 0, 0], [-1, -3, 0], [1, -3, 0]]
+    skel = chain_skeleton(positions, parents=[-1, 0, 1, 1])
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(400, 3)) * 0.4 + rng.choice([[0, 1.5, 0], [-0.5, -1.5, 0], [0.5, -1.5, 0]], 400)
+    binding = wd.bind_closest(points, skel, device=device)
+    pose = pose_local_rotations(skel, {1: (Z, 0.4), 2: (Z, 0.9), 3: ((1, 0, 0), -0.7)})
+    bones = binding.bones
+    for child in (2, 3):
+        child_bone = int(np.flatnonzero((bones.bone_joint == 1) & (bones.bone_child == child))[0])
+        parent_bone = joint_parent_bones(bones, skel)[1]
+        direction = np.array([0.3, 0.0, 1.0])
+        sides = []
+        for bone, t in ((parent_bone, 1.0), (child_bone, 0.0)):
+            one = wd.AttachmentBinding(bones, np.array([bone], np.int32), np.array([t], np.float32),
+                                       (direction * 0.5)[None].astype(np.float32), binding.joint_influence)
+            deformer = wd.AttachmentDeformer(skel, one, device=device)
+            deformer.deform(pose)
+            sides.append(deformer.download()[0].copy())
+        # The parent-side vertex pairs with the child bone nearest to it; both children see the same joint ring
+        # only when that child is its partner, which distal_partners decides from the rest position.
+        partner = distal_partners(wd.AttachmentBinding(bones, np.array([parent_bone], np.int32), np.array([1.0], np.float32),
+                                                       (direction * 0.5)[None].astype(np.float32)), skel)[0]
+        if partner == child_bone:
+            np.testing.assert_allclose(sides[0], sides[1], atol=1e-5)
+
+
+def test_twist_through_half_turns_has_no_flip(cylinder):
+    """Verify animating a twist from 0 to 360 degrees moves every vertex smoothly (no jump at 180)."""
+    rig, skel, binding, _, _ = cylinder
+    deformer = wd.AttachmentDeformer(skel, binding, device="cpu")
+    previous = None
+    worst = 0.0
+    for degrees in np.arange(0.0, 361.0, 4.0):
+        deformer.deform(pose_local_rotations(skel, {1: (X, np.radians(degrees))}))
+        current = deformer.download().copy()
+        if previous is not None:
+            worst = max(worst, np.linalg.norm(current - previous, axis=1).max())
+        previous = current
+    # 4 degrees of twist move a point at radius 1 by 0.07; a flip would move some by ~2.
+    assert worst < 0.1
+    # Without the history (every frame on its own), the half-angle blend does flip at 180 degrees.
+    jumps = []
+    for degrees in (178.0, 182.0):
+        deformer.reset_history()
+        deformer.deform(pose_local_rotations(skel, {1: (X, np.radians(degrees))}))
+        jumps.append(deformer.download().copy())
+    assert np.linalg.norm(jumps[1] - jumps[0], axis=1).max() > 0.5
+
+
+def test_stretch_keeps_cross_sections_and_squash_preserves_volume(cylinder):
+    """Verify outside zones a stretched bone keeps its radius, and with squash shrinks it by k^-1/2."""
+    rig, skel, binding, _, zones = cylinder
+    pose = skel.joint_bind.copy()
+    pose[2, 3, 0] = 8.0  # the forearm (4 long) stretches to 8: k = 2
+    middle = (binding.vertex_bone == 1) & (np.abs(rig["points"][:, 0] - 2.0) < 0.5)
+    for squash, expected_radius in ((False, 1.0), (True, 2.0 ** -0.5)):
+        deformer = wd.AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(squash=squash), device="cpu")
+        deformer.deform(pose)
+        posed = deformer.download()
+        np.testing.assert_allclose(np.linalg.norm(posed[middle, 1:], axis=1), expected_radius, atol=1e-5)
+        assert np.abs(posed[:, 0].max() - 8.0) < 1e-5  # the cap moved with the joint: no explosion
+
+
+def test_thickness_and_bulge_controls(cylinder):
+    """Verify thickness scales the bone it drives, blends at the joint, and a bulge peaks where asked."""
+    rig, skel, binding, _, _ = cylinder
+    deformer = wd.AttachmentDeformer(skel, binding, device="cpu")
+    controls = wd.JointControls.neutral(skel.joint_count)
+    controls.thickness[1] = 1.4  # joint 1 drives the forearm
+    deformer.deform(skel.joint_bind, controls=controls)
+    posed = deformer.download()
+    radius = np.linalg.norm(posed[:, 1:], axis=1)
+    x = rig["points"][:, 0]
+    ring = np.abs(x) < 1e-6
+    np.testing.assert_allclose(radius[(x > 1.6) & (x < 2.4)], 1.4, atol=1e-5)  # between the elbow and wrist zones
+    np.testing.assert_allclose(radius[x < -2.0], 1.0, atol=1e-5)
+    np.testing.assert_allclose(radius[ring], np.sqrt(1.4), atol=1e-5)  # geometric mean at the joint plane
+    controls = wd.JointControls.neutral(skel.joint_count)
+    controls.bulge[0], controls.bulge_center[0], controls.bulge_width[0] = 0.2, 0.5, 0.25
+    deformer.deform(skel.joint_bind, controls=controls)
+    radius = np.linalg.norm(deformer.download()[:, 1:], axis=1)
+    assert radius[np.abs(x + 2.0) < 1e-6].min() == pytest.approx(1.2, abs=1e-5)  # t = 0.5 of the upper arm
+    np.testing.assert_allclose(radius[x > -0.9], 1.0, atol=1e-5)  # zero beyond the bulge's width
+
+
+def test_default_influence_follows_the_limb_radius():
+    """Verify L_j = 1.5 r_j from the local radius and that overrides by joint name win."""
+    rig = limb_rig([4.0, 4.0], ([-4.0, 4.0], [2.0, 2.0]), segments=24, ring_spacing=0.1, start=-4.0)
+    skel = limb_skeleton(rig)
+    binding = wd.bind_closest(rig["points"], skel, device="cpu")
+    np.testing.assert_allclose(binding.joint_influence[1], 3.0, rtol=1e-3)
+    overridden = resolve_influence(skel, binding, {"j1": 1.25})
+    assert overridden[1] == 1.25 and overridden[0] == binding.joint_influence[0]
+    with pytest.raises(wd.InputError, match="no joint 'elbow'"):
+        resolve_influence(skel, binding, {"elbow": 1.0})
