@@ -251,12 +251,13 @@ def _smoothstep(x):
 
 
 def attachment_full(skeleton, binding, joint_skel, settings, influence, partner, parent_bone, controls=None,
-                    output=np.eye(4), previous=None):
+                    output=None, previous=None):
     """Slow per-vertex NumPy version of the attachment model of kernels/skinning.py (float64).
 
     Returns (points in mesh space, joint frames for the next call's ``previous``).
     """
     bones = binding.bones
+    output = np.eye(4) if output is None else output
     frames = joint_frames(skeleton, joint_skel, parent_bone, settings.split_twist, previous)
     head = joint_skel[bones.bone_joint, 3, :3].copy()
     tail = np.empty_like(head)

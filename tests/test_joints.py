@@ -217,7 +217,7 @@ def test_branching_joint_is_continuous_with_every_child(device):
 
 def test_twist_through_half_turns_has_no_flip(cylinder):
     """Verify animating a twist from 0 to 360 degrees moves every vertex smoothly (no jump at 180)."""
-    rig, skel, binding, _, _ = cylinder
+    _, skel, binding, _, _ = cylinder
     deformer = wd.AttachmentDeformer(skel, binding, device="cpu")
     previous = None
     worst = 0.0
@@ -240,7 +240,7 @@ def test_twist_through_half_turns_has_no_flip(cylinder):
 
 def test_stretch_keeps_cross_sections_and_squash_preserves_volume(cylinder):
     """Verify outside zones a stretched bone keeps its radius, and with squash shrinks it by k^-1/2."""
-    rig, skel, binding, _, zones = cylinder
+    rig, skel, binding, _, _ = cylinder
     pose = skel.joint_bind.copy()
     pose[2, 3, 0] = 8.0  # the forearm (4 long) stretches to 8: k = 2
     middle = (binding.vertex_bone == 1) & (np.abs(rig["points"][:, 0] - 2.0) < 0.5)

@@ -154,8 +154,8 @@ def test_leaf_extension_of_a_flat_end_cap_continues_the_parent_bone():
     """Verify points spread evenly around a leaf joint give an extension along the parent bone, not noise."""
     skel = chain_skeleton([[0, 0, 0], [2, 0, 0]])
     angle = np.linspace(0, 2 * np.pi, 17)[:-1]
-    ring = np.stack([np.full(16, 2.0), np.cos(angle), np.sin(angle)], axis=1) + [1e-7, 3e-8, -2e-8]
+    ring = np.stack([np.full(16, 2.0), np.cos(angle), np.sin(angle)], axis=1) + np.array([1e-7, 3e-8, -2e-8])
     np.testing.assert_allclose(leaf_extension(skel, 1, ring), [2.0, 0.0, 0.0], atol=1e-6)  # nothing beyond along x
-    tip = np.concatenate([ring, [[2.4, 0.0, 0.0]]])
+    tip = np.vstack([ring, [2.4, 0.0, 0.0]])
     tail = leaf_extension(skel, 1, tip)
     np.testing.assert_allclose(tail, [2.4, 0, 0], atol=1e-6)
