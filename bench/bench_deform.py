@@ -5,8 +5,10 @@ Peers, measured in the same run on the same data: ``UsdSkel.SkinPointsLBS`` with
 dualQuaternion (``inSerial=False``). Meshes: CesiumMan (if WARPDEFORM_ASSETS is set) and synthetic
 100 k / 1 M points with 50 joints and 4 influences.
 
-Our figure is one ``Deformer.deform()`` call: host pose math (bones or joint matrices from the joint
-transforms), uploads, the kernel, and a device synchronise; the download to host is timed separately.
+Our figure is one ``Deformer.deform()`` call: the joint-transform upload, the pose kernels, the vertex
+kernel and a device synchronise; the download to host is timed separately. ``attach`` runs the default
+settings (S2 smoothing, twist split, length adjustment, crease rigidity); ``attach_rigid`` is the
+issue-2 model (rigid bones, no smoothing), for comparison.
 The peer's figure is the skinning call alone, on a fresh copy of the rest points made outside the timed
 region (the call skins in place). Prints ``name.metric value`` lines, then ratios (peer time / ours:
 > 1 means we are faster).
@@ -47,8 +49,11 @@ def bench_case(name, skeleton, mesh, poses, device, args) -> None:
     n = mesh.point_count
     calls = max(3, min(200, 2_000_000 // max(n, 1)))
     results = {}
-    for method in ("attach", "lbs", "dqs"):
-        deformer = wd.make_deformer(method, skeleton, mesh, device=device, threads=args.threads)
+    rigid = wd.AttachmentSettings(smoothing="none", split_twist=False, length_adjust=False, crease_width=0.0)
+    for method in ("attach", "attach_rigid", "lbs", "dqs"):
+        settings = rigid if method == "attach_rigid" else None
+        deformer = wd.make_deformer(method.split("_")[0], skeleton, mesh, settings=settings, device=device,
+                                    threads=args.threads)
         deformer.deform(poses[0])  # warm-up: module load, first launch
         frame = iter(range(10**9))
         results[method] = measure(lambda d=deformer, f=frame: d.deform(poses[next(f) % len(poses)]),
@@ -81,7 +86,7 @@ def bench_case(name, skeleton, mesh, poses, device, args) -> None:
     for key, stats in results.items():
         print(f"{name}.{key}.ms {stats['median'] * 1e3:.4f}    # {fmt_ms(stats)}, {n} points")
     peer = results["usd_lbs_parallel"]["median"]
-    for method in ("attach", "lbs"):
+    for method in ("attach", "attach_rigid", "lbs"):
         print(f"{name}.ratio.usd_lbs_parallel_over_{method} {peer / results[method]['median']:.2f}")
     print(f"{name}.ratio.usd_lbs_serial_over_attach {results['usd_lbs_serial']['median'] / results['attach']['median']:.2f}")
     print(f"{name}.ratio.usd_dqs_parallel_over_dqs {results['usd_dqs_parallel']['median'] / results['dqs']['median']:.2f}")

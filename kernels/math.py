@@ -79,6 +79,25 @@ def quat_power(q: wp.quat, exponent: float) -> wp.quat:
 
 
 @wp.func
+def axis_half_angle(q: wp.quat) -> wp.vec4:
+    """(axis, half angle) of a unit quaternion, the angle read from q's own hemisphere (see quat_power)."""
+    v = wp.vec3(q[0], q[1], q[2])
+    sin_half = wp.length(v)
+    if sin_half < 1.0e-9:
+        return wp.vec4(1.0, 0.0, 0.0, 0.0)
+    axis = v / sin_half
+    return wp.vec4(axis[0], axis[1], axis[2], wp.atan2(sin_half, q[3]))
+
+
+@wp.func
+def quat_from_axis_half(axis_half: wp.vec4, exponent: float) -> wp.quat:
+    """The rotation about axis_half's axis by ``exponent`` times its angle (quat_power, precomputed axis)."""
+    half = axis_half[3] * exponent
+    s = wp.sin(half)
+    return wp.quat(axis_half[0] * s, axis_half[1] * s, axis_half[2] * s, wp.cos(half))
+
+
+@wp.func
 def zone_profile(x: float, smooth: int) -> float:
     """Profile S on [0, 1]: linear, or smoothstep 3x^2 - 2x^3 when ``smooth`` is non-zero."""
     x = wp.clamp(x, 0.0, 1.0)

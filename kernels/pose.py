@@ -9,7 +9,7 @@ Host references: ``warpdeform.rig.pose_bones``, ``warpdeform.rig.pose_joint_rota
 
 import warp as wp
 
-from warpdeform.kernels.math import align_sign, polar_rotation, translation_of, upper_left
+from warpdeform.kernels.math import align_sign, axis_half_angle, polar_rotation, translation_of, upper_left
 
 wp.set_module_options({"enable_backward": False})
 
@@ -108,6 +108,8 @@ def pose_joint_rotations_kernel(
     joint_relative_out: wp.array[wp.quat],
     joint_swing_out: wp.array[wp.quat],
     joint_twist_angle_out: wp.array[float],
+    joint_relative_power_out: wp.array[wp.vec4],
+    joint_swing_power_out: wp.array[wp.vec4],
 ):
     # Q_j: the rotation part of joint j's skinning transform (its rest-to-posed frame delta).
     # D_j = Q_j Q_parent^-1 (world frame); split as D_j = Sw_j Tw_j with Tw_j the twist about the posed
@@ -149,6 +151,9 @@ def pose_joint_rotations_kernel(
     joint_relative_out[j] = relative
     joint_swing_out[j] = swing
     joint_twist_angle_out[j] = angle
+    # Axis and half angle, so a vertex raises these to a power with one sine and one cosine.
+    joint_relative_power_out[j] = axis_half_angle(relative)
+    joint_swing_power_out[j] = axis_half_angle(swing)
     joint_relative_prev[j] = relative
     joint_swing_prev[j] = swing
     joint_twist_angle_prev[j] = angle
@@ -158,21 +163,40 @@ def pose_joint_rotations_kernel(
 def pose_bone_ends_kernel(
     joint_skel: wp.array[wp.mat44],
     joint_bind_inverse: wp.array[wp.mat44],
+    joint_parent: wp.array[wp.int32],
+    joint_relative: wp.array[wp.quat],
     bone_joint: wp.array[wp.int32],
     bone_child: wp.array[wp.int32],
     bone_tail_rest: wp.array[wp.vec3],
     # outputs
     bone_head_out: wp.array[wp.vec3],
     bone_tail_out: wp.array[wp.vec3],
+    bone_axis_out: wp.array[wp.vec3],
 ):
     # Pair bones end at the posed joints (so they stretch with the pose); a leaf extension's tail rides
-    # on its joint's skinning transform.
+    # on its joint's skinning transform. A point bone's direction is its parent bone's, turned by the
+    # joint's relative rotation (joint_relative must be posed first).
     b = wp.tid()
     j = bone_joint[b]
     posed = joint_skel[j]
-    bone_head_out[b] = translation_of(posed)
+    head = translation_of(posed)
+    tail = head
     child = bone_child[b]
     if child >= 0:
-        bone_tail_out[b] = translation_of(joint_skel[child])
+        tail = translation_of(joint_skel[child])
     else:
-        bone_tail_out[b] = wp.transform_point(posed * joint_bind_inverse[j], bone_tail_rest[b])
+        tail = wp.transform_point(posed * joint_bind_inverse[j], bone_tail_rest[b])
+    bone_head_out[b] = head
+    bone_tail_out[b] = tail
+    axis = tail - head
+    if wp.length(axis) > 0.0:
+        axis = wp.normalize(axis)
+    else:
+        axis = wp.vec3(1.0, 0.0, 0.0)
+        parent = joint_parent[j]
+        if parent >= 0:
+            incoming = head - translation_of(joint_skel[parent])
+            if wp.length(incoming) > 0.0:
+                axis = wp.normalize(incoming)
+        axis = wp.quat_rotate(joint_relative[j], axis)
+    bone_axis_out[b] = axis

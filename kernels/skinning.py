@@ -19,9 +19,11 @@ Attachment deformation of a vertex on bone b = (p -> c) with parameter t and sca
 - the optional concave clamp (LA-in) shortens scale vectors that cross the bisector plane.
 """
 
+import functools
+
 import warp as wp
 
-from warpdeform.kernels.math import dual_quat_translation, quat_power, smoothstep01, zone_profile
+from warpdeform.kernels.math import dual_quat_translation, quat_from_axis_half, smoothstep01, zone_profile
 
 wp.set_module_options({"enable_backward": False})
 
@@ -35,14 +37,15 @@ class AttachmentBones:
     bone_rho_minus: wp.array[float]
     bone_head: wp.array[wp.vec3]
     bone_tail: wp.array[wp.vec3]
+    bone_axis: wp.array[wp.vec3]
 
 
 @wp.struct
 class AttachmentJoints:
     joint_parent_bone: wp.array[wp.int32]
     joint_rotation: wp.array[wp.quat]
-    joint_relative: wp.array[wp.quat]
-    joint_swing: wp.array[wp.quat]
+    joint_relative_power: wp.array[wp.vec4]
+    joint_swing_power: wp.array[wp.vec4]
     joint_twist_angle: wp.array[float]
     joint_thickness: wp.array[float]
     joint_bulge: wp.array[float]
@@ -59,16 +62,8 @@ class AttachmentOptions:
     concave_clamp: int
     crease_width: float  # 0 turns crease rigidity off
     squash: int
-
-
-@wp.func
-def bone_axis(bones: AttachmentBones, joints: AttachmentJoints, b: int, fallback: wp.vec3) -> wp.vec3:
-    """Posed unit direction of bone b; a point bone uses ``fallback`` turned by its joint's relative rotation."""
-    axis = bones.bone_tail[b] - bones.bone_head[b]
-    length = wp.length(axis)
-    if length > 0.0:
-        return axis / length
-    return wp.quat_rotate(joints.joint_relative[bones.bone_joint[b]], fallback)
+    scaled: int  # some thickness differs from 1, or squash is on (set per frame)
+    bulged: int  # some bulge is non-zero (set per frame)
 
 
 @wp.func
@@ -82,133 +77,162 @@ def bone_scale(bones: AttachmentBones, joints: AttachmentJoints, options: Attach
     return scale
 
 
-@wp.kernel
-def deform_attachment_kernel(
-    first_vertex: int,
-    vertex_bone: wp.array[wp.int32],
-    vertex_t: wp.array[float],
-    vertex_offset: wp.array[wp.vec3],
-    vertex_partner: wp.array[wp.int32],
-    bones: AttachmentBones,
-    joints: AttachmentJoints,
-    options: AttachmentOptions,
-    output_transform: wp.mat44,
-    # outputs
-    vertex_out: wp.array[wp.vec3],
+@functools.cache
+def make_deform_attachment_kernel(
+    smoothing: int, smooth_profile: int, split_twist: bool, length_adjust: bool, crease: bool,
+    concave_clamp: bool, scaled: bool, bulged: bool,
 ):
-    i = first_vertex + wp.tid()
-    b = vertex_bone[i]
-    t = vertex_t[i]
-    p = bones.bone_joint[b]
-    c = bones.bone_child[b]
-    head = bones.bone_head[b]
-    tail = bones.bone_tail[b]
-    attach = head + t * (tail - head)
-    parent_bone = joints.joint_parent_bone[p]
-    partner = vertex_partner[i]
+    """The attachment kernel specialised at code-generation time for a set of options.
 
-    # Zone weights: 1 at the joint, 0 at the zone's end (a fraction rho of the bone from the joint).
-    near_p = float(0.0)
-    near_c = float(0.0)
-    if options.smoothing != 0:
-        if parent_bone >= 0:
-            near_p = 1.0 - zone_profile(t / bones.bone_rho_plus[b], options.smooth_profile)
-        if c >= 0:
-            near_c = 1.0 - zone_profile((1.0 - t) / bones.bone_rho_minus[b], options.smooth_profile)
+    Branches for options that are off compile away; the runtime ``options`` struct still carries the
+    crease width and squash. Cached, so each combination is built (and compiled) once.
+    """
 
-    # Radial scale: thickness / squash blended geometrically towards the neighbour bone across joints.
-    log_scale = wp.log(bone_scale(bones, joints, options, b))
-    if near_p > 0.0:
-        log_scale = log_scale + 0.5 * near_p * (wp.log(bone_scale(bones, joints, options, parent_bone)) - log_scale)
-    if near_c > 0.0 and partner >= 0:
-        log_scale = log_scale + 0.5 * near_c * (wp.log(bone_scale(bones, joints, options, partner)) - log_scale)
-    scale = wp.exp(log_scale)
-    width = wp.min(joints.joint_bulge_width[p], wp.min(joints.joint_bulge_center[p], 1.0 - joints.joint_bulge_center[p]))
-    if width > 0.0:
-        scale = scale * (1.0 + joints.joint_bulge[p] * smoothstep01(1.0 - wp.abs(t - joints.joint_bulge_center[p]) / width))
-    offset = vertex_offset[i] * scale
+    @wp.kernel(module="unique", enable_backward=False)
+    def deform_attachment_kernel(
+        first_vertex: int,
+        vertex_bone: wp.array[wp.int32],
+        vertex_t: wp.array[float],
+        vertex_offset: wp.array[wp.vec3],
+        vertex_partner: wp.array[wp.int32],
+        bones: AttachmentBones,
+        joints: AttachmentJoints,
+        options: AttachmentOptions,
+        output_transform: wp.mat44,
+        # outputs
+        vertex_out: wp.array[wp.vec3],
+    ):
+        i = first_vertex + wp.tid()
+        b = vertex_bone[i]
+        t = vertex_t[i]
+        p = bones.bone_joint[b]
+        c = bones.bone_child[b]
+        head = bones.bone_head[b]
+        tail = bones.bone_tail[b]
+        attach = head + t * (tail - head)
+        offset = vertex_offset[i]
+        base = joints.joint_rotation[p]
+        if wp.static(smoothing == 0 and not split_twist and not scaled and not bulged):
+            # Rigid bones (Toothman & Neff without smoothing): v' = a' + Q_b s.
+            vertex_out[i] = wp.transform_point(output_transform, attach + wp.quat_rotate(base, offset))
+            return
+        parent_bone = joints.joint_parent_bone[p]
+        partner = vertex_partner[i]
 
-    # Rotation: the bone's own (twist distributed along it when split), then the joint smoothing factors.
-    base = joints.joint_rotation[p]
-    if options.split_twist != 0 and c >= 0:
-        base = wp.quat_from_axis_angle(bone_axis(bones, joints, b, wp.vec3(1.0, 0.0, 0.0)), t * joints.joint_twist_angle[c]) * base
-    rotation = base
-    if options.smoothing == 2:
-        proximal = joints.joint_relative[p]
-        distal = joints.joint_relative[wp.max(c, 0)]
-        if options.split_twist != 0:
-            proximal = joints.joint_swing[p]
-            distal = joints.joint_swing[wp.max(c, 0)]
-        if near_p > 0.0:
-            rotation = quat_power(proximal, -0.5 * near_p) * rotation
-        if near_c > 0.0:
-            rotation = quat_power(distal, 0.5 * near_c) * rotation
-    elif options.smoothing == 1 and near_p > 0.0:
-        rotation = quat_power(joints.joint_relative[p], -near_p) * rotation
-    turned = wp.quat_rotate(rotation, offset)
-    posed = attach + turned
+        # Zone weights: 1 at the joint, 0 at the zone's end (a fraction rho of the bone from the joint).
+        near_p = float(0.0)
+        near_c = float(0.0)
+        if wp.static(smoothing != 0):
+            if parent_bone >= 0:
+                near_p = 1.0 - zone_profile(t / bones.bone_rho_plus[b], wp.static(smooth_profile))
+            if c >= 0:
+                near_c = 1.0 - zone_profile((1.0 - t) / bones.bone_rho_minus[b], wp.static(smooth_profile))
 
-    # Length adjustment and crease rigidity, against the joint of the zone the vertex is nearest to.
-    weight = wp.max(near_p, near_c)
-    shaping = options.length_adjust != 0 or options.crease_width > 0.0 or options.concave_clamp != 0
-    if weight > 0.0 and shaping:
-        child_side = near_p >= near_c
-        joint_position = tail
-        other = partner
-        if child_side:
-            joint_position = head
-            other = parent_bone
-        if other >= 0:
-            rest_length = wp.length(offset)
-            own_fallback = wp.vec3(1.0, 0.0, 0.0)
-            if child_side:
-                own_fallback = bone_axis(bones, joints, other, own_fallback)
-            own_axis = bone_axis(bones, joints, b, own_fallback)
-            other_axis = bone_axis(bones, joints, other, own_axis)
-            parent_axis = own_axis
-            child_axis = other_axis
-            if child_side:
-                parent_axis = other_axis
-                child_axis = own_axis
-            difference = parent_axis - child_axis
-            if wp.length(difference) > 1.0e-6 and wp.length(turned) > 0.0:
-                outward = wp.normalize(difference)
-                direction = wp.normalize(turned)
-                side = wp.dot(direction, outward)
-                if options.length_adjust != 0 and side > 0.0:
-                    # Convex side: back to the rest distance from the own bone, or from the joint past its end.
-                    across = direction - wp.dot(direction, own_axis) * own_axis
-                    reach = rest_length / wp.max(wp.length(across), 1.0e-6)
-                    probe = attach + reach * direction
-                    along = wp.dot(probe - head, tail - head)
-                    length_sq = wp.dot(tail - head, tail - head)
-                    past = False
+        # Radial scale: thickness / squash blended geometrically towards the neighbour bone across joints.
+        if wp.static(scaled):
+            own_scale = bone_scale(bones, joints, options, b)
+            scale = own_scale
+            if near_p > 0.0:
+                scale = scale * wp.pow(bone_scale(bones, joints, options, parent_bone) / own_scale, 0.5 * near_p)
+            if near_c > 0.0 and partner >= 0:
+                scale = scale * wp.pow(bone_scale(bones, joints, options, partner) / own_scale, 0.5 * near_c)
+            offset = offset * scale
+        if wp.static(bulged):
+            center = joints.joint_bulge_center[p]
+            width = wp.min(joints.joint_bulge_width[p], wp.min(center, 1.0 - center))
+            if width > 0.0:
+                offset = offset * (1.0 + joints.joint_bulge[p] * smoothstep01(1.0 - wp.abs(t - center) / width))
+
+        # Rotation: the bone's own (twist distributed along it when split), then the joint smoothing factors.
+        if wp.static(split_twist):
+            if c >= 0:
+                twist = t * joints.joint_twist_angle[c]
+                if twist != 0.0:
+                    base = wp.quat_from_axis_angle(bones.bone_axis[b], twist) * base
+        rotation = base
+        if wp.static(smoothing == 2):
+            if near_p > 0.0:
+                if wp.static(split_twist):
+                    rotation = quat_from_axis_half(joints.joint_swing_power[p], -0.5 * near_p) * rotation
+                else:
+                    rotation = quat_from_axis_half(joints.joint_relative_power[p], -0.5 * near_p) * rotation
+            if near_c > 0.0:
+                if wp.static(split_twist):
+                    rotation = quat_from_axis_half(joints.joint_swing_power[c], 0.5 * near_c) * rotation
+                else:
+                    rotation = quat_from_axis_half(joints.joint_relative_power[c], 0.5 * near_c) * rotation
+        if wp.static(smoothing == 1):
+            if near_p > 0.0:
+                rotation = quat_from_axis_half(joints.joint_relative_power[p], -near_p) * rotation
+        turned = wp.quat_rotate(rotation, offset)
+        posed = attach + turned
+
+        # Length adjustment and crease rigidity, against the joint of the zone the vertex is nearest to.
+        if wp.static(smoothing != 0 and (length_adjust or crease or concave_clamp)):
+            weight = wp.max(near_p, near_c)
+            if weight > 0.0:
+                child_side = near_p >= near_c
+                joint_position = tail
+                other = partner
+                if child_side:
+                    joint_position = head
+                    other = parent_bone
+                if other >= 0:
+                    own_axis = bones.bone_axis[b]
+                    other_axis = bones.bone_axis[other]
+                    parent_axis = own_axis
+                    child_axis = other_axis
                     if child_side:
-                        past = along < 0.0
-                    elif length_sq > 0.0:
-                        past = along > length_sq
-                    if past:
-                        w = attach - joint_position
-                        sw = wp.dot(direction, w)
-                        reach = -sw + wp.sqrt(wp.max(sw * sw - wp.dot(w, w) + rest_length * rest_length, 0.0))
-                    posed = attach + reach * direction
-                if options.crease_width > 0.0 and side < 0.0:
-                    # Concave side: towards the unsmoothed position, except in the band next to the joint.
-                    band = options.crease_width
-                    rigid = (1.0 - smoothstep01((weight - (1.0 - band)) / band)) * smoothstep01(-2.0 * side)
-                    posed = posed + rigid * (attach + wp.quat_rotate(base, offset) - (attach + turned))
-                if options.concave_clamp != 0:
-                    normal = wp.normalize(parent_axis + child_axis)
-                    reach_out = posed - attach
-                    crossing = wp.dot(normal, posed - joint_position)
-                    crosses = crossing < 0.0
-                    if not child_side:
-                        crosses = crossing > 0.0
-                    denominator = wp.dot(normal, reach_out)
-                    if crosses and wp.abs(denominator) > 1.0e-9:
-                        keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
-                        posed = attach + keep * reach_out
-    vertex_out[i] = wp.transform_point(output_transform, posed)
+                        parent_axis = other_axis
+                        child_axis = own_axis
+                    difference = parent_axis - child_axis
+                    reach_now = wp.length(turned)
+                    if wp.length(difference) > 1.0e-6 and reach_now > 0.0:
+                        outward = wp.normalize(difference)
+                        direction = turned / reach_now
+                        side = wp.dot(direction, outward)
+                        if wp.static(length_adjust):
+                            if side > 0.0:
+                                # Convex side: back to the rest distance from the own bone, or from the joint
+                                # past its end.
+                                rest_length = wp.length(offset)
+                                across = direction - wp.dot(direction, own_axis) * own_axis
+                                reach = rest_length / wp.max(wp.length(across), 1.0e-6)
+                                probe = attach + reach * direction
+                                along = wp.dot(probe - head, tail - head)
+                                length_sq = wp.dot(tail - head, tail - head)
+                                past = False
+                                if child_side:
+                                    past = along < 0.0
+                                elif length_sq > 0.0:
+                                    past = along > length_sq
+                                if past:
+                                    w = attach - joint_position
+                                    sw = wp.dot(direction, w)
+                                    reach = -sw + wp.sqrt(wp.max(sw * sw - wp.dot(w, w) + rest_length * rest_length, 0.0))
+                                posed = attach + reach * direction
+                        if wp.static(crease):
+                            if side < 0.0:
+                                # Concave side: towards the unsmoothed position, except in the band next to
+                                # the joint.
+                                band = options.crease_width
+                                rigid = (1.0 - smoothstep01((weight - (1.0 - band)) / band)) * smoothstep01(-2.0 * side)
+                                if rigid > 0.0:
+                                    posed = posed + rigid * (wp.quat_rotate(base, offset) - turned)
+                        if wp.static(concave_clamp):
+                            normal = wp.normalize(parent_axis + child_axis)
+                            reach_out = posed - attach
+                            crossing = wp.dot(normal, posed - joint_position)
+                            crosses = crossing < 0.0
+                            if not child_side:
+                                crosses = crossing > 0.0
+                            denominator = wp.dot(normal, reach_out)
+                            if crosses and wp.abs(denominator) > 1.0e-9:
+                                keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
+                                posed = attach + keep * reach_out
+        vertex_out[i] = wp.transform_point(output_transform, posed)
+
+    return deform_attachment_kernel
 
 
 @wp.kernel

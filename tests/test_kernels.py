@@ -22,7 +22,11 @@ from warpdeform.kernels.geometry import (
 )
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
 from warpdeform.kernels.pose import pose_bones_kernel, pose_dual_quaternion_kernel
-from warpdeform.kernels.skinning import deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.skinning import make_deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
+
+# Rigid bones: the specialised fast path, and the general path with every option that is a no-op here.
+RIGID_KERNEL = make_deform_attachment_kernel(0, 0, False, True, True, False, False, False)
+GENERAL_KERNEL = make_deform_attachment_kernel(0, 0, True, True, True, True, True, True)
 from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
 from warpdeform.synthetic import rotation_matrix, translation_matrix
 
@@ -121,12 +125,14 @@ def _rigid_attachment_inputs(rng, n, b, device):
     bones.bone_rho_minus = wp.array(np.full(b, 0.3, np.float32), dtype=float, device=device)
     bones.bone_head = wp.array(head, dtype=wp.vec3, device=device)
     bones.bone_tail = wp.array(tail, dtype=wp.vec3, device=device)
+    axis = (tail - head) / np.linalg.norm(tail - head, axis=1, keepdims=True)
+    bones.bone_axis = wp.array(axis, dtype=wp.vec3, device=device)
     joints = AttachmentJoints()
     joints.joint_parent_bone = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
     joints.joint_rotation = wp.array(rotation, dtype=wp.quat, device=device)
-    identity = np.tile([0.0, 0.0, 0.0, 1.0], (b, 1))
-    joints.joint_relative = wp.array(identity, dtype=wp.quat, device=device)
-    joints.joint_swing = wp.array(identity, dtype=wp.quat, device=device)
+    no_turn = np.tile([1.0, 0.0, 0.0, 0.0], (b, 1))  # (axis, half angle 0)
+    joints.joint_relative_power = wp.array(no_turn, dtype=wp.vec4, device=device)
+    joints.joint_swing_power = wp.array(no_turn, dtype=wp.vec4, device=device)
     joints.joint_twist_angle = wp.zeros(b, dtype=float, device=device)
     joints.joint_thickness = wp.array(np.ones(b, np.float32), dtype=float, device=device)
     joints.joint_bulge = wp.zeros(b, dtype=float, device=device)
@@ -140,6 +146,8 @@ def _rigid_attachment_inputs(rng, n, b, device):
     options.concave_clamp = 0
     options.crease_width = 0.3
     options.squash = 0
+    options.scaled = 0
+    options.bulged = 0
     arrays = [
         wp.array(data["vertex_bone"], dtype=wp.int32, device=device),
         wp.array(data["vertex_t"], dtype=float, device=device),
@@ -150,13 +158,14 @@ def _rigid_attachment_inputs(rng, n, b, device):
     return data, arrays
 
 
-def test_deform_attachment_kernel_rigid(device):
+@pytest.mark.parametrize("kernel", [RIGID_KERNEL, GENERAL_KERNEL], ids=["rigid", "general"])
+def test_deform_attachment_kernel_rigid(device, kernel):
     """Verify with smoothing off the kernel is v' = p' + t (c' - p') + Q s, then the output transform."""
     rng = np.random.default_rng(1)
     data, inputs = _rigid_attachment_inputs(rng, 500, 6, device)
     output = _random_affine(rng, 1)[0]
     out = wp.empty(500, dtype=wp.vec3, device=device)
-    wp.launch(deform_attachment_kernel, dim=500, inputs=[0, *inputs, warp_mat44(output)], outputs=[out], device=device)
+    wp.launch(kernel, dim=500, inputs=[0, *inputs, warp_mat44(output)], outputs=[out], device=device)
     expected = attachment_deform(data["vertex_bone"], data["vertex_t"], data["vertex_offset"],
                                  data["head"].astype(np.float32).astype(float), data["tail"].astype(np.float32).astype(float),
                                  data["rotation"], output)
@@ -172,8 +181,8 @@ def test_launch_split_matches_single_launch():
     device = wp.get_device("cpu")
     single = wp.empty(n, dtype=wp.vec3, device=device)
     split = wp.empty(n, dtype=wp.vec3, device=device)
-    launch_range(deform_attachment_kernel, n, args, [single], device, threads=1)
-    launch_range(deform_attachment_kernel, n, args, [split], device, threads=4)
+    launch_range(RIGID_KERNEL, n, args, [single], device, threads=1)
+    launch_range(RIGID_KERNEL, n, args, [split], device, threads=4)
     np.testing.assert_array_equal(split.numpy(), single.numpy())
 
 

@@ -51,7 +51,7 @@ def test_installed_package_ships_kernels_and_example():
 
 
 def test_kernels_folder_holds_only_warp_code():
-    """Verify kernels/ imports only warp, numpy and its own modules, and opens no files."""
+    """Verify kernels/ imports only warp, numpy, functools (kernel factories) and its own modules, and opens no files."""
     import ast
 
     for path in (ROOT / "kernels").glob("*.py"):
@@ -67,7 +67,7 @@ def test_kernels_folder_holds_only_warp_code():
                     assert node.func.id != "open", f"{path.name}: file I/O"
                 continue
             for name in names:
-                assert name in ("warp", "numpy") or name.startswith("warpdeform.kernels."), (path.name, name)
+                assert name in ("warp", "numpy", "functools") or name.startswith("warpdeform.kernels."), (path.name, name)
 
 
 def test_ci_runs_the_readme_test_command():

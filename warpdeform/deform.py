@@ -25,7 +25,7 @@ from .kernels.skinning import (
     AttachmentBones,
     AttachmentJoints,
     AttachmentOptions,
-    deform_attachment_kernel,
+    make_deform_attachment_kernel,
     skin_dqs_kernel,
     skin_lbs_kernel,
 )
@@ -148,10 +148,13 @@ class AttachmentDeformer(Deformer):
         parent_bone = joint_parent_bones(bones, skeleton)
 
         self._joints_in = _JointPoseInputs(skeleton, device, slots=joint_count)
+        joint_parent = to_device(skeleton.joint_parent.astype(np.int32), wp.int32, device)
         joint_rotation = wp.empty(joint_count, dtype=wp.quat, device=device)
         joint_relative = wp.empty(joint_count, dtype=wp.quat, device=device)
         joint_swing = wp.empty(joint_count, dtype=wp.quat, device=device)
         joint_twist_angle = wp.empty(joint_count, dtype=float, device=device)
+        joint_relative_power = wp.empty(joint_count, dtype=wp.vec4, device=device)
+        joint_swing_power = wp.empty(joint_count, dtype=wp.vec4, device=device)
         identity = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (joint_count, 1))
         self._relative_history = to_device(identity, wp.quat, device)
         self._swing_history = to_device(identity, wp.quat, device)
@@ -163,7 +166,7 @@ class AttachmentDeformer(Deformer):
             inputs=[
                 self._joints_in.joint_skel.array,
                 self._joints_in.joint_bind_inverse,
-                to_device(skeleton.joint_parent.astype(np.int32), wp.int32, device),
+                joint_parent,
                 to_device((parent_bone >= 0).astype(np.int32), wp.int32, device),
                 int(settings.split_twist),
                 0,
@@ -171,12 +174,13 @@ class AttachmentDeformer(Deformer):
                 self._swing_history,
                 self._twist_history,
             ],
-            outputs=[joint_rotation, joint_relative, joint_swing, joint_twist_angle],
+            outputs=[joint_rotation, joint_relative, joint_swing, joint_twist_angle, joint_relative_power, joint_swing_power],
             device=device,
             record_cmd=True,
         )
         bone_head = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
         bone_tail = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
+        bone_axis = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
         bone_joint = to_device(bones.bone_joint, wp.int32, device)
         bone_child = to_device(bones.bone_child, wp.int32, device)
         self._pose_bones = wp.launch(
@@ -185,11 +189,13 @@ class AttachmentDeformer(Deformer):
             inputs=[
                 self._joints_in.joint_skel.array,
                 self._joints_in.joint_bind_inverse,
+                joint_parent,
+                joint_relative,
                 bone_joint,
                 bone_child,
                 to_device(bones.bone_tail, wp.vec3, device),
             ],
-            outputs=[bone_head, bone_tail],
+            outputs=[bone_head, bone_tail, bone_axis],
             device=device,
             record_cmd=True,
         )
@@ -202,15 +208,18 @@ class AttachmentDeformer(Deformer):
         bone_data.bone_rho_minus = to_device(rho_minus, float, device)
         bone_data.bone_head = bone_head
         bone_data.bone_tail = bone_tail
+        bone_data.bone_axis = bone_axis
         self._controls = {
             name: Staging(joint_count, float, device) for name in ("thickness", "bulge", "bulge_center", "bulge_width")
         }
-        self._upload_controls(JointControls.neutral(joint_count))
+        neutral = JointControls.neutral(joint_count)
+        for name, staging in self._controls.items():
+            staging.upload(getattr(neutral, name))
         joint_data = AttachmentJoints()
         joint_data.joint_parent_bone = to_device(parent_bone, wp.int32, device)
         joint_data.joint_rotation = joint_rotation
-        joint_data.joint_relative = joint_relative
-        joint_data.joint_swing = joint_swing
+        joint_data.joint_relative_power = joint_relative_power
+        joint_data.joint_swing_power = joint_swing_power
         joint_data.joint_twist_angle = joint_twist_angle
         joint_data.joint_thickness = self._controls["thickness"].array
         joint_data.joint_bulge = self._controls["bulge"].array
@@ -224,31 +233,49 @@ class AttachmentDeformer(Deformer):
         options.concave_clamp = int(settings.concave_clamp)
         options.crease_width = float(settings.crease_width)
         options.squash = int(settings.squash)
-        self._command = RangeLaunch(
-            deform_attachment_kernel,
-            self.vertex_count,
-            inputs=[
-                to_device(binding.vertex_bone, wp.int32, device),
-                to_device(binding.vertex_t, float, device),
-                to_device(binding.vertex_offset, wp.vec3, device),
-                to_device(distal_partners(binding, skeleton), wp.int32, device),
-                bone_data,
-                joint_data,
-                options,
-                warp_mat44(_IDENTITY),
-            ],
-            outputs=[self._output.array],
-            device=device,
-            threads=threads,
-        )
+        options.scaled = int(settings.squash)
+        options.bulged = 0
+        self._options = options
+        self._vertex_inputs = [
+            to_device(binding.vertex_bone, wp.int32, device),
+            to_device(binding.vertex_t, float, device),
+            to_device(binding.vertex_offset, wp.vec3, device),
+            to_device(distal_partners(binding, skeleton), wp.int32, device),
+            bone_data,
+            joint_data,
+        ]
+        self._threads = threads
+        self._commands: dict[tuple[bool, bool], RangeLaunch] = {}
+        self._select_command()
 
     def reset_history(self) -> None:
         """Forget last frame's rotation signs (the next frame starts from the w >= 0 hemisphere)."""
         self._coherent = False
 
+    def _select_command(self) -> None:
+        """The recorded launch of the kernel variant for the current options (built on first use)."""
+        settings, options = self.settings, self._options
+        key = (bool(options.scaled), bool(options.bulged))
+        if key not in self._commands:
+            kernel = make_deform_attachment_kernel(
+                options.smoothing, options.smooth_profile, settings.split_twist, settings.length_adjust,
+                settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1],
+            )
+            self._commands[key] = RangeLaunch(
+                kernel, self.vertex_count, inputs=[*self._vertex_inputs, options, warp_mat44(_IDENTITY)],
+                outputs=[self._output.array], device=self.device, threads=self._threads,
+            )
+        self._command = self._commands[key]
+
     def _upload_controls(self, controls: JointControls) -> None:
         for name, staging in self._controls.items():
             staging.upload(getattr(controls, name))
+        # Use the kernel variant without per-vertex scale work when no control asks for it (the common case).
+        scaled = int(self.settings.squash or bool(np.any(np.asarray(controls.thickness) != 1.0)))
+        bulged = int(bool(np.any((np.asarray(controls.bulge) != 0.0) & (np.asarray(controls.bulge_width) > 0.0))))
+        if (self._options.scaled, self._options.bulged) != (scaled, bulged):
+            self._options.scaled, self._options.bulged = scaled, bulged
+            self._select_command()
 
     def _stage(self, joint_skel, controls=None):
         self._joints_in.upload(joint_skel)
