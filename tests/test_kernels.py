@@ -23,12 +23,12 @@ from warpdeform.kernels.geometry import (
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
 from warpdeform.kernels.pose import pose_bones_kernel, pose_dual_quaternion_kernel
 from warpdeform.kernels.skinning import make_deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
+from warpdeform.synthetic import rotation_matrix, translation_matrix
 
 # Rigid bones: the specialised fast path, and the general path with every option that is a no-op here.
 RIGID_KERNEL = make_deform_attachment_kernel(0, 0, False, True, True, False, False, False)
 GENERAL_KERNEL = make_deform_attachment_kernel(0, 0, True, True, True, True, True, True)
-from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
-from warpdeform.synthetic import rotation_matrix, translation_matrix
 
 
 def _random_quats(rng, n):
