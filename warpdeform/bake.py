@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import time as _time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
@@ -20,6 +20,7 @@ from .device import init_warp, resolve_device
 from .errors import InputError
 from .geometry import MeshGeometry
 from .io_usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
+from .types import AttachmentSettings
 
 __all__ = ["BakeReport", "bake", "default_output_path"]
 
@@ -44,6 +45,8 @@ class BakeReport:
     seconds_frames: float = 0.0
     """Deforming, normals, extents and authoring the samples."""
     seconds_save: float = 0.0
+    settings: dict = field(default_factory=dict)
+    """Attachment settings used (``attach`` only)."""
     warnings: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
@@ -101,6 +104,7 @@ def bake(
     device: str | None = "cpu",
     force: bool = False,
     progress: bool = False,
+    settings: AttachmentSettings | None = None,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -113,6 +117,8 @@ def bake(
         device: Warp device (``cpu``, ``cuda:0``).
         force: replace an existing output.
         progress: show a progress bar on stderr.
+        settings: attachment deformation settings (default :class:`AttachmentSettings`); the skeleton's
+            authored ``warpdeform:*`` controls and influences apply on top.
 
     Raises:
         InputError: bad input or output; nothing is written.
@@ -134,6 +140,8 @@ def bake(
         [np.stack([source.skel_to_mesh(r, m, t) for t in times]) for m in range(len(rig.meshes))]
         for r, rig in enumerate(source.rigs)
     ]
+    control_samples = [[source.joint_controls(r, t) for t in times] for r in range(len(source.rigs))]
+    settings = settings or AttachmentSettings()
 
     report = BakeReport(
         input=os.path.abspath(input_path),
@@ -142,12 +150,13 @@ def bake(
         device=str(warp_device),
         frame_range=frame_range,
         sample_count=len(times),
+        settings={f.name: getattr(settings, f.name) for f in fields(settings)} if method == "attach" else {},
         warnings=list(source.warnings),
     )
     jobs = []
     for r, rig in enumerate(source.rigs):
         for m, mesh in enumerate(rig.meshes):
-            deformer = make_deformer(method, rig.skeleton, mesh, device=warp_device)
+            deformer = make_deformer(method, rig.skeleton, mesh, settings=settings, device=warp_device)
             geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
             jobs.append((r, m, mesh, deformer, geometry))
             report.meshes.append({
@@ -162,7 +171,8 @@ def bake(
         input_path,
         source.info,
         frame_range,
-        custom_data={"warpdeform": {"version": __version__, "method": method}},
+        custom_data={"warpdeform": {"version": __version__, "method": method,
+                                    **({"settings": _layer_safe(report.settings)} if report.settings else {})}},
     )
     try:
         mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _) in jobs]
@@ -182,7 +192,7 @@ def bake(
         for ti, time_code in enumerate(times):
             root_bounds: dict[int, list[np.ndarray]] = {}
             for slot, (r, m, _mesh, deformer, geometry) in zip(mesh_slots, jobs, strict=True):
-                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti])
+                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
                 normals = geometry.normals(points_device) if geometry.with_normals else None
                 extent = geometry.extent(points_device)
                 writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
@@ -205,6 +215,18 @@ def bake(
         raise
     report.seconds = _time.perf_counter() - started
     return report
+
+
+def _layer_safe(settings: dict) -> dict:
+    """Settings as USD dictionary values (no empty dicts, numbers as floats)."""
+    safe = {}
+    for key, value in settings.items():
+        if isinstance(value, dict):
+            if value:
+                safe[key] = {str(k): float(v) for k, v in value.items()}
+        else:
+            safe[key] = value
+    return safe
 
 
 def _transform_box(extent: np.ndarray, matrix: np.ndarray) -> np.ndarray:

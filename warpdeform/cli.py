@@ -44,6 +44,43 @@ def add_frames_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_joint_args(parser: argparse.ArgumentParser) -> None:
+    """Options of attachment deformation at joints (``--method attach``); defaults as AttachmentSettings."""
+    group = parser.add_argument_group("joints (attach)")
+    group.add_argument("--smoothing", choices=["s2", "s1", "none"], default="s2",
+                       help="joint blend: s2 symmetric half-angle, s1 one-sided, none rigid bones")
+    group.add_argument("--profile", choices=["linear", "smoothstep"], default="linear", help="blend profile across a zone")
+    group.add_argument("--no-twist-split", action="store_true", help="do not distribute twist along the parent bone")
+    group.add_argument("--no-length-adjust", action="store_true", help="keep the tip on the convex side of bends")
+    group.add_argument("--crease-width", type=float, default=0.25, metavar="W",
+                       help="concave side: smooth band next to the joint as a fraction of its zone (0 = fully smooth)")
+    group.add_argument("--concave-clamp", action="store_true", help="shorten concave scale vectors at the bisector plane")
+    group.add_argument("--squash", action="store_true", help="volume-preserving stretch (radius / sqrt(stretch))")
+    group.add_argument("--influence", action="append", default=[], metavar="JOINT=LENGTH",
+                       help="influence length of a joint's zone in scene units (repeatable; JOINT is a joint path or name)")
+
+
+def joint_settings(args):
+    """AttachmentSettings from the options of :func:`add_joint_args`."""
+    from .types import AttachmentSettings
+
+    influence = {}
+    for item in args.influence:
+        name, sep, value = item.partition("=")
+        try:
+            length = float(value)
+        except ValueError:
+            length = float("nan")
+        if not sep or not name or not (length > 0.0):
+            raise InputError(f"--influence {item!r}: expected JOINT=LENGTH with a positive length")
+        influence[name] = length
+    return AttachmentSettings(
+        smoothing=args.smoothing, profile=args.profile, split_twist=not args.no_twist_split,
+        length_adjust=not args.no_length_adjust, crease_width=args.crease_width, concave_clamp=args.concave_clamp,
+        squash=args.squash, influence=influence,
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="warpdeform", description="Attachment-based character deformation on NVIDIA Warp.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -70,6 +107,22 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
     bake.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     bake.add_argument("--json", action="store_true", help="print a JSON report on stdout instead of the summary")
+    add_joint_args(bake)
+
+    compare = sub.add_parser(
+        "compare",
+        help="joint-quality metrics of attach, lbs and dqs side by side",
+        description="Deform every skinned mesh of INPUT with each method over the frames and print a table of "
+        "METHOD.md section 7 metrics per mesh (volume, bulge, candy wrapper, creases, self-intersections, "
+        "rigidity outside joints). Nothing is written.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    compare.add_argument("input", metavar="INPUT", help="UsdSkel file")
+    add_frames_args(compare)
+    compare.add_argument("--methods", default="attach,lbs,dqs", help="comma-separated methods to compare")
+    add_device_args(compare)
+    compare.add_argument("--json", action="store_true", help="print the full report as JSON")
+    add_joint_args(compare)
     return parser
 
 
@@ -91,6 +144,7 @@ def _bake(args) -> int:
         device=args.device,
         force=args.force,
         progress=show_progress,
+        settings=joint_settings(args),
     )
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2))
@@ -101,12 +155,23 @@ def _bake(args) -> int:
     return 0
 
 
+def _compare(args) -> int:
+    from .compare import compare, format_table
+
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    report = compare(args.input, frames=args.frames, methods=methods, device=args.device, settings=joint_settings(args))
+    print(json.dumps(report, indent=2, default=float) if args.json else format_table(report))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     try:
         args = build_parser().parse_args(argv)
         if args.command == "bake":
             return _bake(args)
+        if args.command == "compare":
+            return _compare(args)
         raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)

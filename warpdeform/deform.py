@@ -297,7 +297,8 @@ def _check_settings(settings: AttachmentSettings) -> None:
 
 
 def resolve_influence(skeleton: Skeleton, binding: AttachmentBinding, overrides: dict[str, float]) -> np.ndarray:
-    """Influence length per joint: the binding's (or the default rule's), with ``overrides`` applied.
+    """Influence length per joint: the binding's (or the default rule's), then the skeleton's authored
+    ``warpdeform:influence`` where positive, then ``overrides`` (CLI / settings) by joint name.
 
     Raises:
         InputError: an override names no joint of the skeleton, or is not a positive length.
@@ -306,6 +307,9 @@ def resolve_influence(skeleton: Skeleton, binding: AttachmentBinding, overrides:
     if influence is None:
         influence = default_influence(binding, skeleton)
     influence = np.array(influence, dtype=np.float64)
+    if skeleton.joint_influence is not None:
+        authored = np.asarray(skeleton.joint_influence, dtype=np.float64)
+        influence = np.where(authored > 0.0, authored, influence)
     if overrides:
         by_name: dict[str, list[int]] = {}
         for j, name in enumerate(skeleton.joint_names):

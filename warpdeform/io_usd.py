@@ -22,9 +22,11 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
 from .errors import InputError
-from .types import NormalsSpec, Rig, Skeleton, SkinnedMesh
+from .types import JointControls, NormalsSpec, Rig, Skeleton, SkinnedMesh
 
 __all__ = [
+    "CONTROL_ATTRIBUTES",
+    "INFLUENCE_ATTRIBUTE",
     "OUTPUT_EXTENSIONS",
     "BakeLayerWriter",
     "SkelStage",
@@ -35,6 +37,17 @@ __all__ = [
 ]
 
 OUTPUT_EXTENSIONS = (".usda", ".usdc", ".usd")
+
+# Per-joint attributes warpdeform reads from a Skeleton prim (float[], one value per joint, joint order).
+INFLUENCE_ATTRIBUTE = "warpdeform:influence"
+"""Influence length of each joint's smoothing zone (scene units); <= 0 keeps the automatic value."""
+CONTROL_ATTRIBUTES = {
+    "thickness": "warpdeform:thickness",
+    "bulge": "warpdeform:bulge",
+    "bulge_center": "warpdeform:bulgeCenter",
+    "bulge_width": "warpdeform:bulgeWidth",
+}
+"""Animatable shape controls (see :class:`~warpdeform.types.JointControls`); time samples are baked."""
 
 
 def _tf_message(error: Exception) -> str:
@@ -194,6 +207,10 @@ class SkelStage:
                 anim_query = skel_query.GetAnimQuery()
                 key_times = list(anim_query.GetJointTransformTimeSamples()) if anim_query else []
                 key_times += _xform_time_samples(skel.GetPrim())
+                for attribute in CONTROL_ATTRIBUTES.values():
+                    attr = skel.GetPrim().GetAttribute(attribute)
+                    if attr:
+                        key_times += attr.GetTimeSamples()
                 for prim in prims:
                     key_times += _xform_time_samples(prim)
                 self.rigs.append(
@@ -224,11 +241,39 @@ class SkelStage:
         singular = np.flatnonzero(np.abs(np.linalg.det(bind[:, :3, :3])) < 1e-12)
         if len(singular):
             raise InputError(f"{self.path}: skeleton {path}: joint '{names[singular[0]]}' has a singular bind transform")
+        influence = self._read_joint_floats(skel_query.GetSkeleton().GetPrim(), INFLUENCE_ATTRIBUTE, len(names), None)
         rest = None
         if skel_query.HasRestPose():
             rest = np.array(skel_query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), True), dtype=np.float64)
             rest = rest.reshape(-1, 4, 4) if rest.size == len(names) * 16 else None
-        return Skeleton(path=path, joint_names=names, joint_parent=parents, joint_bind=bind, joint_rest=rest)
+        return Skeleton(path=path, joint_names=names, joint_parent=parents, joint_bind=bind, joint_rest=rest,
+                        joint_influence=influence)
+
+    def _read_joint_floats(self, prim: Usd.Prim, name: str, count: int, time) -> np.ndarray | None:
+        """A per-joint float[] attribute of a Skeleton at ``time`` (None: default), or None if unauthored."""
+        attr = prim.GetAttribute(name)
+        if not attr or not attr.HasAuthoredValue():
+            return None
+        value = attr.Get(Usd.TimeCode.Default() if time is None else Usd.TimeCode(time))
+        values = np.array(value if value is not None else [], dtype=np.float64).reshape(-1)
+        if len(values) != count:
+            raise InputError(f"{self.path}: {attr.GetPath()} has {len(values)} values for {count} joints")
+        if not _finite(values):
+            raise InputError(f"{self.path}: {attr.GetPath()} contains NaN or inf")
+        return values
+
+    def joint_controls(self, rig_index: int, time: float) -> JointControls | None:
+        """The skeleton's authored shape controls at ``time`` (neutral where unauthored), or None if none are."""
+        rig = self.rigs[rig_index]
+        prim = self._queries[rig_index].skel_prim
+        count = rig.skeleton.joint_count
+        values = {key: self._read_joint_floats(prim, name, count, time) for key, name in CONTROL_ATTRIBUTES.items()}
+        if all(v is None for v in values.values()):
+            return None
+        neutral = JointControls.neutral(count)
+        return JointControls(**{
+            key: (getattr(neutral, key) if v is None else v.astype(np.float32)) for key, v in values.items()
+        })
 
     def _read_mesh(self, target: UsdSkel.SkinningQuery, skeleton: Skeleton) -> SkinnedMesh:
         prim = target.GetPrim()

@@ -248,9 +248,14 @@ def measure_pose(
     zones: list[JointZone],
     *,
     rigid_points=None,
+    rest_pairs=None,
     device="cpu",
 ) -> PoseMetrics:
-    """All metrics of one posed mesh (points in skeleton space) against its rest shape."""
+    """All metrics of one posed mesh (points in skeleton space) against its rest shape.
+
+    ``rest_pairs``: triangle pairs that already intersect at rest (:func:`self_intersections` of the rest
+    shape); they are not counted, so layered or self-touching assets report what the pose adds.
+    """
     rest = np.asarray(rest_points, np.float64)
     posed = np.asarray(posed_points, np.float64)
     tris = np.asarray(triangles, np.int64)
@@ -262,8 +267,10 @@ def measure_pose(
     ratio = d_posed / np.maximum(d_rest, 1e-12)
     axis_rest = distance_to_bone_axis(rest, binding.vertex_bone, bones.bone_head, bones.bone_tail, device=device)
     axis_posed = distance_to_bone_axis(posed, binding.vertex_bone, pose.bone_head, pose.bone_tail, device=device)
-    rest_volumes = None
     pairs = self_intersections(posed, tris, device=device)
+    if rest_pairs is not None and len(rest_pairs) and len(pairs):
+        known = {(int(a), int(b)) for a, b in rest_pairs}
+        pairs = pairs[[(int(a), int(b)) not in known for a, b in pairs]].reshape(-1, 2)
     tri_bone = binding.vertex_bone[tris]
     one_bone = np.all(tri_bone == tri_bone[:, :1], axis=1)
     same = one_bone[pairs[:, 0]] & one_bone[pairs[:, 1]] & (tri_bone[pairs[:, 0], 0] == tri_bone[pairs[:, 1], 0])
@@ -283,8 +290,6 @@ def measure_pose(
         tri = tris[zone.triangles]
         ref_rest = np.repeat(skeleton.joint_position[j][None], len(tri), axis=0)
         ref_posed = np.repeat(joint_skel[j, 3, :3][None], len(tri), axis=0)
-        if rest_volumes is None:
-            rest_volumes = {}
         v0 = triangle_volumes(rest, tri, ref_rest, device=device).sum()
         v1 = triangle_volumes(posed, tri, ref_posed, device=device).sum()
         r, L = zone.radius, zone.influence

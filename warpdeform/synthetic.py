@@ -20,12 +20,20 @@ import sys
 import numpy as np
 
 __all__ = [
+    "CYLINDER_POSES",
     "EXAMPLES",
+    "FINGER_POSES",
+    "TAPERED_POSES",
     "capped_cylinder",
+    "cylinder_elbow",
     "finger",
+    "finger_rig",
     "limb_rig",
+    "limb_stage",
+    "limb_weights",
     "quat_axis_angle",
     "rotation_matrix",
+    "tapered_arm",
     "tapered_elliptic_arm",
     "translation_matrix",
     "tube_mesh",
@@ -302,7 +310,129 @@ def finger() -> dict:
                     round_tip=True, start=-1.0)
 
 
-EXAMPLES = {"twisting_arm.usda": twisting_arm}
+def limb_weights(points_x: np.ndarray, joint_x: np.ndarray, half_width: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two-influence skin weights along a chain on x: smoothstep across +-half_width of each inner joint
+    (METHOD.md's baselines), for the lbs/dqs comparisons."""
+    n, count = len(points_x), len(joint_x)
+    weights = np.zeros((n, count))
+    weights[:, 0] = 1.0
+    for j in range(1, count - 1):
+        blend = _smoothstep((points_x - (joint_x[j] - half_width[j])) / (2.0 * half_width[j]))
+        moved = weights[:, j - 1] * blend
+        weights[:, j - 1] -= moved
+        weights[:, j] += moved
+    order = np.argsort(-weights, axis=1, kind="stable")[:, :2]
+    chosen = np.take_along_axis(weights, order, axis=1)
+    chosen /= chosen.sum(axis=1, keepdims=True)
+    return order.astype(np.int32), chosen.astype(np.float32)
+
+
+def limb_stage(name: str, rig: dict, joint_names: list[str], poses: list[dict], *, comment: str) -> dict:
+    """Keyword arguments of ``author_skinned_stage`` for a synthetic limb: one pose per frame (1, 2, ...).
+
+    Args:
+        rig: a :func:`limb_rig` dict.
+        poses: per frame, {joint index: (axis, radians)} local rotations, optionally ``"stretch"``:
+            {joint index: factor} scaling the joint's rest offset from its parent.
+    """
+    position = rig["joint_position"]
+    count = len(position)
+    bind = np.stack([translation_matrix(p) for p in position])
+    rest_local = np.stack([translation_matrix(position[0])] + [translation_matrix(position[j] - position[j - 1])
+                                                              for j in range(1, count)])
+    radius_at = np.interp(position[:, 0], rig["points"][:, 0], rig["radius"])
+    indices, weights = limb_weights(rig["points"][:, 0], position[:, 0], radius_at)
+    translations, rotations = [], []
+    for pose in poses:
+        local_t = rest_local[:, 3, :3].copy()
+        for j, factor in pose.get("stretch", {}).items():
+            local_t[j] *= factor
+        local_r = np.tile([0.0, 0.0, 0.0, 1.0], (count, 1))
+        for j, rotation in pose.items():
+            if isinstance(j, int):
+                local_r[j] = quat_axis_angle(*rotation)
+        translations.append(local_t)
+        rotations.append(local_r)
+    return {
+        "root_name": name,
+        "joint_names": joint_names,
+        "joint_bind": bind,
+        "joint_rest_local": rest_local,
+        "meshes": [{
+            "name": "Skin", "points": rig["points"], "face_vertex_counts": rig["face_vertex_counts"],
+            "face_vertex_indices": rig["face_vertex_indices"], "joint_indices": indices, "joint_weights": weights,
+            "display_color": (0.8, 0.6, 0.5),
+        }],
+        "animation": {
+            "times": np.arange(1.0, len(poses) + 1.0),
+            "translations": np.array(translations),
+            "rotations": np.array(rotations),
+            "scales": np.ones((len(poses), count, 3)),
+        },
+        "up_axis": "Y",
+        "meters_per_unit": 0.01,
+        "time_codes_per_second": 24.0,
+        "time_range": (1.0, float(len(poses))),
+        "comment": comment,
+    }
+
+
+_Z, _X, _Y = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)
+
+CYLINDER_POSES = {
+    "rest": {},
+    "bend 90": {1: (_Z, np.pi / 2)},
+    "bend 135": {1: (_Z, 3 * np.pi / 4)},
+    "twist 180": {1: (_X, np.radians(179.9))},
+    "bend 90 + twist 90": {1: (_Z, np.pi / 2), 2: (_X, np.pi / 2)},
+    "bend 90 oblique": {1: ((0.0, 1.0, 1.0), np.pi / 2)},
+    "stretch x1.5": {"stretch": {2: 1.5}},
+}
+"""Frames of ``cylinder_elbow.usda`` in order (METHOD.md R1)."""
+
+TAPERED_POSES = {
+    "rest": {},
+    "bend 90 (wide axis)": {1: (_Z, np.pi / 2)},
+    "bend 135 (wide axis)": {1: (_Z, 3 * np.pi / 4)},
+    "bend 90 (narrow axis)": {1: (_Y, np.pi / 2)},
+    "twist 180": {1: (_X, np.radians(179.9))},
+}
+"""Frames of ``tapered_arm.usda`` (METHOD.md R1b)."""
+
+FINGER_POSES = {
+    "rest": {},
+    "curl 60/90/70": {1: (_Z, np.radians(60)), 2: (_Z, np.radians(90)), 3: (_Z, np.radians(70))},
+    "fist 90/110/80": {1: (_Z, np.radians(90)), 2: (_Z, np.radians(110)), 3: (_Z, np.radians(80))},
+    "hyperextension -30": {1: (_Z, np.radians(-30))},
+    "lateral 15": {1: (_Y, np.radians(15))},
+}
+"""Frames of ``finger.usda`` (METHOD.md R2; joint 1 is the MCP)."""
+
+
+def cylinder_elbow() -> dict:
+    return limb_stage("CylinderElbow", capped_cylinder(), ["shoulder", "shoulder/elbow", "shoulder/elbow/wrist"],
+                      list(CYLINDER_POSES.values()),
+                      comment="METHOD.md R1, one test pose per frame: " + ", ".join(CYLINDER_POSES))
+
+
+def tapered_arm() -> dict:
+    return limb_stage("TaperedArm", tapered_elliptic_arm(), ["shoulder", "shoulder/elbow", "shoulder/elbow/wrist"],
+                      list(TAPERED_POSES.values()),
+                      comment="METHOD.md R1b, one test pose per frame: " + ", ".join(TAPERED_POSES))
+
+
+def finger_rig() -> dict:
+    names = ["hand", "hand/mcp", "hand/mcp/pip", "hand/mcp/pip/dip", "hand/mcp/pip/dip/tip"]
+    return limb_stage("Finger", finger(), names, list(FINGER_POSES.values()),
+                      comment="METHOD.md R2, one test pose per frame: " + ", ".join(FINGER_POSES))
+
+
+EXAMPLES = {
+    "twisting_arm.usda": twisting_arm,
+    "cylinder_elbow.usda": cylinder_elbow,
+    "tapered_arm.usda": tapered_arm,
+    "finger.usda": finger_rig,
+}
 
 
 def write_examples(folder: str) -> list[str]:

@@ -44,6 +44,9 @@ class Skeleton:
     joint_rest: np.ndarray | None = None
     """Joint-to-parent rest transforms (``restTransforms``), (joint_count, 4, 4) float64, or None if unauthored.
     The pose used when no animation is bound."""
+    joint_influence: np.ndarray | None = None
+    """Authored influence lengths (``warpdeform:influence``), (joint_count,) float64; <= 0 means automatic.
+    None when the skeleton authors none."""
 
     @property
     def joint_count(self) -> int:
@@ -213,7 +216,7 @@ class AttachmentSettings:
     """Distribute each joint's twist along its parent bone (swing/twist decomposition)."""
     length_adjust: bool = True
     """LA-out: restore the rest distance on the convex side of bent joints (removes the tip)."""
-    crease_width: float = 0.3
+    crease_width: float = 0.25
     """Concave side of a bent joint: keep the flesh unsmoothed (in contact) except in this fraction of
     the zone next to the joint, where it blends into the smooth half rotation. 0 turns it off."""
     concave_clamp: bool = False
