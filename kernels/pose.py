@@ -15,33 +15,6 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
-def pose_bones_kernel(
-    joint_skel: wp.array[wp.mat44],
-    joint_bind_inverse: wp.array[wp.mat44],
-    bone_joint: wp.array[wp.int32],
-    bone_child: wp.array[wp.int32],
-    bone_tail_rest: wp.array[wp.vec3],
-    # outputs
-    bone_head_out: wp.array[wp.vec3],
-    bone_tail_out: wp.array[wp.vec3],
-    bone_rotation_out: wp.array[wp.quat],
-):
-    # A joint pair ends at the posed joints; a leaf extension's tail rides on its joint's skinning
-    # transform; the rotation Q_b is the polar (rotation) factor of the driving joint's skinning transform.
-    b = wp.tid()
-    j = bone_joint[b]
-    posed = joint_skel[j]
-    skinning = posed * joint_bind_inverse[j]
-    bone_head_out[b] = translation_of(posed)
-    child = bone_child[b]
-    if child >= 0:
-        bone_tail_out[b] = translation_of(joint_skel[child])
-    else:
-        bone_tail_out[b] = wp.transform_point(skinning, bone_tail_rest[b])
-    bone_rotation_out[b] = wp.quat_from_matrix(polar_rotation(upper_left(skinning)))
-
-
-@wp.kernel
 def pose_dual_quaternion_kernel(
     joint_skel: wp.array[wp.mat44],
     joint_bind_inverse: wp.array[wp.mat44],

@@ -21,7 +21,11 @@ from warpdeform.kernels.geometry import (
     gather_normal_kernel,
 )
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
-from warpdeform.kernels.pose import pose_bones_kernel, pose_dual_quaternion_kernel
+from warpdeform.kernels.pose import (
+    pose_bone_ends_kernel,
+    pose_dual_quaternion_kernel,
+    pose_joint_rotations_kernel,
+)
 from warpdeform.kernels.skinning import make_deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
 from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
 from warpdeform.synthetic import rotation_matrix, translation_matrix
@@ -364,30 +368,53 @@ def _pose_case(rng, scale):
     return skel, bones, pose
 
 
-@pytest.mark.parametrize("scale", [False, True])
-def test_pose_bones_kernel(device, scale):
-    """Verify posed bone ends and polar rotations against rig.pose_bones (float64 reference)."""
+@pytest.mark.parametrize("split_twist", [False, True])
+def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
+    """Verify joint rotations, relative rotations, swing/twist and posed bone ends against the references."""
+    from reference import joint_frames
+
+    from warpdeform.binding import joint_parent_bones
     from warpdeform.rig import pose_bones
 
-    rng = np.random.default_rng(20 + scale)
-    skel, bones, pose = _pose_case(rng, scale)
-    heads = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-    tails = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-    rotations = wp.empty(bones.bone_count, dtype=wp.quat, device=device)
-    wp.launch(
-        pose_bones_kernel, dim=bones.bone_count,
-        inputs=[wp.array(column_matrices(pose), dtype=wp.mat44, device=device),
-                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device),
-                wp.array(bones.bone_joint, dtype=wp.int32, device=device), wp.array(bones.bone_child, dtype=wp.int32, device=device),
-                wp.array(bones.bone_tail.astype(np.float32), dtype=wp.vec3, device=device)],
-        outputs=[heads, tails, rotations], device=device,
-    )
-    expected = pose_bones(bones, skel, pose)
-    np.testing.assert_allclose(heads.numpy(), expected.bone_head, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(tails.numpy(), expected.bone_tail, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    got = rotations.numpy()
-    got *= np.where(np.sum(got * expected.bone_rotation, axis=1) < 0, -1.0, 1.0)[:, None]  # q and -q are one rotation
-    np.testing.assert_allclose(got, expected.bone_rotation, atol=1e-5)
+    rng = np.random.default_rng(20 + split_twist)
+    skel, bones, pose = _pose_case(rng, scale=True)
+    parent_bone = joint_parent_bones(bones, skel)
+    n = skel.joint_count
+    rotation, relative, swing = (wp.empty(n, dtype=wp.quat, device=device) for _ in range(3))
+    twist, relative_power, swing_power = (wp.empty(n, dtype=float, device=device),
+                                          wp.empty(n, dtype=wp.vec4, device=device), wp.empty(n, dtype=wp.vec4, device=device))
+    history = [wp.array(np.tile([0, 0, 0, 1.0], (n, 1)), dtype=wp.quat, device=device) for _ in range(2)]
+    twist_history = wp.zeros(n, dtype=float, device=device)
+    joint_skel = wp.array(column_matrices(pose), dtype=wp.mat44, device=device)
+    inverse = wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device)
+    parents = wp.array(skel.joint_parent, dtype=wp.int32, device=device)
+    wp.launch(pose_joint_rotations_kernel, dim=n,
+              inputs=[joint_skel, inverse, parents, wp.array((parent_bone >= 0).astype(np.int32), dtype=wp.int32, device=device),
+                      int(split_twist), 0, history[0], history[1], twist_history],
+              outputs=[rotation, relative, swing, twist, relative_power, swing_power], device=device)
+    expected = joint_frames(skel, pose, parent_bone, split_twist)
+    sign = np.where(np.sum(rotation.numpy() * expected["rotation"], axis=1) < 0, -1.0, 1.0)[:, None]
+    np.testing.assert_allclose(rotation.numpy() * sign, expected["rotation"], atol=1e-5)
+    np.testing.assert_allclose(relative.numpy(), expected["relative"], atol=1e-5)
+    np.testing.assert_allclose(swing.numpy(), expected["swing"], atol=1e-5)
+    np.testing.assert_allclose(twist.numpy(), expected["twist_angle"], atol=1e-5)
+    # (axis, half angle): rebuilding the quaternion gives the relative rotation back.
+    power = relative_power.numpy()
+    rebuilt = np.concatenate([power[:, :3] * np.sin(power[:, 3:]), np.cos(power[:, 3:])], axis=1)
+    np.testing.assert_allclose(rebuilt, expected["relative"], atol=1e-5)
+
+    heads, tails, axes = (wp.empty(bones.bone_count, dtype=wp.vec3, device=device) for _ in range(3))
+    wp.launch(pose_bone_ends_kernel, dim=bones.bone_count,
+              inputs=[joint_skel, inverse, parents, relative, wp.array(bones.bone_joint, dtype=wp.int32, device=device),
+                      wp.array(bones.bone_child, dtype=wp.int32, device=device),
+                      wp.array(bones.bone_tail.astype(np.float32), dtype=wp.vec3, device=device)],
+              outputs=[heads, tails, axes], device=device)
+    bp = pose_bones(bones, skel, pose)
+    np.testing.assert_allclose(heads.numpy(), bp.bone_head, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(tails.numpy(), bp.bone_tail, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    positive = np.linalg.norm(bp.bone_tail - bp.bone_head, axis=1) > 0
+    unit = (bp.bone_tail - bp.bone_head)[positive] / np.linalg.norm((bp.bone_tail - bp.bone_head)[positive], axis=1, keepdims=True)
+    np.testing.assert_allclose(axes.numpy()[positive], unit, atol=1e-5)
 
 
 @pytest.mark.parametrize("scale", [False, True])

@@ -221,6 +221,12 @@ class ZoneMetrics:
     """max dihedral angle (degrees) of zone edges on the convex side: the tip."""
     concave_crease: float
     """max dihedral angle (degrees) of zone edges on the concave side: the inner crease."""
+    thickness_inner: float
+    """Ray distance from the posed joint to the surface along the inner bisector, / r (LBS: cos(theta/2))."""
+    thickness_outer: float
+    """Along the outer bisector, / r."""
+    thickness_axis: float
+    """Along the bend axis, / r."""
     same_side_pairs: int
     """Intersecting triangle pairs in the zone whose six vertices hang from one bone: folds."""
     cross_joint_pairs: int
@@ -284,6 +290,7 @@ def measure_pose(
         cross_joint_pairs=int((~same).sum()),
     )
     in_any_zone = np.zeros(len(rest), bool)
+    probes = []  # (origin, direction) per zone: inner bisector, outer bisector, bend axis
     for zone in zones:
         j = zone.joint
         in_any_zone[zone.vertices] = True
@@ -311,6 +318,14 @@ def measure_pose(
         vertex_side[verts[convex]] = 1
         vertex_side[verts[concave]] = -1
         zone_edges = np.isin(edge_faces, zone.triangles).all(axis=1)
+        main_child = np.bincount(own[~on_parent], minlength=bones.bone_count).argmax() if (~on_parent).any() else -1
+        if main_child >= 0:
+            u_main = _unit(pose.bone_tail[main_child] - pose.bone_head[main_child])
+            inner = u_main - u_parent
+            axis = np.cross(u_parent, u_main)
+            if np.linalg.norm(inner) > 1e-6 and np.linalg.norm(axis) > 1e-6:
+                origin = joint_skel[j, 3, :3]
+                probes.append((len(result.zones), [origin] * 3, [_unit(inner), -_unit(inner), _unit(axis)]))
         edge_side = vertex_side[tris[edge_faces[:, 0], 0]]
         crease = angle_posed - angle_rest
         result.zones.append(ZoneMetrics(
@@ -323,9 +338,21 @@ def measure_pose(
             min_radius_ratio=float((axis_posed[verts] / np.maximum(axis_rest[verts], 1e-12)).min()) if len(verts) else np.nan,
             convex_crease=float(crease[zone_edges & (edge_side == 1)].max(initial=0.0)),
             concave_crease=float(crease[zone_edges & (edge_side == -1)].max(initial=0.0)),
+            thickness_inner=np.nan,
+            thickness_outer=np.nan,
+            thickness_axis=np.nan,
             same_side_pairs=int((same & in_zone_tri).sum()),
             cross_joint_pairs=int((~same & in_zone_tri).sum()),
         ))
+    if probes:
+        origins = np.array([o for _, origin, _ in probes for o in origin])
+        directions = np.array([d for _, _, direction in probes for d in direction])
+        hits = cast_rays(posed, tris, origins, directions, device=device).reshape(-1, 3)
+        for (index, _, _), hit in zip(probes, hits, strict=True):
+            zone_metrics = result.zones[index]
+            r = zones[index].radius
+            values = [h / r if h >= 0 else np.nan for h in hit]
+            zone_metrics.thickness_inner, zone_metrics.thickness_outer, zone_metrics.thickness_axis = values
     if rigid_points is not None:
         outside = ~in_any_zone
         if outside.any():
