@@ -60,3 +60,412 @@ def project_closest_bone_kernel(
     vertex_bone[i] = best_bone
     vertex_t[i] = best_t
     vertex_offset[i] = v - best_attach
+
+
+@wp.func
+def attachment_on_bone(v: wp.vec3, head: wp.vec3, tail: wp.vec3) -> wp.vec4:
+    """(attachment point, t) of v's closest point on segment head -> tail."""
+    t = closest_t_on_segment(v, head, tail)
+    a = head + t * (tail - head)
+    return wp.vec4(a[0], a[1], a[2], t)
+
+
+@wp.struct
+class SurfaceQuery:
+    """The bind mesh for visibility rays: one BVH per connected component (``component_mesh``; its faces
+    are the global faces ``component_face_start[c]`` onwards, in order), each vertex's component and its
+    incident faces as CSR."""
+
+    component_mesh: wp.array[wp.uint64]
+    component_face_start: wp.array[wp.int32]
+    vertex_component: wp.array[wp.int32]
+    vertex_face_start: wp.array[wp.int32]
+    vertex_face: wp.array[wp.int32]
+
+
+@wp.func
+def sees_vertex(surface: SurfaceQuery, origin: wp.vec3, target: wp.vec3, target_vertex: int, epsilon: float) -> int:
+    """1 if the open segment origin -> target crosses no face of the target's own component except faces
+    incident to ``target_vertex`` (libigl's bone_visible semantics: both face sides count, hits within
+    ``epsilon`` of the target are ignored). Other components (a sleeve, an eyeball) neither hide nor are
+    hidden by it."""
+    offset = target - origin
+    distance = wp.length(offset)
+    if distance <= 0.0:
+        return 1
+    component = surface.vertex_component[target_vertex]
+    if component < 0:
+        return 1  # a vertex on no face: nothing can hide it
+    query = wp.mesh_query_ray(surface.component_mesh[component], origin, offset / distance, distance * (1.0 - epsilon))
+    if not query.result:
+        return 1
+    face = surface.component_face_start[component] + query.face
+    for k in range(surface.vertex_face_start[target_vertex], surface.vertex_face_start[target_vertex + 1]):
+        if surface.vertex_face[k] == face:
+            return 1
+    return 0
+
+
+RADIUS_BINS = wp.constant(4)
+
+
+@wp.func
+def envelope_radius(bone_radius: wp.array2d[float], bone_open_end: wp.array[wp.int32], b: int, t: float) -> float:
+    """Limb radius of bone ``b`` at ``t``: linear between the centres of its RADIUS_BINS bins. Beyond an
+    end that another bone continues (t clamped to 0 below a parent bone, to 1 above a child) it is 0:
+    the region past a joint belongs to the bones on the far side, not to this bone's envelope."""
+    if t <= 0.0 and (bone_open_end[b] & 1) == 0:
+        return 0.0
+    if t >= 1.0 and (bone_open_end[b] & 2) == 0:
+        return 0.0
+    x = wp.clamp(t * float(RADIUS_BINS) - 0.5, 0.0, float(RADIUS_BINS - 1))
+    k = wp.min(int(x), RADIUS_BINS - 2)
+    f = x - float(k)
+    return bone_radius[b, k] * (1.0 - f) + bone_radius[b, k + 1] * f
+
+
+@wp.kernel
+def project_visible_bone_kernel(
+    first_vertex: int,
+    surface: SurfaceQuery,
+    vertex_position: wp.array[wp.vec3],
+    bone_head: wp.array[wp.vec3],
+    bone_tail: wp.array[wp.vec3],
+    bone_radius: wp.array2d[float],
+    bone_open_end: wp.array[wp.int32],
+    bone_candidate: wp.array[wp.int32],
+    candidate_count: int,
+    tie_tolerance: float,
+    epsilon: float,
+    # outputs
+    vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
+    vertex_attach: wp.array[wp.vec3],
+    vertex_visible: wp.array[wp.int32],
+    vertex_margin: wp.array[float],
+):
+    # METHOD.md 5.2: among the ``candidate_count`` best bones, the best whose attachment sees the vertex
+    # (ties as in closest projection); none visible: the best, flagged. A bone's score is its distance
+    # minus its limb radius there (the envelope distance, see envelope_radius; radius 0 gives plain
+    # closest projection), so the side of a thick torso is not taken by a thin arm whose axis happens to
+    # be nearer. ``vertex_margin``: how much worse the runner-up visible bone scores, over the chosen
+    # distance (0.5 is METHOD.md's "1.5x farther" when radii are 0; inf when only one is visible).
+    i = first_vertex + wp.tid()
+    v = vertex_position[i]
+    previous_score = float(-3.0e38)
+    previous_bone = int(-1)
+    best_bone = int(-1)
+    best_score = float(0.0)
+    best_distance = float(0.0)
+    best_overshoot = float(0.0)
+    best_t = float(0.0)
+    best_attach = wp.vec3(0.0, 0.0, 0.0)
+    nearest_bone = int(-1)
+    nearest_t = float(0.0)
+    nearest_attach = wp.vec3(0.0, 0.0, 0.0)
+    second_score = float(3.0e38)
+    for _rank in range(candidate_count):
+        # The next-best candidate, ordered by (score, index).
+        pick = int(-1)
+        pick_score = float(3.0e38)
+        for b in range(bone_head.shape[0]):
+            if bone_candidate[b] != 0:
+                found_b = attachment_on_bone(v, bone_head[b], bone_tail[b])
+                s = wp.length(v - wp.vec3(found_b[0], found_b[1], found_b[2])) - envelope_radius(
+                    bone_radius, bone_open_end, b, found_b[3])
+                later = s > previous_score or (s == previous_score and b > previous_bone)
+                if later and (s < pick_score or (s == pick_score and b < pick)):
+                    pick = b
+                    pick_score = s
+        if pick >= 0:
+            previous_score = pick_score
+            previous_bone = pick
+            found = attachment_on_bone(v, bone_head[pick], bone_tail[pick])
+            attach = wp.vec3(found[0], found[1], found[2])
+            if nearest_bone < 0:
+                nearest_bone = pick
+                nearest_t = found[3]
+                nearest_attach = attach
+            if sees_vertex(surface, attach, v, i, epsilon) != 0:
+                overshoot = segment_overshoot(v, bone_head[pick], bone_tail[pick])
+                better = False
+                if best_bone < 0:
+                    better = True
+                elif pick_score < best_score - tie_tolerance:
+                    better = True
+                elif pick_score <= best_score + tie_tolerance and overshoot < best_overshoot - tie_tolerance:
+                    better = True
+                if better:
+                    if best_bone >= 0:
+                        second_score = wp.min(second_score, best_score)
+                    best_bone = pick
+                    best_score = pick_score
+                    best_distance = wp.length(v - attach)
+                    best_overshoot = overshoot
+                    best_t = found[3]
+                    best_attach = attach
+                else:
+                    second_score = wp.min(second_score, pick_score)
+    if best_bone >= 0:
+        vertex_bone[i] = best_bone
+        vertex_t[i] = best_t
+        vertex_attach[i] = best_attach
+        vertex_visible[i] = 1
+        vertex_margin[i] = (second_score - best_score) / wp.max(best_distance, 1.0e-20)
+    else:
+        vertex_bone[i] = nearest_bone
+        vertex_t[i] = nearest_t
+        vertex_attach[i] = nearest_attach
+        vertex_visible[i] = 0
+        vertex_margin[i] = 0.0
+
+
+@wp.func
+def count_violations(
+    bone: int,
+    i: int,
+    vertex_bone: wp.array[wp.int32],
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    bone_adjacent: wp.array2d[wp.int32],
+) -> int:
+    """How many of vertex i's mesh neighbours would sit on a bone neither equal nor adjacent to ``bone``."""
+    count = int(0)
+    for k in range(neighbour_start[i], neighbour_start[i + 1]):
+        if bone_adjacent[bone, vertex_bone[neighbour[k]]] == 0:
+            count += 1
+    return count
+
+
+@wp.func
+def candidate_bone(
+    k: int,
+    bone: int,
+    i: int,
+    vertex_bone: wp.array[wp.int32],
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    bone_neighbour_start: wp.array[wp.int32],
+    bone_neighbour: wp.array[wp.int32],
+) -> int:
+    """The k-th bone of METHOD.md 5.3's candidate set C: the vertex's bone, then its skeleton
+    neighbours, then the bones of the vertex's mesh neighbours."""
+    count = bone_neighbour_start[bone + 1] - bone_neighbour_start[bone]
+    if k == 0:
+        return bone
+    if k <= count:
+        return bone_neighbour[bone_neighbour_start[bone] + k - 1]
+    return vertex_bone[neighbour[neighbour_start[i] + k - 1 - count]]
+
+
+@wp.kernel
+def smooth_attachments_kernel(
+    first_vertex: int,
+    attach_in: wp.array[wp.vec3],
+    vertex_pinned: wp.array[wp.int32],
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    step: float,
+    # outputs
+    attach_out: wp.array[wp.vec3],
+):
+    # One uniform Laplacian step of the attachment field, A + step (mean of neighbours - A); pinned
+    # vertices hold theirs (they are the boundary values the field relaxes towards).
+    i = first_vertex + wp.tid()
+    a = attach_in[i]
+    start = neighbour_start[i]
+    end = neighbour_start[i + 1]
+    if vertex_pinned[i] == 0 and end > start:
+        mean = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(start, end):
+            mean += attach_in[neighbour[k]]
+        mean = mean / float(end - start)
+        a = a + step * (mean - a)
+    attach_out[i] = a
+
+
+@wp.kernel
+def reproject_attachments_kernel(
+    first_vertex: int,
+    surface: SurfaceQuery,
+    vertex_position: wp.array[wp.vec3],
+    smoothed: wp.array[wp.vec3],
+    vertex_pinned: wp.array[wp.int32],
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    bone_neighbour_start: wp.array[wp.int32],
+    bone_neighbour: wp.array[wp.int32],
+    bone_adjacent: wp.array2d[wp.int32],
+    bone_head: wp.array[wp.vec3],
+    bone_tail: wp.array[wp.vec3],
+    bone_candidate: wp.array[wp.int32],
+    switch_bones: int,
+    epsilon: float,
+    vertex_bone_in: wp.array[wp.int32],
+    vertex_t_in: wp.array[float],
+    attach_in: wp.array[wp.vec3],
+    # outputs
+    vertex_bone_out: wp.array[wp.int32],
+    vertex_t_out: wp.array[float],
+    attach_out: wp.array[wp.vec3],
+    moved_out: wp.array[float],
+):
+    # METHOD.md 5.3 (B1): the smoothed attachment goes back onto the skeleton, to the nearest bone of the
+    # candidate set C that breaks no more skeleton adjacencies with the mesh neighbours than the current
+    # bone does, if from there the vertex is visible; otherwise the vertex keeps its attachment (its
+    # smoothed value is dropped). Pinned vertices keep theirs.
+    i = first_vertex + wp.tid()
+    bone = vertex_bone_in[i]
+    t = vertex_t_in[i]
+    attach = attach_in[i]
+    if vertex_pinned[i] == 0:
+        target = smoothed[i]
+        allowed = count_violations(bone, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent)
+        pick = int(-1)
+        pick_distance = float(3.0e38)
+        pick_found = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        total = 1
+        if switch_bones != 0:
+            total = 1 + bone_neighbour_start[bone + 1] - bone_neighbour_start[bone] + neighbour_start[i + 1] - neighbour_start[i]
+        for k in range(total):
+            c = candidate_bone(k, bone, i, vertex_bone_in, neighbour_start, neighbour, bone_neighbour_start, bone_neighbour)
+            if bone_candidate[c] != 0:
+                if count_violations(c, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent) <= allowed:
+                    found = attachment_on_bone(target, bone_head[c], bone_tail[c])
+                    d = wp.length(target - wp.vec3(found[0], found[1], found[2]))
+                    if d < pick_distance or (d == pick_distance and c < pick):
+                        pick = c
+                        pick_distance = d
+                        pick_found = found
+        if pick >= 0:
+            point = wp.vec3(pick_found[0], pick_found[1], pick_found[2])
+            if sees_vertex(surface, point, vertex_position[i], i, epsilon) != 0:
+                bone = pick
+                t = pick_found[3]
+                attach = point
+    vertex_bone_out[i] = bone
+    vertex_t_out[i] = t
+    attach_out[i] = attach
+    moved_out[i] = wp.length(attach - attach_in[i])
+
+
+@wp.kernel
+def repair_adjacency_kernel(
+    first_vertex: int,
+    surface: SurfaceQuery,
+    vertex_position: wp.array[wp.vec3],
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    bone_neighbour_start: wp.array[wp.int32],
+    bone_neighbour: wp.array[wp.int32],
+    bone_adjacent: wp.array2d[wp.int32],
+    bone_head: wp.array[wp.vec3],
+    bone_tail: wp.array[wp.vec3],
+    bone_radius: wp.array2d[float],
+    bone_open_end: wp.array[wp.int32],
+    bone_candidate: wp.array[wp.int32],
+    epsilon: float,
+    vertex_bone_in: wp.array[wp.int32],
+    vertex_t_in: wp.array[float],
+    attach_in: wp.array[wp.vec3],
+    # outputs
+    vertex_bone_out: wp.array[wp.int32],
+    vertex_t_out: wp.array[float],
+    attach_out: wp.array[wp.vec3],
+    changed_out: wp.array[wp.int32],
+):
+    # A vertex with a neighbour on a bone that is not adjacent to its own (METHOD.md 5.5's adjacency
+    # violation) moves to the candidate bone of C that leaves the fewest violations, best envelope score
+    # first, if that is fewer than now and its attachment sees the vertex: a torso vertex beside a thigh
+    # vertex moves to the pelvis -> hip bone between them, so every seam between limbs runs through the
+    # bones that connect them.
+    i = first_vertex + wp.tid()
+    bone = vertex_bone_in[i]
+    t = vertex_t_in[i]
+    attach = attach_in[i]
+    changed = int(0)
+    current = count_violations(bone, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent)
+    if current > 0:
+        v = vertex_position[i]
+        pick = int(-1)
+        pick_violations = current
+        pick_score = float(3.0e38)
+        pick_found = wp.vec4(0.0, 0.0, 0.0, 0.0)
+        total = 1 + bone_neighbour_start[bone + 1] - bone_neighbour_start[bone] + neighbour_start[i + 1] - neighbour_start[i]
+        for k in range(1, total):
+            c = candidate_bone(k, bone, i, vertex_bone_in, neighbour_start, neighbour, bone_neighbour_start, bone_neighbour)
+            if bone_candidate[c] != 0 and c != bone:
+                n = count_violations(c, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent)
+                found = attachment_on_bone(v, bone_head[c], bone_tail[c])
+                s = wp.length(v - wp.vec3(found[0], found[1], found[2])) - envelope_radius(bone_radius, bone_open_end, c, found[3])
+                if n < pick_violations or (n == pick_violations and pick >= 0 and (s < pick_score or (s == pick_score and c < pick))):
+                    point = wp.vec3(found[0], found[1], found[2])
+                    if sees_vertex(surface, point, v, i, epsilon) != 0:
+                        pick = c
+                        pick_violations = n
+                        pick_score = s
+                        pick_found = found
+        if pick >= 0:
+            bone = pick
+            t = pick_found[3]
+            attach = wp.vec3(pick_found[0], pick_found[1], pick_found[2])
+            changed = 1
+    vertex_bone_out[i] = bone
+    vertex_t_out[i] = t
+    attach_out[i] = attach
+    changed_out[i] = changed
+
+
+@wp.kernel
+def check_visibility_kernel(
+    surface: SurfaceQuery,
+    vertex_position: wp.array[wp.vec3],
+    query_vertex: wp.array[wp.int32],
+    query_origin: wp.array[wp.vec3],
+    epsilon: float,
+    # outputs
+    query_visible: wp.array[wp.int32],
+):
+    # Whether each origin sees its vertex (METHOD.md 5.5's invisible attachments; leaf extents).
+    k = wp.tid()
+    i = query_vertex[k]
+    query_visible[k] = sees_vertex(surface, query_origin[k], vertex_position[i], i, epsilon)
+
+
+@wp.kernel
+def measure_binding_edges_kernel(
+    edge_vertex: wp.array[wp.vec2i],
+    vertex_position: wp.array[wp.vec3],
+    attach: wp.array[wp.vec3],
+    vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
+    bone_adjacent: wp.array2d[wp.int32],
+    bone_head: wp.array[wp.vec3],
+    bone_tail: wp.array[wp.vec3],
+    # outputs
+    edge_gap: wp.array[float],
+    edge_violation: wp.array[wp.int32],
+    edge_flip: wp.array[wp.int32],
+):
+    # METHOD.md 5.5 per edge: gap ratio |a_i - a_j| / |v_i - v_j|; adjacency violation (bones neither equal
+    # nor skeleton neighbours); t-ordering flip on a shared bone along its axis.
+    e = wp.tid()
+    i = edge_vertex[e][0]
+    j = edge_vertex[e][1]
+    span = vertex_position[j] - vertex_position[i]
+    length = wp.length(span)
+    edge_gap[e] = wp.length(attach[j] - attach[i]) / wp.max(length, 1.0e-20)
+    bi = vertex_bone[i]
+    bj = vertex_bone[j]
+    edge_violation[e] = 0
+    if bi != bj and bone_adjacent[bi, bj] == 0:
+        edge_violation[e] = 1
+    edge_flip[e] = 0
+    if bi == bj:
+        axis = bone_tail[bi] - bone_head[bi]
+        axis_length = wp.length(axis)
+        if axis_length > 0.0:
+            along = wp.dot(span, axis / axis_length)
+            dt = vertex_t[j] - vertex_t[i]
+            if wp.abs(along) > 0.5 * length and dt * along < 0.0:
+                edge_flip[e] = 1

@@ -18,8 +18,10 @@ from .types import AttachmentBinding, Bones, Skeleton
 __all__ = [
     "INFLUENCE_PER_RADIUS",
     "bind_closest",
+    "build_bones",
     "default_influence",
     "distal_partners",
+    "finish_binding",
     "joint_parent_bones",
     "joint_radius",
     "project_closest",
@@ -67,25 +69,30 @@ def project_closest(
     return vertex_bone.numpy(), vertex_t.numpy(), vertex_offset.numpy()
 
 
-def bind_closest(
+def build_bones(
     points_skel: np.ndarray,
     skeleton: Skeleton,
     *,
     driving_joints: np.ndarray | None = None,
+    sees=None,
     device=None,
-) -> AttachmentBinding:
-    """Bind every vertex to its closest bone (Toothman & Neff's closest projection).
+) -> tuple[Bones, float]:
+    """The bones vertices may bind to: joint pairs and leaf extensions (rules in :mod:`warpdeform.rig`).
 
     Args:
-        points_skel: bind-pose vertex positions in skeleton space, shape (vertex_count, 3).
-        skeleton: the skeleton; bones come from its joints (rules in :mod:`warpdeform.rig`).
+        points_skel: bind-pose vertex positions in skeleton space, shape (vertex_count, 3); they size the
+            leaf extensions.
+        skeleton: the skeleton.
         driving_joints: indices of the joints allowed to drive these vertices (the bake passes the
             joints with a non-zero skin weight on the mesh, so a prop weighted to the head binds only to
             the head's bones); None allows every joint.
+        sees: optional visibility test ``sees(origins (k, 3), vertices (k,)) -> (k,) bool`` (see
+            :mod:`warpdeform.refine`); when given, only vertices that a leaf joint sees size its extension,
+            so a hand hanging beside the hip does not aim its extension at the torso.
         device: Warp device for the projection kernel.
 
     Returns:
-        The binding, with the bones it refers to, in skeleton space.
+        (bones, tie tolerance in scene units).
 
     Raises:
         InputError: the skeleton has no usable bone for these vertices.
@@ -104,6 +111,10 @@ def bind_closest(
         )
         at_tail = pair_t >= 1.0
         beyond_leaf[at_tail] = pairs.bone_child[pair_bone[at_tail]]
+        if sees is not None and at_tail.any():
+            index = np.nonzero(at_tail)[0]
+            hidden = ~np.asarray(sees(skeleton.joint_position[beyond_leaf[index]], index), bool)
+            beyond_leaf[index[hidden]] = -1
     elif leaves:
         roots = np.asarray(leaves)
         nearest = np.argmin(np.linalg.norm(points[:, None, :] - skeleton.joint_position[roots][None], axis=2), axis=1)
@@ -125,15 +136,38 @@ def bind_closest(
         bones.bone_candidate = bones.bone_candidate * allowed[bones.bone_joint].astype(np.int32)
     if not bones.bone_candidate.any():
         raise InputError(f"skeleton {skeleton.path}: no bone of positive length is driven by the mesh's joints")
+    return bones, tolerance
 
+
+def bind_closest(
+    points_skel: np.ndarray,
+    skeleton: Skeleton,
+    *,
+    driving_joints: np.ndarray | None = None,
+    device=None,
+) -> AttachmentBinding:
+    """Bind every vertex to its closest bone (Toothman & Neff's closest projection, METHOD.md 5.1).
+
+    Args: as :func:`build_bones`.
+
+    Returns:
+        The binding, with the bones it refers to and default influences, in skeleton space.
+    """
+    points = np.asarray(points_skel, dtype=np.float64).reshape(-1, 3)
+    bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, device=device)
     vertex_bone, vertex_t, vertex_offset = project_closest(
         points, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance=tolerance, device=device
     )
+    return finish_binding(skeleton, bones, vertex_bone, vertex_t, vertex_offset)
+
+
+def finish_binding(skeleton: Skeleton, bones: Bones, vertex_bone, vertex_t, vertex_offset) -> AttachmentBinding:
+    """An AttachmentBinding with the default influences computed from it."""
     binding = AttachmentBinding(
         bones=bones,
-        vertex_bone=vertex_bone.astype(np.int32),
-        vertex_t=vertex_t.astype(np.float32),
-        vertex_offset=vertex_offset.astype(np.float32),
+        vertex_bone=np.asarray(vertex_bone).astype(np.int32),
+        vertex_t=np.asarray(vertex_t).astype(np.float32),
+        vertex_offset=np.asarray(vertex_offset).astype(np.float32),
     )
     binding.joint_influence = default_influence(binding, skeleton)
     return binding

@@ -1,0 +1,561 @@
+"""Better bindings than closest projection (METHOD.md 5.2-5.4), and how to measure one (5.5).
+
+- ``visibility``: a bone counts for a vertex only if the segment from its attachment to the vertex
+  crosses no face (libigl's ``bone_visible`` semantics), among the four nearest bones;
+- ``smooth`` (B1, the default): visibility, then interleaved Laplacian smoothing of the attachment
+  field and reprojection onto the skeleton, each vertex choosing among its bone, that bone's skeleton
+  neighbours and its mesh neighbours' bones, keeping a new attachment only when it sees the vertex;
+- ``smooth-mesh`` (B2): smooth the mesh itself a few steps, reproject, repeat;
+- ``contract``: Au et al.'s mesh contraction; the contracted point chooses the bone, the original vertex
+  gives t, then B1 rounds settle the edges whose ends disagree.
+
+Every per-vertex step is a Warp kernel (``kernels/binding.py``) over CSR adjacency built here once;
+contraction solves its sparse systems with SciPy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from .binding import build_bones, finish_binding, project_closest
+from .device import launch_range, resolve_device, to_device
+from .errors import InputError
+from .kernels.binding import (
+    RADIUS_BINS,
+    SurfaceQuery,
+    check_visibility_kernel,
+    measure_binding_edges_kernel,
+    project_visible_bone_kernel,
+    repair_adjacency_kernel,
+    reproject_attachments_kernel,
+    smooth_attachments_kernel,
+)
+from .types import AttachmentBinding, Bones, Skeleton
+
+__all__ = [
+    "BIND_MODES",
+    "DEFAULT_BIND_MODE",
+    "BindingReport",
+    "MeshTopology",
+    "bind",
+    "binding_report",
+    "contract_mesh",
+]
+
+BIND_MODES = ("closest", "visibility", "envelope", "smooth", "smooth-mesh", "contract")
+DEFAULT_BIND_MODE = "smooth"
+"""Chosen by the measurements in docs/BINDING.md (misbinding, adjacency, leak on R3-R6)."""
+
+VISIBILITY_EPSILON = 1e-4
+"""Relative slack of a visibility ray: hits within this fraction of the target are ignored (METHOD.md 5.2)."""
+CANDIDATE_BONES = 4
+"""Bones tried per vertex by visible projection, best envelope score first."""
+ENVELOPE_ROUNDS = 2
+"""Envelope refits after the first (plain) visible projection."""
+RADIUS_QUANTILE = 0.25
+"""Quantile of a bone's vertex distances taken as its radius (low: vertices of thicker neighbours that
+the previous round put on it inflate the upper quantiles)."""
+PIN_MARGIN = 0.5
+"""B1 pins a vertex whose runner-up visible bone scores worse by this fraction of its distance
+(METHOD.md's "1.5x farther" when envelopes are 0)."""
+SMOOTH_ROUNDS = 10
+SMOOTH_SUBSTEPS = 50
+"""B1 schedule: reprojections, and Laplacian steps (lambda 0.5) of the attachment field before each."""
+SMOOTH_SWITCHES_BONES = False
+"""Whether B1's reprojection may move a vertex to another bone of C. Off: measured on the shared assets,
+switching lets attachments drift across joints (RiggedSimple's agreement with its artist weights falls
+from 100 % to 80 %); bones change only in the adjacency repair, which uses C."""
+GAP_RATIO = 3.0
+"""An edge is a gap when its attachments are this many times farther apart than its vertices (5.5)."""
+
+
+@dataclass
+class MeshTopology:
+    """Connectivity of a triangle mesh, built once for binding: CSR vertex -> faces and vertex -> neighbours."""
+
+    triangles: np.ndarray
+    edges: np.ndarray
+    """Unique undirected edges (k, 2), int32."""
+    face_start: np.ndarray
+    face: np.ndarray
+    neighbour_start: np.ndarray
+    neighbour: np.ndarray
+
+    @classmethod
+    def build(cls, vertex_count: int, triangles: np.ndarray) -> MeshTopology:
+        tris = np.asarray(triangles, np.int64).reshape(-1, 3)
+        corner_vertex = tris.ravel()
+        corner_face = np.repeat(np.arange(len(tris)), 3)
+        order = np.argsort(corner_vertex, kind="stable")
+        face_start = np.concatenate([[0], np.cumsum(np.bincount(corner_vertex, minlength=vertex_count))])
+        pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+        pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        both = np.concatenate([pairs, pairs[:, ::-1]])
+        both = both[np.lexsort((both[:, 1], both[:, 0]))]
+        neighbour_start = np.concatenate([[0], np.cumsum(np.bincount(both[:, 0], minlength=vertex_count))])
+        return cls(tris.astype(np.int32), pairs.astype(np.int32), face_start.astype(np.int32),
+                   corner_face[order].astype(np.int32), neighbour_start.astype(np.int32), both[:, 1].astype(np.int32))
+
+
+def bone_adjacency(bones: Bones) -> np.ndarray:
+    """(bone_count, bone_count) bool: bones that share a joint (a bone is adjacent to itself)."""
+    ends = [{int(bones.bone_joint[b])} | ({int(bones.bone_child[b])} if bones.bone_child[b] >= 0 else set())
+            for b in range(bones.bone_count)]
+    adjacent = np.zeros((bones.bone_count, bones.bone_count), bool)
+    for a in range(bones.bone_count):
+        for b in range(bones.bone_count):
+            adjacent[a, b] = bool(ends[a] & ends[b])
+    return adjacent
+
+
+class _Visibility:
+    """The rest mesh for visibility rays (kernels.binding.SurfaceQuery): one Warp BVH per connected
+    component, so a separate shell (a sleeve, an eyeball, an interior sphere) never hides a vertex of
+    another, plus the vertex -> faces CSR."""
+
+    def __init__(self, points, topology: MeshTopology, device):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        self.device = device
+        n = len(points)
+        tris = topology.triangles
+        self.points = to_device(points, wp.vec3, device)
+        edges = topology.edges
+        graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+        _, vertex_component = connected_components(graph, directed=False)
+        face_component = vertex_component[tris[:, 0]] if len(tris) else np.zeros(0, np.int64)
+        # Renumber components that own faces 0..c-1; vertices on no face get -1.
+        owners, face_component = np.unique(face_component, return_inverse=True)
+        lookup = np.full(vertex_component.max(initial=0) + 1, -1, np.int64)
+        lookup[owners] = np.arange(len(owners))
+        vertex_component = lookup[vertex_component]
+        order = np.argsort(face_component, kind="stable")
+        sorted_tris = tris[order]
+        start = np.searchsorted(face_component[order], np.arange(len(owners) + 1)).astype(np.int32)
+        self.component_count = len(owners)
+        self.meshes = [
+            wp.Mesh(points=self.points, indices=to_device(sorted_tris[start[c]:start[c + 1]].ravel(), wp.int32, device))
+            for c in range(len(owners))
+        ]
+        # Vertex -> faces in the sorted face order.
+        rank = np.empty(len(order), np.int64)
+        rank[order] = np.arange(len(order))
+        surface = SurfaceQuery()
+        surface.component_mesh = wp.array([m.id for m in self.meshes] or [0], dtype=wp.uint64, device=device)
+        surface.component_face_start = to_device(start, wp.int32, device)
+        surface.vertex_component = to_device(vertex_component.astype(np.int32), wp.int32, device)
+        surface.vertex_face_start = to_device(topology.face_start, wp.int32, device)
+        surface.vertex_face = to_device(rank[topology.face].astype(np.int32), wp.int32, device)
+        self.surface = surface
+
+    def sees(self, origins: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+        """Whether each origin (k, 3) sees its vertex (k,) (kernels.binding.sees_vertex), (k,) bool."""
+        k = len(vertices)
+        if k == 0:
+            return np.zeros(0, bool)
+        result = wp.empty(k, dtype=wp.int32, device=self.device)
+        wp.launch(check_visibility_kernel, dim=k,
+                  inputs=[self.surface, self.points, to_device(np.asarray(vertices, np.int32), wp.int32, self.device),
+                          to_device(origins, wp.vec3, self.device), VISIBILITY_EPSILON],
+                  outputs=[result], device=self.device)
+        return result.numpy() == 1
+
+
+def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
+    """Per bone, bit 1: its head is a root joint (nothing continues below it); bit 2: it is a leaf
+    extension (nothing continues past its tail). Envelopes extend past open ends only."""
+    head_open = skeleton.joint_parent[bones.bone_joint] < 0
+    tail_open = bones.bone_child < 0
+    return (head_open.astype(np.int32) | (tail_open.astype(np.int32) << 1)).astype(np.int32)
+
+
+def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance) -> np.ndarray:
+    """Limb radius along each bone from a binding, (bone_count, RADIUS_BINS) float64: per bin of t the
+    median distance of the bone's vertices in it (at least 8, else the bone's overall median); bones with
+    no vertices take the mean of their skeleton neighbours'."""
+    bins = int(RADIUS_BINS)
+    profile = np.full((bones.bone_count, bins), np.nan)
+    vertex_bin = np.minimum((np.asarray(vertex_t) * bins).astype(np.int64), bins - 1)
+    for b in range(bones.bone_count):
+        mine = vertex_bone == b
+        if not mine.any():
+            continue
+        overall = np.quantile(vertex_distance[mine], RADIUS_QUANTILE)
+        for k in range(bins):
+            here = mine & (vertex_bin == k)
+            profile[b, k] = np.quantile(vertex_distance[here], RADIUS_QUANTILE) if here.sum() >= 8 else overall
+    adjacent = bone_adjacency(bones)
+    for _ in range(bones.bone_count):
+        missing = np.isnan(profile[:, 0])
+        if not missing.any():
+            break
+        for b in np.nonzero(missing)[0]:
+            known = adjacent[b] & ~missing
+            if known.any():
+                profile[b] = profile[known].mean()
+    return np.nan_to_num(profile, nan=0.0)
+
+
+class _BindingState:
+    """Device copies of everything the per-vertex binding kernels read: the surface for visibility rays,
+    mesh and skeleton adjacency as CSR, bones, their envelopes, and the current (bone, t, attachment)
+    per vertex."""
+
+    def __init__(self, points, skeleton: Skeleton, bones: Bones, tolerance: float, topology: MeshTopology,
+                 visibility: _Visibility):
+        device = visibility.device
+        self.device = device
+        self.points = points
+        self.bones = bones
+        self.skeleton = skeleton
+        self.tolerance = float(tolerance)
+        self.topology = topology
+        self.visibility = visibility
+        self.vertex_count = len(points)
+        adjacent = bone_adjacency(bones)
+        rows, cols = np.nonzero(adjacent & ~np.eye(bones.bone_count, dtype=bool))
+        bone_neighbour_start = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=bones.bone_count))])
+        self.neighbour_start = to_device(topology.neighbour_start, wp.int32, device)
+        self.neighbour = to_device(topology.neighbour, wp.int32, device)
+        self.bone_neighbour_start = to_device(bone_neighbour_start.astype(np.int32), wp.int32, device)
+        self.bone_neighbour = to_device(cols.astype(np.int32), wp.int32, device)
+        self.bone_adjacent = to_device(adjacent.astype(np.int32), wp.int32, device)
+        self.head = to_device(bones.bone_head, wp.vec3, device)
+        self.tail = to_device(bones.bone_tail, wp.vec3, device)
+        self.candidate = to_device(bones.bone_candidate, wp.int32, device)
+        self.open_end_host = bone_open_ends(bones, skeleton)
+        self.open_end = to_device(self.open_end_host, wp.int32, device)
+        self.set_radius(np.zeros((bones.bone_count, int(RADIUS_BINS))))
+        n = self.vertex_count
+        self.vertex_bone = wp.zeros(n, dtype=wp.int32, device=device)
+        self.vertex_t = wp.zeros(n, dtype=float, device=device)
+        self.attach = wp.zeros(n, dtype=wp.vec3, device=device)
+        self.vertex_visible = wp.zeros(n, dtype=wp.int32, device=device)
+        self.vertex_margin = wp.zeros(n, dtype=float, device=device)
+        self._bone_b = wp.empty_like(self.vertex_bone)
+        self._t_b = wp.empty_like(self.vertex_t)
+        self._attach_b = wp.empty_like(self.attach)
+        self._flag = wp.empty(n, dtype=wp.int32, device=device)
+        self._moved = wp.empty(n, dtype=float, device=device)
+        self._smoothed = wp.empty_like(self.attach)
+        self._smoothed_b = wp.empty_like(self.attach)
+
+    def set_radius(self, radius: np.ndarray) -> None:
+        self.radius_host = np.asarray(radius, np.float64)
+        self.radius = to_device(self.radius_host, float, self.device)
+
+    def set_binding(self, vertex_bone, vertex_t) -> None:
+        bones = self.bones
+        vertex_bone = np.asarray(vertex_bone, np.int32)
+        vertex_t = np.asarray(vertex_t, np.float64)
+        attach = bones.bone_head[vertex_bone] + vertex_t[:, None] * (bones.bone_tail[vertex_bone] - bones.bone_head[vertex_bone])
+        self.vertex_bone.assign(vertex_bone)
+        self.vertex_t.assign(vertex_t.astype(np.float32))
+        self.attach.assign(attach.astype(np.float32))
+
+    def host(self):
+        """(vertex_bone, vertex_t, vertex_offset) on the host."""
+        attach = self.attach.numpy().astype(np.float64)
+        return self.vertex_bone.numpy().copy(), self.vertex_t.numpy().copy(), self.points - attach
+
+    def _swap(self) -> None:
+        self.vertex_bone, self._bone_b = self._bone_b, self.vertex_bone
+        self.vertex_t, self._t_b = self._t_b, self.vertex_t
+        self.attach, self._attach_b = self._attach_b, self.attach
+
+    def project(self) -> None:
+        """Visible projection with the current envelopes (METHOD.md 5.2; radius 0 = plain)."""
+        launch_range(
+            project_visible_bone_kernel, self.vertex_count,
+            inputs=[self.visibility.surface, self.visibility.points, self.head, self.tail, self.radius, self.open_end,
+                    self.candidate, CANDIDATE_BONES, self.tolerance, VISIBILITY_EPSILON],
+            outputs=[self.vertex_bone, self.vertex_t, self.attach, self.vertex_visible, self.vertex_margin],
+            device=self.device,
+        )
+
+    def fit_envelopes(self) -> None:
+        """Envelope radii from the current binding (:func:`bone_radius_profile`)."""
+        vertex_bone, vertex_t, vertex_offset = self.host()
+        self.set_radius(bone_radius_profile(self.bones, vertex_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1)))
+
+    def repair_adjacency(self, max_rounds: int = 64) -> int:
+        """Move vertices off adjacency violations onto connecting bones (repair_adjacency_kernel) until
+        nothing changes; returns the rounds used."""
+        for round_index in range(max_rounds):
+            launch_range(
+                repair_adjacency_kernel, self.vertex_count,
+                inputs=[self.visibility.surface, self.visibility.points, self.neighbour_start, self.neighbour,
+                        self.bone_neighbour_start, self.bone_neighbour, self.bone_adjacent, self.head, self.tail,
+                        self.radius, self.open_end, self.candidate, VISIBILITY_EPSILON,
+                        self.vertex_bone, self.vertex_t, self.attach],
+                outputs=[self._bone_b, self._t_b, self._attach_b, self._flag], device=self.device,
+            )
+            self._swap()
+            if not self._flag.numpy().any():
+                return round_index
+        return max_rounds
+
+    def smooth(self, pinned: np.ndarray, *, rounds: int, substeps: int, step: float = 0.5) -> int:
+        """B1 (METHOD.md 5.3): ``substeps`` Laplacian steps of the attachment field between reprojections,
+        ``rounds`` times, stopping when no attachment moves by 1e-4 of the mesh diagonal."""
+        pinned_a = to_device(np.asarray(pinned, np.int32), wp.int32, self.device)
+        limit = 1e-4 * float(np.linalg.norm(self.points.max(0) - self.points.min(0)))
+        n = self.vertex_count
+        for round_index in range(rounds):
+            wp.copy(self._smoothed, self.attach)
+            for _ in range(substeps):
+                launch_range(smooth_attachments_kernel, n,
+                             inputs=[self._smoothed, pinned_a, self.neighbour_start, self.neighbour, step],
+                             outputs=[self._smoothed_b], device=self.device)
+                self._smoothed, self._smoothed_b = self._smoothed_b, self._smoothed
+            self.reproject(self._smoothed, pinned_a, SMOOTH_SWITCHES_BONES)
+            if float(self._moved.numpy().max(initial=0.0)) < limit:
+                return round_index + 1
+        return rounds
+
+    def reproject(self, target: wp.array, pinned: wp.array, switch_bones: bool = True) -> None:
+        launch_range(
+            reproject_attachments_kernel, self.vertex_count,
+            inputs=[self.visibility.surface, self.visibility.points, target, pinned, self.neighbour_start,
+                    self.neighbour, self.bone_neighbour_start, self.bone_neighbour, self.bone_adjacent, self.head,
+                    self.tail, self.candidate, int(switch_bones), VISIBILITY_EPSILON, self.vertex_bone, self.vertex_t,
+                    self.attach],
+            outputs=[self._bone_b, self._t_b, self._attach_b, self._moved], device=self.device,
+        )
+        self._swap()
+
+    def confident(self) -> np.ndarray:
+        """B1's pinned vertices: visible, mid-bone (t in [0.1, 0.9]) and the runner-up visible bone scoring
+        clearly worse (METHOD.md's "1.5x farther", :data:`PIN_MARGIN`)."""
+        t = self.vertex_t.numpy()
+        return (self.vertex_visible.numpy() == 1) & (t >= 0.1) & (t <= 0.9) & (self.vertex_margin.numpy() >= PIN_MARGIN)
+
+
+def contract_mesh(points, triangles, *, max_iterations: int = 60, area_ratio: float = 1e-6) -> np.ndarray:
+    """Au et al.'s mesh contraction (METHOD.md 5.4).
+
+    Each iteration solves, in least squares, [W_L L; W_H] X = [0; W_H X_prev] through its normal
+    equations with SciPy's sparse LU, L the cotangent Laplacian of the current mesh (weights capped for
+    collapsing triangles); W_L starts at 1e-3 sqrt(mean face area) and doubles, W_H_i = sqrt(A_i^0 / A_i).
+    Iterations whose step would move no vertex by more than 1e-4 of the mesh diagonal are skipped without
+    a solve (the unnormalised Laplacian makes the first ~20 doublings idle on typical meshes). Stops when
+    the area falls below ``area_ratio`` of the original, or when it grows (keeping the previous iterate).
+
+    Returns:
+        The contracted positions, (n, 3) float64.
+    """
+    import scipy.sparse as sparse
+    import scipy.sparse.linalg as linalg
+
+    x = np.asarray(points, np.float64).copy()
+    tris = np.asarray(triangles, np.int64).reshape(-1, 3)
+    n = len(x)
+    if len(tris) == 0:
+        return x
+
+    def areas(p):
+        cross = np.cross(p[tris[:, 1]] - p[tris[:, 0]], p[tris[:, 2]] - p[tris[:, 0]])
+        face = 0.5 * np.linalg.norm(cross, axis=1)
+        ring = np.bincount(tris.ravel(), weights=np.repeat(face, 3), minlength=n) / 3.0
+        return face, ring
+
+    def cotangent_laplacian(p):
+        rows, cols, values = [], [], []
+        for k in range(3):
+            i, j, o = tris[:, (k + 1) % 3], tris[:, (k + 2) % 3], tris[:, k]
+            u, v = p[i] - p[o], p[j] - p[o]
+            cot = np.einsum("ij,ij->i", u, v) / np.maximum(np.linalg.norm(np.cross(u, v), axis=1), 1e-12)
+            cot = np.clip(cot, -1e4, 1e4)  # collapsing triangles: cap the weights (METHOD.md 5.4 numerics)
+            rows += [i, j]
+            cols += [j, i]
+            values += [0.5 * cot, 0.5 * cot]
+        w = sparse.coo_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsr()
+        return w - sparse.diags(np.asarray(w.sum(axis=1)).ravel())
+
+    face0, ring0 = areas(x)
+    total0 = previous_total = face0.sum()
+    diagonal = float(np.linalg.norm(x.max(0) - x.min(0)))
+    w_l = 1e-3 * np.sqrt(face0.mean())
+    w_h = np.ones(n)
+    for _ in range(max_iterations):
+        lap = cotangent_laplacian(x)
+        normal = lap.T @ lap
+        # First-order size of this step: W_L^2 L^T L X / W_H^2; skip it while it would not move the mesh.
+        if (w_l * w_l) * np.abs(normal @ x).max() / max(w_h.min() ** 2, 1e-30) < 1e-4 * diagonal:
+            w_l *= 2.0
+            continue
+        solve = linalg.factorized(((w_l * w_l) * normal + sparse.diags(w_h * w_h)).tocsc())
+        rhs = (w_h * w_h)[:, None] * x
+        candidate = np.stack([solve(rhs[:, k]) for k in range(3)], axis=1)
+        face, ring = areas(candidate)
+        total = face.sum()
+        if not np.all(np.isfinite(candidate)) or total > previous_total:
+            break
+        x, previous_total = candidate, total
+        if total < area_ratio * total0:
+            break
+        w_l *= 2.0
+        w_h = np.sqrt(ring0 / np.maximum(ring, 1e-30))
+    return x
+
+
+def bind(
+    points_skel: np.ndarray,
+    triangles: np.ndarray,
+    skeleton: Skeleton,
+    *,
+    mode: str = DEFAULT_BIND_MODE,
+    driving_joints: np.ndarray | None = None,
+    device=None,
+) -> AttachmentBinding:
+    """Bind a mesh to a skeleton with ``mode`` (one of :data:`BIND_MODES`; default :data:`DEFAULT_BIND_MODE`).
+
+    Args:
+        points_skel: bind-pose vertex positions in skeleton space, (vertex_count, 3).
+        triangles: triangles of the mesh (its polygons fanned), (face_count, 3), for visibility rays and
+            mesh adjacency. Open, non-manifold and multi-component meshes are fine.
+        skeleton: the skeleton.
+        driving_joints: joints allowed to drive the vertices (see :func:`~warpdeform.binding.build_bones`).
+        device: Warp device.
+
+    Returns:
+        The binding with default influences, skeleton space.
+    """
+    if mode not in BIND_MODES:
+        raise InputError(f"--mode {mode!r}: choose one of {', '.join(BIND_MODES)}")
+    device = resolve_device(device)
+    points = np.asarray(points_skel, np.float64).reshape(-1, 3)
+    if mode == "closest":
+        bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, device=device)
+        vertex_bone, vertex_t, vertex_offset = project_closest(
+            points, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance=tolerance, device=device)
+        return finish_binding(skeleton, bones, vertex_bone, vertex_t, vertex_offset)
+    topology = MeshTopology.build(len(points), triangles)
+    visibility = _Visibility(points, topology, device)
+    bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, sees=visibility.sees, device=device)
+    state = _BindingState(points, skeleton, bones, tolerance, topology, visibility)
+    state.project()
+    if mode == "visibility":
+        return finish_binding(skeleton, bones, *state.host())
+    if mode == "contract":
+        # The contracted point picks the bone, the original vertex gives t (METHOD.md 5.4 hybrid).
+        contracted = contract_mesh(points, topology.triangles)
+        vertex_bone, _, _ = project_closest(contracted, bones.bone_head, bones.bone_tail, bones.bone_candidate,
+                                            tie_tolerance=tolerance, device=device)
+        state.set_binding(vertex_bone, _project_t(points, bones, vertex_bone))
+        edges = topology.edges
+        disagree = np.zeros(len(points), bool)
+        split = vertex_bone[edges[:, 0]] != vertex_bone[edges[:, 1]]
+        disagree[edges[split].ravel()] = True
+        state.smooth(~disagree, rounds=2, substeps=1)
+        return finish_binding(skeleton, bones, *state.host())
+    for _ in range(ENVELOPE_ROUNDS):
+        state.fit_envelopes()
+        state.project()
+    if mode == "envelope":
+        return finish_binding(skeleton, bones, *state.host())
+    if mode == "smooth":
+        pinned = state.confident()
+        state.repair_adjacency()
+        state.smooth(pinned, rounds=SMOOTH_ROUNDS, substeps=SMOOTH_SUBSTEPS)
+        state.repair_adjacency()
+        return finish_binding(skeleton, bones, *state.host())
+    # smooth-mesh (B2): smooth the mesh a few steps, reproject its points onto the skeleton with
+    # visibility from the original vertex; repeat while the gap fraction falls (at most 10 rounds).
+    smoothed = points.copy()
+    degree = np.diff(topology.neighbour_start)
+    nobody = np.zeros(len(points), np.int32)
+    best = state.host()
+    best_gaps = _gap_fraction(points, bones, best[0], best[1], topology.edges)
+    for _ in range(10):
+        for _ in range(3):
+            total = np.add.reduceat(smoothed[topology.neighbour], topology.neighbour_start[:-1]) if len(topology.neighbour) else smoothed
+            mean = np.where(degree[:, None] > 0, total / np.maximum(degree, 1)[:, None], smoothed)
+            smoothed = smoothed + 0.5 * (mean - smoothed)
+        bone_s, t_s, _ = project_closest(smoothed, bones.bone_head, bones.bone_tail, bones.bone_candidate,
+                                         tie_tolerance=tolerance, device=device)
+        target = bones.bone_head[bone_s] + t_s[:, None] * (bones.bone_tail[bone_s] - bones.bone_head[bone_s])
+        state.reproject(to_device(target, wp.vec3, device), to_device(nobody, wp.int32, device))
+        candidate = state.host()
+        gaps = _gap_fraction(points, bones, candidate[0], candidate[1], topology.edges)
+        if gaps >= best_gaps:
+            break
+        best, best_gaps = candidate, gaps
+    return finish_binding(skeleton, bones, *best)
+
+
+def _project_t(points, bones: Bones, vertex_bone) -> np.ndarray:
+    head, tail = bones.bone_head[vertex_bone], bones.bone_tail[vertex_bone]
+    axis = tail - head
+    length_sq = np.einsum("ij,ij->i", axis, axis)
+    t = np.einsum("ij,ij->i", points - head, axis) / np.maximum(length_sq, 1e-300)
+    return np.where(length_sq > 0, np.clip(t, 0.0, 1.0), 0.0)
+
+
+def _gap_fraction(points, bones, vertex_bone, vertex_t, edges) -> float:
+    if len(edges) == 0:
+        return 0.0
+    attach = bones.bone_head[vertex_bone] + np.asarray(vertex_t, np.float64)[:, None] * (
+        bones.bone_tail[vertex_bone] - bones.bone_head[vertex_bone])
+    gap = np.linalg.norm(attach[edges[:, 0]] - attach[edges[:, 1]], axis=1) / np.maximum(
+        np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1), 1e-20)
+    return float(np.mean(gap > GAP_RATIO))
+
+
+@dataclass
+class BindingReport:
+    """METHOD.md 5.5 binding-quality metrics of one mesh's binding."""
+
+    vertex_count: int
+    edge_count: int
+    gap_fraction: float
+    """Fraction of edges whose attachments are more than 3x farther apart than their vertices."""
+    gap_max: float
+    adjacency_violations: int
+    """Edges whose two bones are neither equal nor share a joint."""
+    t_flips: int
+    """Same-bone edges along the bone whose t runs backwards."""
+    invisible: int
+    """Vertices whose attachment does not see them (the segment crosses the mesh)."""
+    vertices_per_bone: dict[str, int] = field(default_factory=dict)
+
+
+def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device=None) -> BindingReport:
+    """Measure a binding (METHOD.md 5.5) on its bind-pose mesh (skeleton space)."""
+    device = resolve_device(device)
+    points = np.asarray(points_skel, np.float64)
+    bones = binding.bones
+    topology = MeshTopology.build(len(points), triangles)
+    visibility = _Visibility(points, topology, device)
+    attach = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None].astype(np.float64) * (
+        bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone])
+    edges = topology.edges
+    k = len(edges)
+    gap = wp.empty(k, dtype=float, device=device)
+    violation = wp.empty(k, dtype=wp.int32, device=device)
+    flip = wp.empty(k, dtype=wp.int32, device=device)
+    if k:
+        wp.launch(measure_binding_edges_kernel, dim=k,
+                  inputs=[to_device(edges, wp.vec2i, device), visibility.points, to_device(attach, wp.vec3, device),
+                          to_device(binding.vertex_bone, wp.int32, device), to_device(binding.vertex_t, float, device),
+                          to_device(bone_adjacency(bones).astype(np.int32), wp.int32, device),
+                          to_device(bones.bone_head, wp.vec3, device), to_device(bones.bone_tail, wp.vec3, device)],
+                  outputs=[gap, violation, flip], device=device)
+    visible = visibility.sees(attach, np.arange(len(points)))
+    gaps = gap.numpy() if k else np.zeros(0)
+    counts = np.bincount(binding.vertex_bone, minlength=bones.bone_count)
+    return BindingReport(
+        vertex_count=len(points),
+        edge_count=k,
+        gap_fraction=float(np.mean(gaps > GAP_RATIO)) if k else 0.0,
+        gap_max=float(gaps.max(initial=0.0)),
+        adjacency_violations=int(violation.numpy().sum()) if k else 0,
+        t_flips=int(flip.numpy().sum()) if k else 0,
+        invisible=int((~visible).sum()),
+        vertices_per_bone={bones.bone_name[b]: int(counts[b]) for b in range(bones.bone_count) if counts[b]},
+    )
