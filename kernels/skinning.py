@@ -38,6 +38,7 @@ class AttachmentBones:
     bone_head: wp.array[wp.vec3]
     bone_tail: wp.array[wp.vec3]
     bone_axis: wp.array[wp.vec3]
+    bone_rest_axis: wp.array[wp.vec3]
 
 
 @wp.struct
@@ -194,10 +195,15 @@ def make_deform_attachment_kernel(
                         if wp.static(length_adjust):
                             if side > 0.0:
                                 # Convex side: back to the rest distance from the own bone, or from the joint
-                                # past its end.
-                                rest_length = wp.length(offset)
+                                # past its end. Both are rest distances of the vertex itself, so a scale
+                                # vector with an axial part (a smoothed binding) is left as it is at rest.
+                                rest_axis = bones.bone_rest_axis[b]
+                                axial = wp.dot(offset, rest_axis)
+                                rest_across = wp.length(offset - axial * rest_axis)
                                 across = direction - wp.dot(direction, own_axis) * own_axis
-                                reach = rest_length / wp.max(wp.length(across), 1.0e-6)
+                                reach = reach_now
+                                if wp.length(across) > 1.0e-3:  # else it points along the bone: nothing to restore
+                                    reach = rest_across / wp.length(across)
                                 probe = attach + reach * direction
                                 along = wp.dot(probe - head, tail - head)
                                 length_sq = wp.dot(tail - head, tail - head)
@@ -207,6 +213,14 @@ def make_deform_attachment_kernel(
                                 elif length_sq > 0.0:
                                     past = along > length_sq
                                 if past:
+                                    # Round the joint: a sphere about it of the vertex's rest distance from the
+                                    # bone, or, for a vertex already past the end at rest, from the joint.
+                                    rest_length = rest_across
+                                    to_joint = t * bones.bone_rest_length[b]
+                                    if not child_side:
+                                        to_joint = to_joint - bones.bone_rest_length[b]
+                                    if (child_side and to_joint + axial < 0.0) or (not child_side and to_joint + axial > 0.0):
+                                        rest_length = wp.length(offset + to_joint * rest_axis)
                                     w = attach - joint_position
                                     sw = wp.dot(direction, w)
                                     reach = -sw + wp.sqrt(wp.max(sw * sw - wp.dot(w, w) + rest_length * rest_length, 0.0))

@@ -346,13 +346,22 @@ def attachment_full(skeleton, binding, joint_skel, settings, influence, partner,
                     direction = turned / np.linalg.norm(turned)
                     side = direction @ outward
                     if settings.length_adjust and side > 0:
+                        # Rest distances of the vertex itself: across its bone's rest axis, and from the joint.
+                        rest_axis = (bones.bone_tail[b] - bones.bone_head[b]) / max(bones.bone_length[b], 1e-300)
+                        rest_across = np.linalg.norm(offset - (offset @ rest_axis) * rest_axis)
                         across = direction - (direction @ own) * own
-                        reach = rest_len / max(np.linalg.norm(across), 1e-6)
+                        reach = np.linalg.norm(turned)
+                        if np.linalg.norm(across) > 1e-3:
+                            reach = rest_across / np.linalg.norm(across)
                         probe = attach + reach * direction
                         along = (probe - head[b]) @ (tail[b] - head[b])
                         lsq = (tail[b] - head[b]) @ (tail[b] - head[b])
                         past = along < 0 if child_side else (lsq > 0 and along > lsq)
                         if past:
+                            to_joint = (t if child_side else t - 1.0) * bones.bone_length[b]
+                            axial = offset @ rest_axis
+                            past_at_rest = to_joint + axial < 0 if child_side else to_joint + axial > 0
+                            rest_len = np.linalg.norm(offset + to_joint * rest_axis) if past_at_rest else rest_across
                             w = attach - joint
                             sw = direction @ w
                             reach = -sw + np.sqrt(max(sw * sw - w @ w + rest_len ** 2, 0.0))

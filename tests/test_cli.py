@@ -28,7 +28,7 @@ def test_bake_json_report(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["method"] == "dqs" and report["device"] == "cpu"
     assert report["sample_count"] == 5 and report["frame_range"] == [1.0, 3.0]
-    assert report["meshes"] == [{"path": "/Rig/Tube", "points": 544, "normals": None}]
+    assert report["meshes"] == [{"path": "/Rig/Tube", "points": 544, "normals": None, "binding": None}]
     assert report["output"] == str(tmp_path / "out.usda")
     assert report["seconds"] > 0
 

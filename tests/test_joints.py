@@ -11,6 +11,7 @@ import warpdeform as wd
 from warpdeform.binding import distal_partners, joint_parent_bones
 from warpdeform.deform import resolve_influence
 from warpdeform.metrics import joint_zones, measure_pose, turning_angles
+from warpdeform.refine import bind
 from warpdeform.synthetic import capped_cylinder, finger, limb_rig, rotation_matrix, tapered_elliptic_arm
 
 Z = (0.0, 0.0, 1.0)
@@ -32,12 +33,14 @@ def _small_limb():
     return rig, skel
 
 
+@pytest.mark.parametrize("mode", ["closest", "smooth"])
 @pytest.mark.parametrize("name", list(SETTINGS))
-def test_attachment_kernel_matches_reference(device, name):
-    """Verify the vertex kernel equals the slow NumPy model over a sequence of stretched random poses."""
+def test_attachment_kernel_matches_reference(device, name, mode):
+    """Verify the vertex kernel equals the slow NumPy model over a sequence of stretched random poses, for
+    a closest-projection binding and a smoothed one (scale vectors with an axial part)."""
     rig, skel = _small_limb()
     settings = SETTINGS[name]
-    binding = wd.bind_closest(rig["points"], skel, device=device)
+    binding = bind(rig["points"], triangulated(rig), skel, mode=mode, device=device)
     deformer = wd.AttachmentDeformer(skel, binding, settings=settings, device=device)
     influence = resolve_influence(skel, binding, settings.influence)
     partner = distal_partners(binding, skel)
@@ -81,8 +84,8 @@ TARGETS = {
 def cylinder():
     rig = capped_cylinder()
     skel = limb_skeleton(rig)
-    binding = wd.bind_closest(rig["points"], skel, device="cpu")
     triangles = triangulated(rig)
+    binding = bind(rig["points"], triangles, skel, device="cpu")  # bake's default binding
     return rig, skel, binding, triangles, joint_zones(binding, skel, triangles)
 
 

@@ -131,6 +131,7 @@ def _rigid_attachment_inputs(rng, n, b, device):
     bones.bone_tail = wp.array(tail, dtype=wp.vec3, device=device)
     axis = (tail - head) / np.linalg.norm(tail - head, axis=1, keepdims=True)
     bones.bone_axis = wp.array(axis, dtype=wp.vec3, device=device)
+    bones.bone_rest_axis = wp.array(axis, dtype=wp.vec3, device=device)
     joints = AttachmentJoints()
     joints.joint_parent_bone = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
     joints.joint_rotation = wp.array(rotation, dtype=wp.quat, device=device)

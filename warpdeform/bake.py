@@ -20,7 +20,8 @@ from .device import init_warp, resolve_device
 from .errors import InputError
 from .geometry import MeshGeometry
 from .io_usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
-from .types import AttachmentSettings
+from .refine import BIND_MODES, DEFAULT_BIND_MODE, bind_mesh
+from .types import AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
 
 __all__ = ["BakeReport", "bake", "default_output_path"]
 
@@ -34,7 +35,8 @@ class BakeReport:
     method: str
     device: str
     meshes: list[dict] = field(default_factory=list)
-    """Per baked mesh: ``path``, ``points``, ``normals`` (attribute or None)."""
+    """Per baked mesh: ``path``, ``points``, ``normals`` (attribute or None), ``binding`` (``stored``, the
+    bind mode used, or None for lbs/dqs)."""
     frame_range: tuple[float, float] = (0.0, 0.0)
     sample_count: int = 0
     """Time codes written per mesh (frames plus animation keys inside the range)."""
@@ -61,6 +63,19 @@ class BakeReport:
         data = asdict(self)
         data["frame_range"] = list(self.frame_range)
         return data
+
+
+def check_bind_mode(bind_mode: str | None) -> None:
+    if bind_mode is not None and bind_mode not in BIND_MODES:
+        raise InputError(f"--bind {bind_mode!r}: choose one of {', '.join(BIND_MODES)}")
+
+
+def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None, device) -> tuple[AttachmentBinding, str]:
+    """The binding to deform ``mesh`` with, and where it came from (``stored`` or the mode used)."""
+    if bind_mode is None and mesh.binding is not None:
+        return mesh.binding, "stored"
+    mode = bind_mode or DEFAULT_BIND_MODE
+    return bind_mesh(mesh, skeleton, mode=mode, device=device), mode
 
 
 def default_output_path(input_path: str, folder: str | None = None) -> str:
@@ -105,6 +120,7 @@ def bake(
     force: bool = False,
     progress: bool = False,
     settings: AttachmentSettings | None = None,
+    bind_mode: str | None = None,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -119,6 +135,9 @@ def bake(
         progress: show a progress bar on stderr.
         settings: attachment deformation settings (default :class:`AttachmentSettings`); the skeleton's
             authored ``warpdeform:*`` controls and influences apply on top.
+        bind_mode: binding mode for ``attach`` (:data:`~warpdeform.refine.BIND_MODES`). None uses each
+            mesh's stored binding (``warpdeform bind``) and binds meshes without one with the default
+            mode; a mode binds every mesh afresh with it.
 
     Raises:
         InputError: bad input or output; nothing is written.
@@ -126,6 +145,7 @@ def bake(
     started = _time.perf_counter()
     if method not in METHODS:
         raise InputError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
+    check_bind_mode(bind_mode)
     if output_path is None:
         output_path = default_output_path(input_path)
     output = check_output_path(input_path, output_path, force=force)
@@ -156,13 +176,16 @@ def bake(
     jobs = []
     for r, rig in enumerate(source.rigs):
         for m, mesh in enumerate(rig.meshes):
-            deformer = make_deformer(method, rig.skeleton, mesh, settings=settings, device=warp_device)
+            binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, warp_device) if method == "attach"
+                                       else (None, None))
+            deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
             geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
             jobs.append((r, m, mesh, deformer, geometry))
             report.meshes.append({
                 "path": mesh.path,
                 "points": mesh.point_count,
                 "normals": mesh.normals.attribute if mesh.normals is not None else None,
+                "binding": binding_source,
             })
             report.point_count += mesh.point_count
 

@@ -13,7 +13,7 @@ from .device import launch_range, resolve_device, to_device
 from .errors import InputError
 from .kernels.binding import project_closest_bone_kernel
 from .rig import ZERO_LENGTH_TOLERANCE, joint_pair_bones, leaf_extension, rig_scale
-from .types import AttachmentBinding, Bones, Skeleton
+from .types import AttachmentBinding, Bones, Skeleton, SkinnedMesh
 
 __all__ = [
     "INFLUENCE_PER_RADIUS",
@@ -21,6 +21,7 @@ __all__ = [
     "build_bones",
     "default_influence",
     "distal_partners",
+    "driving_joints",
     "finish_binding",
     "joint_parent_bones",
     "joint_radius",
@@ -67,6 +68,15 @@ def project_closest(
         device=device,
     )
     return vertex_bone.numpy(), vertex_t.numpy(), vertex_offset.numpy()
+
+
+def driving_joints(mesh: SkinnedMesh, joint_count: int) -> np.ndarray | None:
+    """Skeleton joints with a non-zero skin weight on ``mesh`` (None when the mesh has no influences)."""
+    if mesh.joint_indices.size == 0:
+        return None
+    used = mesh.joint_indices[mesh.joint_weights != 0.0]
+    used = np.unique(used[(used >= 0) & (used < joint_count)])
+    return used if len(used) else None
 
 
 def build_bones(
@@ -127,7 +137,9 @@ def build_bones(
         bone_child=np.concatenate([pairs.bone_child, np.full(len(leaves), -1, dtype=np.int32)]).astype(np.int32),
         bone_head=np.concatenate([pairs.bone_head, skeleton.joint_position[leaf_index]]).reshape(-1, 3),
         bone_tail=np.concatenate([pairs.bone_tail, leaf_tail]).reshape(-1, 3),
-        bone_candidate=np.concatenate([pairs.bone_candidate, np.ones(len(leaves), dtype=np.int32)]).astype(np.int32),
+        # A leaf with nothing beyond it gets a zero-length extension: like any zero-length bone, no vertex binds to it.
+        bone_candidate=np.concatenate([pairs.bone_candidate, (np.linalg.norm(
+            leaf_tail - skeleton.joint_position[leaves], axis=1) > tolerance).astype(np.int32) if leaves else np.zeros(0, np.int32)]).astype(np.int32),
         bone_name=pairs.bone_name + [f"{skeleton.joint_names[j]} (leaf)" for j in leaves],
     )
     if driving_joints is not None:

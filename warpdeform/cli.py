@@ -1,4 +1,4 @@
-"""Command line: ``warpdeform bake``.
+"""Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``.
 
 Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim or
 joint; nothing written), 1 on an unexpected internal error.
@@ -13,6 +13,7 @@ import sys
 from importlib import resources
 
 from .errors import InputError
+from .types import BIND_MODES, DEFAULT_BIND_MODE
 
 __all__ = ["EXAMPLE_NAME", "build_parser", "example_path", "main"]
 
@@ -58,6 +59,12 @@ def add_joint_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--squash", action="store_true", help="volume-preserving stretch (radius / sqrt(stretch))")
     group.add_argument("--influence", action="append", default=[], metavar="JOINT=LENGTH",
                        help="influence length of a joint's zone in scene units (repeatable; JOINT is a joint path or name)")
+
+
+def add_bind_mode_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bind", choices=list(BIND_MODES), default=None, metavar="MODE",
+                        help="bind every mesh afresh with MODE (" + ", ".join(BIND_MODES) + "); default: a mesh's "
+                        f"stored binding (warpdeform bind), else {DEFAULT_BIND_MODE}")
 
 
 def joint_settings(args):
@@ -107,7 +114,28 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
     bake.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     bake.add_argument("--json", action="store_true", help="print a JSON report on stdout instead of the summary")
+    add_bind_mode_arg(bake)
     add_joint_args(bake)
+
+    bind = sub.add_parser(
+        "bind",
+        help="bind every skinned mesh and store the binding in a new USD layer",
+        description="Compute the attachment binding of every skinned mesh of INPUT and write it to BINDING, a "
+        "new layer that sublayers INPUT and holds the binding as primvars on each mesh (names in README.md). "
+        "bake and compare use a stored binding. INPUT is never modified.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    bind.add_argument("input", metavar="INPUT", help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
+    bind.add_argument("-o", "--output", metavar="BINDING",
+                      help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.binding.usda beside INPUT")
+    bind.add_argument("--mode", choices=list(BIND_MODES), default=DEFAULT_BIND_MODE,
+                      help="closest: closest projection; visibility: + visibility rays; envelope: + limb radii; "
+                      "smooth: + adjacency repair and attachment smoothing (B1); smooth-mesh: B2; contract: mesh contraction")
+    bind.add_argument("--report", action="store_true", help="print the binding-quality report per mesh")
+    add_device_args(bind)
+    bind.add_argument("--force", action="store_true", help="replace BINDING if it exists")
+    bind.add_argument("--quiet", action="store_true", help="no summary line")
+    bind.add_argument("--json", action="store_true", help="print a JSON report (quality included) on stdout")
 
     compare = sub.add_parser(
         "compare",
@@ -122,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--methods", default="attach,lbs,dqs", help="comma-separated methods to compare")
     add_device_args(compare)
     compare.add_argument("--json", action="store_true", help="print the full report as JSON")
+    add_bind_mode_arg(compare)
     add_joint_args(compare)
     return parser
 
@@ -145,6 +174,7 @@ def _bake(args) -> int:
         force=args.force,
         progress=show_progress,
         settings=joint_settings(args),
+        bind_mode=args.bind,
     )
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2))
@@ -159,8 +189,27 @@ def _compare(args) -> int:
     from .compare import compare, format_table
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    report = compare(args.input, frames=args.frames, methods=methods, device=args.device, settings=joint_settings(args))
+    report = compare(args.input, frames=args.frames, methods=methods, device=args.device, settings=joint_settings(args),
+                     bind_mode=args.bind)
     print(json.dumps(report, indent=2, default=float) if args.json else format_table(report))
+    return 0
+
+
+def _bind(args) -> int:
+    from dataclasses import asdict
+
+    from .bind_layer import bind_layer
+
+    report = bind_layer(args.input, args.output, mode=args.mode, device=args.device, force=args.force)
+    if args.json:
+        print(json.dumps(asdict(report), indent=2))
+        return 0
+    if args.report:
+        print(report.table())
+    if not args.quiet:
+        for warning in report.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        print(report.summary())
     return 0
 
 
@@ -172,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
             return _bake(args)
         if args.command == "compare":
             return _compare(args)
+        if args.command == "bind":
+            return _bind(args)
         raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)

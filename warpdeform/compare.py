@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .binding import bind_closest
-from .deform import METHODS, driving_joints, make_deformer, resolve_influence
+from .bake import check_bind_mode, mesh_binding
+from .deform import METHODS, make_deformer, resolve_influence
 from .device import init_warp, resolve_device
 from .errors import InputError
 from .io_usd import SkelStage
@@ -58,11 +58,15 @@ def compare(
     methods: tuple[str, ...] = METHODS,
     device: str | None = "cpu",
     settings: AttachmentSettings | None = None,
+    bind_mode: str | None = None,
 ) -> dict:
-    """Measure each method on every skinned mesh of ``input_path``; returns a JSON-ready dict."""
+    """Measure each method on every skinned mesh of ``input_path``; returns a JSON-ready dict.
+
+    ``bind_mode`` as in :func:`~warpdeform.bake.bake`: None uses stored bindings, else binds afresh."""
     for method in methods:
         if method not in METHODS:
             raise InputError(f"--methods: unknown method {method!r}; choose from {', '.join(METHODS)}")
+    check_bind_mode(bind_mode)
     init_warp()
     warp_device = resolve_device(device)
     source = SkelStage(input_path)
@@ -77,8 +81,7 @@ def compare(
         for mesh in rig.meshes:
             rest = mesh.points_skel
             triangles = mesh.triangles()
-            binding = bind_closest(rest, rig.skeleton, driving_joints=driving_joints(mesh, rig.skeleton.joint_count),
-                                   device=warp_device)
+            binding, binding_source = mesh_binding(mesh, rig.skeleton, bind_mode, warp_device)
             deformers = {
                 method: make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
                 for method in methods
@@ -118,6 +121,7 @@ def compare(
             report["meshes"].append({
                 "path": mesh.path,
                 "points": mesh.point_count,
+                "binding": binding_source,
                 "rest_intersecting_pairs": len(rest_pairs),
                 "zones": [{"joint": rig.skeleton.joint_names[z.joint], "radius": z.radius, "influence": z.influence,
                            "vertices": len(z.vertices)} for z in zones],
@@ -176,7 +180,7 @@ def format_table(report: dict) -> str:
     for mesh in report["meshes"]:
         methods = list(mesh["methods"])
         lines.append("")
-        lines.append(f"{mesh['path']} ({mesh['points']} points, {len(mesh['zones'])} joint zones, "
+        lines.append(f"{mesh['path']} ({mesh['points']} points, binding {mesh['binding']}, {len(mesh['zones'])} joint zones, "
                      f"{mesh['rest_intersecting_pairs']} triangle pairs intersecting at rest, not counted)")
         width = max(len(label) for _, label, _ in SUMMARY_ROWS)
         lines.append(f"  {'':{width}}  " + "  ".join(f"{m:>10}" for m in methods))

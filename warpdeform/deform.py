@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .binding import bind_closest, default_influence, distal_partners, joint_parent_bones
+from .binding import default_influence, distal_partners, driving_joints, joint_parent_bones
 from .device import RangeLaunch, Readback, Staging, column_matrices, resolve_device, to_device, warp_mat44
 from .errors import InputError
 from .kernels.pose import pose_bone_ends_kernel, pose_dual_quaternion_kernel, pose_joint_rotations_kernel
@@ -209,6 +209,10 @@ class AttachmentDeformer(Deformer):
         bone_data.bone_head = bone_head
         bone_data.bone_tail = bone_tail
         bone_data.bone_axis = bone_axis
+        rest_axis = bones.bone_tail - bones.bone_head
+        rest_length = np.linalg.norm(rest_axis, axis=1, keepdims=True)
+        rest_axis = np.where(rest_length > 0, rest_axis / np.maximum(rest_length, 1e-300), [1.0, 0.0, 0.0])
+        bone_data.bone_rest_axis = to_device(rest_axis, wp.vec3, device)
         self._controls = {
             name: Staging(joint_count, float, device) for name in ("thickness", "bulge", "bulge_center", "bulge_width")
         }
@@ -424,15 +428,6 @@ class DualQuaternionDeformer(_WeightedDeformer):
         self._pose.launch()
 
 
-def driving_joints(mesh: SkinnedMesh, joint_count: int) -> np.ndarray | None:
-    """Skeleton joints with a non-zero skin weight on ``mesh`` (None when the mesh has no influences)."""
-    if mesh.joint_indices.size == 0:
-        return None
-    used = mesh.joint_indices[mesh.joint_weights != 0.0]
-    used = np.unique(used[(used >= 0) & (used < joint_count)])
-    return used if len(used) else None
-
-
 def make_deformer(
     method: str,
     skeleton: Skeleton,
@@ -445,14 +440,16 @@ def make_deformer(
 ) -> Deformer:
     """Build the deformer of ``method`` (``attach``, ``lbs`` or ``dqs``) for one mesh.
 
-    For ``attach`` without a ``binding``, the mesh is bound by closest projection to the bones driven
-    by the joints that carry skin weight on it.
+    For ``attach`` without a ``binding``, the mesh's stored binding is used (``mesh.binding``), else it is
+    bound with the default mode (:func:`warpdeform.refine.bind_mesh`).
     """
     if method == "attach":
         if binding is None:
-            binding = bind_closest(
-                mesh.points_skel, skeleton, driving_joints=driving_joints(mesh, skeleton.joint_count), device=device
-            )
+            binding = mesh.binding
+        if binding is None:
+            from .refine import bind_mesh
+
+            binding = bind_mesh(mesh, skeleton, device=device)
         return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)
     if method == "lbs":
         return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads)

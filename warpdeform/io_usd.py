@@ -12,6 +12,7 @@ Writing produces a new layer that sublayers the input and holds only ``over``s.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import re
@@ -22,13 +23,15 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
 from .errors import InputError
-from .types import JointControls, NormalsSpec, Rig, Skeleton, SkinnedMesh
+from .types import AttachmentBinding, Bones, JointControls, NormalsSpec, Rig, Skeleton, SkinnedMesh
 
 __all__ = [
+    "BINDING_ATTRIBUTES",
     "CONTROL_ATTRIBUTES",
     "INFLUENCE_ATTRIBUTE",
     "OUTPUT_EXTENSIONS",
     "BakeLayerWriter",
+    "BindingLayerWriter",
     "SkelStage",
     "StageInfo",
     "author_skinned_stage",
@@ -48,6 +51,28 @@ CONTROL_ATTRIBUTES = {
     "bulge_width": "warpdeform:bulgeWidth",
 }
 """Animatable shape controls (see :class:`~warpdeform.types.JointControls`); time samples are baked."""
+
+# A stored attachment binding on a Mesh prim (``warpdeform bind`` writes it; bake, compare read it).
+BINDING_ATTRIBUTES = {
+    "bone": "primvars:warpdeform:bone",
+    "t": "primvars:warpdeform:t",
+    "scale": "primvars:warpdeform:scale",
+    "bone_joints": "warpdeform:boneJoints",
+    "bone_children": "warpdeform:boneChildren",
+    "bone_heads": "warpdeform:boneHeads",
+    "bone_tails": "warpdeform:boneTails",
+    "bone_candidates": "warpdeform:boneCandidates",
+    "joints": "warpdeform:joints",
+    "joint_influence": "warpdeform:jointInfluence",
+    "topology": "warpdeform:bindingTopology",
+    "mode": "warpdeform:bindingMode",
+}
+"""Vertex primvars: ``bone`` (int, index into the mesh's bone table), ``t`` (float in [0, 1]), ``scale``
+(vector3f, rest scale vector s = v - a in skeleton space). Bone table, one entry per bone: driving
+joint and distal joint paths (token; "" for a leaf extension), bind-pose head and tail (double3,
+skeleton space), whether vertices may bind to it (bool). ``joints`` (token[]) and ``jointInfluence``
+(double[], scene units) give each joint's influence length; ``bindingTopology`` fingerprints the
+mesh's point count and faces; ``bindingMode`` records how the binding was made."""
 
 
 def _tf_message(error: Exception) -> str:
@@ -340,7 +365,7 @@ class SkelStage:
         if target.HasBlendShapes():
             self.warnings.append(f"{path}: blend shapes are not applied")
 
-        return SkinnedMesh(
+        skinned = SkinnedMesh(
             path=path,
             points=points,
             face_vertex_counts=counts,
@@ -352,6 +377,80 @@ class SkelStage:
             skinning_method=str(target.GetSkinningMethod()),
             normals=self._read_normals(mesh, point_count, counts),
         )
+        skinned.binding = self._read_binding(prim, skinned, skeleton, where)
+        return skinned
+
+    def _read_binding(self, prim: Usd.Prim, mesh: SkinnedMesh, skeleton: Skeleton, where: str) -> AttachmentBinding | None:
+        """The binding stored on ``prim`` (:data:`BINDING_ATTRIBUTES`), or None; refuses one that no longer
+        fits the mesh (topology, point count) or the skeleton (joints, bind pose)."""
+        names = BINDING_ATTRIBUTES
+        if not prim.HasAttribute(names["bone"]):
+            return None
+
+        def get(key):
+            attr = prim.GetAttribute(names[key])
+            value = attr.Get() if attr else None
+            if value is None:
+                raise InputError(f"{where}: stored binding lacks {names[key]}")
+            return value
+
+        fingerprint = topology_fingerprint(mesh)
+        if str(get("topology")) != fingerprint:
+            raise InputError(
+                f"{where}: its stored binding ({names['topology']}) was made for another topology "
+                f"({get('topology')}, now {fingerprint}); bind it again with warpdeform bind"
+            )
+        vertex_bone = np.array(get("bone"), dtype=np.int32)
+        vertex_t = np.array(get("t"), dtype=np.float32)
+        vertex_offset = np.array(get("scale"), dtype=np.float32).reshape(-1, 3)
+        n = mesh.point_count
+        if not (len(vertex_bone) == len(vertex_t) == len(vertex_offset) == n):
+            raise InputError(f"{where}: stored binding has {len(vertex_bone)} bones, {len(vertex_t)} t and "
+                             f"{len(vertex_offset)} scale values for {n} points")
+        joint_index = {name: i for i, name in enumerate(skeleton.joint_names)}
+
+        def joint(name, allow_empty=False):
+            if allow_empty and name == "":
+                return -1
+            if name not in joint_index:
+                raise InputError(f"{where}: stored binding names joint '{name}', which skeleton {skeleton.path} lacks")
+            return joint_index[name]
+
+        bone_joint = np.array([joint(str(j)) for j in get("bone_joints")], dtype=np.int32)
+        bone_child = np.array([joint(str(j), allow_empty=True) for j in get("bone_children")], dtype=np.int32)
+        bone_head = np.array(get("bone_heads"), dtype=np.float64).reshape(-1, 3)
+        bone_tail = np.array(get("bone_tails"), dtype=np.float64).reshape(-1, 3)
+        bone_candidate = np.array(get("bone_candidates"), dtype=bool).astype(np.int32)
+        bone_count = len(bone_joint)
+        if not (len(bone_child) == len(bone_head) == len(bone_tail) == len(bone_candidate) == bone_count) or bone_count == 0:
+            raise InputError(f"{where}: stored binding's bone table is inconsistent ({bone_count} bones)")
+        if vertex_bone.min() < 0 or vertex_bone.max() >= bone_count:
+            raise InputError(f"{where}: stored binding's {names['bone']} refers to a bone outside its {bone_count} bones")
+        if not (_finite(vertex_t) and _finite(vertex_offset) and _finite(bone_head) and _finite(bone_tail)):
+            raise InputError(f"{where}: stored binding contains NaN or inf")
+        scale = max(float(np.linalg.norm(np.ptp(skeleton.joint_position, axis=0))), 1e-12)
+        moved = np.linalg.norm(bone_head - skeleton.joint_position[bone_joint], axis=1)
+        if moved.max() > 1e-5 * scale:
+            b = int(np.argmax(moved))
+            raise InputError(f"{where}: joint '{skeleton.joint_names[bone_joint[b]]}' has moved in the bind pose since "
+                             "the binding was made; bind it again with warpdeform bind")
+        bones = Bones(
+            bone_joint=bone_joint, bone_child=bone_child, bone_head=bone_head, bone_tail=bone_tail,
+            bone_candidate=bone_candidate,
+            bone_name=[f"{skeleton.joint_names[j]} -> {skeleton.joint_names[c]}" if c >= 0 else f"{skeleton.joint_names[j]} (leaf)"
+                       for j, c in zip(bone_joint, bone_child, strict=True)],
+        )
+        influence = np.zeros(skeleton.joint_count)
+        for name, value in zip(get("joints"), get("joint_influence"), strict=False):
+            influence[joint(str(name))] = float(value)
+        binding = AttachmentBinding(bones, vertex_bone, vertex_t, vertex_offset, joint_influence=influence)
+        attach = bone_head[vertex_bone] + vertex_t[:, None].astype(np.float64) * (bone_tail[vertex_bone] - bone_head[vertex_bone])
+        drift = np.abs(attach + vertex_offset - mesh.points_skel).max()
+        diagonal = max(float(np.linalg.norm(np.ptp(mesh.points_skel, axis=0))), 1e-12)
+        if drift > 1e-4 * diagonal:
+            self.warnings.append(f"{mesh.path}: points moved by up to {drift:.3g} since the binding was made; "
+                                 "the binding's rest shape is used (bind again to follow the new points)")
+        return binding
 
     def _read_normals(self, mesh: UsdGeom.Mesh, point_count: int, counts: np.ndarray) -> NormalsSpec | None:
         expected = {
@@ -470,18 +569,16 @@ class _MeshSpecs:
 
 
 @dataclass
-class BakeLayerWriter:
-    """Writes a bake into a temporary file beside the output and renames it on :meth:`commit`.
-
-    The layer sublayers the input (by a relative path when one exists) and holds only ``over``s: per
-    baked mesh ``points`` and ``extent`` time samples, normals where the source authored them, and an
-    empty ``skel:skeleton`` so no UsdSkel-aware consumer skins the baked points a second time.
-    """
+class OverLayerWriter:
+    """A new layer of ``over``s on the input, written to a temporary file beside the output and renamed
+    onto it on :meth:`commit`. It sublayers the input (by a relative path when one exists) and copies
+    the stage metadata (up axis, meters per unit, default prim, time codes)."""
 
     output_path: str
     input_path: str
     info: StageInfo
-    time_range: tuple[float, float]
+    time_range: tuple[float, float] | None
+    """Start and end time codes to author; None authors none (the input's, if any, still compose)."""
     custom_data: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -496,8 +593,6 @@ class BakeLayerWriter:
         if layer is None:
             raise InputError(f"{folder}: cannot write the output there")
         self.layer = layer
-        self._meshes: list[_MeshSpecs] = []
-        self._roots: list[Sdf.Path] = []
         try:
             relative = os.path.relpath(os.path.abspath(self.input_path), folder)
         except ValueError:  # another drive (Windows): no relative path exists
@@ -511,9 +606,42 @@ class BakeLayerWriter:
             layer.defaultPrim = info.default_prim
         layer.timeCodesPerSecond = info.time_codes_per_second
         layer.framesPerSecond = info.frames_per_second
-        layer.startTimeCode, layer.endTimeCode = self.time_range
+        if self.time_range is not None:
+            layer.startTimeCode, layer.endTimeCode = self.time_range
         if self.custom_data:
             layer.customLayerData = self.custom_data
+
+    def commit(self) -> None:
+        """Save the temporary file and rename it onto the output path."""
+        try:
+            if not self.layer.Save():
+                raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
+            os.replace(self.temp_path, self.output_path)
+        except (OSError, Tf.ErrorException) as error:
+            self.abort()
+            message = _tf_message(error) if isinstance(error, Tf.ErrorException) else error.strerror
+            raise InputError(f"{self.output_path}: cannot write the output ({message})") from None
+        except BaseException:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        """Remove the temporary file, if any."""
+        try:
+            os.remove(self.temp_path)
+        except OSError:
+            pass
+
+
+class BakeLayerWriter(OverLayerWriter):
+    """The bake's layer: per baked mesh ``points`` and ``extent`` time samples, normals where the source
+    authored them, and an empty ``skel:skeleton`` so no UsdSkel-aware consumer skins the baked points a
+    second time."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        self._meshes: list[_MeshSpecs] = []
+        self._roots: list[Sdf.Path] = []
 
     def add_mesh(self, mesh: SkinnedMesh) -> int:
         """Declare the overs of one baked mesh; returns its index for :meth:`write_mesh`."""
@@ -557,26 +685,50 @@ class BakeLayerWriter:
     def write_root_extent(self, index: int, time: float, extent: np.ndarray) -> None:
         self.layer.SetTimeSample(self._roots[index], time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(extent, np.float32)))
 
-    def commit(self) -> None:
-        """Save the temporary file and rename it onto the output path."""
-        try:
-            if not self.layer.Save():
-                raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
-            os.replace(self.temp_path, self.output_path)
-        except (OSError, Tf.ErrorException) as error:
-            self.abort()
-            message = _tf_message(error) if isinstance(error, Tf.ErrorException) else error.strerror
-            raise InputError(f"{self.output_path}: cannot write the output ({message})") from None
-        except BaseException:
-            self.abort()
-            raise
 
-    def abort(self) -> None:
-        """Remove the temporary file, if any."""
-        try:
-            os.remove(self.temp_path)
-        except OSError:
-            pass
+# -- stored bindings ---------------------------------------------------------------------------------
+
+
+def topology_fingerprint(mesh: SkinnedMesh) -> str:
+    """``points=N faces=F sha1=...`` of the mesh's point count, faceVertexCounts and faceVertexIndices."""
+    digest = hashlib.sha1()
+    digest.update(np.int64(mesh.point_count).tobytes())
+    digest.update(np.ascontiguousarray(mesh.face_vertex_counts, dtype="<i4").tobytes())
+    digest.update(np.ascontiguousarray(mesh.face_vertex_indices, dtype="<i4").tobytes())
+    return f"points={mesh.point_count} faces={len(mesh.face_vertex_counts)} sha1={digest.hexdigest()}"
+
+
+class BindingLayerWriter(OverLayerWriter):
+    """A layer over the input holding each mesh's binding as :data:`BINDING_ATTRIBUTES`."""
+
+    def write_binding(self, mesh: SkinnedMesh, skeleton: Skeleton, binding: AttachmentBinding, mode: str) -> None:
+        names = BINDING_ATTRIBUTES
+        prim = Sdf.CreatePrimInLayer(self.layer, Sdf.Path(mesh.path))
+        types = Sdf.ValueTypeNames
+        bones = binding.bones
+
+        def attribute(key, type_name, value, *, primvar=False):
+            spec = Sdf.AttributeSpec(prim, names[key], type_name, variability=Sdf.VariabilityVarying if primvar else Sdf.VariabilityUniform)
+            if primvar:
+                spec.SetInfo("interpolation", UsdGeom.Tokens.vertex)
+            spec.custom = not primvar
+            spec.default = value
+
+        attribute("bone", types.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(binding.vertex_bone, np.int32)), primvar=True)
+        attribute("t", types.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(binding.vertex_t, np.float32)), primvar=True)
+        attribute("scale", types.Vector3fArray, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(binding.vertex_offset, np.float32)),
+                  primvar=True)
+        joint_names = skeleton.joint_names
+        attribute("bone_joints", types.TokenArray, [joint_names[j] for j in bones.bone_joint])
+        attribute("bone_children", types.TokenArray, [joint_names[c] if c >= 0 else "" for c in bones.bone_child])
+        attribute("bone_heads", types.Double3Array, Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(bones.bone_head, np.float64)))
+        attribute("bone_tails", types.Double3Array, Vt.Vec3dArray.FromNumpy(np.ascontiguousarray(bones.bone_tail, np.float64)))
+        attribute("bone_candidates", types.BoolArray, [bool(c) for c in bones.bone_candidate])
+        attribute("joints", types.TokenArray, list(joint_names))
+        influence = binding.joint_influence if binding.joint_influence is not None else np.zeros(skeleton.joint_count)
+        attribute("joint_influence", types.DoubleArray, Vt.DoubleArray.FromNumpy(np.ascontiguousarray(influence, np.float64)))
+        attribute("topology", types.String, topology_fingerprint(mesh))
+        attribute("mode", types.Token, mode)
 
 
 # -- authoring synthetic rigs -------------------------------------------------------------------

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .binding import build_bones, finish_binding, project_closest
+from .binding import build_bones, driving_joints, finish_binding, project_closest
 from .device import launch_range, resolve_device, to_device
 from .errors import InputError
 from .kernels.binding import (
@@ -33,7 +33,7 @@ from .kernels.binding import (
     reproject_attachments_kernel,
     smooth_attachments_kernel,
 )
-from .types import AttachmentBinding, Bones, Skeleton
+from .types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentBinding, Bones, Skeleton, SkinnedMesh
 
 __all__ = [
     "BIND_MODES",
@@ -41,13 +41,11 @@ __all__ = [
     "BindingReport",
     "MeshTopology",
     "bind",
+    "bind_mesh",
     "binding_report",
     "contract_mesh",
 ]
 
-BIND_MODES = ("closest", "visibility", "envelope", "smooth", "smooth-mesh", "contract")
-DEFAULT_BIND_MODE = "smooth"
-"""Chosen by the measurements in docs/BINDING.md (misbinding, adjacency, leak on R3-R6)."""
 
 VISIBILITY_EPSILON = 1e-4
 """Relative slack of a visibility ray: hits within this fraction of the target are ignored (METHOD.md 5.2)."""
@@ -330,10 +328,10 @@ class _BindingState:
         self._swap()
 
     def confident(self) -> np.ndarray:
-        """B1's pinned vertices: visible, mid-bone (t in [0.1, 0.9]) and the runner-up visible bone scoring
-        clearly worse (METHOD.md's "1.5x farther", :data:`PIN_MARGIN`)."""
-        t = self.vertex_t.numpy()
-        return (self.vertex_visible.numpy() == 1) & (t >= 0.1) & (t <= 0.9) & (self.vertex_margin.numpy() >= PIN_MARGIN)
+        """B1's pinned vertices: visible, and the runner-up visible bone scoring clearly worse (METHOD.md's
+        "1.5x farther", :data:`PIN_MARGIN`). METHOD.md also unpins t outside [0.1, 0.9]; measured
+        (docs/BINDING.md), that only lets unambiguous caps and bone ends drift, so it is not done."""
+        return (self.vertex_visible.numpy() == 1) & (self.vertex_margin.numpy() >= PIN_MARGIN)
 
 
 def contract_mesh(points, triangles, *, max_iterations: int = 60, area_ratio: float = 1e-6) -> np.ndarray:
@@ -489,6 +487,13 @@ def bind(
     return finish_binding(skeleton, bones, *best)
 
 
+def bind_mesh(mesh: SkinnedMesh, skeleton: Skeleton, *, mode: str | None = None, device=None) -> AttachmentBinding:
+    """Bind a skinned mesh with ``mode`` (default :data:`DEFAULT_BIND_MODE`) to the bones of the joints
+    that carry skin weight on it, using its own (fanned) faces for visibility and adjacency."""
+    return bind(mesh.points_skel, mesh.triangles(), skeleton, mode=mode or DEFAULT_BIND_MODE,
+                driving_joints=driving_joints(mesh, skeleton.joint_count), device=device)
+
+
 def _project_t(points, bones: Bones, vertex_bone) -> np.ndarray:
     head, tail = bones.bone_head[vertex_bone], bones.bone_tail[vertex_bone]
     axis = tail - head
@@ -516,6 +521,8 @@ class BindingReport:
     gap_fraction: float
     """Fraction of edges whose attachments are more than 3x farther apart than their vertices."""
     gap_max: float
+    gap_threshold: float
+    """The gap ratio above which an edge counts as a gap (METHOD.md 5.5: 3)."""
     adjacency_violations: int
     """Edges whose two bones are neither equal nor share a joint."""
     t_flips: int
@@ -554,6 +561,7 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
         edge_count=k,
         gap_fraction=float(np.mean(gaps > GAP_RATIO)) if k else 0.0,
         gap_max=float(gaps.max(initial=0.0)),
+        gap_threshold=GAP_RATIO,
         adjacency_violations=int(violation.numpy().sum()) if k else 0,
         t_flips=int(flip.numpy().sum()) if k else 0,
         invisible=int((~visible).sum()),

@@ -17,6 +17,8 @@ from functools import cached_property
 import numpy as np
 
 __all__ = [
+    "BIND_MODES",
+    "DEFAULT_BIND_MODE",
     "AttachmentBinding",
     "AttachmentSettings",
     "BonePose",
@@ -110,6 +112,9 @@ class SkinnedMesh:
     """The asset's own ``primvars:skel:skinningMethod``."""
     normals: NormalsSpec | None = None
     """Authored normals, or None."""
+    binding: AttachmentBinding | None = None
+    """The attachment binding stored on the prim (``primvars:warpdeform:*``, written by ``warpdeform
+    bind``), checked against this mesh's topology and skeleton; None when the prim holds none."""
 
     @property
     def point_count(self) -> int:
@@ -181,6 +186,13 @@ class BonePose:
     """Posed distal ends c', (bone_count, 3), float64 (a stretched bone has |c' - p'| != |c - p|)."""
     bone_rotation: np.ndarray
     """Rest-to-posed rotation Q_b of each bone, twist included, (bone_count, 4) float64 quaternions (x, y, z, w)."""
+
+
+BIND_MODES = ("closest", "visibility", "envelope", "smooth", "smooth-mesh", "contract")
+"""How a mesh can be bound (:func:`warpdeform.refine.bind`)."""
+DEFAULT_BIND_MODE = "smooth"
+"""The mode ``bake`` and ``bind`` use unless told otherwise: the one that met every binding target on
+the failure rigs (docs/BINDING.md)."""
 
 
 @dataclass

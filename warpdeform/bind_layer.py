@@ -1,0 +1,120 @@
+"""``bind``: compute an attachment binding for every skinned mesh of a stage and store it in a new layer.
+
+The data's path: USD stage -> rigs (io_usd) -> per mesh, bones and binding (refine) -> binding-quality
+report (refine.binding_report) -> a layer of ``over``s holding the binding as primvars (io_usd,
+BINDING_ATTRIBUTES), renamed into place only when complete. ``bake`` and ``compare`` then use the
+stored binding instead of binding again; a TD can inspect or edit it like any primvar.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from dataclasses import asdict, dataclass, field
+
+from . import __version__
+from .bake import check_output_path
+from .device import init_warp, resolve_device
+from .errors import InputError
+from .io_usd import BindingLayerWriter, SkelStage
+from .refine import BIND_MODES, DEFAULT_BIND_MODE, bind_mesh, binding_report
+
+__all__ = ["BindReport", "bind_layer", "default_binding_path"]
+
+
+@dataclass
+class BindReport:
+    """What a bind did; ``asdict(report)`` is the CLI's ``--json`` object."""
+
+    input: str
+    output: str
+    mode: str
+    device: str
+    meshes: list[dict] = field(default_factory=list)
+    """Per mesh: ``path``, ``points``, ``seconds`` and ``quality`` (METHOD.md 5.5, see
+    :class:`~warpdeform.refine.BindingReport`, with ``vertices_per_bone``)."""
+    point_count: int = 0
+    seconds: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        meshes = len(self.meshes)
+        return (f"bound {meshes} mesh{'es' if meshes != 1 else ''}, {self.point_count} points with {self.mode} "
+                f"on {self.device} in {self.seconds:.2f} s -> {self.output}")
+
+    def table(self) -> str:
+        """The binding-quality report as text, one block per mesh."""
+        lines = []
+        for mesh in self.meshes:
+            q = mesh["quality"]
+            lines.append(f"{mesh['path']}  ({mesh['points']} points, {q['edge_count']} edges)")
+            lines.append(f"  gap edges (>{q['gap_threshold']:g}x)  {100 * q['gap_fraction']:.3f} %   max gap ratio {q['gap_max']:.3g}")
+            lines.append(f"  adjacency violations  {q['adjacency_violations']}")
+            lines.append(f"  t-ordering flips      {q['t_flips']}")
+            lines.append(f"  invisible attachments {q['invisible']}")
+            lines.append("  vertices per bone:")
+            width = max((len(name) for name in q["vertices_per_bone"]), default=0)
+            for name, count in q["vertices_per_bone"].items():
+                lines.append(f"    {name:<{width}}  {count}")
+        return "\n".join(lines)
+
+
+def default_binding_path(input_path: str, folder: str | None = None) -> str:
+    """``<stem>.binding.usda`` beside the input (or in ``folder``): text, so a TD can read it."""
+    stem = os.path.splitext(os.path.basename(input_path))[0]
+    return os.path.join(folder if folder is not None else os.path.dirname(os.path.abspath(input_path)), f"{stem}.binding.usda")
+
+
+def bind_layer(
+    input_path: str,
+    output_path: str | None = None,
+    *,
+    mode: str = DEFAULT_BIND_MODE,
+    device: str | None = "cpu",
+    force: bool = False,
+) -> BindReport:
+    """Bind every skinned mesh of ``input_path`` with ``mode`` and write the bindings to a new layer.
+
+    Args:
+        input_path: a USD file with at least one SkelRoot and skinned Mesh (never modified).
+        output_path: ``.usda``, ``.usdc`` or ``.usd`` file to create; default ``<stem>.binding.usda``.
+        mode: one of :data:`~warpdeform.refine.BIND_MODES`.
+        device: Warp device.
+        force: replace an existing output.
+
+    Raises:
+        InputError: bad input, mode or output; nothing is written.
+    """
+    started = _time.perf_counter()
+    if mode not in BIND_MODES:
+        raise InputError(f"--mode {mode!r}: choose one of {', '.join(BIND_MODES)}")
+    if output_path is None:
+        output_path = default_binding_path(input_path)
+    output = check_output_path(input_path, output_path, force=force)
+    init_warp()
+    warp_device = resolve_device(device)
+    source = SkelStage(input_path)
+    report = BindReport(input=os.path.abspath(input_path), output=output, mode=mode, device=str(warp_device),
+                        warnings=list(source.warnings))
+    results = []
+    for rig in source.rigs:
+        for mesh in rig.meshes:
+            mesh_started = _time.perf_counter()
+            binding = bind_mesh(mesh, rig.skeleton, mode=mode, device=warp_device)
+            seconds = _time.perf_counter() - mesh_started
+            quality = binding_report(binding, mesh.points_skel, mesh.triangles(), device=warp_device)
+            results.append((mesh, rig.skeleton, binding))
+            report.meshes.append({"path": mesh.path, "points": mesh.point_count, "seconds": seconds, "quality": asdict(quality)})
+            report.point_count += mesh.point_count
+    info = source.info
+    writer = BindingLayerWriter(output, input_path, info, (info.start_time_code, info.end_time_code) if info.has_time_range else None,
+                                custom_data={"warpdeform": {"version": __version__, "binding": mode}})
+    try:
+        for mesh, skeleton, binding in results:
+            writer.write_binding(mesh, skeleton, binding, mode)
+        writer.commit()
+    except BaseException:
+        writer.abort()
+        raise
+    report.seconds = _time.perf_counter() - started
+    return report
