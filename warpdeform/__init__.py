@@ -4,7 +4,8 @@ Typical use::
 
     import warpdeform as wd
 
-    report = wd.bake("hero.usd", "hero.baked.usdc", frames="1:48", method="attach", device="cpu")
+    wd.bind_layer("hero.usd", "hero.binding.usda")       # optional: store the binding for TDs to inspect
+    report = wd.bake("hero.binding.usda", "hero.baked.usdc", frames="1:48", method="attach", device="cpu")
 
     source = wd.SkelStage("hero.usd")                  # rigs, read through UsdSkel
     rig = source.rigs[0]
@@ -17,7 +18,9 @@ Typical use::
 __version__ = "0.1.0"
 
 from .bake import BakeReport, bake, default_output_path
+from .bind_layer import BindReport, bind_layer
 from .binding import bind_closest, default_influence, project_closest
+from .compare import compare
 from .deform import (
     METHODS,
     AttachmentDeformer,
@@ -28,8 +31,11 @@ from .deform import (
 )
 from .errors import InputError, WarpdeformError
 from .io_usd import SkelStage, StageInfo, open_stage, parse_frame_spec
+from .refine import BindingReport, bind, bind_mesh, binding_report
 from .rig import pose_bones, skinning_transforms
 from .types import (
+    BIND_MODES,
+    DEFAULT_BIND_MODE,
     AttachmentBinding,
     AttachmentSettings,
     BonePose,
@@ -42,11 +48,15 @@ from .types import (
 )
 
 __all__ = [
+    "BIND_MODES",
+    "DEFAULT_BIND_MODE",
     "METHODS",
     "AttachmentBinding",
     "AttachmentDeformer",
     "AttachmentSettings",
     "BakeReport",
+    "BindReport",
+    "BindingReport",
     "BonePose",
     "Bones",
     "Deformer",
@@ -63,7 +73,12 @@ __all__ = [
     "WarpdeformError",
     "__version__",
     "bake",
+    "bind",
     "bind_closest",
+    "bind_layer",
+    "bind_mesh",
+    "binding_report",
+    "compare",
     "default_influence",
     "default_output_path",
     "make_deformer",

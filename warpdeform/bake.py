@@ -72,6 +72,8 @@ def check_bind_mode(bind_mode: str | None) -> None:
 
 def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None, device) -> tuple[AttachmentBinding, str]:
     """The binding to deform ``mesh`` with, and where it came from (``stored`` or the mode used)."""
+    if bind_mode is None and mesh.binding_problem is not None:
+        raise InputError(mesh.binding_problem)
     if bind_mode is None and mesh.binding is not None:
         return mesh.binding, "stored"
     mode = bind_mode or DEFAULT_BIND_MODE

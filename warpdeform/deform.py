@@ -444,6 +444,8 @@ def make_deformer(
     bound with the default mode (:func:`warpdeform.refine.bind_mesh`).
     """
     if method == "attach":
+        if binding is None and mesh.binding_problem is not None:
+            raise InputError(mesh.binding_problem)
         if binding is None:
             binding = mesh.binding
         if binding is None:

@@ -377,7 +377,10 @@ class SkelStage:
             skinning_method=str(target.GetSkinningMethod()),
             normals=self._read_normals(mesh, point_count, counts),
         )
-        skinned.binding = self._read_binding(prim, skinned, skeleton, where)
+        try:
+            skinned.binding = self._read_binding(prim, skinned, skeleton, where)
+        except InputError as problem:
+            skinned.binding_problem = str(problem)
         return skinned
 
     def _read_binding(self, prim: Usd.Prim, mesh: SkinnedMesh, skeleton: Skeleton, where: str) -> AttachmentBinding | None:

@@ -81,12 +81,23 @@ def _polygonise(field_fn, lower, upper, spacing):
 
 
 def _labels(distances, band):
-    """Nearest component per point, -1 where the runner-up is within ``band`` (the fillet)."""
+    """Nearest component per point; -1 where some other component is nearer than ``band[nearest, other]``
+    (inside the fillet of two smoothly joined components; plainly joined ones have band 0)."""
     stacked = np.stack(distances, axis=1)
-    order = np.sort(stacked, axis=1)
-    label = np.argmin(stacked, axis=1)
-    label[(order[:, 1] - order[:, 0]) < band] = -1
-    return label
+    rows = np.arange(len(stacked))
+    nearest = np.argmin(stacked, axis=1)
+    excess = stacked - stacked[rows, nearest][:, None]
+    within = excess < np.asarray(band)[nearest]
+    within[rows, nearest] = False
+    return np.where(within.any(axis=1), -1, nearest)
+
+
+def _fillet_bands(count: int, pairs, width: float) -> np.ndarray:
+    """(count, count) band widths: ``width`` for each smoothly joined pair of components, else 0."""
+    band = np.zeros((count, count))
+    for a, b in pairs:
+        band[a, b] = band[b, a] = width
+    return band
 
 
 def _names(parents, leaves):
@@ -108,7 +119,9 @@ def crotch(spacing: float = 0.04) -> LabelledRig:
         return _smooth_min(_capsule(p, *torso), leg, k)
 
     points, triangles = _polygonise(field, (-1.8, -4.8, -1.8), (1.8, 4.6, 1.8), spacing)
-    labels = _labels([_capsule(points, *torso), _capsule(points, *legs[0]), _capsule(points, *legs[1])], 2 * k)
+    # The legs meet each other plainly (min), the torso with a fillet; the band is twice the blend width.
+    labels = _labels([_capsule(points, *torso), _capsule(points, *legs[0]), _capsule(points, *legs[1])],
+                     _fillet_bands(3, [(0, 1), (0, 2)], 2 * k))
     parents = np.array([-1, 0, 0, 2, 3, 0, 5, 6], np.int32)
     position = np.array([[0, 0, 0], [0, 3, 0], [-0.6, 0, 0], [-0.6, -2, 0], [-0.6, -4, 0],
                          [0.6, 0, 0], [0.6, -2, 0], [0.6, -4, 0]], float)
@@ -131,7 +144,7 @@ def armpit(spacing: float = 0.04) -> LabelledRig:
         return _smooth_min(_capsule(p, *torso), _capsule(p, *arm), k)
 
     points, triangles = _polygonise(field, (-1.8, -1.8, -1.8), (3.2, 5.8, 1.8), spacing)
-    labels = _labels([_capsule(points, *torso), _capsule(points, *arm)], 2 * k)
+    labels = _labels([_capsule(points, *torso), _capsule(points, *arm)], _fillet_bands(2, [(0, 1)], 2 * k))
     parents = np.array([-1, 0, 1, 2, 3], np.int32)
     position = np.array([[0, 0, 0], [0, 3.3, 0], shoulder, elbow, wrist])
     return LabelledRig("armpit", points, triangles, _names(parents, ["spine", "chest", "shoulder", "elbow", "wrist"]),
@@ -152,7 +165,9 @@ def touching_fingers(spacing: float = 0.02) -> LabelledRig:
 
     points, triangles = _polygonise(field, (-1.7, -0.7, -1.0), (6.0, 0.7, 1.0), spacing)
     base = _smooth_min(_capsule(points, *palm), _capsule(points, *web), k)
-    labels = _labels([base, _capsule(points, *fingers[0]), _capsule(points, *fingers[1])], 2 * k)
+    # The fingers touch each other plainly (min); each joins the palm and web with a fillet.
+    labels = _labels([base, _capsule(points, *fingers[0]), _capsule(points, *fingers[1])],
+                     _fillet_bands(3, [(0, 1), (0, 2)], 2 * k))
     xs = [0.8, 2.8, 4.3, 5.5]
     position = [[0.0, 0, 0]] + [[x, 0, -0.42] for x in xs] + [[x, 0, 0.42] for x in xs]
     parents = np.array([-1, 0, 1, 2, 3, 0, 5, 6, 7], np.int32)

@@ -114,7 +114,11 @@ class SkinnedMesh:
     """Authored normals, or None."""
     binding: AttachmentBinding | None = None
     """The attachment binding stored on the prim (``primvars:warpdeform:*``, written by ``warpdeform
-    bind``), checked against this mesh's topology and skeleton; None when the prim holds none."""
+    bind``), checked against this mesh's topology and skeleton; None when the prim holds none or it no
+    longer fits (then ``binding_problem`` says why)."""
+    binding_problem: str | None = None
+    """Why a stored binding cannot be used (topology or skeleton changed): the error raised when
+    something asks to deform with it, so binding afresh still works."""
 
     @property
     def point_count(self) -> int:

@@ -1,0 +1,271 @@
+"""Binding-refinement kernels (kernels/binding.py) against the slow NumPy references in reference.py.
+
+Rays that graze a triangle edge or end right at the cut-off can go either way in float32; the
+references flag those queries as ambiguous and the comparisons skip them (at most AMBIGUOUS_FRACTION).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import reference as ref
+import warp as wp
+from tolerances import KERNEL_ATOL, KERNEL_RTOL
+
+from warpdeform import refine
+from warpdeform.binding import build_bones
+from warpdeform.device import launch_range, resolve_device, to_device
+from warpdeform.kernels.binding import RADIUS_BINS, smooth_attachments_kernel
+from warpdeform.refine import (
+    VISIBILITY_EPSILON,
+    MeshTopology,
+    _BindingState,
+    _Visibility,
+    bind,
+    binding_report,
+    bone_adjacency,
+    bone_open_ends,
+)
+from warpdeform.sdf_rigs import armpit, multi_component
+from warpdeform.synthetic import translation_matrix
+from warpdeform.types import Skeleton
+
+AMBIGUOUS_FRACTION = 0.05
+"""Queries allowed to be skipped as ambiguous (grazing rays, float32 near-ties)."""
+
+
+def _skeleton(rig):
+    return Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
+                    np.stack([translation_matrix(p) for p in rig.joint_position]))
+
+
+def _coarse_armpit():
+    """R4 at a coarse grid, its vertices jittered by 1 % of a cell: marching-cubes edges lie in grid
+    planes, and rays perpendicular to the axis-aligned torso bone would run inside them, along mesh
+    edges, where any two ray casters may disagree."""
+    rig = armpit(spacing=0.19)
+    rig.points = rig.points + np.random.default_rng(0).uniform(-0.0019, 0.0019, rig.points.shape)
+    return rig
+
+
+@pytest.fixture(scope="module", params=["armpit", "multi-component"])
+def scene(request):
+    rig = _coarse_armpit() if request.param == "armpit" else multi_component()
+    skeleton = _skeleton(rig)
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
+    return rig, skeleton, topology, face_component, vertex_component
+
+
+def _state(rig, skeleton, topology, device):
+    device = resolve_device(device)
+    visibility = _Visibility(rig.points, topology, device)
+    bones, tolerance = build_bones(rig.points, skeleton, sees=visibility.sees, device=device)
+    return _BindingState(rig.points, skeleton, bones, tolerance, topology, visibility), bones, tolerance
+
+
+def _queries(rig, count, seed):
+    return np.random.default_rng(seed).choice(len(rig.points), size=min(count, len(rig.points)), replace=False)
+
+
+def test_visibility_matches_reference(device, scene):
+    """Verify sees_vertex (through check_visibility_kernel) equals brute-force ray casting against the
+    vertex's own component, from attachments on every bone, with both outcomes present."""
+    rig, skeleton, topology, face_component, vertex_component = scene
+    state, bones, _ = _state(rig, skeleton, topology, device)
+    vertices = _queries(rig, 300, 1)
+    origins, targets = [], []
+    for b in np.nonzero(bones.bone_candidate)[0]:
+        for i in vertices:
+            a, _ = ref._on_segment(rig.points[i], bones.bone_head[b], bones.bone_tail[b])
+            origins.append(a)
+            targets.append(i)
+    origins, targets = np.array(origins), np.array(targets)
+    got = state.visibility.sees(origins, targets)
+    expected = [ref.sees_vertex(rig.points, rig.triangles, face_component, vertex_component, o, i, VISIBILITY_EPSILON)
+                for o, i in zip(origins, targets, strict=True)]
+    visible = np.array([e[0] for e in expected], bool)
+    clear = ~np.array([e[1] for e in expected], bool)
+    assert clear.mean() >= 1 - AMBIGUOUS_FRACTION
+    assert visible[clear].any()
+    if rig.name == "armpit":
+        assert (~visible[clear]).sum() > 50  # the arm hides the torso side: the check can fail both ways
+    np.testing.assert_array_equal(got[clear], visible[clear])
+
+
+def test_other_components_do_not_hide():
+    """Verify a separate shell between a bone and a vertex does not hide the vertex (the sphere inside the
+    upper arm of R6), while testing against every face would."""
+    rig = multi_component()
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    visibility = _Visibility(rig.points, topology, resolve_device("cpu"))
+    _, vertex_component = ref.components(len(rig.points), rig.triangles)
+    body = np.nonzero((vertex_component == vertex_component[0]) & (np.abs(rig.points[:, 0] + 2.0) < 0.05))[0]
+    origins = np.column_stack([rig.points[body, 0], np.zeros(len(body)), np.zeros(len(body))])  # on the bone axis
+    assert visibility.sees(origins, body).all()
+    every_face = np.zeros(len(rig.triangles), np.int64)
+    hidden = [not ref.sees_vertex(rig.points, rig.triangles, every_face, np.zeros(len(rig.points), np.int64), o, i,
+                                  VISIBILITY_EPSILON)[0] for o, i in zip(origins, body, strict=True)]
+    assert all(hidden)
+
+
+@pytest.mark.parametrize("envelopes", [False, True])
+@pytest.mark.parametrize("candidates", [2, "all"])
+def test_visible_projection_matches_reference(device, scene, envelopes, candidates, monkeypatch):
+    """Verify project_visible_bone_kernel equals the reference: the best-scoring visible bone among the
+    best ``candidates``, plain distance or envelope distance, and its margin. (With fewer candidates than
+    bones, bones tied at a shared joint can fall either side of the cut in float32; the references
+    flag those.)"""
+    rig, skeleton, topology, face_component, vertex_component = scene
+    state, bones, tolerance = _state(rig, skeleton, topology, device)
+    count = bones.bone_count if candidates == "all" else candidates
+    monkeypatch.setattr(refine, "CANDIDATE_BONES", count)
+    radius = np.zeros((bones.bone_count, int(RADIUS_BINS)))
+    if envelopes:
+        radius = np.random.default_rng(3).uniform(0.2, 1.2, radius.shape)
+        state.set_radius(radius)
+    state.project()
+    open_end = state.open_end_host
+    if not envelopes:
+        open_end = np.zeros_like(open_end)
+    vertices = _queries(rig, 250, 2)
+    expected = ref.project_visible(rig.points[vertices], bones.bone_head, bones.bone_tail, radius, open_end,
+                                   bones.bone_candidate, count, tolerance,
+                                   lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component,
+                                                                vertex_component, a, vertices[k], VISIBILITY_EPSILON))
+    bone, t, attach, visible, margin, ambiguous = expected
+    clear = ~ambiguous
+    assert clear.mean() >= 1 - AMBIGUOUS_FRACTION
+    np.testing.assert_array_equal(state.vertex_bone.numpy()[vertices][clear], bone[clear])
+    np.testing.assert_array_equal(state.vertex_visible.numpy()[vertices][clear], visible[clear])
+    np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    finite = clear & (margin < 1e30)
+    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=1e-3, atol=1e-4)
+
+
+def test_smoothing_kernel_matches_reference(device):
+    """Verify one smooth_attachments_kernel step equals the uniform-Laplacian reference, pinned kept."""
+    rig = _coarse_armpit()
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    rng = np.random.default_rng(4)
+    attach = rng.normal(size=(len(rig.points), 3))
+    pinned = rng.uniform(size=len(rig.points)) < 0.3
+    device = resolve_device(device)
+    out = wp.empty(len(rig.points), dtype=wp.vec3, device=device)
+    launch_range(smooth_attachments_kernel, len(rig.points),
+                 inputs=[to_device(attach, wp.vec3, device), to_device(pinned.astype(np.int32), wp.int32, device),
+                         to_device(topology.neighbour_start, wp.int32, device), to_device(topology.neighbour, wp.int32, device), 0.5],
+                 outputs=[out], device=device)
+    rings = [topology.neighbour[topology.neighbour_start[i]:topology.neighbour_start[i + 1]].tolist() for i in range(len(rig.points))]
+    np.testing.assert_allclose(out.numpy(), ref.smooth_attachments(attach, pinned, rings, 0.5), rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def _scrambled(state, bones, rig, seed):
+    """A plausible but imperfect binding: visible projection, then a tenth of the vertices moved to a
+    random bone (creating adjacency violations for the repair and reprojection to act on)."""
+    state.project()
+    rng = np.random.default_rng(seed)
+    vertex_bone = state.vertex_bone.numpy().copy()
+    moved = rng.uniform(size=len(vertex_bone)) < 0.1
+    candidates = np.nonzero(bones.bone_candidate)[0]
+    vertex_bone[moved] = rng.choice(candidates, size=moved.sum())
+    head, tail = bones.bone_head[vertex_bone], bones.bone_tail[vertex_bone]
+    axis = tail - head
+    t = np.clip(np.einsum("ij,ij->i", rig.points - head, axis) / np.maximum(np.einsum("ij,ij->i", axis, axis), 1e-30), 0, 1)
+    state.set_binding(vertex_bone, t)
+    return vertex_bone, t
+
+
+def _rings(topology, n):
+    return [topology.neighbour[topology.neighbour_start[i]:topology.neighbour_start[i + 1]].tolist() for i in range(n)]
+
+
+@pytest.mark.parametrize("switch_bones", [False, True])
+def test_reprojection_matches_reference(device, switch_bones):
+    """Verify reproject_attachments_kernel equals the reference B1 reprojection (candidate set C, no new
+    adjacency violations, visibility from the vertex)."""
+    rig = _coarse_armpit()
+    skeleton = _skeleton(rig)
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    state, bones, _ = _state(rig, skeleton, topology, device)
+    vertex_bone, t = _scrambled(state, bones, rig, 5)
+    attach = state.attach.numpy().astype(np.float64).copy()
+    rng = np.random.default_rng(6)
+    smoothed = attach + rng.normal(scale=0.2, size=attach.shape)
+    pinned = rng.uniform(size=len(attach)) < 0.3
+    state.reproject(to_device(smoothed, wp.vec3, state.device), to_device(pinned.astype(np.int32), wp.int32, state.device),
+                    switch_bones)
+    face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
+    adjacent = ref.bone_adjacency(bones.bone_joint, bones.bone_child)
+    bone, t_ref, attach_ref = ref.reproject_attachments(
+        rig.points, rig.triangles, face_component, vertex_component, smoothed.astype(np.float32).astype(float), pinned,
+        _rings(topology, len(rig.points)), adjacent, bones.bone_head, bones.bone_tail, bones.bone_candidate, switch_bones,
+        VISIBILITY_EPSILON, vertex_bone, t, attach)
+    changed = (bone != vertex_bone) | (np.abs(t_ref - t) > 1e-6)
+    assert changed.any()
+    np.testing.assert_array_equal(state.vertex_bone.numpy(), bone)
+    np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=10 * KERNEL_ATOL)
+
+
+def test_adjacency_repair_matches_reference(device):
+    """Verify one repair_adjacency_kernel round equals the reference and leaves fewer violations."""
+    rig = _coarse_armpit()
+    skeleton = _skeleton(rig)
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    state, bones, _ = _state(rig, skeleton, topology, device)
+    radius = np.random.default_rng(7).uniform(0.2, 1.0, (bones.bone_count, int(RADIUS_BINS)))
+    state.set_radius(radius)
+    vertex_bone, t = _scrambled(state, bones, rig, 8)
+    attach = state.attach.numpy().astype(np.float64).copy()
+    state.repair_adjacency(max_rounds=1)
+    face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
+    adjacent = ref.bone_adjacency(bones.bone_joint, bones.bone_child)
+    bone, _, attach_ref, changed = ref.repair_adjacency(
+        rig.points, rig.triangles, face_component, vertex_component, _rings(topology, len(rig.points)), adjacent,
+        bones.bone_head, bones.bone_tail, radius, bone_open_ends(bones, skeleton), bones.bone_candidate, VISIBILITY_EPSILON,
+        vertex_bone, t, attach)
+    assert changed.sum() > 10
+    np.testing.assert_array_equal(state.vertex_bone.numpy(), bone)
+    np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=10 * KERNEL_ATOL)
+    edges = topology.edges
+    before = (~adjacent[vertex_bone[edges[:, 0]], vertex_bone[edges[:, 1]]]).sum()
+    after_bone = state.vertex_bone.numpy()
+    assert (~adjacent[after_bone[edges[:, 0]], after_bone[edges[:, 1]]]).sum() < before
+
+
+def test_binding_report_matches_reference(device):
+    """Verify measure_binding_edges_kernel (gap ratio, violations, flips) and the invisible count of
+    binding_report equal the references on a scrambled binding."""
+    rig = _coarse_armpit()
+    skeleton = _skeleton(rig)
+    binding = bind(rig.points, rig.triangles, skeleton, mode="closest", device=device)
+    rng = np.random.default_rng(9)
+    moved = rng.uniform(size=binding.vertex_count) < 0.05
+    binding.vertex_bone[moved] = rng.integers(0, binding.bones.bone_count, moved.sum())
+    binding.vertex_t[moved] = rng.uniform(size=moved.sum())
+    report = binding_report(binding, rig.points, rig.triangles, device=device)
+    bones = binding.bones
+    attach = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None] * (bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone])
+    edges = MeshTopology.build(len(rig.points), rig.triangles).edges
+    gap, violation, flip = ref.binding_edges(edges, rig.points, attach, binding.vertex_bone, binding.vertex_t,
+                                             ref.bone_adjacency(bones.bone_joint, bones.bone_child), bones.bone_head, bones.bone_tail)
+    assert report.edge_count == len(edges)
+    assert report.adjacency_violations == violation.sum() > 0
+    assert abs(report.t_flips - flip.sum()) <= max(1, 0.01 * flip.sum()) and flip.sum() > 0  # float32 t
+    assert report.gap_fraction == pytest.approx(np.mean(gap > 3.0), abs=1.0 / len(edges) * 2)
+    assert report.gap_max == pytest.approx(gap.max(), rel=1e-4)
+    np.testing.assert_allclose(report.vertices_per_bone[bones.bone_name[0]], (binding.vertex_bone == 0).sum())
+    face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
+    expected = [ref.sees_vertex(rig.points, rig.triangles, face_component, vertex_component, attach[i], i, VISIBILITY_EPSILON)
+                for i in range(len(rig.points))]
+    hidden = sum(1 for seen, unsure in expected if not seen and not unsure)
+    unsure = sum(1 for _, u in expected if u)
+    assert hidden > 0 and hidden <= report.invisible <= hidden + unsure
+
+
+def test_bone_adjacency_matches_reference():
+    """Verify bone_adjacency marks exactly the bones that share a joint."""
+    rig = _coarse_armpit()
+    bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
+    np.testing.assert_array_equal(bone_adjacency(bones), ref.bone_adjacency(bones.bone_joint, bones.bone_child))

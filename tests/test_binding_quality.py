@@ -1,0 +1,125 @@
+"""Binding quality on the failure rigs of METHOD.md section 10 (R3-R6), whose every vertex's limb is known
+by construction: the default mode binds every labelled vertex to its limb with no adjacency
+violation, rotating one hip moves nothing of the other leg, and closest projection fails where the
+issue says it does."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from meshes import pose_local_rotations
+
+import warpdeform as wd
+from warpdeform.refine import bind, binding_report, contract_mesh
+from warpdeform.sdf_rigs import armpit, crotch, multi_component, touching_fingers
+from warpdeform.synthetic import translation_matrix, tube_mesh
+from warpdeform.types import DEFAULT_BIND_MODE, Skeleton
+
+RIGS = {"crotch": crotch, "armpit": armpit, "fingers": touching_fingers, "multi-component": multi_component}
+LEAK_RELATIVE = 1e-4
+"""METHOD.md 11.9: unmoved limbs move by less than 1e-4 of the limb radius."""
+
+
+def _skeleton(rig):
+    return Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
+                    np.stack([translation_matrix(p) for p in rig.joint_position]))
+
+
+@pytest.fixture(scope="module")
+def rigs():
+    return {name: make() for name, make in RIGS.items()}
+
+
+def _misbound(rig, binding):
+    """Labelled vertices bound to a bone of another limb, as a fraction of the labelled ones."""
+    limb = rig.joint_limb[binding.bones.bone_joint[binding.vertex_bone]]
+    labelled = rig.vertex_limb >= 0
+    return float(((limb != rig.vertex_limb) & labelled).sum() / labelled.sum())
+
+
+@pytest.mark.parametrize("name", list(RIGS))
+def test_default_mode_binds_every_vertex_to_its_limb(rigs, name):
+    """Verify the default mode misbinds no labelled vertex and leaves no adjacency violation."""
+    rig = rigs[name]
+    assert (rig.vertex_limb >= 0).mean() > 0.7  # the fillet bands leave most vertices labelled
+    binding = bind(rig.points, rig.triangles, _skeleton(rig), device="cpu")
+    assert _misbound(rig, binding) == 0.0
+    report = binding_report(binding, rig.points, rig.triangles, device="cpu")
+    assert report.adjacency_violations == 0
+    assert sum(report.vertices_per_bone.values()) == len(rig.points)
+
+
+def test_closest_projection_fails_on_the_same_rigs(rigs):
+    """Verify the remedy matters: closest projection puts torso vertices on the legs and arm (R3, R4) and
+    binds the finger web across the fingers (R5), which the default mode does not."""
+    closest = {name: bind(rig.points, rig.triangles, _skeleton(rig), mode="closest", device="cpu") for name, rig in rigs.items()
+               if name != "multi-component"}
+    assert _misbound(rigs["crotch"], closest["crotch"]) > 0.05
+    assert _misbound(rigs["armpit"], closest["armpit"]) > 0.05
+    fingers = binding_report(closest["fingers"], rigs["fingers"].points, rigs["fingers"].triangles, device="cpu")
+    assert fingers.adjacency_violations > 100
+    armpit_report = binding_report(closest["armpit"], rigs["armpit"].points, rigs["armpit"].triangles, device="cpu")
+    assert armpit_report.invisible > 1000  # torso side attached to the arm's axis, through the arm's skin
+
+
+def test_each_remedy_on_its_own(rigs):
+    """Verify what each step adds: visibility alone fixes the armpit but not the crotch (a Euclidean
+    error inside one blob), the limb envelopes fix the crotch, the adjacency repair and smoothing of
+    ``smooth`` remove the violations the envelope step leaves."""
+    rig = rigs["armpit"]
+    assert _misbound(rig, bind(rig.points, rig.triangles, _skeleton(rig), mode="visibility", device="cpu")) == 0.0
+    rig = rigs["crotch"]
+    skeleton = _skeleton(rig)
+    assert _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="visibility", device="cpu")) > 0.05
+    envelope = bind(rig.points, rig.triangles, skeleton, mode="envelope", device="cpu")
+    assert _misbound(rig, envelope) == 0.0
+    assert binding_report(envelope, rig.points, rig.triangles, device="cpu").adjacency_violations > 100
+    assert DEFAULT_BIND_MODE == "smooth"
+
+
+def test_rotating_one_hip_moves_no_vertex_of_the_other_leg(rigs):
+    """Verify leak = 0 on R3: flexing (90, 120 degrees) or abducting (45) the left hip, or bending its
+    knee, moves no vertex of the right leg by 1e-4 of the leg radius."""
+    rig = rigs["crotch"]
+    skeleton = _skeleton(rig)
+    binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
+    deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
+    hip, knee = rig.joint_names.index("pelvis/hipL"), rig.joint_names.index("pelvis/hipL/kneeL")
+    right_leg = rig.vertex_limb == 2
+    moved_left = rig.vertex_limb == 1
+    for rotation in ({hip: ((1, 0, 0), -np.pi / 2)}, {hip: ((1, 0, 0), -2 * np.pi / 3)}, {hip: ((0, 0, 1), -np.pi / 4)},
+                     {knee: ((1, 0, 0), np.pi / 2)}):
+        deformer.deform(pose_local_rotations(skeleton, rotation))
+        moved = np.linalg.norm(deformer.download() - rig.points, axis=1)
+        assert moved[right_leg].max() < LEAK_RELATIVE * rig.radius
+        assert moved[moved_left].max() > 0.5 * rig.radius  # the pose does move the left leg
+
+
+def test_contraction_collapses_a_tube_onto_its_axis():
+    """Verify contract_mesh shrinks a closed tube (r 1, length 8) to near its axis: mean distance from
+    the axis below 0.1 r and the area below 5 % of the original."""
+    points, counts, indices, _ = tube_mesh(np.linspace(-4, 4, 41), np.ones(41), np.ones(41), 24, caps=True)
+    triangles = []
+    start = 0
+    for c in counts:
+        face = indices[start:start + c]
+        triangles += [[face[0], face[k], face[k + 1]] for k in range(1, c - 1)]
+        start += c
+    triangles = np.array(triangles)
+    contracted = contract_mesh(points, triangles)
+
+    def area(p):
+        return 0.5 * np.linalg.norm(np.cross(p[triangles[:, 1]] - p[triangles[:, 0]], p[triangles[:, 2]] - p[triangles[:, 0]]), axis=1).sum()
+
+    assert area(contracted) < 0.05 * area(points)
+    assert np.linalg.norm(contracted[:, 1:], axis=1).mean() < 0.1
+    assert np.abs(contracted[:, 0]).max() <= 4.0 + 1e-6  # it contracts, it does not spread
+
+
+def test_contraction_mode_beats_closest_projection_on_the_crotch():
+    """Verify the contracted points choose better bones than the vertices themselves on a coarse R3."""
+    rig = crotch(spacing=0.08)
+    skeleton = _skeleton(rig)
+    contract = _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="contract", device="cpu"))
+    closest = _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="closest", device="cpu"))
+    assert contract < 0.5 * closest
