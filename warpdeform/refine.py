@@ -21,7 +21,7 @@ import numpy as np
 import warp as wp
 
 from .binding import build_bones, driving_joints, finish_binding, project_closest
-from .device import launch_range, resolve_device, to_device
+from .device import RangeLaunch, launch_range, resolve_device, to_device
 from .errors import InputError
 from .kernels.binding import (
     RADIUS_BINS,
@@ -89,8 +89,9 @@ class MeshTopology:
         corner_face = np.repeat(np.arange(len(tris)), 3)
         order = np.argsort(corner_vertex, kind="stable")
         face_start = np.concatenate([[0], np.cumsum(np.bincount(corner_vertex, minlength=vertex_count))])
-        pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-        pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+        pairs = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+        keys = np.unique(pairs[:, 0] * max(vertex_count, 1) + pairs[:, 1])  # 1-D keys: far faster than rows
+        pairs = np.stack([keys // max(vertex_count, 1), keys % max(vertex_count, 1)], axis=1)
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
         both = np.concatenate([pairs, pairs[:, ::-1]])
         both = both[np.lexsort((both[:, 1], both[:, 0]))]
@@ -304,14 +305,15 @@ class _BindingState:
         pinned_a = to_device(np.asarray(pinned, np.int32), wp.int32, self.device)
         limit = 1e-4 * float(np.linalg.norm(self.points.max(0) - self.points.min(0)))
         n = self.vertex_count
+        # Two recorded launches ping-pong between the buffers (no per-step launch set-up).
+        steps = [RangeLaunch(smooth_attachments_kernel, n, [a, pinned_a, self.neighbour_start, self.neighbour, step], [b],
+                             self.device)
+                 for a, b in ((self._smoothed, self._smoothed_b), (self._smoothed_b, self._smoothed))]
         for round_index in range(rounds):
             wp.copy(self._smoothed, self.attach)
-            for _ in range(substeps):
-                launch_range(smooth_attachments_kernel, n,
-                             inputs=[self._smoothed, pinned_a, self.neighbour_start, self.neighbour, step],
-                             outputs=[self._smoothed_b], device=self.device)
-                self._smoothed, self._smoothed_b = self._smoothed_b, self._smoothed
-            self.reproject(self._smoothed, pinned_a, SMOOTH_SWITCHES_BONES)
+            for k in range(substeps):
+                steps[k % 2].launch()
+            self.reproject(self._smoothed_b if substeps % 2 else self._smoothed, pinned_a, SMOOTH_SWITCHES_BONES)
             if float(self._moved.numpy().max(initial=0.0)) < limit:
                 return round_index + 1
         return rounds

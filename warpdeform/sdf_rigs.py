@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LabelledRig", "armpit", "crotch", "multi_component", "touching_fingers"]
+__all__ = ["LabelledRig", "armpit", "creature", "crotch", "multi_component", "touching_fingers"]
 
 
 @dataclass
@@ -49,8 +49,50 @@ def _smooth_min(a, b, k):
     return np.minimum(a, b) - h * h * k * 0.25
 
 
-def _polygonise(field_fn, lower, upper, spacing):
-    """Marching cubes of the zero level of ``field_fn`` (points (k, 3) -> (k,)) on a regular grid."""
+def _capsule_union_field(capsules, blend):
+    """A grid field function for :func:`_polygonise`: capsules smooth-unioned in order, evaluated by a
+    Warp kernel exactly near the surface and from a grid four times coarser elsewhere (the distance
+    is 1-Lipschitz, so a coarse node farther than a coarse cell from the surface keeps its sign over
+    the fine nodes around it, and marching cubes needs only the signs there)."""
+
+    def evaluate(lower, counts, spacing):
+        import warp as wp
+
+        from .device import launch_range, resolve_device, to_device
+        from .kernels.sdf import evaluate_capsule_union_kernel
+
+        device = resolve_device("cpu")
+        heads, tails, radii = (to_device(np.array([c[i] for c in capsules], float), dtype, device)
+                               for i, dtype in ((0, wp.vec3), (1, wp.vec3), (2, float)))
+
+        def distances(points):
+            out = wp.empty(len(points), dtype=float, device=device)
+            launch_range(evaluate_capsule_union_kernel, len(points),
+                         inputs=[to_device(points, wp.vec3, device), heads, tails, radii, float(blend)],
+                         outputs=[out], device=device)
+            return out.numpy().astype(np.float64)
+
+        def nodes(origin, step, shape, index=None):
+            if index is None:
+                index = np.indices(shape).reshape(3, -1).T
+            return np.asarray(origin) + step * index
+
+        factor = 4
+        coarse_shape = (np.asarray(counts) - 1) // factor + 2
+        coarse = distances(nodes(lower, spacing * factor, coarse_shape)).reshape(coarse_shape)
+        fine_index = np.indices(counts).reshape(3, -1).T
+        near = np.rint(fine_index / factor).astype(np.int64)
+        field = coarse[near[:, 0], near[:, 1], near[:, 2]]
+        active = np.abs(field) <= 1.5 * factor * spacing
+        field[active] = distances(nodes(lower, spacing, counts, fine_index[active]))
+        return field.reshape(counts)
+
+    return evaluate
+
+
+def _polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
+    """Marching cubes of the zero level of ``field_fn`` (points (k, 3) -> (k,)) on a regular grid, or of
+    ``grid_field(lower, counts, spacing)`` (the whole grid at once)."""
     import warp as wp
     from warp.geometry import IsoSurfaceMarchingCubes
 
@@ -60,11 +102,14 @@ def _polygonise(field_fn, lower, upper, spacing):
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     counts = np.ceil((upper - lower) / spacing).astype(int) + 1
     upper = lower + (counts - 1) * spacing
-    axes = [np.linspace(lower[i], upper[i], counts[i]) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    if grid_field is not None:
+        field = grid_field(lower, counts, spacing)
+    else:
+        axes = [np.linspace(lower[i], upper[i], counts[i]) for i in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        field = field_fn(grid).reshape(counts)
     # Marching cubes meshes the region where the field is below the threshold as outside; negate so the
     # solid (negative distance) is inside.
-    field = field_fn(grid).reshape(counts)
     # Keep grid values off the iso-level (at least a tenth of a cell): marching cubes otherwise places
     # vertices almost on grid corners and emits sliver triangles with near-zero edges.
     floor = 0.1 * spacing
@@ -234,3 +279,68 @@ def _sphere_triangles(rings, segments):
     for s in range(segments):
         tris.append([base + s, base + (s + 1) % segments, last])
     return np.array(tris, np.int32)
+
+
+def creature(spacing: float = 0.03) -> LabelledRig:
+    """A 50-bone figure for binding at scale (the bench's 100 k-vertex case at the default spacing):
+    spine of 5 bones to the head, two T-pose arms of clavicle, upper arm, forearm and a hand of four
+    three-bone fingers, two legs of 4 bones, a 5-bone tail; capsules joined with a 0.05 fillet.
+    Limbs: 0 torso (spine, neck, head), 1/2 left/right arm, 3/4 left/right leg, 5 tail."""
+    joints: list[tuple[str, int, tuple[float, float, float], int]] = []  # name, parent, position, limb
+
+    def add(name, parent, position, limb):
+        joints.append((name, parent, tuple(float(c) for c in position), limb))
+        return len(joints) - 1
+
+    pelvis = add("pelvis", -1, (0, 0, 0), 0)
+    spine = pelvis
+    for k, y in enumerate((0.8, 1.6, 2.4, 3.0, 3.6), 1):
+        spine = add(f"spine{k}", spine, (0, y, 0), 0)
+    chest = 3  # spine3, where the clavicles start
+    radii = {}
+    for side, sign, limb in (("L", 1.0, 1), ("R", -1.0, 2)):
+        clavicle = add(f"clavicle{side}", chest, (sign * 0.7, 2.5, 0), limb)
+        shoulder = add(f"shoulder{side}", clavicle, (sign * 1.0, 2.5, 0), limb)
+        elbow = add(f"elbow{side}", shoulder, (sign * 2.0, 2.5, 0), limb)
+        wrist = add(f"wrist{side}", elbow, (sign * 2.9, 2.5, 0), limb)
+        radii.update({clavicle: 0.28, shoulder: 0.26, elbow: 0.22, wrist: 0.12})
+        for f, z in enumerate((-0.24, -0.08, 0.08, 0.24)):  # 0.09 apart: 4 cells at the bench spacing
+            knuckle = add(f"finger{side}{f}a", wrist, (sign * 3.25, 2.5, z), limb)
+            middle = add(f"finger{side}{f}b", knuckle, (sign * 3.45, 2.5, z), limb)
+            add(f"finger{side}{f}c", middle, (sign * 3.6, 2.5, z), limb)
+            radii.update({knuckle: 0.035, middle: 0.03})
+    for side, sign, limb in (("L", 1.0, 3), ("R", -1.0, 4)):
+        hip = add(f"hip{side}", pelvis, (sign * 0.35, -0.1, 0), limb)
+        knee = add(f"knee{side}", hip, (sign * 0.4, -1.6, 0), limb)
+        ankle = add(f"ankle{side}", knee, (sign * 0.4, -3.0, 0), limb)
+        add(f"toe{side}", ankle, (sign * 0.4, -3.2, 0.5), limb)
+        radii.update({hip: 0.3, knee: 0.22, ankle: 0.12})
+    tail = pelvis
+    for k in range(5):
+        tail = add(f"tail{k}", tail, (0, -0.1 - 0.1 * k, -0.5 - 0.45 * k), 5)
+        radii[tail] = 0.16 - 0.025 * k
+    parents = np.array([j[1] for j in joints], np.int32)
+    position = np.array([j[2] for j in joints])
+    joint_limb = np.array([j[3] for j in joints])
+    # A capsule per bone (parent joint -> joint), radius from the parent joint's entry or the torso's.
+    capsules, capsule_limb = [], []
+    for j in range(len(joints)):
+        p = parents[j]
+        if p < 0:
+            continue
+        # A bone into another limb (pelvis -> hip, chest -> clavicle) is as thick as that limb's start.
+        radius = radii.get(p, 0.5) if joint_limb[p] == joint_limb[j] else radii[j]
+        if joints[j][0] == "spine5":
+            radius = 0.45  # the head
+        capsules.append((position[p], position[j], radius))
+        capsule_limb.append(joint_limb[p])  # the flesh of a bone moves with the joint that drives it
+    k = 0.05
+    points, triangles = _polygonise(None, (-3.8, -3.5, -2.9), (3.8, 4.1, 0.8), spacing,
+                                    grid_field=_capsule_union_field(capsules, k))
+    limbs = sorted(set(capsule_limb))
+    per_limb = [np.min([_capsule(points, *c) for c, owner in zip(capsules, capsule_limb, strict=True) if owner == limb], axis=0)
+                for limb in limbs]
+    # Every limb meets the torso with the fillet; limbs meet each other only through it.
+    labels = _labels(per_limb, _fillet_bands(len(limbs), [(0, limb) for limb in limbs[1:]], 2 * k))
+    return LabelledRig("creature", points, triangles, _names(parents, [j[0] for j in joints]), parents, position,
+                       joint_limb, labels, ["torso", "left arm", "right arm", "left leg", "right leg", "tail"], 0.3)
