@@ -699,3 +699,24 @@ def binding_edges(edges, points, attach, vertex_bone, vertex_t, adjacent, head, 
                 flipped = 1
         flip.append(flipped)
     return np.array(gap), np.array(violation), np.array(flip)
+
+
+def mesh_topology(vertex_count, triangles):
+    """(face_start, face, neighbour_start, neighbour, edges): vertex -> faces in face order, vertex ->
+    distinct neighbours in increasing order (no self loops), sorted unique edges u < v."""
+    tris = np.asarray(triangles, np.int64).reshape(-1, 3)
+    faces = [[] for _ in range(vertex_count)]
+    neighbours = [set() for _ in range(vertex_count)]
+    for f, tri in enumerate(tris):
+        for k in range(3):
+            faces[tri[k]].append(f)
+            u, v = tri[k], tri[(k + 1) % 3]
+            if u != v:
+                neighbours[u].add(v)
+                neighbours[v].add(u)
+    face_start = np.concatenate([[0], np.cumsum([len(f) for f in faces])])
+    rows = [sorted(s) for s in neighbours]
+    neighbour_start = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
+    edges = sorted((u, v) for u, row in enumerate(rows) for v in row if u < v)
+    return (face_start, np.array([f for row in faces for f in row], np.int64), neighbour_start,
+            np.array([v for row in rows for v in row], np.int64), np.array(edges, np.int64).reshape(-1, 2))

@@ -269,3 +269,45 @@ def test_bone_adjacency_matches_reference():
     rig = _coarse_armpit()
     bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
     np.testing.assert_array_equal(bone_adjacency(bones), ref.bone_adjacency(bones.bone_joint, bones.bone_child))
+
+
+@pytest.mark.parametrize("name", ["armpit", "multi-component", "degenerate"])
+def test_mesh_topology_matches_reference(device, name):
+    """Verify the device-built CSR connectivity (kernels/topology.py) equals the obvious Python one, on a
+    closed mesh, a multi-component one with a seam, and one with a degenerate triangle and an unused
+    vertex."""
+    if name == "degenerate":
+        points = np.zeros((6, 3))
+        triangles = np.array([[0, 1, 2], [2, 1, 3], [3, 3, 1], [0, 2, 4]], np.int32)  # vertex 5 on no face
+    else:
+        rig = _coarse_armpit() if name == "armpit" else multi_component()
+        points, triangles = rig.points, rig.triangles
+    topology = MeshTopology.build(len(points), triangles, device)
+    face_start, face, neighbour_start, neighbour, edges = ref.mesh_topology(len(points), triangles)
+    np.testing.assert_array_equal(topology.face_start, face_start)
+    np.testing.assert_array_equal(topology.face, face)
+    np.testing.assert_array_equal(topology.neighbour_start, neighbour_start)
+    np.testing.assert_array_equal(topology.neighbour, neighbour)
+    np.testing.assert_array_equal(topology.edges, edges)
+
+
+def test_bone_radius_profile_matches_numpy_quantiles():
+    """Verify the vectorised envelope fit equals per-bin np.quantile, with the fallbacks (few vertices:
+    the bone's own quantile; none: the neighbours' mean)."""
+    rig = _coarse_armpit()
+    bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
+    rng = np.random.default_rng(11)
+    n = 3000
+    vertex_bone = rng.choice([0, 1, 2], size=n, p=[0.6, 0.395, 0.005])  # bone 2: too few per bin; 3, 4: none
+    vertex_t = rng.uniform(size=n)
+    distance = rng.uniform(0.1, 1.0, size=n)
+    profile = refine.bone_radius_profile(bones, vertex_bone, vertex_t, distance)
+    bins = profile.shape[1]
+    for b in range(3):
+        mine = vertex_bone == b
+        for k in range(bins):
+            here = mine & (np.minimum((vertex_t * bins).astype(int), bins - 1) == k)
+            expected = np.quantile(distance[here if here.sum() >= 8 else mine], refine.RADIUS_QUANTILE)
+            assert profile[b, k] == pytest.approx(expected, rel=1e-12)
+    adjacent = ref.bone_adjacency(bones.bone_joint, bones.bone_child)
+    assert np.allclose(profile[3], profile[adjacent[3] & (np.arange(bones.bone_count) < 3)].mean(axis=0))

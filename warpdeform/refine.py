@@ -33,6 +33,13 @@ from .kernels.binding import (
     reproject_attachments_kernel,
     smooth_attachments_kernel,
 )
+from .kernels.topology import (
+    compact_edges_kernel,
+    compact_half_edges_kernel,
+    emit_corner_keys_kernel,
+    emit_half_edge_keys_kernel,
+    mark_distinct_half_edges_kernel,
+)
 from .types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentBinding, Bones, Skeleton, SkinnedMesh
 
 __all__ = [
@@ -72,32 +79,69 @@ GAP_RATIO = 3.0
 
 @dataclass
 class MeshTopology:
-    """Connectivity of a triangle mesh, built once for binding: CSR vertex -> faces and vertex -> neighbours."""
+    """Connectivity of a triangle mesh for binding, as CSR arrays on the host: vertex -> faces (each row
+    in increasing face order), vertex -> neighbours (increasing) and the undirected edges (u < v, sorted).
+    Built on the device by the kernels of ``kernels/topology.py``."""
 
     triangles: np.ndarray
+    """(m, 3) int32."""
     edges: np.ndarray
-    """Unique undirected edges (k, 2), int32."""
+    """Unique undirected edges (k, 2), int32, u < v, sorted."""
     face_start: np.ndarray
     face: np.ndarray
     neighbour_start: np.ndarray
     neighbour: np.ndarray
 
     @classmethod
-    def build(cls, vertex_count: int, triangles: np.ndarray) -> MeshTopology:
-        tris = np.asarray(triangles, np.int64).reshape(-1, 3)
-        corner_vertex = tris.ravel()
-        corner_face = np.repeat(np.arange(len(tris)), 3)
-        order = np.argsort(corner_vertex, kind="stable")
-        face_start = np.concatenate([[0], np.cumsum(np.bincount(corner_vertex, minlength=vertex_count))])
-        pairs = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
-        keys = np.unique(pairs[:, 0] * max(vertex_count, 1) + pairs[:, 1])  # 1-D keys: far faster than rows
-        pairs = np.stack([keys // max(vertex_count, 1), keys % max(vertex_count, 1)], axis=1)
-        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        both = np.concatenate([pairs, pairs[:, ::-1]])
-        both = both[np.lexsort((both[:, 1], both[:, 0]))]
-        neighbour_start = np.concatenate([[0], np.cumsum(np.bincount(both[:, 0], minlength=vertex_count))])
-        return cls(tris.astype(np.int32), pairs.astype(np.int32), face_start.astype(np.int32),
-                   corner_face[order].astype(np.int32), neighbour_start.astype(np.int32), both[:, 1].astype(np.int32))
+    def build(cls, vertex_count: int, triangles: np.ndarray, device=None) -> MeshTopology:
+        device = resolve_device(device)
+        tris = np.ascontiguousarray(np.asarray(triangles, np.int32).reshape(-1, 3))
+        m, n = len(tris), int(vertex_count)
+        if m == 0:
+            empty = np.zeros(0, np.int32)
+            return cls(tris, np.zeros((0, 2), np.int32), np.zeros(n + 1, np.int32), empty, np.zeros(n + 1, np.int32), empty)
+        triangles_d = wp.array(tris, dtype=wp.int32, device=device)
+
+        # vertex -> faces: sort corners by vertex (stable: faces stay in increasing order).
+        corner_vertex = wp.empty(6 * m, dtype=wp.int32, device=device)
+        corner_face = wp.empty(6 * m, dtype=wp.int32, device=device)
+        face_count = wp.zeros(n + 1, dtype=wp.int32, device=device)
+        wp.launch(emit_corner_keys_kernel, dim=(m, 3), inputs=[triangles_d], outputs=[corner_vertex, corner_face, face_count],
+                  device=device)
+        wp.utils.radix_sort_pairs(corner_vertex, corner_face, 3 * m)
+        face_start = wp.empty(n + 1, dtype=wp.int32, device=device)
+        wp.utils.array_scan(face_count, face_start, inclusive=False)
+
+        # vertex -> neighbours and edges: sort both directions of every side, keep the first of each run.
+        keys = wp.empty(12 * m, dtype=wp.int64, device=device)
+        wp.launch(emit_half_edge_keys_kernel, dim=(m, 3), inputs=[triangles_d, n], outputs=[keys], device=device)
+        wp.utils.radix_sort_pairs(keys, wp.zeros(12 * m, dtype=wp.int32, device=device), 6 * m)
+        keep = wp.empty(6 * m, dtype=wp.int32, device=device)
+        wp.launch(mark_distinct_half_edges_kernel, dim=6 * m, inputs=[keys, n], outputs=[keep], device=device)
+        position = wp.empty(6 * m, dtype=wp.int32, device=device)
+        wp.utils.array_scan(keep, position, inclusive=False)
+        distinct = int(position.numpy()[-1] + keep.numpy()[-1])
+        neighbour = wp.empty(max(distinct, 1), dtype=wp.int32, device=device)
+        neighbour_count = wp.zeros(n + 1, dtype=wp.int32, device=device)
+        is_edge = wp.zeros(max(distinct, 1), dtype=wp.int32, device=device)
+        wp.launch(compact_half_edges_kernel, dim=6 * m, inputs=[keys, keep, position, n],
+                  outputs=[neighbour, neighbour_count, is_edge], device=device)
+        neighbour_start = wp.empty(n + 1, dtype=wp.int32, device=device)
+        wp.utils.array_scan(neighbour_count, neighbour_start, inclusive=False)
+        edge_position = wp.empty(max(distinct, 1), dtype=wp.int32, device=device)
+        wp.utils.array_scan(is_edge, edge_position, inclusive=False)
+        edge_count = distinct // 2 if distinct else 0
+        edges = wp.empty(max(edge_count, 1), dtype=wp.vec2i, device=device)
+        wp.launch(compact_edges_kernel, dim=6 * m, inputs=[keys, keep, position, is_edge, edge_position, n],
+                  outputs=[edges], device=device)
+        return cls(
+            triangles=tris,
+            edges=edges.numpy()[:edge_count].astype(np.int32).reshape(-1, 2),
+            face_start=face_start.numpy().astype(np.int32),
+            face=corner_face.numpy()[:3 * m].astype(np.int32),
+            neighbour_start=neighbour_start.numpy().astype(np.int32),
+            neighbour=neighbour.numpy()[:distinct].astype(np.int32),
+        )
 
 
 def bone_adjacency(bones: Bones) -> np.ndarray:
@@ -173,21 +217,34 @@ def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     return (head_open.astype(np.int32) | (tail_open.astype(np.int32) << 1)).astype(np.int32)
 
 
+def _group_quantile(group, values, group_count: int, quantile: float):
+    """Per group: (count, linear-interpolated ``quantile`` of its values, NaN when empty), vectorised."""
+    order = np.lexsort((values, group))
+    values, group = values[order], group[order]
+    count = np.bincount(group, minlength=group_count)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    position = quantile * np.maximum(count - 1, 0)
+    low = np.floor(position).astype(np.int64)
+    high = np.minimum(low + 1, np.maximum(count - 1, 0))
+    fraction = position - low
+    result = np.full(group_count, np.nan)
+    has = count > 0
+    result[has] = values[start[has] + low[has]] * (1 - fraction[has]) + values[start[has] + high[has]] * fraction[has]
+    return count, result
+
+
 def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance) -> np.ndarray:
     """Limb radius along each bone from a binding, (bone_count, RADIUS_BINS) float64: per bin of t the
-    median distance of the bone's vertices in it (at least 8, else the bone's overall median); bones with
-    no vertices take the mean of their skeleton neighbours'."""
+    :data:`RADIUS_QUANTILE` of the distances of the bone's vertices in it (at least 8, else of all the
+    bone's vertices); bones with no vertices take the mean of their skeleton neighbours'."""
     bins = int(RADIUS_BINS)
-    profile = np.full((bones.bone_count, bins), np.nan)
-    vertex_bin = np.minimum((np.asarray(vertex_t) * bins).astype(np.int64), bins - 1)
-    for b in range(bones.bone_count):
-        mine = vertex_bone == b
-        if not mine.any():
-            continue
-        overall = np.quantile(vertex_distance[mine], RADIUS_QUANTILE)
-        for k in range(bins):
-            here = mine & (vertex_bin == k)
-            profile[b, k] = np.quantile(vertex_distance[here], RADIUS_QUANTILE) if here.sum() >= 8 else overall
+    vertex_bone = np.asarray(vertex_bone, np.int64)
+    distance = np.asarray(vertex_distance, np.float64)
+    vertex_bin = np.minimum((np.asarray(vertex_t, np.float64) * bins).astype(np.int64), bins - 1)
+    bin_count, bin_radius = _group_quantile(vertex_bone * bins + vertex_bin, distance, bones.bone_count * bins, RADIUS_QUANTILE)
+    bone_count, bone_radius = _group_quantile(vertex_bone, distance, bones.bone_count, RADIUS_QUANTILE)
+    profile = np.where(bin_count.reshape(-1, bins) >= 8, bin_radius.reshape(-1, bins), bone_radius[:, None])
+    profile[bone_count == 0] = np.nan
     adjacent = bone_adjacency(bones)
     for _ in range(bones.bone_count):
         missing = np.isnan(profile[:, 0])
@@ -196,7 +253,7 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance) ->
         for b in np.nonzero(missing)[0]:
             known = adjacent[b] & ~missing
             if known.any():
-                profile[b] = profile[known].mean()
+                profile[b] = profile[known].mean(axis=0)
     return np.nan_to_num(profile, nan=0.0)
 
 
@@ -435,7 +492,7 @@ def bind(
         vertex_bone, vertex_t, vertex_offset = project_closest(
             points, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance=tolerance, device=device)
         return finish_binding(skeleton, bones, vertex_bone, vertex_t, vertex_offset)
-    topology = MeshTopology.build(len(points), triangles)
+    topology = MeshTopology.build(len(points), triangles, device)
     visibility = _Visibility(points, topology, device)
     bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, sees=visibility.sees, device=device)
     state = _BindingState(points, skeleton, bones, tolerance, topology, visibility)
@@ -539,7 +596,7 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
     device = resolve_device(device)
     points = np.asarray(points_skel, np.float64)
     bones = binding.bones
-    topology = MeshTopology.build(len(points), triangles)
+    topology = MeshTopology.build(len(points), triangles, device)
     visibility = _Visibility(points, topology, device)
     attach = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None].astype(np.float64) * (
         bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone])
