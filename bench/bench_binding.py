@@ -254,7 +254,7 @@ def main() -> None:
                 print(f"quality.{name}.{mode} misbound {100 * q['misbound']:.3f}% violations {q['violations']} gaps "
                       f"{100 * q['gaps']:.2f}% flips {q['flips']} invisible {q['invisible']} leak {q['leak']:.2g} torn {q['torn']} "
                       f"{q['seconds']:.1f}s", flush=True)
-        assets = {mode: asset_quality(mode, device) for mode in ("closest", "visibility", "envelope", "smooth")}
+        assets = {mode: asset_quality(mode, device) for mode in ("closest", "visibility", "envelope", "repair", "smooth")}
         if args.tables:
             write_tables(args.tables, rows, assets, device)
 

@@ -134,6 +134,8 @@ def project_visible_bone_kernel(
     bone_radius: wp.array2d[float],
     bone_open_end: wp.array[wp.int32],
     bone_candidate: wp.array[wp.int32],
+    bone_adjacent: wp.array2d[wp.int32],
+    keep_across_joint: int,
     candidate_count: int,
     tie_tolerance: float,
     epsilon: float,
@@ -150,6 +152,10 @@ def project_visible_bone_kernel(
     # closest projection), so the side of a thick torso is not taken by a thin arm whose axis happens to
     # be nearer. ``vertex_margin``: how much worse the runner-up visible bone scores, over the chosen
     # distance (0.5 is METHOD.md's "1.5x farther" when radii are 0; inf when only one is visible).
+    # With ``keep_across_joint``, visibility decides between limbs, not across one joint: when the nearest
+    # bone (plain distance) is hidden and the chosen one shares a joint with it, the vertex keeps the
+    # nearest (flagged); the joint's zone blends the two anyway, and occluders there are the limb's own
+    # folds and layers (fingers, lips, a belt over a shirt).
     i = first_vertex + wp.tid()
     v = vertex_position[i]
     previous_score = float(-3.0e38)
@@ -206,6 +212,29 @@ def project_visible_bone_kernel(
                     best_attach = attach
                 else:
                     second_score = wp.min(second_score, pick_score)
+    if keep_across_joint != 0 and best_bone >= 0:
+        # The nearest bone as closest projection picks it (ties: least overshoot, then lowest index).
+        plain = int(-1)
+        plain_distance = float(0.0)
+        plain_overshoot = float(0.0)
+        for b in range(bone_head.shape[0]):
+            if bone_candidate[b] != 0:
+                found_b = attachment_on_bone(v, bone_head[b], bone_tail[b])
+                d = wp.length(v - wp.vec3(found_b[0], found_b[1], found_b[2]))
+                o = segment_overshoot(v, bone_head[b], bone_tail[b])
+                if plain < 0 or d < plain_distance - tie_tolerance or (
+                        d <= plain_distance + tie_tolerance and o < plain_overshoot - tie_tolerance):
+                    plain = b
+                    plain_distance = d
+                    plain_overshoot = o
+        if plain != best_bone and bone_adjacent[best_bone, plain] != 0:
+            found = attachment_on_bone(v, bone_head[plain], bone_tail[plain])
+            attach = wp.vec3(found[0], found[1], found[2])
+            if sees_vertex(surface, attach, v, i, epsilon) == 0:
+                best_bone = -1
+                nearest_bone = plain
+                nearest_t = found[3]
+                nearest_attach = attach
     if best_bone >= 0:
         vertex_bone[i] = best_bone
         vertex_t[i] = best_t
@@ -234,6 +263,23 @@ def count_violations(
     for k in range(neighbour_start[i], neighbour_start[i + 1]):
         if bone_adjacent[bone, vertex_bone[neighbour[k]]] == 0:
             count += 1
+    return count
+
+
+@wp.func
+def count_excess_hops(
+    bone: int,
+    i: int,
+    vertex_bone: wp.array[wp.int32],
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    bone_hops: wp.array2d[wp.int32],
+) -> int:
+    """Over vertex i's mesh neighbours, the skeleton hops beyond one between ``bone`` and theirs (0 when
+    every neighbour's bone is this bone or shares a joint with it)."""
+    count = int(0)
+    for k in range(neighbour_start[i], neighbour_start[i + 1]):
+        count += wp.max(bone_hops[bone, vertex_bone[neighbour[k]]] - 1, 0)
     return count
 
 
@@ -350,7 +396,7 @@ def reproject_attachments_kernel(
 
 
 @wp.kernel
-def repair_adjacency_kernel(
+def propose_adjacency_repair_kernel(
     first_vertex: int,
     surface: SurfaceQuery,
     vertex_position: wp.array[wp.vec3],
@@ -358,7 +404,7 @@ def repair_adjacency_kernel(
     neighbour: wp.array[wp.int32],
     bone_neighbour_start: wp.array[wp.int32],
     bone_neighbour: wp.array[wp.int32],
-    bone_adjacent: wp.array2d[wp.int32],
+    bone_hops: wp.array2d[wp.int32],
     bone_head: wp.array[wp.vec3],
     bone_tail: wp.array[wp.vec3],
     bone_radius: wp.array2d[float],
@@ -369,22 +415,24 @@ def repair_adjacency_kernel(
     vertex_t_in: wp.array[float],
     attach_in: wp.array[wp.vec3],
     # outputs
-    vertex_bone_out: wp.array[wp.int32],
-    vertex_t_out: wp.array[float],
-    attach_out: wp.array[wp.vec3],
-    changed_out: wp.array[wp.int32],
+    proposed_bone: wp.array[wp.int32],
+    proposed_t: wp.array[float],
+    proposed_attach: wp.array[wp.vec3],
+    gain_out: wp.array[wp.int32],
 ):
     # A vertex with a neighbour on a bone that is not adjacent to its own (METHOD.md 5.5's adjacency
-    # violation) moves to the candidate bone of C that leaves the fewest violations, best envelope score
-    # first, if that is fewer than now and its attachment sees the vertex: a torso vertex beside a thigh
-    # vertex moves to the pelvis -> hip bone between them, so every seam between limbs runs through the
-    # bones that connect them.
+    # violation) proposes the candidate bone of C that leaves the fewest excess skeleton hops to its
+    # neighbours' bones, best envelope score first, if that is fewer than now and its attachment sees the
+    # vertex: a torso vertex beside a thigh vertex proposes the pelvis -> hip bone between them; between
+    # two fingers, whose bones are three hops apart, each side steps one connector towards the other.
+    # ``gain_out``: hops the move removes (0: no proposal); apply_adjacency_repair_kernel decides which
+    # proposals are taken.
     i = first_vertex + wp.tid()
     bone = vertex_bone_in[i]
     t = vertex_t_in[i]
     attach = attach_in[i]
-    changed = int(0)
-    current = count_violations(bone, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent)
+    gain = int(0)
+    current = count_excess_hops(bone, i, vertex_bone_in, neighbour_start, neighbour, bone_hops)
     if current > 0:
         v = vertex_position[i]
         pick = int(-1)
@@ -395,7 +443,7 @@ def repair_adjacency_kernel(
         for k in range(1, total):
             c = candidate_bone(k, bone, i, vertex_bone_in, neighbour_start, neighbour, bone_neighbour_start, bone_neighbour)
             if bone_candidate[c] != 0 and c != bone:
-                n = count_violations(c, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent)
+                n = count_excess_hops(c, i, vertex_bone_in, neighbour_start, neighbour, bone_hops)
                 found = attachment_on_bone(v, bone_head[c], bone_tail[c])
                 s = wp.length(v - wp.vec3(found[0], found[1], found[2])) - envelope_radius(bone_radius, bone_open_end, c, found[3])
                 if n < pick_violations or (n == pick_violations and pick >= 0 and (s < pick_score or (s == pick_score and c < pick))):
@@ -409,11 +457,51 @@ def repair_adjacency_kernel(
             bone = pick
             t = pick_found[3]
             attach = wp.vec3(pick_found[0], pick_found[1], pick_found[2])
-            changed = 1
-    vertex_bone_out[i] = bone
-    vertex_t_out[i] = t
-    attach_out[i] = attach
-    changed_out[i] = changed
+            gain = current - pick_violations
+    proposed_bone[i] = bone
+    proposed_t[i] = t
+    proposed_attach[i] = attach
+    gain_out[i] = gain
+
+
+@wp.kernel
+def apply_adjacency_repair_kernel(
+    first_vertex: int,
+    neighbour_start: wp.array[wp.int32],
+    neighbour: wp.array[wp.int32],
+    gain: wp.array[wp.int32],
+    proposed_bone: wp.array[wp.int32],
+    proposed_t: wp.array[float],
+    proposed_attach: wp.array[wp.vec3],
+    vertex_bone_in: wp.array[wp.int32],
+    vertex_t_in: wp.array[float],
+    attach_in: wp.array[wp.vec3],
+    # outputs
+    vertex_bone_out: wp.array[wp.int32],
+    vertex_t_out: wp.array[float],
+    attach_out: wp.array[wp.vec3],
+    moved_out: wp.array[wp.int32],
+):
+    # A proposal is taken only if no mesh neighbour has a better one (larger gain, then lower index): no
+    # two neighbours move at once, so each round removes violations and the repair cannot oscillate.
+    i = first_vertex + wp.tid()
+    g = gain[i]
+    take = g > 0
+    if take:
+        for k in range(neighbour_start[i], neighbour_start[i + 1]):
+            j = neighbour[k]
+            if gain[j] > g or (gain[j] == g and j < i):
+                take = False
+    if take:
+        vertex_bone_out[i] = proposed_bone[i]
+        vertex_t_out[i] = proposed_t[i]
+        attach_out[i] = proposed_attach[i]
+        moved_out[i] = 1
+    else:
+        vertex_bone_out[i] = vertex_bone_in[i]
+        vertex_t_out[i] = vertex_t_in[i]
+        attach_out[i] = attach_in[i]
+        moved_out[i] = 0
 
 
 @wp.kernel

@@ -552,10 +552,13 @@ def envelope_radius(radius, open_end, b, t):
     return float(np.interp(t, (np.arange(bins) + 0.5) / bins, radius[b]))
 
 
-def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees):
+def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
+                    adjacent=None):
     """Per vertex (bone, t, attachment, visible, margin, ambiguous): the best-scoring visible bone among the
     ``candidate_count`` best by envelope score (ties: within the tolerance, least overshoot); none
-    visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k."""
+    visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k.
+    With ``adjacent`` (bone adjacency), a chosen bone that shares a joint with a hidden nearest bone (plain
+    distance, lowest index on ties) gives way to it, flagged."""
     n = len(points)
     out_bone = np.zeros(n, np.int64)
     out_t, out_margin = np.zeros(n), np.zeros(n)
@@ -590,6 +593,26 @@ def project_visible(points, head, tail, radius, open_end, candidate, candidate_c
                 best = (score, overshoot, b, a, t)
             else:
                 second = min(second, score)
+        if best is not None and adjacent is not None:
+            # The nearest bone as closest projection picks it: ties within the tolerance by overshoot.
+            plain, plain_key = None, None
+            for b in range(len(head)):
+                if not candidate[b]:
+                    continue
+                d, o = np.linalg.norm(v - _on_segment(v, head[b], tail[b])[0]), _overshoot(v, head[b], tail[b])
+                if plain is None or d < plain_key[0] - tie_tolerance or (
+                        d <= plain_key[0] + tie_tolerance and o < plain_key[1] - tie_tolerance):
+                    if plain is not None:
+                        # Decisions this close to the tolerance can go either way in float32.
+                        out_ambiguous[i] |= abs(abs(d - plain_key[0]) - tie_tolerance) < 1e-6
+                    plain, plain_key = b, (d, o)
+            if plain != best[2] and adjacent[best[2], plain]:
+                a, t = _on_segment(v, head[plain], tail[plain])
+                seen, unsure = sees(a, i)
+                out_ambiguous[i] |= unsure
+                if not seen:
+                    best = None
+                    ranked = [(0.0, plain, a, t)]
         if best is not None:
             # Two visible bones equal in score and overshoot within the tolerance: rank order decides.
             out_ambiguous[i] |= any(other != best[2] and abs(sc - best[0]) < tie_tolerance + 1e-5
@@ -654,16 +677,33 @@ def reproject_attachments(points, triangles, face_component, vertex_component, s
     return bone_out, t_out, attach_out
 
 
+def bone_hops(adjacent):
+    """Fewest steps between bones through shared joints (Floyd-Warshall); len(adjacent) if unreachable."""
+    count = len(adjacent)
+    hops = np.where(adjacent, 1, count).astype(np.int64)
+    np.fill_diagonal(hops, 0)
+    for k in range(count):
+        hops = np.minimum(hops, hops[:, k:k + 1] + hops[k:k + 1, :])
+    return np.minimum(hops, count)
+
+
+def _excess_hops(bone, i, vertex_bone, neighbours, hops):
+    return sum(max(int(hops[bone, vertex_bone[j]]) - 1, 0) for j in neighbours[i])
+
+
 def repair_adjacency(points, triangles, face_component, vertex_component, neighbours, adjacent, head, tail, radius,
                      open_end, candidate, epsilon, vertex_bone, vertex_t, attach):
-    """A vertex on a violation moves to the bone of C leaving the fewest violations (best envelope score,
-    then lowest index, among equals) if fewer than now and visible."""
+    """One repair round. Proposal: a vertex on a violation picks the bone of C leaving the fewest excess
+    skeleton hops to its neighbours' bones (best envelope score, then lowest index, among equals) if fewer
+    than now and visible; its gain is the hops removed. A proposal is taken when no neighbour has a larger gain, or an equal
+    one and a lower index. Returns (bone, t, attachment, taken)."""
     n = len(points)
-    bone_out, t_out, attach_out = np.array(vertex_bone), np.array(vertex_t, float), np.array(attach, float)
-    changed = np.zeros(n, np.int64)
+    hops = bone_hops(adjacent)
+    proposal = {}
+    gain = np.zeros(n, np.int64)
     for i in range(n):
         bone = vertex_bone[i]
-        current = _violations(bone, i, vertex_bone, neighbours, adjacent)
+        current = _excess_hops(bone, i, vertex_bone, neighbours, hops)
         if current == 0:
             continue
         v = np.asarray(points[i], float)
@@ -671,7 +711,7 @@ def repair_adjacency(points, triangles, face_component, vertex_component, neighb
         for c in _candidates(i, bone, vertex_bone, neighbours, adjacent)[1:]:
             if not candidate[c] or c == bone:
                 continue
-            count = _violations(c, i, vertex_bone, neighbours, adjacent)
+            count = _excess_hops(c, i, vertex_bone, neighbours, hops)
             a, t = _on_segment(v, head[c], tail[c])
             score = np.linalg.norm(v - a) - envelope_radius(radius, open_end, c, t)
             key = (count, score, c)
@@ -679,8 +719,14 @@ def repair_adjacency(points, triangles, face_component, vertex_component, neighb
                     points, triangles, face_component, vertex_component, a, i, epsilon)[0]:
                 pick = (key, c, a, t)
         if pick is not None:
-            bone_out[i], attach_out[i], t_out[i], changed[i] = pick[1], pick[2], pick[3], 1
-    return bone_out, t_out, attach_out, changed
+            proposal[i] = pick
+            gain[i] = current - pick[0][0]
+    bone_out, t_out, attach_out = np.array(vertex_bone), np.array(vertex_t, float), np.array(attach, float)
+    taken = np.zeros(n, np.int64)
+    for i, pick in proposal.items():
+        if all(not (gain[j] > gain[i] or (gain[j] == gain[i] and j < i)) for j in neighbours[i]):
+            bone_out[i], attach_out[i], t_out[i], taken[i] = pick[1], pick[2], pick[3], 1
+    return bone_out, t_out, attach_out, taken
 
 
 def binding_edges(edges, points, attach, vertex_bone, vertex_t, adjacent, head, tail):

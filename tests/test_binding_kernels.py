@@ -109,9 +109,10 @@ def test_other_components_do_not_hide():
     assert all(hidden)
 
 
+@pytest.mark.parametrize("keep_across_joint", [False, True])
 @pytest.mark.parametrize("envelopes", [False, True])
 @pytest.mark.parametrize("candidates", [2, "all"])
-def test_visible_projection_matches_reference(device, scene, envelopes, candidates, monkeypatch):
+def test_visible_projection_matches_reference(device, scene, envelopes, candidates, keep_across_joint, monkeypatch):
     """Verify project_visible_bone_kernel equals the reference: the best-scoring visible bone among the
     best ``candidates``, plain distance or envelope distance, and its margin. (With fewer candidates than
     bones, bones tied at a shared joint can fall either side of the cut in float32; the references
@@ -124,7 +125,7 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     if envelopes:
         radius = np.random.default_rng(3).uniform(0.2, 1.2, radius.shape)
         state.set_radius(radius)
-    state.project()
+    state.project(keep_across_joint=keep_across_joint)
     open_end = state.open_end_host
     if not envelopes:
         open_end = np.zeros_like(open_end)
@@ -132,7 +133,8 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     expected = ref.project_visible(rig.points[vertices], bones.bone_head, bones.bone_tail, radius, open_end,
                                    bones.bone_candidate, count, tolerance,
                                    lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component,
-                                                                vertex_component, a, vertices[k], VISIBILITY_EPSILON))
+                                                                vertex_component, a, vertices[k], VISIBILITY_EPSILON),
+                                   ref.bone_adjacency(bones.bone_joint, bones.bone_child) if keep_across_joint else None)
     bone, t, attach, visible, margin, ambiguous = expected
     clear = ~ambiguous
     assert clear.mean() >= 1 - AMBIGUOUS_FRACTION

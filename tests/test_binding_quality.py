@@ -64,7 +64,7 @@ def test_closest_projection_fails_on_the_same_rigs(rigs):
 
 def test_each_remedy_on_its_own(rigs):
     """Verify what each step adds: visibility alone fixes the armpit but not the crotch (a Euclidean
-    error inside one blob), the limb envelopes fix the crotch, the adjacency repair and smoothing of
+    error inside one blob), the limb envelopes fix the crotch, the adjacency repair (the default) and
     ``smooth`` remove the violations the envelope step leaves."""
     rig = rigs["armpit"]
     assert _misbound(rig, bind(rig.points, rig.triangles, _skeleton(rig), mode="visibility", device="cpu")) == 0.0
@@ -74,7 +74,10 @@ def test_each_remedy_on_its_own(rigs):
     envelope = bind(rig.points, rig.triangles, skeleton, mode="envelope", device="cpu")
     assert _misbound(rig, envelope) == 0.0
     assert binding_report(envelope, rig.points, rig.triangles, device="cpu").adjacency_violations > 100
-    assert DEFAULT_BIND_MODE == "smooth"
+    assert DEFAULT_BIND_MODE == "repair"
+    smooth = bind(rig.points, rig.triangles, skeleton, mode="smooth", device="cpu")
+    assert _misbound(rig, smooth) == 0.0
+    assert binding_report(smooth, rig.points, rig.triangles, device="cpu").adjacency_violations == 0
 
 
 def test_rotating_one_hip_moves_no_vertex_of_the_other_leg(rigs):

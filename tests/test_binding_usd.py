@@ -74,8 +74,8 @@ def test_bake_uses_the_stored_binding(tmp_path):
     layer_path = str(tmp_path / "in.binding.usda")
     bind_layer(source, layer_path)
     stored = wd.bake(layer_path, str(tmp_path / "stored.usdc"))
-    fresh = wd.bake(source, str(tmp_path / "fresh.usdc"), bind_mode="smooth")
-    assert stored.meshes[0]["binding"] == "stored" and fresh.meshes[0]["binding"] == "smooth"
+    fresh = wd.bake(source, str(tmp_path / "fresh.usdc"), bind_mode="repair")
+    assert stored.meshes[0]["binding"] == "stored" and fresh.meshes[0]["binding"] == "repair"
 
     def points(path):
         stage = Usd.Stage.Open(path)  # held: a prim does not keep its stage alive
@@ -140,7 +140,7 @@ def test_bind_report_and_json(tmp_path, capsys):
         assert needle in out, needle
     assert main(["bind", source, "-o", str(tmp_path / "b.usda"), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["mode"] == "smooth"
+    assert report["mode"] == "repair"
     quality = report["meshes"][0]["quality"]
     assert sum(quality["vertices_per_bone"].values()) == 544 == report["point_count"]
     assert quality["adjacency_violations"] == 0 and quality["edge_count"] > 544

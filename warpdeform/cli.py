@@ -130,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.binding.usda beside INPUT")
     bind.add_argument("--mode", choices=list(BIND_MODES), default=DEFAULT_BIND_MODE,
                       help="closest: closest projection; visibility: + visibility rays; envelope: + limb radii; "
-                      "smooth: + adjacency repair and attachment smoothing (B1); smooth-mesh: B2; contract: mesh contraction")
+                      "repair: + adjacency repair; smooth: + attachment smoothing (B1); smooth-mesh: B2; "
+                      "contract: mesh contraction")
     bind.add_argument("--report", action="store_true", help="print the binding-quality report per mesh")
     add_device_args(bind)
     bind.add_argument("--force", action="store_true", help="replace BINDING if it exists")

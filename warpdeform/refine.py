@@ -1,15 +1,23 @@
 """Better bindings than closest projection (METHOD.md 5.2-5.4), and how to measure one (5.5).
 
-- ``visibility``: a bone counts for a vertex only if the segment from its attachment to the vertex
-  crosses no face (libigl's ``bone_visible`` semantics), among the four nearest bones;
-- ``smooth`` (B1, the default): visibility, then interleaved Laplacian smoothing of the attachment
-  field and reprojection onto the skeleton, each vertex choosing among its bone, that bone's skeleton
-  neighbours and its mesh neighbours' bones, keeping a new attachment only when it sees the vertex;
-- ``smooth-mesh`` (B2): smooth the mesh itself a few steps, reproject, repeat;
-- ``contract``: Au et al.'s mesh contraction; the contracted point chooses the bone, the original vertex
-  gives t, then B1 rounds settle the edges whose ends disagree.
+Modes (:data:`~warpdeform.types.BIND_MODES`), each building on the one before up to ``smooth``:
 
-Every per-vertex step is a Warp kernel (``kernels/binding.py``) over CSR adjacency built here once;
+- ``closest``: the nearest bone (Toothman & Neff);
+- ``visibility``: the nearest bone whose attachment sees the vertex: the segment between them crosses no
+  face of the vertex's own connected component (libigl's ``bone_visible`` semantics, per component so a
+  sleeve or an eyeball neither hides nor is hidden), among the four nearest bones;
+- ``envelope``: bones are scored by distance minus the limb radius fitted along each bone, so a thin
+  limb whose axis is nearer does not take the side of a thick torso; visibility decides between limbs
+  but not across one joint (a hidden nearest bone beside the chosen one is kept: the zone blends them);
+- ``repair`` (the default): envelope, then every vertex on an adjacency violation moves to a bone that
+  connects its neighbours' bones, so each seam between limbs runs through the bones that join them;
+- ``smooth``: repair, then METHOD.md's B1: interleaved Laplacian smoothing of the attachment field and
+  reprojection (visible, adding no violation), then repair again;
+- ``smooth-mesh``: B2 on top of envelope: smooth the mesh, reproject, keep it while the gaps fall;
+- ``contract``: Au et al.'s mesh contraction; the contracted point chooses the bone, the vertex gives t.
+
+docs/BINDING.md has the measurements that chose the default. Every per-vertex step is a Warp kernel
+(``kernels/binding.py``) over CSR connectivity built on the device (``kernels/topology.py``); the
 contraction solves its sparse systems with SciPy.
 """
 
@@ -26,10 +34,11 @@ from .errors import InputError
 from .kernels.binding import (
     RADIUS_BINS,
     SurfaceQuery,
+    apply_adjacency_repair_kernel,
     check_visibility_kernel,
     measure_binding_edges_kernel,
     project_visible_bone_kernel,
-    repair_adjacency_kernel,
+    propose_adjacency_repair_kernel,
     reproject_attachments_kernel,
     smooth_attachments_kernel,
 )
@@ -73,6 +82,8 @@ SMOOTH_SWITCHES_BONES = False
 """Whether B1's reprojection may move a vertex to another bone of C. Off: measured on the shared assets,
 switching lets attachments drift across joints (RiggedSimple's agreement with its artist weights falls
 from 100 % to 80 %); bones change only in the adjacency repair, which uses C."""
+REPAIR_ROUNDS = 256
+"""Upper bound on adjacency-repair rounds (each removes violations; seams need a few rounds per ring)."""
 GAP_RATIO = 3.0
 """An edge is a gap when its attachments are this many times farther apart than its vertices (5.5)."""
 
@@ -153,6 +164,23 @@ def bone_adjacency(bones: Bones) -> np.ndarray:
         for b in range(bones.bone_count):
             adjacent[a, b] = bool(ends[a] & ends[b])
     return adjacent
+
+
+def bone_hops(bones: Bones) -> np.ndarray:
+    """(bone_count, bone_count) int32: fewest steps between bones through shared joints (0 to itself,
+    1 to a bone sharing a joint; bone_count where unreachable), by breadth-first search."""
+    adjacent = bone_adjacency(bones)
+    count = bones.bone_count
+    hops = np.full((count, count), count, np.int32)
+    for source in range(count):
+        hops[source, source] = 0
+        frontier, depth = [source], 0
+        while frontier:
+            depth += 1
+            reached = np.nonzero(adjacent[frontier].any(axis=0) & (hops[source] == count))[0]
+            hops[source, reached] = depth
+            frontier = list(reached)
+    return hops
 
 
 class _Visibility:
@@ -281,6 +309,7 @@ class _BindingState:
         self.bone_neighbour_start = to_device(bone_neighbour_start.astype(np.int32), wp.int32, device)
         self.bone_neighbour = to_device(cols.astype(np.int32), wp.int32, device)
         self.bone_adjacent = to_device(adjacent.astype(np.int32), wp.int32, device)
+        self.bone_hops = to_device(bone_hops(bones), wp.int32, device)
         self.head = to_device(bones.bone_head, wp.vec3, device)
         self.tail = to_device(bones.bone_tail, wp.vec3, device)
         self.candidate = to_device(bones.bone_candidate, wp.int32, device)
@@ -297,6 +326,10 @@ class _BindingState:
         self._t_b = wp.empty_like(self.vertex_t)
         self._attach_b = wp.empty_like(self.attach)
         self._flag = wp.empty(n, dtype=wp.int32, device=device)
+        self._bone_p = wp.empty_like(self.vertex_bone)
+        self._t_p = wp.empty_like(self.vertex_t)
+        self._attach_p = wp.empty_like(self.attach)
+        self._gain = wp.empty(n, dtype=wp.int32, device=device)
         self._moved = wp.empty(n, dtype=float, device=device)
         self._smoothed = wp.empty_like(self.attach)
         self._smoothed_b = wp.empty_like(self.attach)
@@ -324,12 +357,13 @@ class _BindingState:
         self.vertex_t, self._t_b = self._t_b, self.vertex_t
         self.attach, self._attach_b = self._attach_b, self.attach
 
-    def project(self) -> None:
+    def project(self, keep_across_joint: bool = False) -> None:
         """Visible projection with the current envelopes (METHOD.md 5.2; radius 0 = plain)."""
         launch_range(
             project_visible_bone_kernel, self.vertex_count,
             inputs=[self.visibility.surface, self.visibility.points, self.head, self.tail, self.radius, self.open_end,
-                    self.candidate, CANDIDATE_BONES, self.tolerance, VISIBILITY_EPSILON],
+                    self.candidate, self.bone_adjacent, int(keep_across_joint), CANDIDATE_BONES, self.tolerance,
+                    VISIBILITY_EPSILON],
             outputs=[self.vertex_bone, self.vertex_t, self.attach, self.vertex_visible, self.vertex_margin],
             device=self.device,
         )
@@ -339,18 +373,25 @@ class _BindingState:
         vertex_bone, vertex_t, vertex_offset = self.host()
         self.set_radius(bone_radius_profile(self.bones, vertex_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1)))
 
-    def repair_adjacency(self, max_rounds: int = 64) -> int:
-        """Move vertices off adjacency violations onto connecting bones (repair_adjacency_kernel) until
-        nothing changes; returns the rounds used."""
+    def repair_adjacency(self, max_rounds: int = REPAIR_ROUNDS) -> int:
+        """Move vertices off adjacency violations onto connecting bones (propose, then take the proposals
+        no neighbour beats) until nothing moves; returns the rounds used."""
+        n = self.vertex_count
+        propose = RangeLaunch(
+            propose_adjacency_repair_kernel, n,
+            [self.visibility.surface, self.visibility.points, self.neighbour_start, self.neighbour, self.bone_neighbour_start,
+             self.bone_neighbour, self.bone_hops, self.head, self.tail, self.radius, self.open_end, self.candidate,
+             VISIBILITY_EPSILON, self.vertex_bone, self.vertex_t, self.attach],
+            [self._bone_p, self._t_p, self._attach_p, self._gain], self.device)
         for round_index in range(max_rounds):
-            launch_range(
-                repair_adjacency_kernel, self.vertex_count,
-                inputs=[self.visibility.surface, self.visibility.points, self.neighbour_start, self.neighbour,
-                        self.bone_neighbour_start, self.bone_neighbour, self.bone_adjacent, self.head, self.tail,
-                        self.radius, self.open_end, self.candidate, VISIBILITY_EPSILON,
-                        self.vertex_bone, self.vertex_t, self.attach],
-                outputs=[self._bone_b, self._t_b, self._attach_b, self._flag], device=self.device,
-            )
+            propose.set_param("vertex_bone_in", self.vertex_bone)
+            propose.set_param("vertex_t_in", self.vertex_t)
+            propose.set_param("attach_in", self.attach)
+            propose.launch()
+            launch_range(apply_adjacency_repair_kernel, n,
+                         inputs=[self.neighbour_start, self.neighbour, self._gain, self._bone_p, self._t_p, self._attach_p,
+                                 self.vertex_bone, self.vertex_t, self.attach],
+                         outputs=[self._bone_b, self._t_b, self._attach_b, self._flag], device=self.device)
             self._swap()
             if not self._flag.numpy().any():
                 return round_index
@@ -496,7 +537,7 @@ def bind(
     visibility = _Visibility(points, topology, device)
     bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, sees=visibility.sees, device=device)
     state = _BindingState(points, skeleton, bones, tolerance, topology, visibility)
-    state.project()
+    state.project(keep_across_joint=mode != "visibility")
     if mode == "visibility":
         return finish_binding(skeleton, bones, *state.host())
     if mode == "contract":
@@ -513,8 +554,11 @@ def bind(
         return finish_binding(skeleton, bones, *state.host())
     for _ in range(ENVELOPE_ROUNDS):
         state.fit_envelopes()
-        state.project()
+        state.project(keep_across_joint=True)
     if mode == "envelope":
+        return finish_binding(skeleton, bones, *state.host())
+    if mode == "repair":
+        state.repair_adjacency()
         return finish_binding(skeleton, bones, *state.host())
     if mode == "smooth":
         pinned = state.confident()

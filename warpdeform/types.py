@@ -192,11 +192,12 @@ class BonePose:
     """Rest-to-posed rotation Q_b of each bone, twist included, (bone_count, 4) float64 quaternions (x, y, z, w)."""
 
 
-BIND_MODES = ("closest", "visibility", "envelope", "smooth", "smooth-mesh", "contract")
+BIND_MODES = ("closest", "visibility", "envelope", "repair", "smooth", "smooth-mesh", "contract")
 """How a mesh can be bound (:func:`warpdeform.refine.bind`)."""
-DEFAULT_BIND_MODE = "smooth"
-"""The mode ``bake`` and ``bind`` use unless told otherwise: the one that met every binding target on
-the failure rigs (docs/BINDING.md)."""
+DEFAULT_BIND_MODE = "repair"
+"""The mode ``bake`` and ``bind`` use unless told otherwise: of the modes that bind no vertex of the
+failure rigs to the wrong limb and leave no adjacency violation, the one with the fewest gaps and
+flips (docs/BINDING.md)."""
 
 
 @dataclass
