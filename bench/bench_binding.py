@@ -36,7 +36,7 @@ from warpdeform.device import init_warp, resolve_device
 from warpdeform.refine import MeshTopology, bind, binding_report
 from warpdeform.sdf_rigs import armpit, creature, crotch, multi_component, touching_fingers
 from warpdeform.synthetic import rotation_matrix, translation_matrix
-from warpdeform.types import BIND_MODES, Skeleton
+from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, Skeleton
 
 X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 D = np.pi / 180
@@ -184,8 +184,9 @@ def bench_speed(device, repeats: int) -> dict:
         samples.append(time.perf_counter() - t0)
     results["usdskel_lbs_frame"] = float(np.median(samples))
     print(f"peer.usdskel_lbs_frame.s {results['usdskel_lbs_frame']:.4f}")
-    print(f"ratio.smooth_over_closest {results['smooth'] / results['closest']:.1f}")
-    print(f"ratio.smooth_in_usdskel_frames {results['smooth'] / results['usdskel_lbs_frame']:.0f}")
+    default = DEFAULT_BIND_MODE
+    print(f"ratio.{default}_over_closest {results[default] / results['closest']:.1f}")
+    print(f"ratio.{default}_in_usdskel_frames {results[default] / results['usdskel_lbs_frame']:.0f}")
     return results
 
 
