@@ -7,7 +7,9 @@ Both sides do the full job from a file to a saved file: open the stage, compute 
 - peer: a new root layer that sublayers the asset, ``UsdSkel.BakeSkinning(stage.Traverse(), interval)``,
   ``Save()`` (usdc). It writes points and extents (its normals stay stale: the asset authors
   ``primvars:normals``, which BakeSkinning does not deform) and leaves skinning bound;
-- ours: ``warpdeform.bake(...)`` (usdc), which also recomputes the normals and switches skinning off.
+- ours: ``warpdeform.bake(...)`` (usdc), which also recomputes the normals and switches skinning off;
+  ``attach`` binds every mesh with the default mode inside the bake, ``attach_stored`` bakes a layer
+  holding the binding (made once by ``warpdeform.bind_layer``, not timed), as a TD's later shots do.
 Kernel modules are loaded by a warm-up bake first (the cold compile is a one-off, reported by
 bench_deform's first call, not here). Prints ``name.metric value`` lines and the ratio peer / ours.
 
@@ -78,6 +80,10 @@ def run_case(name: str, asset: str, scratch: str, args) -> None:
     for method in methods:
         results[f"warpdeform_{method}"] = []
         wd.bake(asset, os.path.join(scratch, "warm.usdc"), method=method, device=args.device, force=True)
+    # A TD's second shot: the binding stored once by `warpdeform bind` (not timed), the bake reads it.
+    stored = os.path.join(scratch, f"{name}.binding.usdc")
+    wd.bind_layer(asset, stored, device=args.device, force=True)
+    results["warpdeform_attach_stored"] = []
     reports = {}
     for i in range(args.repeats):
         started = time.perf_counter()
@@ -87,6 +93,10 @@ def run_case(name: str, asset: str, scratch: str, args) -> None:
             started = time.perf_counter()
             reports[method] = wd.bake(asset, os.path.join(scratch, f"{name}_{method}{i}.usdc"), method=method, device=args.device)
             results[f"warpdeform_{method}"].append(time.perf_counter() - started)
+        started = time.perf_counter()
+        wd.bake(stored, os.path.join(scratch, f"{name}_stored{i}.usdc"), device=args.device)
+        results["warpdeform_attach_stored"].append(time.perf_counter() - started)
+    methods = (*methods, "attach_stored")
     report = reports["attach"]
     print(f"# {name}: {report.point_count} points x {report.sample_count} samples; last attach bake: "
           f"setup {report.seconds_setup * 1e3:.1f} ms, frames {report.seconds_frames * 1e3:.1f} ms, "
