@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .device import launch_range, resolve_device, to_device
+from .device import launch_range, resolve_device, to_device, to_host
 from .errors import InputError
 from .kernels.binding import project_closest_bone_kernel
 from .rig import ZERO_LENGTH_TOLERANCE, joint_pair_bones, leaf_extension, rig_scale
@@ -67,7 +67,7 @@ def project_closest(
         outputs=[vertex_bone, vertex_t, vertex_offset],
         device=device,
     )
-    return vertex_bone.numpy(), vertex_t.numpy(), vertex_offset.numpy()
+    return to_host(vertex_bone), to_host(vertex_t), to_host(vertex_offset)
 
 
 def driving_joints(mesh: SkinnedMesh, joint_count: int) -> np.ndarray | None:

@@ -108,6 +108,13 @@ def to_device(values: np.ndarray, dtype, device) -> wp.array:
     return wp.array(np.ascontiguousarray(values), dtype=dtype, device=device, copy=True)
 
 
+def to_host(array: wp.array, dtype=None) -> np.ndarray:
+    """A host copy of a device array (a copy on the CPU device too, where ``numpy()`` would alias the
+    array and change under the next launch), optionally cast to ``dtype``."""
+    values = array.numpy()
+    return values.astype(dtype) if dtype is not None else values.copy()
+
+
 def column_matrices(row_matrices: np.ndarray) -> np.ndarray:
     """USD row-vector (n, 4, 4) float64 matrices as Warp column-vector float32 matrices."""
     return np.ascontiguousarray(np.swapaxes(row_matrices, -1, -2), dtype=np.float32)

@@ -18,7 +18,7 @@ import numpy as np
 import warp as wp
 
 from .binding import default_influence, distal_partners, joint_parent_bones, joint_radius
-from .device import resolve_device, to_device
+from .device import resolve_device, to_device, to_host
 from .kernels.metrics import (
     cast_rays_kernel,
     dihedral_angle_kernel,
@@ -56,7 +56,7 @@ def distance_to_segments(points, heads, tails, *, device="cpu") -> np.ndarray:
     wp.launch(distance_to_segments_kernel, dim=len(points),
               inputs=[to_device(points, wp.vec3, device), to_device(heads, wp.vec3, device), to_device(tails, wp.vec3, device)],
               outputs=[out], device=device)
-    return out.numpy().astype(np.float64)
+    return to_host(out, np.float64)
 
 
 def distance_to_bone_axis(points, vertex_bone, heads, tails, *, device="cpu") -> np.ndarray:
@@ -67,7 +67,7 @@ def distance_to_bone_axis(points, vertex_bone, heads, tails, *, device="cpu") ->
               inputs=[to_device(points, wp.vec3, device), to_device(vertex_bone, wp.int32, device),
                       to_device(heads, wp.vec3, device), to_device(tails, wp.vec3, device)],
               outputs=[out], device=device)
-    return out.numpy().astype(np.float64)
+    return to_host(out, np.float64)
 
 
 def triangle_volumes(points, triangles, reference=None, *, device="cpu") -> np.ndarray:
@@ -80,7 +80,7 @@ def triangle_volumes(points, triangles, reference=None, *, device="cpu") -> np.n
               inputs=[to_device(points, wp.vec3, device), to_device(np.asarray(triangles, np.int32), wp.vec3i, device),
                       to_device(reference, wp.vec3, device)],
               outputs=[out], device=device)
-    return out.numpy().astype(np.float64)
+    return to_host(out, np.float64)
 
 
 def signed_volume(points, triangles, *, device="cpu") -> float:
@@ -99,10 +99,10 @@ def self_intersections(points, triangles, *, device="cpu", max_pairs: int = 1_00
     wp.launch(find_intersecting_triangles_kernel, dim=len(tris),
               inputs=[mesh.id, points_wp, to_device(tris, wp.vec3i, device), max_pairs], outputs=[count, pairs],
               device=device)
-    found = int(count.numpy()[0])
+    found = int(to_host(count)[0])
     if found > max_pairs:
         raise RuntimeError(f"more than {max_pairs} intersecting triangle pairs")
-    result = pairs.numpy()[:found].astype(np.int64)
+    result = to_host(pairs)[:found].astype(np.int64)
     return result[np.lexsort((result[:, 1], result[:, 0]))] if found else np.zeros((0, 2), np.int64)
 
 
@@ -129,7 +129,7 @@ def dihedral_angles(points, triangles, edge_faces, *, device="cpu") -> np.ndarra
               inputs=[to_device(points, wp.vec3, device), to_device(np.asarray(triangles, np.int32), wp.vec3i, device),
                       to_device(np.asarray(edge_faces, np.int32), wp.vec2i, device)],
               outputs=[out], device=device)
-    return np.degrees(out.numpy().astype(np.float64))
+    return np.degrees(to_host(out, np.float64))
 
 
 def turning_angles(polyline) -> np.ndarray:
@@ -148,7 +148,7 @@ def cast_rays(points, triangles, origins, directions, *, device="cpu", max_dista
     wp.launch(cast_rays_kernel, dim=len(origins),
               inputs=[mesh.id, to_device(origins, wp.vec3, device), to_device(directions, wp.vec3, device), float(max_distance)],
               outputs=[out], device=device)
-    return out.numpy().astype(np.float64)
+    return to_host(out, np.float64)
 
 
 # -- zones ---------------------------------------------------------------------------------------------

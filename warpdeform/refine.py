@@ -29,7 +29,7 @@ import numpy as np
 import warp as wp
 
 from .binding import build_bones, driving_joints, finish_binding, project_closest
-from .device import RangeLaunch, launch_range, resolve_device, to_device
+from .device import RangeLaunch, launch_range, resolve_device, to_device, to_host
 from .errors import InputError
 from .kernels.binding import (
     RADIUS_BINS,
@@ -111,7 +111,7 @@ class MeshTopology:
         if m == 0:
             empty = np.zeros(0, np.int32)
             return cls(tris, np.zeros((0, 2), np.int32), np.zeros(n + 1, np.int32), empty, np.zeros(n + 1, np.int32), empty)
-        triangles_d = wp.array(tris, dtype=wp.int32, device=device)
+        triangles_d = to_device(tris, wp.int32, device)
 
         # vertex -> faces: sort corners by vertex (stable: faces stay in increasing order).
         corner_vertex = wp.empty(6 * m, dtype=wp.int32, device=device)
@@ -131,7 +131,7 @@ class MeshTopology:
         wp.launch(mark_distinct_half_edges_kernel, dim=6 * m, inputs=[keys, n], outputs=[keep], device=device)
         position = wp.empty(6 * m, dtype=wp.int32, device=device)
         wp.utils.array_scan(keep, position, inclusive=False)
-        distinct = int(position.numpy()[-1] + keep.numpy()[-1])
+        distinct = int(to_host(position)[-1] + to_host(keep)[-1])
         neighbour = wp.empty(max(distinct, 1), dtype=wp.int32, device=device)
         neighbour_count = wp.zeros(n + 1, dtype=wp.int32, device=device)
         is_edge = wp.zeros(max(distinct, 1), dtype=wp.int32, device=device)
@@ -147,11 +147,11 @@ class MeshTopology:
                   outputs=[edges], device=device)
         return cls(
             triangles=tris,
-            edges=edges.numpy()[:edge_count].astype(np.int32).reshape(-1, 2),
-            face_start=face_start.numpy().astype(np.int32),
-            face=corner_face.numpy()[:3 * m].astype(np.int32),
-            neighbour_start=neighbour_start.numpy().astype(np.int32),
-            neighbour=neighbour.numpy()[:distinct].astype(np.int32),
+            edges=to_host(edges)[:edge_count].astype(np.int32).reshape(-1, 2),
+            face_start=to_host(face_start, np.int32),
+            face=to_host(corner_face)[:3 * m].astype(np.int32),
+            neighbour_start=to_host(neighbour_start, np.int32),
+            neighbour=to_host(neighbour)[:distinct].astype(np.int32),
         )
 
 
@@ -217,7 +217,7 @@ class _Visibility:
         rank = np.empty(len(order), np.int64)
         rank[order] = np.arange(len(order))
         surface = SurfaceQuery()
-        surface.component_mesh = wp.array([m.id for m in self.meshes] or [0], dtype=wp.uint64, device=device)
+        surface.component_mesh = to_device(np.array([m.id for m in self.meshes] or [0], np.uint64), wp.uint64, device)
         surface.component_face_start = to_device(start, wp.int32, device)
         surface.vertex_component = to_device(vertex_component.astype(np.int32), wp.int32, device)
         surface.vertex_face_start = to_device(topology.face_start, wp.int32, device)
@@ -234,7 +234,7 @@ class _Visibility:
                   inputs=[self.surface, self.points, to_device(np.asarray(vertices, np.int32), wp.int32, self.device),
                           to_device(origins, wp.vec3, self.device), VISIBILITY_EPSILON],
                   outputs=[result], device=self.device)
-        return result.numpy() == 1
+        return to_host(result) == 1
 
 
 def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
@@ -343,14 +343,14 @@ class _BindingState:
         vertex_bone = np.asarray(vertex_bone, np.int32)
         vertex_t = np.asarray(vertex_t, np.float64)
         attach = bones.bone_head[vertex_bone] + vertex_t[:, None] * (bones.bone_tail[vertex_bone] - bones.bone_head[vertex_bone])
-        self.vertex_bone.assign(vertex_bone)
-        self.vertex_t.assign(vertex_t.astype(np.float32))
-        self.attach.assign(attach.astype(np.float32))
+        self.vertex_bone = to_device(vertex_bone, wp.int32, self.device)
+        self.vertex_t = to_device(vertex_t, float, self.device)
+        self.attach = to_device(attach, wp.vec3, self.device)
 
     def host(self):
         """(vertex_bone, vertex_t, vertex_offset) on the host."""
-        attach = self.attach.numpy().astype(np.float64)
-        return self.vertex_bone.numpy().copy(), self.vertex_t.numpy().copy(), self.points - attach
+        attach = to_host(self.attach, np.float64)
+        return to_host(self.vertex_bone), to_host(self.vertex_t), self.points - attach
 
     def _swap(self) -> None:
         self.vertex_bone, self._bone_b = self._bone_b, self.vertex_bone
@@ -393,7 +393,7 @@ class _BindingState:
                                  self.vertex_bone, self.vertex_t, self.attach],
                          outputs=[self._bone_b, self._t_b, self._attach_b, self._flag], device=self.device)
             self._swap()
-            if not self._flag.numpy().any():
+            if not to_host(self._flag).any():
                 return round_index
         return max_rounds
 
@@ -412,7 +412,7 @@ class _BindingState:
             for k in range(substeps):
                 steps[k % 2].launch()
             self.reproject(self._smoothed_b if substeps % 2 else self._smoothed, pinned_a, SMOOTH_SWITCHES_BONES)
-            if float(self._moved.numpy().max(initial=0.0)) < limit:
+            if float(to_host(self._moved).max(initial=0.0)) < limit:
                 return round_index + 1
         return rounds
 
@@ -431,7 +431,7 @@ class _BindingState:
         """B1's pinned vertices: visible, and the runner-up visible bone scoring clearly worse (METHOD.md's
         "1.5x farther", :data:`PIN_MARGIN`). METHOD.md also unpins t outside [0.1, 0.9]; measured
         (docs/BINDING.md), that only lets unambiguous caps and bone ends drift, so it is not done."""
-        return (self.vertex_visible.numpy() == 1) & (self.vertex_margin.numpy() >= PIN_MARGIN)
+        return (to_host(self.vertex_visible) == 1) & (to_host(self.vertex_margin) >= PIN_MARGIN)
 
 
 def contract_mesh(points, triangles, *, max_iterations: int = 60, area_ratio: float = 1e-6) -> np.ndarray:
@@ -657,7 +657,7 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
                           to_device(bones.bone_head, wp.vec3, device), to_device(bones.bone_tail, wp.vec3, device)],
                   outputs=[gap, violation, flip], device=device)
     visible = visibility.sees(attach, np.arange(len(points)))
-    gaps = gap.numpy() if k else np.zeros(0)
+    gaps = to_host(gap) if k else np.zeros(0)
     counts = np.bincount(binding.vertex_bone, minlength=bones.bone_count)
     return BindingReport(
         vertex_count=len(points),
@@ -665,8 +665,8 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
         gap_fraction=float(np.mean(gaps > GAP_RATIO)) if k else 0.0,
         gap_max=float(gaps.max(initial=0.0)),
         gap_threshold=GAP_RATIO,
-        adjacency_violations=int(violation.numpy().sum()) if k else 0,
-        t_flips=int(flip.numpy().sum()) if k else 0,
+        adjacency_violations=int(to_host(violation).sum()) if k else 0,
+        t_flips=int(to_host(flip).sum()) if k else 0,
         invisible=int((~visible).sum()),
         vertices_per_bone={bones.bone_name[b]: int(counts[b]) for b in range(bones.bone_count) if counts[b]},
     )

@@ -58,7 +58,7 @@ def _capsule_union_field(capsules, blend):
     def evaluate(lower, counts, spacing):
         import warp as wp
 
-        from .device import launch_range, resolve_device, to_device
+        from .device import launch_range, resolve_device, to_device, to_host
         from .kernels.sdf import evaluate_capsule_union_kernel
 
         device = resolve_device("cpu")
@@ -70,7 +70,7 @@ def _capsule_union_field(capsules, blend):
             launch_range(evaluate_capsule_union_kernel, len(points),
                          inputs=[to_device(points, wp.vec3, device), heads, tails, radii, float(blend)],
                          outputs=[out], device=device)
-            return out.numpy().astype(np.float64)
+            return to_host(out, np.float64)
 
         def nodes(origin, step, shape, index=None):
             if index is None:
@@ -96,7 +96,7 @@ def _polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
     import warp as wp
     from warp.geometry import IsoSurfaceMarchingCubes
 
-    from .device import init_warp
+    from .device import init_warp, resolve_device, to_device, to_host
 
     init_warp()
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
@@ -115,10 +115,10 @@ def _polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
     floor = 0.1 * spacing
     field = np.where(np.abs(field) < floor, np.where(field < 0, -floor, floor), field).astype(np.float32)
     verts, indices = IsoSurfaceMarchingCubes.extract(
-        wp.array(-field, dtype=wp.float32, device="cpu"), 0.0, lower=wp.vec3(*lower), upper=wp.vec3(*upper)
+        to_device(-field, wp.float32, resolve_device("cpu")), 0.0, lower=wp.vec3(*lower), upper=wp.vec3(*upper)
     )
-    points = verts.numpy().astype(np.float64)
-    triangles = indices.numpy().reshape(-1, 3).astype(np.int32)
+    points = to_host(verts, np.float64)
+    triangles = to_host(indices).reshape(-1, 3).astype(np.int32)
     a, b, c = points[triangles[:, 0]], points[triangles[:, 1]], points[triangles[:, 2]]
     if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
         triangles = triangles[:, ::-1].copy()
