@@ -10,9 +10,32 @@ bisector instead of by bone order); remaining ties go to the lowest bone index.
 
 import warp as wp
 
-from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
+from warpdeform.kernels.math import beats, closest_t_on_segment, distance_to_segment, segment_overshoot
 
 wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def closest_bone(
+    v: wp.vec3,
+    bone_head: wp.array[wp.vec3],
+    bone_tail: wp.array[wp.vec3],
+    bone_candidate: wp.array[wp.int32],
+    tie_tolerance: float,
+) -> int:
+    """The candidate bone nearest to ``v`` (ties as in the module docstring), or -1 if there is none."""
+    best_bone = int(-1)
+    best_distance = float(0.0)
+    best_overshoot = float(0.0)
+    for b in range(bone_head.shape[0]):
+        if bone_candidate[b] != 0:
+            distance = distance_to_segment(v, bone_head[b], bone_tail[b])
+            overshoot = segment_overshoot(v, bone_head[b], bone_tail[b])
+            if best_bone < 0 or beats(distance, overshoot, best_distance, best_overshoot, tie_tolerance):
+                best_bone = b
+                best_distance = distance
+                best_overshoot = overshoot
+    return best_bone
 
 
 @wp.kernel
@@ -30,36 +53,15 @@ def project_closest_bone_kernel(
 ):
     i = first_vertex + wp.tid()
     v = vertex_position[i]
-    best_bone = int(-1)
-    best_distance = float(0.0)
-    best_overshoot = float(0.0)
-    best_t = float(0.0)
-    best_attach = wp.vec3(0.0, 0.0, 0.0)
-    for b in range(bone_head.shape[0]):
-        if bone_candidate[b] != 0:
-            head = bone_head[b]
-            tail = bone_tail[b]
-            t = closest_t_on_segment(v, head, tail)
-            attach = head + t * (tail - head)
-            distance = wp.length(v - attach)
-            overshoot = segment_overshoot(v, head, tail)
-            better = False
-            if best_bone < 0:
-                better = True
-            elif distance < best_distance - tie_tolerance:
-                better = True
-            elif distance <= best_distance + tie_tolerance:
-                if overshoot < best_overshoot - tie_tolerance:
-                    better = True
-            if better:
-                best_bone = b
-                best_distance = distance
-                best_overshoot = overshoot
-                best_t = t
-                best_attach = attach
-    vertex_bone[i] = best_bone
-    vertex_t[i] = best_t
-    vertex_offset[i] = v - best_attach
+    b = closest_bone(v, bone_head, bone_tail, bone_candidate, tie_tolerance)
+    vertex_bone[i] = b
+    if b >= 0:
+        t = closest_t_on_segment(v, bone_head[b], bone_tail[b])
+        vertex_t[i] = t
+        vertex_offset[i] = v - (bone_head[b] + t * (bone_tail[b] - bone_head[b]))
+    else:
+        vertex_t[i] = 0.0
+        vertex_offset[i] = v
 
 
 @wp.func
@@ -194,14 +196,7 @@ def project_visible_bone_kernel(
                 nearest_attach = attach
             if sees_vertex(surface, attach, v, i, epsilon) != 0:
                 overshoot = segment_overshoot(v, bone_head[pick], bone_tail[pick])
-                better = False
-                if best_bone < 0:
-                    better = True
-                elif pick_score < best_score - tie_tolerance:
-                    better = True
-                elif pick_score <= best_score + tie_tolerance and overshoot < best_overshoot - tie_tolerance:
-                    better = True
-                if better:
+                if best_bone < 0 or beats(pick_score, overshoot, best_score, best_overshoot, tie_tolerance):
                     if best_bone >= 0:
                         second_score = wp.min(second_score, best_score)
                     best_bone = pick
@@ -213,20 +208,7 @@ def project_visible_bone_kernel(
                 else:
                     second_score = wp.min(second_score, pick_score)
     if keep_across_joint != 0 and best_bone >= 0:
-        # The nearest bone as closest projection picks it (ties: least overshoot, then lowest index).
-        plain = int(-1)
-        plain_distance = float(0.0)
-        plain_overshoot = float(0.0)
-        for b in range(bone_head.shape[0]):
-            if bone_candidate[b] != 0:
-                found_b = attachment_on_bone(v, bone_head[b], bone_tail[b])
-                d = wp.length(v - wp.vec3(found_b[0], found_b[1], found_b[2]))
-                o = segment_overshoot(v, bone_head[b], bone_tail[b])
-                if plain < 0 or d < plain_distance - tie_tolerance or (
-                        d <= plain_distance + tie_tolerance and o < plain_overshoot - tie_tolerance):
-                    plain = b
-                    plain_distance = d
-                    plain_overshoot = o
+        plain = closest_bone(v, bone_head, bone_tail, bone_candidate, tie_tolerance)  # as closest projection
         if plain != best_bone and bone_adjacent[best_bone, plain] != 0:
             found = attachment_on_bone(v, bone_head[plain], bone_tail[plain])
             attach = wp.vec3(found[0], found[1], found[2])

@@ -19,6 +19,22 @@ def closest_t_on_segment(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
 
 
 @wp.func
+def distance_to_segment(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
+    """Distance from ``point`` to segment head->tail."""
+    t = closest_t_on_segment(point, head, tail)
+    return wp.length(point - (head + t * (tail - head)))
+
+
+@wp.func
+def beats(distance: float, overshoot: float, best_distance: float, best_overshoot: float, tolerance: float) -> bool:
+    """Whether a candidate (distance, overshoot) beats the best so far: nearer by more than ``tolerance``,
+    or as near within it and overshooting its bone less (the deterministic tie rule of binding)."""
+    if distance < best_distance - tolerance:
+        return True
+    return distance <= best_distance + tolerance and overshoot < best_overshoot - tolerance
+
+
+@wp.func
 def segment_overshoot(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
     """Distance along the bone axis by which ``point`` lies beyond either end of the segment (0 inside)."""
     axis = tail - head

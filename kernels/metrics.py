@@ -3,7 +3,7 @@ self-intersecting triangle pairs (BVH broad phase), ray thickness probes, dihedr
 
 import warp as wp
 
-from warpdeform.kernels.math import closest_t_on_segment
+from warpdeform.kernels.math import distance_to_segment
 
 wp.set_module_options({"enable_backward": False})
 
@@ -21,10 +21,7 @@ def distance_to_segments_kernel(
     v = points[i]
     best = float(3.0e38)
     for s in range(segment_head.shape[0]):
-        head = segment_head[s]
-        tail = segment_tail[s]
-        t = closest_t_on_segment(v, head, tail)
-        best = wp.min(best, wp.length(v - (head + t * (tail - head))))
+        best = wp.min(best, distance_to_segment(v, segment_head[s], segment_tail[s]))
     distance_out[i] = best
 
 

@@ -2,7 +2,7 @@
 
 import warp as wp
 
-from warpdeform.kernels.math import closest_t_on_segment
+from warpdeform.kernels.math import distance_to_segment
 
 wp.set_module_options({"enable_backward": False})
 
@@ -31,10 +31,7 @@ def evaluate_capsule_union_kernel(
     p = point[i]
     value = float(0.0)
     for c in range(capsule_head.shape[0]):
-        head = capsule_head[c]
-        tail = capsule_tail[c]
-        t = closest_t_on_segment(p, head, tail)
-        d = wp.length(p - (head + t * (tail - head))) - capsule_radius[c]
+        d = distance_to_segment(p, capsule_head[c], capsule_tail[c]) - capsule_radius[c]
         if c == 0:
             value = d
         else:

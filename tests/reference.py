@@ -766,3 +766,21 @@ def mesh_topology(vertex_count, triangles):
     edges = sorted((u, v) for u, row in enumerate(rows) for v in row if u < v)
     return (face_start, np.array([f for row in faces for f in row], np.int64), neighbour_start,
             np.array([v for row in rows for v in row], np.int64), np.array(edges, np.int64).reshape(-1, 2))
+
+
+def capsule_union(points, capsules, blend):
+    """Signed distance of capsule 0 smooth-unioned (polynomial smooth min, width ``blend``) with each
+    further (head, tail, radius) capsule in order, point by point."""
+    out = np.empty(len(points))
+    for i, p in enumerate(np.asarray(points, float)):
+        value = None
+        for head, tail, radius in capsules:
+            a, _ = _on_segment(p, np.asarray(head, float), np.asarray(tail, float))
+            d = np.linalg.norm(p - a) - radius
+            if value is None:
+                value = d
+            else:
+                h = max(blend - abs(value - d), 0.0) / blend
+                value = min(value, d) - h * h * blend * 0.25
+        out[i] = value
+    return out
