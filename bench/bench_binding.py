@@ -190,6 +190,53 @@ def bench_speed(device, repeats: int) -> dict:
     return results
 
 
+def profile_phases(device, repeats: int) -> None:
+    """Where the default bind spends its time: each phase wrapped with a device synchronize, median of
+    ``repeats`` after a warm-up (the wrappers add a sync per phase, so the sum exceeds the plain timing)."""
+    import warpdeform.refine as refine
+
+    rig = creature(CREATURE_SPACING)
+    skeleton = skeleton_of(rig)
+    totals: dict[str, list[float]] = {}
+
+    def timed(owner, name: str, label: str):
+        original = getattr(owner, name)
+
+        def wrapper(*args, **kwargs):
+            wp.synchronize_device(device)
+            t0 = time.perf_counter()
+            result = original(*args, **kwargs)
+            wp.synchronize_device(device)
+            totals.setdefault(label, []).append(time.perf_counter() - t0)
+            return result
+        setattr(owner, name, wrapper)
+        return original
+
+    phases = [(refine.MeshTopology, "build", "topology"), (refine._Visibility, "__init__", "bvh"),
+              (refine, "build_bones", "bones"), (refine._BindingState, "__init__", "state"),
+              (refine._BindingState, "project", "project"), (refine._BindingState, "fit_envelopes", "envelopes"),
+              (refine._BindingState, "repair_adjacency", "repair"), (refine._BindingState, "smooth", "smooth"),
+              (refine._BindingState, "confident", "pins"), (refine._BindingState, "host", "readback"),
+              (refine, "finish_binding", "influences")]
+    originals = [(owner, name, timed(owner, name, label)) for owner, name, label in phases]
+    try:
+        for mode in (DEFAULT_BIND_MODE, "smooth"):
+            bind(rig.points, rig.triangles, skeleton, mode=mode, device=device)  # warm-up
+            per_run = []
+            for _ in range(repeats):
+                totals.clear()
+                t0 = time.perf_counter()
+                bind(rig.points, rig.triangles, skeleton, mode=mode, device=device)
+                wp.synchronize_device(device)
+                per_run.append((time.perf_counter() - t0, {k: sum(v) for k, v in totals.items()}))
+            per_run.sort(key=lambda item: item[0])
+            total, split = per_run[len(per_run) // 2]
+            print(f"profile.{mode}.total_s {total:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in split.items()))
+    finally:
+        for owner, name, original in originals:
+            setattr(owner, name, original)
+
+
 def write_tables(path: str, rows: dict, assets: dict, device) -> None:
     today = datetime.date.today().isoformat()
     lines = [
@@ -235,12 +282,15 @@ def main() -> None:
     parser.add_argument("--quality", action="store_true", help="also measure binding quality per mode and rig")
     parser.add_argument("--tables", default=None, help="write the quality tables here (markdown)")
     parser.add_argument("--skip-speed", action="store_true")
+    parser.add_argument("--profile", action="store_true", help="also time each phase of the default and smooth binds")
     args = parser.parse_args()
     init_warp()
     device = resolve_device(args.device)
     print(f"machine {machine()}\ndevice {device}")
     if not args.skip_speed:
         bench_speed(device, args.repeats)
+    if args.profile:
+        profile_phases(device, args.repeats)
     if args.quality:
         rigs = {"crotch": crotch(), "armpit": armpit(), "fingers": touching_fingers(), "multi-component": multi_component(),
                 "creature": creature(CREATURE_SPACING)}

@@ -397,24 +397,56 @@ class _BindingState:
                 return round_index
         return max_rounds
 
+    def laplacian_steps(self, pinned: wp.array, step: float = 0.5) -> list[RangeLaunch]:
+        """Two recorded uniform Laplacian steps (kernels.binding.smooth_attachments_kernel) that ping-pong
+        the field between ``_smoothed`` and ``_smoothed_b``; :meth:`relax` runs them."""
+        n = self.vertex_count
+        return [RangeLaunch(smooth_attachments_kernel, n, [a, pinned, self.neighbour_start, self.neighbour, step], [b],
+                            self.device)
+                for a, b in ((self._smoothed, self._smoothed_b), (self._smoothed_b, self._smoothed))]
+
+    def relax(self, steps: list[RangeLaunch], count: int) -> wp.array:
+        """``count`` Laplacian steps of the field in ``_smoothed``; returns the buffer that holds the result."""
+        for k in range(count):
+            steps[k % 2].launch()
+        return self._smoothed_b if count % 2 else self._smoothed
+
     def smooth(self, pinned: np.ndarray, *, rounds: int, substeps: int, step: float = 0.5) -> int:
         """B1 (METHOD.md 5.3): ``substeps`` Laplacian steps of the attachment field between reprojections,
         ``rounds`` times, stopping when no attachment moves by 1e-4 of the mesh diagonal."""
         pinned_a = to_device(np.asarray(pinned, np.int32), wp.int32, self.device)
         limit = 1e-4 * float(np.linalg.norm(self.points.max(0) - self.points.min(0)))
-        n = self.vertex_count
-        # Two recorded launches ping-pong between the buffers (no per-step launch set-up).
-        steps = [RangeLaunch(smooth_attachments_kernel, n, [a, pinned_a, self.neighbour_start, self.neighbour, step], [b],
-                             self.device)
-                 for a, b in ((self._smoothed, self._smoothed_b), (self._smoothed_b, self._smoothed))]
+        steps = self.laplacian_steps(pinned_a, step)
         for round_index in range(rounds):
             wp.copy(self._smoothed, self.attach)
-            for k in range(substeps):
-                steps[k % 2].launch()
-            self.reproject(self._smoothed_b if substeps % 2 else self._smoothed, pinned_a, SMOOTH_SWITCHES_BONES)
+            self.reproject(self.relax(steps, substeps), pinned_a, SMOOTH_SWITCHES_BONES)
             if float(to_host(self._moved).max(initial=0.0)) < limit:
                 return round_index + 1
         return rounds
+
+    def smooth_mesh(self, *, rounds: int = 10, substeps: int = 3):
+        """B2 (METHOD.md 5.3): smooth the mesh ``substeps`` Laplacian steps, project the smoothed points
+        onto their closest bones and reproject the attachments towards them (visibility from the original
+        vertex); repeat while the gap fraction falls, at most ``rounds`` times. Returns the best binding as
+        :meth:`host` gives it."""
+        nobody = wp.zeros(self.vertex_count, dtype=wp.int32, device=self.device)
+        steps = self.laplacian_steps(nobody)
+        edges = _EdgeMeasure(self.visibility.points, self.topology.edges, self.bones, self.device)
+        wp.copy(self._smoothed, self.visibility.points)
+        best, best_gaps = self.host(), edges.gap_fraction(self.vertex_bone, self.vertex_t, self.attach)
+        for _ in range(rounds):
+            smoothed = self.relax(steps, substeps)
+            if smoothed is not self._smoothed:
+                wp.copy(self._smoothed, smoothed)
+            bone_s, t_s, _ = project_closest(to_host(self._smoothed, np.float64), self.bones.bone_head, self.bones.bone_tail,
+                                             self.bones.bone_candidate, tie_tolerance=self.tolerance, device=self.device)
+            target = self.bones.bone_head[bone_s] + t_s[:, None] * (self.bones.bone_tail[bone_s] - self.bones.bone_head[bone_s])
+            self.reproject(to_device(target, wp.vec3, self.device), nobody)
+            gaps = edges.gap_fraction(self.vertex_bone, self.vertex_t, self.attach)
+            if gaps >= best_gaps:
+                break
+            best, best_gaps = self.host(), gaps
+        return best
 
     def reproject(self, target: wp.array, pinned: wp.array, switch_bones: bool = True) -> None:
         launch_range(
@@ -566,28 +598,7 @@ def bind(
         state.smooth(pinned, rounds=SMOOTH_ROUNDS, substeps=SMOOTH_SUBSTEPS)
         state.repair_adjacency()
         return finish_binding(skeleton, bones, *state.host())
-    # smooth-mesh (B2): smooth the mesh a few steps, reproject its points onto the skeleton with
-    # visibility from the original vertex; repeat while the gap fraction falls (at most 10 rounds).
-    smoothed = points.copy()
-    degree = np.diff(topology.neighbour_start)
-    nobody = np.zeros(len(points), np.int32)
-    best = state.host()
-    best_gaps = _gap_fraction(points, bones, best[0], best[1], topology.edges)
-    for _ in range(10):
-        for _ in range(3):
-            total = np.add.reduceat(smoothed[topology.neighbour], topology.neighbour_start[:-1]) if len(topology.neighbour) else smoothed
-            mean = np.where(degree[:, None] > 0, total / np.maximum(degree, 1)[:, None], smoothed)
-            smoothed = smoothed + 0.5 * (mean - smoothed)
-        bone_s, t_s, _ = project_closest(smoothed, bones.bone_head, bones.bone_tail, bones.bone_candidate,
-                                         tie_tolerance=tolerance, device=device)
-        target = bones.bone_head[bone_s] + t_s[:, None] * (bones.bone_tail[bone_s] - bones.bone_head[bone_s])
-        state.reproject(to_device(target, wp.vec3, device), to_device(nobody, wp.int32, device))
-        candidate = state.host()
-        gaps = _gap_fraction(points, bones, candidate[0], candidate[1], topology.edges)
-        if gaps >= best_gaps:
-            break
-        best, best_gaps = candidate, gaps
-    return finish_binding(skeleton, bones, *best)
+    return finish_binding(skeleton, bones, *state.smooth_mesh())  # smooth-mesh (B2)
 
 
 def bind_mesh(mesh: SkinnedMesh, skeleton: Skeleton, *, mode: str | None = None, device=None) -> AttachmentBinding:
@@ -605,14 +616,36 @@ def _project_t(points, bones: Bones, vertex_bone) -> np.ndarray:
     return np.where(length_sq > 0, np.clip(t, 0.0, 1.0), 0.0)
 
 
-def _gap_fraction(points, bones, vertex_bone, vertex_t, edges) -> float:
-    if len(edges) == 0:
-        return 0.0
-    attach = bones.bone_head[vertex_bone] + np.asarray(vertex_t, np.float64)[:, None] * (
-        bones.bone_tail[vertex_bone] - bones.bone_head[vertex_bone])
-    gap = np.linalg.norm(attach[edges[:, 0]] - attach[edges[:, 1]], axis=1) / np.maximum(
-        np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1), 1e-20)
-    return float(np.mean(gap > GAP_RATIO))
+class _EdgeMeasure:
+    """Per-edge binding metrics of METHOD.md 5.5 (kernels.binding.measure_binding_edges_kernel) on one mesh:
+    the report's and B2's stopping rule's single implementation."""
+
+    def __init__(self, points: wp.array, edges: np.ndarray, bones: Bones, device):
+        self.device = device
+        self.points = points
+        self.edge_count = len(edges)
+        self.edges = to_device(np.asarray(edges, np.int32).reshape(-1, 2), wp.vec2i, device)
+        self.bone_adjacent = to_device(bone_adjacency(bones).astype(np.int32), wp.int32, device)
+        self.head = to_device(bones.bone_head, wp.vec3, device)
+        self.tail = to_device(bones.bone_tail, wp.vec3, device)
+        k = max(self.edge_count, 1)
+        self.gap = wp.zeros(k, dtype=float, device=device)
+        self.violation = wp.zeros(k, dtype=wp.int32, device=device)
+        self.flip = wp.zeros(k, dtype=wp.int32, device=device)
+
+    def measure(self, vertex_bone: wp.array, vertex_t: wp.array, attach: wp.array):
+        """(gap ratio (k,) float, violation (k,) bool, t flip (k,) bool) per edge, on the host."""
+        k = self.edge_count
+        if k:
+            wp.launch(measure_binding_edges_kernel, dim=k,
+                      inputs=[self.edges, self.points, attach, vertex_bone, vertex_t, self.bone_adjacent, self.head, self.tail],
+                      outputs=[self.gap, self.violation, self.flip], device=self.device)
+        return to_host(self.gap)[:k], to_host(self.violation)[:k] == 1, to_host(self.flip)[:k] == 1
+
+    def gap_fraction(self, vertex_bone: wp.array, vertex_t: wp.array, attach: wp.array) -> float:
+        """Fraction of edges whose attachments are more than :data:`GAP_RATIO` times farther apart than their vertices."""
+        gap = self.measure(vertex_bone, vertex_t, attach)[0]
+        return float(np.mean(gap > GAP_RATIO)) if len(gap) else 0.0
 
 
 @dataclass
@@ -644,20 +677,11 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
     visibility = _Visibility(points, topology, device)
     attach = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None].astype(np.float64) * (
         bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone])
-    edges = topology.edges
-    k = len(edges)
-    gap = wp.empty(k, dtype=float, device=device)
-    violation = wp.empty(k, dtype=wp.int32, device=device)
-    flip = wp.empty(k, dtype=wp.int32, device=device)
-    if k:
-        wp.launch(measure_binding_edges_kernel, dim=k,
-                  inputs=[to_device(edges, wp.vec2i, device), visibility.points, to_device(attach, wp.vec3, device),
-                          to_device(binding.vertex_bone, wp.int32, device), to_device(binding.vertex_t, float, device),
-                          to_device(bone_adjacency(bones).astype(np.int32), wp.int32, device),
-                          to_device(bones.bone_head, wp.vec3, device), to_device(bones.bone_tail, wp.vec3, device)],
-                  outputs=[gap, violation, flip], device=device)
+    edges = _EdgeMeasure(visibility.points, topology.edges, bones, device)
+    gaps, violation, flip = edges.measure(to_device(binding.vertex_bone, wp.int32, device),
+                                          to_device(binding.vertex_t, float, device), to_device(attach, wp.vec3, device))
+    k = edges.edge_count
     visible = visibility.sees(attach, np.arange(len(points)))
-    gaps = to_host(gap) if k else np.zeros(0)
     counts = np.bincount(binding.vertex_bone, minlength=bones.bone_count)
     return BindingReport(
         vertex_count=len(points),
@@ -665,8 +689,8 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
         gap_fraction=float(np.mean(gaps > GAP_RATIO)) if k else 0.0,
         gap_max=float(gaps.max(initial=0.0)),
         gap_threshold=GAP_RATIO,
-        adjacency_violations=int(to_host(violation).sum()) if k else 0,
-        t_flips=int(to_host(flip).sum()) if k else 0,
+        adjacency_violations=int(violation.sum()),
+        t_flips=int(flip.sum()),
         invisible=int((~visible).sum()),
         vertices_per_bone={bones.bone_name[b]: int(counts[b]) for b in range(bones.bone_count) if counts[b]},
     )
