@@ -539,3 +539,89 @@ def measure_binding_edges_kernel(
             dt = vertex_t[j] - vertex_t[i]
             if wp.abs(along) > 0.5 * length and dt * along < 0.0:
                 edge_flip[e] = 1
+
+
+# Envelope fit (refine.bone_radius_profile): per (bone, t bin) and per bone, a quantile of the vertices'
+# distances from their attachments. Sorting by distance, then stably by group, leaves every group's
+# distances contiguous and ascending, so each quantile is one lookup.
+
+
+@wp.func
+def radius_bin(t: float) -> int:
+    """The RADIUS_BINS bin of t in [0, 1]."""
+    return wp.min(int(t * float(RADIUS_BINS)), RADIUS_BINS - 1)
+
+
+@wp.kernel
+def measure_attachment_distance_kernel(
+    vertex_position: wp.array[wp.vec3],
+    attach: wp.array[wp.vec3],
+    # outputs
+    vertex_distance: wp.array[float],
+):
+    i = wp.tid()
+    vertex_distance[i] = wp.length(vertex_position[i] - attach[i])
+
+
+@wp.kernel
+def emit_radius_keys_kernel(
+    vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
+    vertex_distance: wp.array[float],
+    # outputs
+    distance_key: wp.array[float],
+    distance_vertex: wp.array[wp.int32],
+    bin_count: wp.array[wp.int32],
+    bone_count: wp.array[wp.int32],
+):
+    # Sort keys (distance, vertex) and the group sizes: bin b * RADIUS_BINS + k, bone b.
+    i = wp.tid()
+    b = vertex_bone[i]
+    distance_key[i] = vertex_distance[i]
+    distance_vertex[i] = i
+    wp.atomic_add(bin_count, b * RADIUS_BINS + radius_bin(vertex_t[i]), 1)
+    wp.atomic_add(bone_count, b, 1)
+
+
+@wp.kernel
+def emit_radius_groups_kernel(
+    distance_key: wp.array[float],
+    distance_vertex: wp.array[wp.int32],
+    vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
+    # outputs
+    bin_key: wp.array[wp.int32],
+    bin_value: wp.array[float],
+    bone_key: wp.array[wp.int32],
+    bone_value: wp.array[float],
+):
+    # In ascending distance order: each distance keyed by its bin and by its bone, for the stable group sorts.
+    k = wp.tid()
+    i = distance_vertex[k]
+    b = vertex_bone[i]
+    bin_key[k] = b * RADIUS_BINS + radius_bin(vertex_t[i])
+    bin_value[k] = distance_key[k]
+    bone_key[k] = b
+    bone_value[k] = distance_key[k]
+
+
+@wp.kernel
+def pick_group_quantile_kernel(
+    group_start: wp.array[wp.int32],
+    group_count: wp.array[wp.int32],
+    sorted_value: wp.array[float],
+    quantile: float,
+    # outputs
+    group_value: wp.array[float],
+):
+    # Linear-interpolated quantile of each group's ascending values (numpy's default method); 0 when empty.
+    g = wp.tid()
+    count = group_count[g]
+    group_value[g] = 0.0
+    if count > 0:
+        position = quantile * float(count - 1)
+        low = wp.min(int(position), count - 1)
+        high = wp.min(low + 1, count - 1)
+        f = position - float(low)
+        start = group_start[g]
+        group_value[g] = sorted_value[start + low] * (1.0 - f) + sorted_value[start + high] * f

@@ -24,11 +24,12 @@ from warpdeform.refine import (
     bind,
     binding_report,
     bone_adjacency,
+    bone_hops,
     bone_open_ends,
 )
-from warpdeform.sdf_rigs import armpit, multi_component
+from warpdeform.sdf_rigs import armpit, creature, multi_component
 from warpdeform.synthetic import translation_matrix
-from warpdeform.types import Skeleton
+from warpdeform.types import Bones, Skeleton
 
 AMBIGUOUS_FRACTION = 0.05
 """Queries allowed to be skipped as ambiguous (grazing rays, float32 near-ties)."""
@@ -273,6 +274,20 @@ def test_bone_adjacency_matches_reference():
     np.testing.assert_array_equal(bone_adjacency(bones), ref.bone_adjacency(bones.bone_joint, bones.bone_child))
 
 
+def test_bone_hops_match_reference():
+    """Verify bone_hops equals Floyd-Warshall over the bone adjacency on the 50-bone figure, and marks
+    bones of two separate skeletons as unreachable (bone_count)."""
+    rig = creature(0.08)
+    bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
+    hops = bone_hops(bones)
+    np.testing.assert_array_equal(hops, ref.bone_hops(ref.bone_adjacency(bones.bone_joint, bones.bone_child)))
+    assert hops.max() > 4
+    twin = Bones(bone_joint=np.array([0, 1, 3, 4], np.int32), bone_child=np.array([1, 2, 4, -1], np.int32),
+                 bone_head=np.zeros((4, 3)), bone_tail=np.ones((4, 3)), bone_candidate=np.ones(4, np.int32),
+                 bone_name=list("abcd"))
+    np.testing.assert_array_equal(bone_hops(twin), [[0, 1, 4, 4], [1, 0, 4, 4], [4, 4, 0, 1], [4, 4, 1, 0]])
+
+
 @pytest.mark.parametrize("name", ["armpit", "multi-component", "degenerate"])
 def test_mesh_topology_matches_reference(device, name):
     """Verify the device-built CSR connectivity (kernels/topology.py) equals the obvious Python one, on a
@@ -293,23 +308,38 @@ def test_mesh_topology_matches_reference(device, name):
     np.testing.assert_array_equal(topology.edges, edges)
 
 
-def test_bone_radius_profile_matches_numpy_quantiles():
-    """Verify the vectorised envelope fit equals per-bin np.quantile, with the fallbacks (few vertices:
-    the bone's own quantile; none: the neighbours' mean)."""
+def test_bone_radius_profile_matches_numpy_quantiles(device):
+    """Verify the envelope fit (sort kernels and pick_group_quantile_kernel) equals per-bin np.quantile,
+    with the fallbacks (few vertices: the bone's own quantile; none: the neighbours' mean)."""
     rig = _coarse_armpit()
     bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
     rng = np.random.default_rng(11)
     n = 3000
     vertex_bone = rng.choice([0, 1, 2], size=n, p=[0.6, 0.395, 0.005])  # bone 2: too few per bin; 3, 4: none
-    vertex_t = rng.uniform(size=n)
-    distance = rng.uniform(0.1, 1.0, size=n)
-    profile = refine.bone_radius_profile(bones, vertex_bone, vertex_t, distance)
+    vertex_t = rng.uniform(size=n).astype(np.float32)
+    vertex_t[:40] = [0.0, 0.25, 0.5, 0.75, 1.0] * 8  # bin edges
+    distance = rng.uniform(0.1, 1.0, size=n).astype(np.float32)
+    profile = refine.bone_radius_profile(bones, vertex_bone, vertex_t, distance, device=device)
     bins = profile.shape[1]
     for b in range(3):
         mine = vertex_bone == b
         for k in range(bins):
-            here = mine & (np.minimum((vertex_t * bins).astype(int), bins - 1) == k)
-            expected = np.quantile(distance[here if here.sum() >= 8 else mine], refine.RADIUS_QUANTILE)
-            assert profile[b, k] == pytest.approx(expected, rel=1e-12)
+            here = mine & (np.minimum((vertex_t.astype(np.float64) * bins).astype(int), bins - 1) == k)
+            expected = np.quantile(distance[here if here.sum() >= 8 else mine].astype(np.float64), refine.RADIUS_QUANTILE)
+            assert profile[b, k] == pytest.approx(expected, rel=KERNEL_RTOL)
     adjacent = ref.bone_adjacency(bones.bone_joint, bones.bone_child)
     assert np.allclose(profile[3], profile[adjacent[3] & (np.arange(bones.bone_count) < 3)].mean(axis=0))
+
+
+def test_fit_envelopes_measures_attachment_distances(device):
+    """Verify the device envelope fit of a binding state (measure_attachment_distance_kernel, then the
+    profile) equals the profile of the NumPy distances |v - a| of the same binding."""
+    rig = _coarse_armpit()
+    skeleton = _skeleton(rig)
+    state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
+    state.project()
+    state.fit_envelopes()
+    vertex_bone, vertex_t, vertex_offset = state.host()
+    expected = refine.bone_radius_profile(bones, vertex_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1), device=device)
+    assert state.radius_host.any()
+    np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)

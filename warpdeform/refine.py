@@ -36,7 +36,11 @@ from .kernels.binding import (
     SurfaceQuery,
     apply_adjacency_repair_kernel,
     check_visibility_kernel,
+    emit_radius_groups_kernel,
+    emit_radius_keys_kernel,
+    measure_attachment_distance_kernel,
     measure_binding_edges_kernel,
+    pick_group_quantile_kernel,
     project_visible_bone_kernel,
     propose_adjacency_repair_kernel,
     reproject_attachments_kernel,
@@ -157,30 +161,20 @@ class MeshTopology:
 
 def bone_adjacency(bones: Bones) -> np.ndarray:
     """(bone_count, bone_count) bool: bones that share a joint (a bone is adjacent to itself)."""
-    ends = [{int(bones.bone_joint[b])} | ({int(bones.bone_child[b])} if bones.bone_child[b] >= 0 else set())
-            for b in range(bones.bone_count)]
-    adjacent = np.zeros((bones.bone_count, bones.bone_count), bool)
-    for a in range(bones.bone_count):
-        for b in range(bones.bone_count):
-            adjacent[a, b] = bool(ends[a] & ends[b])
-    return adjacent
+    # Each bone's ends as joint indices; a leaf extension's missing tail (-1) matches nothing.
+    ends = np.stack([bones.bone_joint, bones.bone_child], axis=1).astype(np.int64)
+    shared = (ends[:, None, :, None] == ends[None, :, None, :]) & (ends[:, None, :, None] >= 0)
+    return shared.any(axis=(2, 3))
 
 
 def bone_hops(bones: Bones) -> np.ndarray:
     """(bone_count, bone_count) int32: fewest steps between bones through shared joints (0 to itself,
-    1 to a bone sharing a joint; bone_count where unreachable), by breadth-first search."""
-    adjacent = bone_adjacency(bones)
+    1 to a bone sharing a joint; bone_count where unreachable), by breadth-first search (SciPy)."""
+    from scipy.sparse.csgraph import shortest_path
+
     count = bones.bone_count
-    hops = np.full((count, count), count, np.int32)
-    for source in range(count):
-        hops[source, source] = 0
-        frontier, depth = [source], 0
-        while frontier:
-            depth += 1
-            reached = np.nonzero(adjacent[frontier].any(axis=0) & (hops[source] == count))[0]
-            hops[source, reached] = depth
-            frontier = list(reached)
-    return hops
+    steps = shortest_path(bone_adjacency(bones).astype(np.int8), unweighted=True, directed=False)
+    return np.where(np.isfinite(steps), steps, count).astype(np.int32)
 
 
 class _Visibility:
@@ -245,33 +239,47 @@ def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     return (head_open.astype(np.int32) | (tail_open.astype(np.int32) << 1)).astype(np.int32)
 
 
-def _group_quantile(group, values, group_count: int, quantile: float):
-    """Per group: (count, linear-interpolated ``quantile`` of its values, NaN when empty), vectorised."""
-    order = np.lexsort((values, group))
-    values, group = values[order], group[order]
-    count = np.bincount(group, minlength=group_count)
-    start = np.concatenate([[0], np.cumsum(count)[:-1]])
-    position = quantile * np.maximum(count - 1, 0)
-    low = np.floor(position).astype(np.int64)
-    high = np.minimum(low + 1, np.maximum(count - 1, 0))
-    fraction = position - low
-    result = np.full(group_count, np.nan)
-    has = count > 0
-    result[has] = values[start[has] + low[has]] * (1 - fraction[has]) + values[start[has] + high[has]] * fraction[has]
-    return count, result
-
-
-def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance) -> np.ndarray:
+def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *, device=None) -> np.ndarray:
     """Limb radius along each bone from a binding, (bone_count, RADIUS_BINS) float64: per bin of t the
     :data:`RADIUS_QUANTILE` of the distances of the bone's vertices in it (at least 8, else of all the
-    bone's vertices); bones with no vertices take the mean of their skeleton neighbours'."""
-    bins = int(RADIUS_BINS)
-    vertex_bone = np.asarray(vertex_bone, np.int64)
-    distance = np.asarray(vertex_distance, np.float64)
-    vertex_bin = np.minimum((np.asarray(vertex_t, np.float64) * bins).astype(np.int64), bins - 1)
-    bin_count, bin_radius = _group_quantile(vertex_bone * bins + vertex_bin, distance, bones.bone_count * bins, RADIUS_QUANTILE)
-    bone_count, bone_radius = _group_quantile(vertex_bone, distance, bones.bone_count, RADIUS_QUANTILE)
-    profile = np.where(bin_count.reshape(-1, bins) >= 8, bin_radius.reshape(-1, bins), bone_radius[:, None])
+    bone's vertices); bones with no vertices take the mean of their skeleton neighbours'.
+
+    Args:
+        vertex_bone, vertex_t, vertex_distance: per vertex its bone, t and distance |v - a| from its
+            attachment (scene units); host arrays or Warp arrays on ``device``.
+    """
+    device = resolve_device(device)
+    vertex_bone = vertex_bone if isinstance(vertex_bone, wp.array) else to_device(np.asarray(vertex_bone, np.int32), wp.int32, device)
+    vertex_t = vertex_t if isinstance(vertex_t, wp.array) else to_device(vertex_t, float, device)
+    vertex_distance = (vertex_distance if isinstance(vertex_distance, wp.array)
+                       else to_device(vertex_distance, float, device))
+    bins, n = int(RADIUS_BINS), len(vertex_bone)
+    bin_count = wp.zeros(bones.bone_count * bins, dtype=wp.int32, device=device)
+    bone_count = wp.zeros(bones.bone_count, dtype=wp.int32, device=device)
+    bin_radius = wp.zeros(bones.bone_count * bins, dtype=float, device=device)
+    bone_radius = wp.zeros(bones.bone_count, dtype=float, device=device)
+    if n:
+        # Sort by distance, then stably by group: each group's distances end up contiguous and ascending.
+        distance_key = wp.empty(2 * n, dtype=float, device=device)
+        distance_vertex = wp.empty(2 * n, dtype=wp.int32, device=device)
+        wp.launch(emit_radius_keys_kernel, dim=n, inputs=[vertex_bone, vertex_t, vertex_distance],
+                  outputs=[distance_key, distance_vertex, bin_count, bone_count], device=device)
+        wp.utils.radix_sort_pairs(distance_key, distance_vertex, n)
+        bin_key, bone_key = (wp.empty(2 * n, dtype=wp.int32, device=device) for _ in range(2))
+        bin_value, bone_value = (wp.empty(2 * n, dtype=float, device=device) for _ in range(2))
+        wp.launch(emit_radius_groups_kernel, dim=n, inputs=[distance_key, distance_vertex, vertex_bone, vertex_t],
+                  outputs=[bin_key, bin_value, bone_key, bone_value], device=device)
+        for key, value, count, radius in ((bin_key, bin_value, bin_count, bin_radius),
+                                          (bone_key, bone_value, bone_count, bone_radius)):
+            wp.utils.radix_sort_pairs(key, value, n)
+            start = wp.empty_like(count)
+            wp.utils.array_scan(count, start, inclusive=False)
+            wp.launch(pick_group_quantile_kernel, dim=len(count), inputs=[start, count, value, RADIUS_QUANTILE],
+                      outputs=[radius], device=device)
+    # The fallbacks work on bone_count x RADIUS_BINS numbers: on the host.
+    bin_count, bone_count = to_host(bin_count).reshape(-1, bins), to_host(bone_count)
+    profile = np.where(bin_count >= 8, to_host(bin_radius, np.float64).reshape(-1, bins),
+                       to_host(bone_radius, np.float64)[:, None])
     profile[bone_count == 0] = np.nan
     adjacent = bone_adjacency(bones)
     for _ in range(bones.bone_count):
@@ -369,9 +377,11 @@ class _BindingState:
         )
 
     def fit_envelopes(self) -> None:
-        """Envelope radii from the current binding (:func:`bone_radius_profile`)."""
-        vertex_bone, vertex_t, vertex_offset = self.host()
-        self.set_radius(bone_radius_profile(self.bones, vertex_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1)))
+        """Envelope radii from the current binding (:func:`bone_radius_profile`), on the device."""
+        distance = wp.empty(self.vertex_count, dtype=float, device=self.device)
+        wp.launch(measure_attachment_distance_kernel, dim=self.vertex_count, inputs=[self.visibility.points, self.attach],
+                  outputs=[distance], device=self.device)
+        self.set_radius(bone_radius_profile(self.bones, self.vertex_bone, self.vertex_t, distance, device=self.device))
 
     def repair_adjacency(self, max_rounds: int = REPAIR_ROUNDS) -> int:
         """Move vertices off adjacency violations onto connecting bones (propose, then take the proposals
