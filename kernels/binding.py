@@ -85,6 +85,41 @@ class SurfaceQuery:
     vertex_face: wp.array[wp.int32]
 
 
+@wp.struct
+class BindingBones:
+    """The bones as the refinement kernels read them: segments, which may bind, envelopes
+    (RADIUS_BINS radii per bone, see envelope_radius) and open ends, and the skeleton adjacency as a
+    matrix (bones sharing a joint, each bone adjacent to itself), as hop counts and as CSR (without the
+    bone itself)."""
+
+    head: wp.array[wp.vec3]
+    tail: wp.array[wp.vec3]
+    candidate: wp.array[wp.int32]
+    radius: wp.array2d[float]
+    open_end: wp.array[wp.int32]
+    adjacent: wp.array2d[wp.int32]
+    hops: wp.array2d[wp.int32]
+    neighbour_start: wp.array[wp.int32]
+    neighbour: wp.array[wp.int32]
+
+
+@wp.struct
+class MeshAdjacency:
+    """Each vertex's mesh neighbours as CSR: ``neighbour[neighbour_start[i]:neighbour_start[i + 1]]``."""
+
+    neighbour_start: wp.array[wp.int32]
+    neighbour: wp.array[wp.int32]
+
+
+@wp.struct
+class VertexBinding:
+    """A binding being refined: per vertex its bone, t and attachment point a."""
+
+    bone: wp.array[wp.int32]
+    t: wp.array[float]
+    attach: wp.array[wp.vec3]
+
+
 @wp.func
 def sees_vertex(surface: SurfaceQuery, origin: wp.vec3, target: wp.vec3, target_vertex: int, epsilon: float) -> int:
     """1 if the open segment origin -> target crosses no face of the target's own component except faces
@@ -131,20 +166,13 @@ def project_visible_bone_kernel(
     first_vertex: int,
     surface: SurfaceQuery,
     vertex_position: wp.array[wp.vec3],
-    bone_head: wp.array[wp.vec3],
-    bone_tail: wp.array[wp.vec3],
-    bone_radius: wp.array2d[float],
-    bone_open_end: wp.array[wp.int32],
-    bone_candidate: wp.array[wp.int32],
-    bone_adjacent: wp.array2d[wp.int32],
+    bones: BindingBones,
     keep_across_joint: int,
     candidate_count: int,
     tie_tolerance: float,
     epsilon: float,
     # outputs
-    vertex_bone: wp.array[wp.int32],
-    vertex_t: wp.array[float],
-    vertex_attach: wp.array[wp.vec3],
+    result: VertexBinding,
     vertex_visible: wp.array[wp.int32],
     vertex_margin: wp.array[float],
 ):
@@ -176,11 +204,11 @@ def project_visible_bone_kernel(
         # The next-best candidate, ordered by (score, index).
         pick = int(-1)
         pick_score = float(3.0e38)
-        for b in range(bone_head.shape[0]):
-            if bone_candidate[b] != 0:
-                found_b = attachment_on_bone(v, bone_head[b], bone_tail[b])
+        for b in range(bones.head.shape[0]):
+            if bones.candidate[b] != 0:
+                found_b = attachment_on_bone(v, bones.head[b], bones.tail[b])
                 s = wp.length(v - wp.vec3(found_b[0], found_b[1], found_b[2])) - envelope_radius(
-                    bone_radius, bone_open_end, b, found_b[3])
+                    bones.radius, bones.open_end, b, found_b[3])
                 later = s > previous_score or (s == previous_score and b > previous_bone)
                 if later and (s < pick_score or (s == pick_score and b < pick)):
                     pick = b
@@ -188,14 +216,14 @@ def project_visible_bone_kernel(
         if pick >= 0:
             previous_score = pick_score
             previous_bone = pick
-            found = attachment_on_bone(v, bone_head[pick], bone_tail[pick])
+            found = attachment_on_bone(v, bones.head[pick], bones.tail[pick])
             attach = wp.vec3(found[0], found[1], found[2])
             if nearest_bone < 0:
                 nearest_bone = pick
                 nearest_t = found[3]
                 nearest_attach = attach
             if sees_vertex(surface, attach, v, i, epsilon) != 0:
-                overshoot = segment_overshoot(v, bone_head[pick], bone_tail[pick])
+                overshoot = segment_overshoot(v, bones.head[pick], bones.tail[pick])
                 if best_bone < 0 or beats(pick_score, overshoot, best_score, best_overshoot, tie_tolerance):
                     if best_bone >= 0:
                         second_score = wp.min(second_score, best_score)
@@ -208,9 +236,9 @@ def project_visible_bone_kernel(
                 else:
                     second_score = wp.min(second_score, pick_score)
     if keep_across_joint != 0 and best_bone >= 0:
-        plain = closest_bone(v, bone_head, bone_tail, bone_candidate, tie_tolerance)  # as closest projection
-        if plain != best_bone and bone_adjacent[best_bone, plain] != 0:
-            found = attachment_on_bone(v, bone_head[plain], bone_tail[plain])
+        plain = closest_bone(v, bones.head, bones.tail, bones.candidate, tie_tolerance)  # as closest projection
+        if plain != best_bone and bones.adjacent[best_bone, plain] != 0:
+            found = attachment_on_bone(v, bones.head[plain], bones.tail[plain])
             attach = wp.vec3(found[0], found[1], found[2])
             if sees_vertex(surface, attach, v, i, epsilon) == 0:
                 best_bone = -1
@@ -218,15 +246,15 @@ def project_visible_bone_kernel(
                 nearest_t = found[3]
                 nearest_attach = attach
     if best_bone >= 0:
-        vertex_bone[i] = best_bone
-        vertex_t[i] = best_t
-        vertex_attach[i] = best_attach
+        result.bone[i] = best_bone
+        result.t[i] = best_t
+        result.attach[i] = best_attach
         vertex_visible[i] = 1
         vertex_margin[i] = (second_score - best_score) / wp.max(best_distance, 1.0e-20)
     else:
-        vertex_bone[i] = nearest_bone
-        vertex_t[i] = nearest_t
-        vertex_attach[i] = nearest_attach
+        result.bone[i] = nearest_bone
+        result.t[i] = nearest_t
+        result.attach[i] = nearest_attach
         vertex_visible[i] = 0
         vertex_margin[i] = 0.0
 
@@ -236,14 +264,13 @@ def count_violations(
     bone: int,
     i: int,
     vertex_bone: wp.array[wp.int32],
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
-    bone_adjacent: wp.array2d[wp.int32],
+    mesh: MeshAdjacency,
+    bones: BindingBones,
 ) -> int:
     """How many of vertex i's mesh neighbours would sit on a bone neither equal nor adjacent to ``bone``."""
     count = int(0)
-    for k in range(neighbour_start[i], neighbour_start[i + 1]):
-        if bone_adjacent[bone, vertex_bone[neighbour[k]]] == 0:
+    for k in range(mesh.neighbour_start[i], mesh.neighbour_start[i + 1]):
+        if bones.adjacent[bone, vertex_bone[mesh.neighbour[k]]] == 0:
             count += 1
     return count
 
@@ -253,15 +280,14 @@ def count_excess_hops(
     bone: int,
     i: int,
     vertex_bone: wp.array[wp.int32],
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
-    bone_hops: wp.array2d[wp.int32],
+    mesh: MeshAdjacency,
+    bones: BindingBones,
 ) -> int:
     """Over vertex i's mesh neighbours, the skeleton hops beyond one between ``bone`` and theirs (0 when
     every neighbour's bone is this bone or shares a joint with it)."""
     count = int(0)
-    for k in range(neighbour_start[i], neighbour_start[i + 1]):
-        count += wp.max(bone_hops[bone, vertex_bone[neighbour[k]]] - 1, 0)
+    for k in range(mesh.neighbour_start[i], mesh.neighbour_start[i + 1]):
+        count += wp.max(bones.hops[bone, vertex_bone[mesh.neighbour[k]]] - 1, 0)
     return count
 
 
@@ -271,19 +297,24 @@ def candidate_bone(
     bone: int,
     i: int,
     vertex_bone: wp.array[wp.int32],
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
-    bone_neighbour_start: wp.array[wp.int32],
-    bone_neighbour: wp.array[wp.int32],
+    mesh: MeshAdjacency,
+    bones: BindingBones,
 ) -> int:
     """The k-th bone of METHOD.md 5.3's candidate set C: the vertex's bone, then its skeleton
     neighbours, then the bones of the vertex's mesh neighbours."""
-    count = bone_neighbour_start[bone + 1] - bone_neighbour_start[bone]
+    count = bones.neighbour_start[bone + 1] - bones.neighbour_start[bone]
     if k == 0:
         return bone
     if k <= count:
-        return bone_neighbour[bone_neighbour_start[bone] + k - 1]
-    return vertex_bone[neighbour[neighbour_start[i] + k - 1 - count]]
+        return bones.neighbour[bones.neighbour_start[bone] + k - 1]
+    return vertex_bone[mesh.neighbour[mesh.neighbour_start[i] + k - 1 - count]]
+
+
+@wp.func
+def candidate_count(i: int, bone: int, mesh: MeshAdjacency, bones: BindingBones) -> int:
+    """Size of vertex i's candidate set C on ``bone`` (see candidate_bone; repeats included)."""
+    return (1 + bones.neighbour_start[bone + 1] - bones.neighbour_start[bone]
+            + mesh.neighbour_start[i + 1] - mesh.neighbour_start[i])
 
 
 @wp.kernel
@@ -291,8 +322,7 @@ def smooth_attachments_kernel(
     first_vertex: int,
     attach_in: wp.array[wp.vec3],
     vertex_pinned: wp.array[wp.int32],
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
+    mesh: MeshAdjacency,
     step: float,
     # outputs
     attach_out: wp.array[wp.vec3],
@@ -301,12 +331,12 @@ def smooth_attachments_kernel(
     # vertices hold theirs (they are the boundary values the field relaxes towards).
     i = first_vertex + wp.tid()
     a = attach_in[i]
-    start = neighbour_start[i]
-    end = neighbour_start[i + 1]
+    start = mesh.neighbour_start[i]
+    end = mesh.neighbour_start[i + 1]
     if vertex_pinned[i] == 0 and end > start:
         mean = wp.vec3(0.0, 0.0, 0.0)
         for k in range(start, end):
-            mean += attach_in[neighbour[k]]
+            mean += attach_in[mesh.neighbour[k]]
         mean = mean / float(end - start)
         a = a + step * (mean - a)
     attach_out[i] = a
@@ -319,23 +349,13 @@ def reproject_attachments_kernel(
     vertex_position: wp.array[wp.vec3],
     smoothed: wp.array[wp.vec3],
     vertex_pinned: wp.array[wp.int32],
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
-    bone_neighbour_start: wp.array[wp.int32],
-    bone_neighbour: wp.array[wp.int32],
-    bone_adjacent: wp.array2d[wp.int32],
-    bone_head: wp.array[wp.vec3],
-    bone_tail: wp.array[wp.vec3],
-    bone_candidate: wp.array[wp.int32],
+    mesh: MeshAdjacency,
+    bones: BindingBones,
     switch_bones: int,
     epsilon: float,
-    vertex_bone_in: wp.array[wp.int32],
-    vertex_t_in: wp.array[float],
-    attach_in: wp.array[wp.vec3],
+    current: VertexBinding,
     # outputs
-    vertex_bone_out: wp.array[wp.int32],
-    vertex_t_out: wp.array[float],
-    attach_out: wp.array[wp.vec3],
+    result: VertexBinding,
     moved_out: wp.array[float],
 ):
     # METHOD.md 5.3 (B1): the smoothed attachment goes back onto the skeleton, to the nearest bone of the
@@ -343,23 +363,23 @@ def reproject_attachments_kernel(
     # bone does, if from there the vertex is visible; otherwise the vertex keeps its attachment (its
     # smoothed value is dropped). Pinned vertices keep theirs.
     i = first_vertex + wp.tid()
-    bone = vertex_bone_in[i]
-    t = vertex_t_in[i]
-    attach = attach_in[i]
+    bone = current.bone[i]
+    t = current.t[i]
+    attach = current.attach[i]
     if vertex_pinned[i] == 0:
         target = smoothed[i]
-        allowed = count_violations(bone, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent)
+        allowed = count_violations(bone, i, current.bone, mesh, bones)
         pick = int(-1)
         pick_distance = float(3.0e38)
         pick_found = wp.vec4(0.0, 0.0, 0.0, 0.0)
         total = 1
         if switch_bones != 0:
-            total = 1 + bone_neighbour_start[bone + 1] - bone_neighbour_start[bone] + neighbour_start[i + 1] - neighbour_start[i]
+            total = candidate_count(i, bone, mesh, bones)
         for k in range(total):
-            c = candidate_bone(k, bone, i, vertex_bone_in, neighbour_start, neighbour, bone_neighbour_start, bone_neighbour)
-            if bone_candidate[c] != 0:
-                if count_violations(c, i, vertex_bone_in, neighbour_start, neighbour, bone_adjacent) <= allowed:
-                    found = attachment_on_bone(target, bone_head[c], bone_tail[c])
+            c = candidate_bone(k, bone, i, current.bone, mesh, bones)
+            if bones.candidate[c] != 0:
+                if count_violations(c, i, current.bone, mesh, bones) <= allowed:
+                    found = attachment_on_bone(target, bones.head[c], bones.tail[c])
                     d = wp.length(target - wp.vec3(found[0], found[1], found[2]))
                     if d < pick_distance or (d == pick_distance and c < pick):
                         pick = c
@@ -371,10 +391,10 @@ def reproject_attachments_kernel(
                 bone = pick
                 t = pick_found[3]
                 attach = point
-    vertex_bone_out[i] = bone
-    vertex_t_out[i] = t
-    attach_out[i] = attach
-    moved_out[i] = wp.length(attach - attach_in[i])
+    result.bone[i] = bone
+    result.t[i] = t
+    result.attach[i] = attach
+    moved_out[i] = wp.length(attach - current.attach[i])
 
 
 @wp.kernel
@@ -382,24 +402,12 @@ def propose_adjacency_repair_kernel(
     first_vertex: int,
     surface: SurfaceQuery,
     vertex_position: wp.array[wp.vec3],
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
-    bone_neighbour_start: wp.array[wp.int32],
-    bone_neighbour: wp.array[wp.int32],
-    bone_hops: wp.array2d[wp.int32],
-    bone_head: wp.array[wp.vec3],
-    bone_tail: wp.array[wp.vec3],
-    bone_radius: wp.array2d[float],
-    bone_open_end: wp.array[wp.int32],
-    bone_candidate: wp.array[wp.int32],
+    mesh: MeshAdjacency,
+    bones: BindingBones,
     epsilon: float,
-    vertex_bone_in: wp.array[wp.int32],
-    vertex_t_in: wp.array[float],
-    attach_in: wp.array[wp.vec3],
+    current: VertexBinding,
     # outputs
-    proposed_bone: wp.array[wp.int32],
-    proposed_t: wp.array[float],
-    proposed_attach: wp.array[wp.vec3],
+    proposal: VertexBinding,
     gain_out: wp.array[wp.int32],
 ):
     # A vertex with a neighbour on a bone that is not adjacent to its own (METHOD.md 5.5's adjacency
@@ -410,24 +418,23 @@ def propose_adjacency_repair_kernel(
     # ``gain_out``: hops the move removes (0: no proposal); apply_adjacency_repair_kernel decides which
     # proposals are taken.
     i = first_vertex + wp.tid()
-    bone = vertex_bone_in[i]
-    t = vertex_t_in[i]
-    attach = attach_in[i]
+    bone = current.bone[i]
+    t = current.t[i]
+    attach = current.attach[i]
     gain = int(0)
-    current = count_excess_hops(bone, i, vertex_bone_in, neighbour_start, neighbour, bone_hops)
-    if current > 0:
+    excess = count_excess_hops(bone, i, current.bone, mesh, bones)
+    if excess > 0:
         v = vertex_position[i]
         pick = int(-1)
-        pick_violations = current
+        pick_violations = excess
         pick_score = float(3.0e38)
         pick_found = wp.vec4(0.0, 0.0, 0.0, 0.0)
-        total = 1 + bone_neighbour_start[bone + 1] - bone_neighbour_start[bone] + neighbour_start[i + 1] - neighbour_start[i]
-        for k in range(1, total):
-            c = candidate_bone(k, bone, i, vertex_bone_in, neighbour_start, neighbour, bone_neighbour_start, bone_neighbour)
-            if bone_candidate[c] != 0 and c != bone:
-                n = count_excess_hops(c, i, vertex_bone_in, neighbour_start, neighbour, bone_hops)
-                found = attachment_on_bone(v, bone_head[c], bone_tail[c])
-                s = wp.length(v - wp.vec3(found[0], found[1], found[2])) - envelope_radius(bone_radius, bone_open_end, c, found[3])
+        for k in range(1, candidate_count(i, bone, mesh, bones)):
+            c = candidate_bone(k, bone, i, current.bone, mesh, bones)
+            if bones.candidate[c] != 0 and c != bone:
+                n = count_excess_hops(c, i, current.bone, mesh, bones)
+                found = attachment_on_bone(v, bones.head[c], bones.tail[c])
+                s = wp.length(v - wp.vec3(found[0], found[1], found[2])) - envelope_radius(bones.radius, bones.open_end, c, found[3])
                 if n < pick_violations or (n == pick_violations and pick >= 0 and (s < pick_score or (s == pick_score and c < pick))):
                     point = wp.vec3(found[0], found[1], found[2])
                     if sees_vertex(surface, point, v, i, epsilon) != 0:
@@ -439,29 +446,22 @@ def propose_adjacency_repair_kernel(
             bone = pick
             t = pick_found[3]
             attach = wp.vec3(pick_found[0], pick_found[1], pick_found[2])
-            gain = current - pick_violations
-    proposed_bone[i] = bone
-    proposed_t[i] = t
-    proposed_attach[i] = attach
+            gain = excess - pick_violations
+    proposal.bone[i] = bone
+    proposal.t[i] = t
+    proposal.attach[i] = attach
     gain_out[i] = gain
 
 
 @wp.kernel
 def apply_adjacency_repair_kernel(
     first_vertex: int,
-    neighbour_start: wp.array[wp.int32],
-    neighbour: wp.array[wp.int32],
+    mesh: MeshAdjacency,
     gain: wp.array[wp.int32],
-    proposed_bone: wp.array[wp.int32],
-    proposed_t: wp.array[float],
-    proposed_attach: wp.array[wp.vec3],
-    vertex_bone_in: wp.array[wp.int32],
-    vertex_t_in: wp.array[float],
-    attach_in: wp.array[wp.vec3],
+    proposal: VertexBinding,
+    current: VertexBinding,
     # outputs
-    vertex_bone_out: wp.array[wp.int32],
-    vertex_t_out: wp.array[float],
-    attach_out: wp.array[wp.vec3],
+    result: VertexBinding,
     moved_out: wp.array[wp.int32],
 ):
     # A proposal is taken only if no mesh neighbour has a better one (larger gain, then lower index): no
@@ -470,19 +470,19 @@ def apply_adjacency_repair_kernel(
     g = gain[i]
     take = g > 0
     if take:
-        for k in range(neighbour_start[i], neighbour_start[i + 1]):
-            j = neighbour[k]
+        for k in range(mesh.neighbour_start[i], mesh.neighbour_start[i + 1]):
+            j = mesh.neighbour[k]
             if gain[j] > g or (gain[j] == g and j < i):
                 take = False
     if take:
-        vertex_bone_out[i] = proposed_bone[i]
-        vertex_t_out[i] = proposed_t[i]
-        attach_out[i] = proposed_attach[i]
+        result.bone[i] = proposal.bone[i]
+        result.t[i] = proposal.t[i]
+        result.attach[i] = proposal.attach[i]
         moved_out[i] = 1
     else:
-        vertex_bone_out[i] = vertex_bone_in[i]
-        vertex_t_out[i] = vertex_t_in[i]
-        attach_out[i] = attach_in[i]
+        result.bone[i] = current.bone[i]
+        result.t[i] = current.t[i]
+        result.attach[i] = current.attach[i]
         moved_out[i] = 0
 
 

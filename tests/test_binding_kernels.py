@@ -158,7 +158,7 @@ def test_smoothing_kernel_matches_reference(device):
     out = wp.empty(len(rig.points), dtype=wp.vec3, device=device)
     launch_range(smooth_attachments_kernel, len(rig.points),
                  inputs=[to_device(attach, wp.vec3, device), to_device(pinned.astype(np.int32), wp.int32, device),
-                         to_device(topology.neighbour_start, wp.int32, device), to_device(topology.neighbour, wp.int32, device), 0.5],
+                         topology.adjacency(device), 0.5],
                  outputs=[out], device=device)
     rings = [topology.neighbour[topology.neighbour_start[i]:topology.neighbour_start[i + 1]].tolist() for i in range(len(rig.points))]
     np.testing.assert_allclose(out.numpy(), ref.smooth_attachments(attach, pinned, rings, 0.5), rtol=KERNEL_RTOL, atol=KERNEL_ATOL)

@@ -33,7 +33,10 @@ from .device import RangeLaunch, launch_range, resolve_device, to_device, to_hos
 from .errors import InputError
 from .kernels.binding import (
     RADIUS_BINS,
+    BindingBones,
+    MeshAdjacency,
     SurfaceQuery,
+    VertexBinding,
     apply_adjacency_repair_kernel,
     check_visibility_kernel,
     emit_radius_groups_kernel,
@@ -106,6 +109,13 @@ class MeshTopology:
     face: np.ndarray
     neighbour_start: np.ndarray
     neighbour: np.ndarray
+
+    def adjacency(self, device) -> MeshAdjacency:
+        """The vertex -> neighbours CSR on ``device``, as the binding kernels read it."""
+        adjacency = MeshAdjacency()
+        adjacency.neighbour_start = to_device(self.neighbour_start, wp.int32, device)
+        adjacency.neighbour = to_device(self.neighbour, wp.int32, device)
+        return adjacency
 
     @classmethod
     def build(cls, vertex_count: int, triangles: np.ndarray, device=None) -> MeshTopology:
@@ -293,10 +303,19 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
     return np.nan_to_num(profile, nan=0.0)
 
 
+def _vertex_binding(n: int, device) -> VertexBinding:
+    binding = VertexBinding()
+    binding.bone = wp.zeros(n, dtype=wp.int32, device=device)
+    binding.t = wp.zeros(n, dtype=float, device=device)
+    binding.attach = wp.zeros(n, dtype=wp.vec3, device=device)
+    return binding
+
+
 class _BindingState:
     """Device copies of everything the per-vertex binding kernels read: the surface for visibility rays,
-    mesh and skeleton adjacency as CSR, bones, their envelopes, and the current (bone, t, attachment)
-    per vertex."""
+    mesh adjacency (kernels.binding.MeshAdjacency), the bones with their envelopes and skeleton adjacency
+    (BindingBones), and the current binding (VertexBinding; ``vertex_bone``, ``vertex_t`` and ``attach``
+    are its arrays)."""
 
     def __init__(self, points, skeleton: Skeleton, bones: Bones, tolerance: float, topology: MeshTopology,
                  visibility: _Visibility):
@@ -308,52 +327,57 @@ class _BindingState:
         self.tolerance = float(tolerance)
         self.topology = topology
         self.visibility = visibility
-        self.vertex_count = len(points)
+        self.vertex_count = n = len(points)
+        self.mesh = topology.adjacency(device)
         adjacent = bone_adjacency(bones)
         rows, cols = np.nonzero(adjacent & ~np.eye(bones.bone_count, dtype=bool))
-        bone_neighbour_start = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=bones.bone_count))])
-        self.neighbour_start = to_device(topology.neighbour_start, wp.int32, device)
-        self.neighbour = to_device(topology.neighbour, wp.int32, device)
-        self.bone_neighbour_start = to_device(bone_neighbour_start.astype(np.int32), wp.int32, device)
-        self.bone_neighbour = to_device(cols.astype(np.int32), wp.int32, device)
-        self.bone_adjacent = to_device(adjacent.astype(np.int32), wp.int32, device)
-        self.bone_hops = to_device(bone_hops(bones), wp.int32, device)
-        self.head = to_device(bones.bone_head, wp.vec3, device)
-        self.tail = to_device(bones.bone_tail, wp.vec3, device)
-        self.candidate = to_device(bones.bone_candidate, wp.int32, device)
+        table = BindingBones()
+        table.head = to_device(bones.bone_head, wp.vec3, device)
+        table.tail = to_device(bones.bone_tail, wp.vec3, device)
+        table.candidate = to_device(bones.bone_candidate, wp.int32, device)
         self.open_end_host = bone_open_ends(bones, skeleton)
-        self.open_end = to_device(self.open_end_host, wp.int32, device)
+        table.open_end = to_device(self.open_end_host, wp.int32, device)
+        table.adjacent = to_device(adjacent.astype(np.int32), wp.int32, device)
+        table.hops = to_device(bone_hops(bones), wp.int32, device)
+        table.neighbour_start = to_device(
+            np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=bones.bone_count))]).astype(np.int32), wp.int32, device)
+        table.neighbour = to_device(cols.astype(np.int32), wp.int32, device)
+        self.table = table
         self.set_radius(np.zeros((bones.bone_count, int(RADIUS_BINS))))
-        n = self.vertex_count
-        self.vertex_bone = wp.zeros(n, dtype=wp.int32, device=device)
-        self.vertex_t = wp.zeros(n, dtype=float, device=device)
-        self.attach = wp.zeros(n, dtype=wp.vec3, device=device)
+        # The current binding and a second one the kernels write into (swapped after each pass).
+        self.current, self._next, self._proposal = (_vertex_binding(n, device) for _ in range(3))
         self.vertex_visible = wp.zeros(n, dtype=wp.int32, device=device)
         self.vertex_margin = wp.zeros(n, dtype=float, device=device)
-        self._bone_b = wp.empty_like(self.vertex_bone)
-        self._t_b = wp.empty_like(self.vertex_t)
-        self._attach_b = wp.empty_like(self.attach)
         self._flag = wp.empty(n, dtype=wp.int32, device=device)
-        self._bone_p = wp.empty_like(self.vertex_bone)
-        self._t_p = wp.empty_like(self.vertex_t)
-        self._attach_p = wp.empty_like(self.attach)
         self._gain = wp.empty(n, dtype=wp.int32, device=device)
         self._moved = wp.empty(n, dtype=float, device=device)
-        self._smoothed = wp.empty_like(self.attach)
-        self._smoothed_b = wp.empty_like(self.attach)
+        self._smoothed = wp.empty(n, dtype=wp.vec3, device=device)
+        self._smoothed_b = wp.empty(n, dtype=wp.vec3, device=device)
+
+    @property
+    def vertex_bone(self) -> wp.array:
+        return self.current.bone
+
+    @property
+    def vertex_t(self) -> wp.array:
+        return self.current.t
+
+    @property
+    def attach(self) -> wp.array:
+        return self.current.attach
 
     def set_radius(self, radius: np.ndarray) -> None:
         self.radius_host = np.asarray(radius, np.float64)
-        self.radius = to_device(self.radius_host, float, self.device)
+        self.table.radius = to_device(self.radius_host, float, self.device)
 
     def set_binding(self, vertex_bone, vertex_t) -> None:
         bones = self.bones
         vertex_bone = np.asarray(vertex_bone, np.int32)
         vertex_t = np.asarray(vertex_t, np.float64)
         attach = bones.bone_head[vertex_bone] + vertex_t[:, None] * (bones.bone_tail[vertex_bone] - bones.bone_head[vertex_bone])
-        self.vertex_bone = to_device(vertex_bone, wp.int32, self.device)
-        self.vertex_t = to_device(vertex_t, float, self.device)
-        self.attach = to_device(attach, wp.vec3, self.device)
+        self.current.bone = to_device(vertex_bone, wp.int32, self.device)
+        self.current.t = to_device(vertex_t, float, self.device)
+        self.current.attach = to_device(attach, wp.vec3, self.device)
 
     def host(self):
         """(vertex_bone, vertex_t, vertex_offset) on the host."""
@@ -361,18 +385,15 @@ class _BindingState:
         return to_host(self.vertex_bone), to_host(self.vertex_t), self.points - attach
 
     def _swap(self) -> None:
-        self.vertex_bone, self._bone_b = self._bone_b, self.vertex_bone
-        self.vertex_t, self._t_b = self._t_b, self.vertex_t
-        self.attach, self._attach_b = self._attach_b, self.attach
+        self.current, self._next = self._next, self.current
 
     def project(self, keep_across_joint: bool = False) -> None:
         """Visible projection with the current envelopes (METHOD.md 5.2; radius 0 = plain)."""
         launch_range(
             project_visible_bone_kernel, self.vertex_count,
-            inputs=[self.visibility.surface, self.visibility.points, self.head, self.tail, self.radius, self.open_end,
-                    self.candidate, self.bone_adjacent, int(keep_across_joint), CANDIDATE_BONES, self.tolerance,
-                    VISIBILITY_EPSILON],
-            outputs=[self.vertex_bone, self.vertex_t, self.attach, self.vertex_visible, self.vertex_margin],
+            inputs=[self.visibility.surface, self.visibility.points, self.table, int(keep_across_joint), CANDIDATE_BONES,
+                    self.tolerance, VISIBILITY_EPSILON],
+            outputs=[self.current, self.vertex_visible, self.vertex_margin],
             device=self.device,
         )
 
@@ -389,19 +410,14 @@ class _BindingState:
         n = self.vertex_count
         propose = RangeLaunch(
             propose_adjacency_repair_kernel, n,
-            [self.visibility.surface, self.visibility.points, self.neighbour_start, self.neighbour, self.bone_neighbour_start,
-             self.bone_neighbour, self.bone_hops, self.head, self.tail, self.radius, self.open_end, self.candidate,
-             VISIBILITY_EPSILON, self.vertex_bone, self.vertex_t, self.attach],
-            [self._bone_p, self._t_p, self._attach_p, self._gain], self.device)
+            [self.visibility.surface, self.visibility.points, self.mesh, self.table, VISIBILITY_EPSILON, self.current],
+            [self._proposal, self._gain], self.device)
         for round_index in range(max_rounds):
-            propose.set_param("vertex_bone_in", self.vertex_bone)
-            propose.set_param("vertex_t_in", self.vertex_t)
-            propose.set_param("attach_in", self.attach)
+            propose.set_param("current", self.current)
             propose.launch()
             launch_range(apply_adjacency_repair_kernel, n,
-                         inputs=[self.neighbour_start, self.neighbour, self._gain, self._bone_p, self._t_p, self._attach_p,
-                                 self.vertex_bone, self.vertex_t, self.attach],
-                         outputs=[self._bone_b, self._t_b, self._attach_b, self._flag], device=self.device)
+                         inputs=[self.mesh, self._gain, self._proposal, self.current],
+                         outputs=[self._next, self._flag], device=self.device)
             self._swap()
             if not to_host(self._flag).any():
                 return round_index
@@ -411,8 +427,7 @@ class _BindingState:
         """Two recorded uniform Laplacian steps (kernels.binding.smooth_attachments_kernel) that ping-pong
         the field between ``_smoothed`` and ``_smoothed_b``; :meth:`relax` runs them."""
         n = self.vertex_count
-        return [RangeLaunch(smooth_attachments_kernel, n, [a, pinned, self.neighbour_start, self.neighbour, step], [b],
-                            self.device)
+        return [RangeLaunch(smooth_attachments_kernel, n, [a, pinned, self.mesh, step], [b], self.device)
                 for a, b in ((self._smoothed, self._smoothed_b), (self._smoothed_b, self._smoothed))]
 
     def relax(self, steps: list[RangeLaunch], count: int) -> wp.array:
@@ -461,11 +476,9 @@ class _BindingState:
     def reproject(self, target: wp.array, pinned: wp.array, switch_bones: bool = True) -> None:
         launch_range(
             reproject_attachments_kernel, self.vertex_count,
-            inputs=[self.visibility.surface, self.visibility.points, target, pinned, self.neighbour_start,
-                    self.neighbour, self.bone_neighbour_start, self.bone_neighbour, self.bone_adjacent, self.head,
-                    self.tail, self.candidate, int(switch_bones), VISIBILITY_EPSILON, self.vertex_bone, self.vertex_t,
-                    self.attach],
-            outputs=[self._bone_b, self._t_b, self._attach_b, self._moved], device=self.device,
+            inputs=[self.visibility.surface, self.visibility.points, target, pinned, self.mesh, self.table,
+                    int(switch_bones), VISIBILITY_EPSILON, self.current],
+            outputs=[self._next, self._moved], device=self.device,
         )
         self._swap()
 
