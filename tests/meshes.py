@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from warpdeform.io_usd import author_skinned_stage
-from warpdeform.synthetic import quat_axis_angle, rotation_matrix, translation_matrix, tube_mesh
+from warpdeform.synthetic import limb_weights, quat_axis_angle, rotation_matrix, translation_matrix, tube_mesh
 from warpdeform.types import Skeleton, SkinnedMesh
 
 
@@ -34,21 +34,8 @@ def tube_around_chain(x_stops, radius=0.5, rings_per_unit=6, segments=16):
 
 
 def smooth_weights(points_x, joint_x, half_width=0.5):
-    """Two influences per point, smoothstep across each joint of a chain along x."""
-    n = len(points_x)
-    joint_count = len(joint_x)
-    weights = np.zeros((n, joint_count))
-    weights[:, 0] = 1.0
-    for j in range(1, joint_count - 1):
-        s = np.clip((points_x - (joint_x[j] - half_width)) / (2 * half_width), 0, 1)
-        s = s * s * (3 - 2 * s)
-        moved = weights[:, j - 1] * s
-        weights[:, j - 1] -= moved
-        weights[:, j] += moved
-    order = np.argsort(-weights, axis=1, kind="stable")[:, :2]
-    w = np.take_along_axis(weights, order, axis=1)
-    w /= w.sum(axis=1, keepdims=True)
-    return order.astype(np.int32), w.astype(np.float32)
+    """Two influences per point, smoothstep across +-half_width of each joint of a chain along x."""
+    return limb_weights(points_x, joint_x, np.full(len(joint_x), half_width))
 
 
 def chain_mesh(skeleton: Skeleton, radius=0.5, path="/Rig/Mesh") -> SkinnedMesh:

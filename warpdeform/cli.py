@@ -36,6 +36,13 @@ def add_device_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0")
 
 
+def add_writer_args(parser: argparse.ArgumentParser, output: str, *, quiet: str, json: str) -> None:
+    """--force, --quiet and --json of a command that writes ``output``."""
+    parser.add_argument("--force", action="store_true", help=f"replace {output} if it exists")
+    parser.add_argument("--quiet", action="store_true", help=quiet)
+    parser.add_argument("--json", action="store_true", help=json)
+
+
 def add_frames_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames",
@@ -111,9 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--method", choices=["attach", "lbs", "dqs"], default="attach",
                       help="attach: attachment deformation; lbs/dqs: the asset's own weights")
     add_device_args(bake)
-    bake.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
-    bake.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
-    bake.add_argument("--json", action="store_true", help="print a JSON report on stdout instead of the summary")
+    add_writer_args(bake, "OUTPUT", quiet="no progress bar, no summary line",
+                    json="print a JSON report on stdout instead of the summary")
     add_bind_mode_arg(bake)
     add_joint_args(bake)
 
@@ -134,9 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "contract: mesh contraction")
     bind.add_argument("--report", action="store_true", help="print the binding-quality report per mesh")
     add_device_args(bind)
-    bind.add_argument("--force", action="store_true", help="replace BINDING if it exists")
-    bind.add_argument("--quiet", action="store_true", help="no summary line")
-    bind.add_argument("--json", action="store_true", help="print a JSON report (quality included) on stdout")
+    add_writer_args(bind, "BINDING", quiet="no summary line", json="print a JSON report (quality included) on stdout")
 
     compare = sub.add_parser(
         "compare",
