@@ -547,20 +547,37 @@ def measure_binding_edges_kernel(
 
 
 @wp.func
+def group_bone(b: int, unused_bone: int) -> int:
+    """The envelope-fit group of a vertex on bone ``b``: ``unused_bone`` when it is on none (-1)."""
+    if b < 0:
+        return unused_bone
+    return b
+
+
+@wp.func
 def radius_bin(t: float) -> int:
     """The RADIUS_BINS bin of t in [0, 1]."""
     return wp.min(int(t * float(RADIUS_BINS)), RADIUS_BINS - 1)
 
 
 @wp.kernel
-def measure_attachment_distance_kernel(
+def measure_envelope_samples_kernel(
     vertex_position: wp.array[wp.vec3],
     attach: wp.array[wp.vec3],
+    vertex_bone: wp.array[wp.int32],
+    plain_bone: wp.array[wp.int32],
     # outputs
     vertex_distance: wp.array[float],
+    sample_bone: wp.array[wp.int32],
 ):
+    # What an envelope fit samples: |v - a| of the vertices still on the bone the plain visible projection
+    # gave them (-1 for the others: a vertex an envelope moved must not inflate its new bone's radius).
     i = wp.tid()
     vertex_distance[i] = wp.length(vertex_position[i] - attach[i])
+    b = vertex_bone[i]
+    if b != plain_bone[i]:
+        b = -1
+    sample_bone[i] = b
 
 
 @wp.kernel
@@ -568,15 +585,17 @@ def emit_radius_keys_kernel(
     vertex_bone: wp.array[wp.int32],
     vertex_t: wp.array[float],
     vertex_distance: wp.array[float],
+    unused_bone: int,
     # outputs
     distance_key: wp.array[float],
     distance_vertex: wp.array[wp.int32],
     bin_count: wp.array[wp.int32],
     bone_count: wp.array[wp.int32],
 ):
-    # Sort keys (distance, vertex) and the group sizes: bin b * RADIUS_BINS + k, bone b.
+    # Sort keys (distance, vertex) and the group sizes: bin b * RADIUS_BINS + k, bone b; vertices on no
+    # bone (-1) go to the last group, ``unused_bone``, which sorts last and is not read.
     i = wp.tid()
-    b = vertex_bone[i]
+    b = group_bone(vertex_bone[i], unused_bone)
     distance_key[i] = vertex_distance[i]
     distance_vertex[i] = i
     wp.atomic_add(bin_count, b * RADIUS_BINS + radius_bin(vertex_t[i]), 1)
@@ -589,6 +608,7 @@ def emit_radius_groups_kernel(
     distance_vertex: wp.array[wp.int32],
     vertex_bone: wp.array[wp.int32],
     vertex_t: wp.array[float],
+    unused_bone: int,
     # outputs
     bin_key: wp.array[wp.int32],
     bin_value: wp.array[float],
@@ -598,7 +618,7 @@ def emit_radius_groups_kernel(
     # In ascending distance order: each distance keyed by its bin and by its bone, for the stable group sorts.
     k = wp.tid()
     i = distance_vertex[k]
-    b = vertex_bone[i]
+    b = group_bone(vertex_bone[i], unused_bone)
     bin_key[k] = b * RADIUS_BINS + radius_bin(vertex_t[i])
     bin_value[k] = distance_key[k]
     bone_key[k] = b

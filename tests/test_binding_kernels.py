@@ -309,8 +309,9 @@ def test_mesh_topology_matches_reference(device, name):
 
 
 def test_bone_radius_profile_matches_numpy_quantiles(device):
-    """Verify the envelope fit (sort kernels and pick_group_quantile_kernel) equals per-bin np.quantile,
-    with the fallbacks (few vertices: the bone's own quantile; none: the neighbours' mean)."""
+    """Verify the envelope fit (sort kernels and pick_group_quantile_kernel) equals per-bin np.quantile
+    over the sampled vertices (bone -1: left out), with the fallbacks (few vertices: the bone's own
+    quantile; none: the neighbours' mean)."""
     rig = _coarse_armpit()
     bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
     rng = np.random.default_rng(11)
@@ -319,10 +320,12 @@ def test_bone_radius_profile_matches_numpy_quantiles(device):
     vertex_t = rng.uniform(size=n).astype(np.float32)
     vertex_t[:40] = [0.0, 0.25, 0.5, 0.75, 1.0] * 8  # bin edges
     distance = rng.uniform(0.1, 1.0, size=n).astype(np.float32)
-    profile = refine.bone_radius_profile(bones, vertex_bone, vertex_t, distance, device=device)
+    sampled = vertex_bone.copy()
+    sampled[rng.uniform(size=n) < 0.2] = -1  # not sampled: must not count anywhere
+    profile = refine.bone_radius_profile(bones, sampled, vertex_t, distance, device=device)
     bins = profile.shape[1]
     for b in range(3):
-        mine = vertex_bone == b
+        mine = sampled == b
         for k in range(bins):
             here = mine & (np.minimum((vertex_t.astype(np.float64) * bins).astype(int), bins - 1) == k)
             expected = np.quantile(distance[here if here.sum() >= 8 else mine].astype(np.float64), refine.RADIUS_QUANTILE)
@@ -331,15 +334,28 @@ def test_bone_radius_profile_matches_numpy_quantiles(device):
     assert np.allclose(profile[3], profile[adjacent[3] & (np.arange(bones.bone_count) < 3)].mean(axis=0))
 
 
-def test_fit_envelopes_measures_attachment_distances(device):
-    """Verify the device envelope fit of a binding state (measure_attachment_distance_kernel, then the
-    profile) equals the profile of the NumPy distances |v - a| of the same binding."""
+def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
+    """Verify the envelope fit of a binding state (measure_envelope_samples_kernel, then the profile)
+    equals the profile of the NumPy distances |v - a| of the vertices whose bone is still the one of the
+    first (plain) fit, and that a vertex moved to another bone is left out of both bones."""
     rig = _coarse_armpit()
     skeleton = _skeleton(rig)
     state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
     state.project()
     state.fit_envelopes()
-    vertex_bone, vertex_t, vertex_offset = state.host()
-    expected = refine.bone_radius_profile(bones, vertex_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1), device=device)
+    plain_bone, vertex_t, vertex_offset = state.host()
+    expected = refine.bone_radius_profile(bones, plain_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1), device=device)
     assert state.radius_host.any()
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    # Move a third of bone 0's vertices onto bone 1 (a far-away bone inflates nothing now).
+    moved_bone = plain_bone.copy()
+    on_first = np.flatnonzero(plain_bone == plain_bone[0])
+    moved_bone[on_first[::3]] = 1 if plain_bone[0] != 1 else 0
+    state.set_binding(moved_bone, vertex_t)
+    state.fit_envelopes()
+    _, _, offset = state.host()
+    sampled = np.where(moved_bone == plain_bone, moved_bone, -1)
+    expected = refine.bone_radius_profile(bones, sampled, vertex_t, np.linalg.norm(offset, axis=1), device=device)
+    np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    every = refine.bone_radius_profile(bones, moved_bone, vertex_t, np.linalg.norm(offset, axis=1), device=device)
+    assert not np.allclose(state.radius_host, every)

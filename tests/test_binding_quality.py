@@ -126,3 +126,36 @@ def test_contraction_mode_beats_closest_projection_on_the_crotch():
     contract = _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="contract", device="cpu"))
     closest = _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="closest", device="cpu"))
     assert contract < 0.5 * closest
+
+
+def _artist_weight_of_bound_joint(mesh, skeleton, binding):
+    """Per vertex, the artist's skin weight on the joint that drives the vertex's bound bone."""
+    weight = np.zeros((mesh.point_count, skeleton.joint_count + 1))
+    rows = np.repeat(np.arange(mesh.point_count), mesh.joint_indices.shape[1])
+    np.add.at(weight, (rows, mesh.joint_indices.ravel()), mesh.joint_weights.ravel())
+    return weight[np.arange(mesh.point_count), binding.bones.bone_joint[binding.vertex_bone]]
+
+
+def test_envelopes_do_not_feed_back_on_cesium_man():
+    """Verify the envelope refit samples only vertices still on their plain visible bone: on CesiumMan
+    the default binding then agrees with the artist's weights on at least 98 % of the vertices (97.6 %
+    when the refit sampled every vertex, which grew the right clavicle's radius 0.052 -> 0.118 and gave
+    it 41 neck vertices), and fewer than 10 vertices whose top artist joint is a neck joint end on a
+    clavicle (27 with the old refit, 0 with closest projection: the first envelope round still moves
+    some, see docs/BINDING.md)."""
+    from conftest import asset_path
+
+    rig = wd.SkelStage(asset_path("CesiumMan.usdz")).rigs[0]
+    mesh, skeleton = rig.meshes[0], rig.skeleton
+    binding = wd.bind_mesh(mesh, skeleton, mode=DEFAULT_BIND_MODE, device="cpu")
+    agreement = float((_artist_weight_of_bound_joint(mesh, skeleton, binding) >= 0.25).mean())
+    assert agreement >= 0.98
+    weight = np.zeros((mesh.point_count, skeleton.joint_count + 1))
+    np.add.at(weight, (np.repeat(np.arange(mesh.point_count), mesh.joint_indices.shape[1]), mesh.joint_indices.ravel()),
+              mesh.joint_weights.ravel())
+    names = [name.split("/")[-1] for name in skeleton.joint_names]
+    top = np.array([names[j] for j in weight[:, :skeleton.joint_count].argmax(axis=1)])
+    child = binding.bones.bone_child[binding.vertex_bone]
+    on_clavicle = np.isin([names[c] if c >= 0 else "" for c in child], ["Skeleton_arm_joint_R", "Skeleton_arm_joint_L__4_"])
+    neck = np.char.startswith(top.astype(str), "Skeleton_neck_joint")
+    assert (neck & on_clavicle).sum() < 10

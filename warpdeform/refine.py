@@ -41,8 +41,8 @@ from .kernels.binding import (
     check_visibility_kernel,
     emit_radius_groups_kernel,
     emit_radius_keys_kernel,
-    measure_attachment_distance_kernel,
     measure_binding_edges_kernel,
+    measure_envelope_samples_kernel,
     pick_group_quantile_kernel,
     project_visible_bone_kernel,
     propose_adjacency_repair_kernel,
@@ -255,29 +255,30 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
     bone's vertices); bones with no vertices take the mean of their skeleton neighbours'.
 
     Args:
-        vertex_bone, vertex_t, vertex_distance: per vertex its bone, t and distance |v - a| from its
-            attachment (scene units); host arrays or Warp arrays on ``device``.
+        vertex_bone, vertex_t, vertex_distance: per vertex its bone (-1: not sampled), t and distance
+            |v - a| from its attachment (scene units); host arrays or Warp arrays on ``device``.
     """
     device = resolve_device(device)
     vertex_bone = vertex_bone if isinstance(vertex_bone, wp.array) else to_device(np.asarray(vertex_bone, np.int32), wp.int32, device)
     vertex_t = vertex_t if isinstance(vertex_t, wp.array) else to_device(vertex_t, float, device)
     vertex_distance = (vertex_distance if isinstance(vertex_distance, wp.array)
                        else to_device(vertex_distance, float, device))
-    bins, n = int(RADIUS_BINS), len(vertex_bone)
-    bin_count = wp.zeros(bones.bone_count * bins, dtype=wp.int32, device=device)
-    bone_count = wp.zeros(bones.bone_count, dtype=wp.int32, device=device)
-    bin_radius = wp.zeros(bones.bone_count * bins, dtype=float, device=device)
-    bone_radius = wp.zeros(bones.bone_count, dtype=float, device=device)
+    # One extra group, after the bones, collects the vertices that are not sampled.
+    bins, n, groups = int(RADIUS_BINS), len(vertex_bone), bones.bone_count + 1
+    bin_count = wp.zeros(groups * bins, dtype=wp.int32, device=device)
+    bone_count = wp.zeros(groups, dtype=wp.int32, device=device)
+    bin_radius = wp.zeros(groups * bins, dtype=float, device=device)
+    bone_radius = wp.zeros(groups, dtype=float, device=device)
     if n:
         # Sort by distance, then stably by group: each group's distances end up contiguous and ascending.
         distance_key = wp.empty(2 * n, dtype=float, device=device)
         distance_vertex = wp.empty(2 * n, dtype=wp.int32, device=device)
-        wp.launch(emit_radius_keys_kernel, dim=n, inputs=[vertex_bone, vertex_t, vertex_distance],
+        wp.launch(emit_radius_keys_kernel, dim=n, inputs=[vertex_bone, vertex_t, vertex_distance, bones.bone_count],
                   outputs=[distance_key, distance_vertex, bin_count, bone_count], device=device)
         wp.utils.radix_sort_pairs(distance_key, distance_vertex, n)
         bin_key, bone_key = (wp.empty(2 * n, dtype=wp.int32, device=device) for _ in range(2))
         bin_value, bone_value = (wp.empty(2 * n, dtype=float, device=device) for _ in range(2))
-        wp.launch(emit_radius_groups_kernel, dim=n, inputs=[distance_key, distance_vertex, vertex_bone, vertex_t],
+        wp.launch(emit_radius_groups_kernel, dim=n, inputs=[distance_key, distance_vertex, vertex_bone, vertex_t, bones.bone_count],
                   outputs=[bin_key, bin_value, bone_key, bone_value], device=device)
         for key, value, count, radius in ((bin_key, bin_value, bin_count, bin_radius),
                                           (bone_key, bone_value, bone_count, bone_radius)):
@@ -287,9 +288,9 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
             wp.launch(pick_group_quantile_kernel, dim=len(count), inputs=[start, count, value, RADIUS_QUANTILE],
                       outputs=[radius], device=device)
     # The fallbacks work on bone_count x RADIUS_BINS numbers: on the host.
-    bin_count, bone_count = to_host(bin_count).reshape(-1, bins), to_host(bone_count)
-    profile = np.where(bin_count >= 8, to_host(bin_radius, np.float64).reshape(-1, bins),
-                       to_host(bone_radius, np.float64)[:, None])
+    bin_count, bone_count = to_host(bin_count).reshape(-1, bins)[:-1], to_host(bone_count)[:-1]
+    profile = np.where(bin_count >= 8, to_host(bin_radius, np.float64).reshape(-1, bins)[:-1],
+                       to_host(bone_radius, np.float64)[:-1, None])
     profile[bone_count == 0] = np.nan
     adjacent = bone_adjacency(bones)
     for _ in range(bones.bone_count):
@@ -353,6 +354,7 @@ class _BindingState:
         self._moved = wp.empty(n, dtype=float, device=device)
         self._smoothed = wp.empty(n, dtype=wp.vec3, device=device)
         self._smoothed_b = wp.empty(n, dtype=wp.vec3, device=device)
+        self._plain_bone = None
 
     @property
     def vertex_bone(self) -> wp.array:
@@ -398,11 +400,19 @@ class _BindingState:
         )
 
     def fit_envelopes(self) -> None:
-        """Envelope radii from the current binding (:func:`bone_radius_profile`), on the device."""
+        """Envelope radii (:func:`bone_radius_profile`, on the device) from the vertices that are still on
+        the bone the plain visible projection gave them; the first call takes the current binding as that
+        projection. Measured: refitting from every vertex let the vertices an envelope had moved inflate
+        their new bone (CesiumMan's right clavicle went from radius 0.052 to 0.118 and took 41 neck
+        vertices in the next projection)."""
+        if self._plain_bone is None:
+            self._plain_bone = wp.clone(self.vertex_bone)
         distance = wp.empty(self.vertex_count, dtype=float, device=self.device)
-        wp.launch(measure_attachment_distance_kernel, dim=self.vertex_count, inputs=[self.visibility.points, self.attach],
-                  outputs=[distance], device=self.device)
-        self.set_radius(bone_radius_profile(self.bones, self.vertex_bone, self.vertex_t, distance, device=self.device))
+        sample_bone = wp.empty(self.vertex_count, dtype=wp.int32, device=self.device)
+        wp.launch(measure_envelope_samples_kernel, dim=self.vertex_count,
+                  inputs=[self.visibility.points, self.attach, self.vertex_bone, self._plain_bone],
+                  outputs=[distance, sample_bone], device=self.device)
+        self.set_radius(bone_radius_profile(self.bones, sample_bone, self.vertex_t, distance, device=self.device))
 
     def repair_adjacency(self, max_rounds: int = REPAIR_ROUNDS) -> int:
         """Move vertices off adjacency violations onto connecting bones (propose, then take the proposals
