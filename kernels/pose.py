@@ -69,7 +69,7 @@ def pose_joint_rotations_kernel(
     joint_skel: wp.array[wp.mat44],
     joint_bind_inverse: wp.array[wp.mat44],
     joint_parent: wp.array[wp.int32],
-    joint_has_parent_bone: wp.array[wp.int32],
+    joint_splits_twist: wp.array[wp.int32],
     split_twist: int,
     coherent: int,
     # state: last frame's values (read for continuity, then overwritten)
@@ -103,7 +103,7 @@ def pose_joint_rotations_kernel(
         relative = -relative
     swing = relative
     angle = float(0.0)
-    if split_twist != 0 and joint_has_parent_bone[j] != 0:
+    if split_twist != 0 and joint_splits_twist[j] != 0:
         axis = translation_of(joint_skel[j]) - translation_of(joint_skel[parent])
         length = wp.length(axis)
         if length > 0.0:

@@ -203,9 +203,28 @@ def axis_angle_quat(axis, angle):
     return np.concatenate([np.sin(angle / 2) * axis, [np.cos(angle / 2)]])
 
 
-def joint_frames(skeleton, joint_skel, parent_bone, split_twist, previous=None):
+def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
+    """Joints whose twist is spread along their parent bone: they have a parent bone (a candidate pair
+    bone ending at them) and a candidate bone of their own within ``max_angle_degrees`` of it at rest."""
+    splits = np.zeros(skeleton.joint_count, bool)
+    for j in range(skeleton.joint_count):
+        parents = [b for b in range(bones.bone_count) if bones.bone_child[b] == j and bones.bone_candidate[b]]
+        if not parents:
+            continue
+        p = parents[-1]
+        parent_axis = bones.bone_tail[p] - bones.bone_head[p]
+        for b in range(bones.bone_count):
+            axis = bones.bone_tail[b] - bones.bone_head[b]
+            if bones.bone_joint[b] == j and bones.bone_candidate[b] and np.linalg.norm(axis) > 0:
+                cos = axis @ parent_axis / (np.linalg.norm(axis) * np.linalg.norm(parent_axis))
+                if cos >= np.cos(np.radians(max_angle_degrees)):
+                    splits[j] = True
+    return splits
+
+
+def joint_frames(skeleton, joint_skel, splits, split_twist, previous=None):
     """Per joint: Q_j, D_j = Q_j Q_parent^-1, and D_j = Sw_j Tw_j, the twist a signed angle about the
-    posed parent bone axis.
+    posed parent bone axis (for the joints where ``splits``, see :func:`twist_split_joints`).
 
     Signs of D and Sw follow ``previous`` (a dict from the last frame) when given, else w >= 0; the twist
     angle is unwrapped (period 4 pi) towards the previous one.
@@ -225,7 +244,7 @@ def joint_frames(skeleton, joint_skel, parent_bone, split_twist, previous=None):
             d = -d
         sw = d
         angle = 0.0
-        if split_twist and parent_bone[j] >= 0:
+        if split_twist and splits[j]:
             axis = joint_skel[j, 3, :3] - joint_skel[p, 3, :3]
             axis = axis / np.linalg.norm(axis)
             angle = 2 * np.arctan2(d[:3] @ axis, d[3])
@@ -258,7 +277,8 @@ def attachment_full(skeleton, binding, joint_skel, settings, influence, partner,
     """
     bones = binding.bones
     output = np.eye(4) if output is None else output
-    frames = joint_frames(skeleton, joint_skel, parent_bone, settings.split_twist, previous)
+    frames = joint_frames(skeleton, joint_skel, twist_split_joints(binding.bones, skeleton), settings.split_twist,
+                          previous)
     head = joint_skel[bones.bone_joint, 3, :3].copy()
     tail = np.empty_like(head)
     for b in range(bones.bone_count):

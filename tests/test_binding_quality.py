@@ -98,6 +98,37 @@ def test_rotating_one_hip_moves_no_vertex_of_the_other_leg(rigs):
         assert moved[moved_left].max() > 0.5 * rig.radius  # the pose does move the left leg
 
 
+def _outside_zone(binding, joint):
+    """Vertices outside ``joint``'s smoothing zone: not within its influence of it along a bone ending or
+    starting there."""
+    bones, t = binding.bones, binding.vertex_t.astype(np.float64)
+    length = bones.bone_length[binding.vertex_bone]
+    influence = binding.joint_influence[joint]
+    outgoing = (bones.bone_joint[binding.vertex_bone] == joint) & (t * length < influence)
+    incoming = (bones.bone_child[binding.vertex_bone] == joint) & ((1 - t) * length < influence)
+    return ~(outgoing | incoming)
+
+
+def test_moving_the_arm_moves_no_torso_vertex_outside_the_shoulder(rigs):
+    """Verify leak = 0 on R4: abducting (90, 150 degrees), flexing (90) or adducting (10) the shoulder moves
+    no torso vertex outside the shoulder's zone by 1e-4 of the arm radius. Flexion is a rotation about the
+    chest -> shoulder bone's axis: before twist was split only where the child continues the parent bone
+    (binding.twist_split_joints), it twisted the torso's top by up to 2.8 r."""
+    rig = rigs["armpit"]
+    skeleton = _skeleton(rig)
+    binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
+    deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
+    shoulder = rig.joint_names.index("spine/chest/shoulder")
+    torso = (rig.vertex_limb == 0) & _outside_zone(binding, shoulder)
+    arm = rig.vertex_limb == 1
+    for rotation in ({shoulder: ((0, 0, 1), np.pi / 2)}, {shoulder: ((0, 0, 1), 5 * np.pi / 6)},
+                     {shoulder: ((1, 0, 0), -np.pi / 2)}, {shoulder: ((0, 0, 1), -np.pi / 18)}):
+        deformer.deform(pose_local_rotations(skeleton, rotation))
+        moved = np.linalg.norm(deformer.download() - rig.points, axis=1)
+        assert moved[torso].max() < LEAK_RELATIVE * rig.radius
+        assert moved[arm].max() > 0.1 * rig.radius
+
+
 def test_contraction_collapses_a_tube_onto_its_axis():
     """Verify contract_mesh shrinks a closed tube (r 1, length 8) to near its axis: mean distance from
     the axis below 0.1 r and the area below 5 % of the original."""

@@ -287,3 +287,28 @@ def test_default_influence_follows_the_limb_radius():
     assert overridden[1] == 1.25 and overridden[0] == binding.joint_influence[0]
     with pytest.raises(wd.InputError, match="no joint 'elbow'"):
         resolve_influence(skel, binding, {"elbow": 1.0})
+
+
+def test_twist_splits_only_where_the_child_continues_the_parent_bone():
+    """Verify binding.twist_split_joints equals the reference rule on R4 and the 50-bone figure: the A-pose
+    shoulder (its arm leaves the chest -> shoulder bone at about 70 degrees) does not split, the elbow
+    and wrist (straight at rest) do."""
+    from reference import twist_split_joints as reference_splits
+
+    from warpdeform.binding import twist_split_joints
+    from warpdeform.refine import bind
+    from warpdeform.sdf_rigs import armpit, creature
+    from warpdeform.synthetic import translation_matrix
+    from warpdeform.types import Skeleton
+
+    for rig in (armpit(), creature(0.08)):
+        skeleton = Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
+                            np.stack([translation_matrix(p) for p in rig.joint_position]))
+        bones = bind(rig.points, rig.triangles, skeleton, device="cpu").bones
+        splits = twist_split_joints(bones, skeleton)
+        np.testing.assert_array_equal(splits, reference_splits(bones, skeleton))
+        if rig.name == "armpit":
+            by_name = dict(zip([n.split("/")[-1] for n in rig.joint_names], splits, strict=True))
+            assert not by_name["shoulder"] and by_name["elbow"] and by_name["wrist"]
+        else:
+            assert 0 < splits.sum() < len(splits)

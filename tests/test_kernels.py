@@ -372,14 +372,14 @@ def _pose_case(rng, scale):
 @pytest.mark.parametrize("split_twist", [False, True])
 def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     """Verify joint rotations, relative rotations, swing/twist and posed bone ends against the references."""
-    from reference import joint_frames
+    from reference import joint_frames, twist_split_joints
 
-    from warpdeform.binding import joint_parent_bones
     from warpdeform.rig import pose_bones
 
     rng = np.random.default_rng(20 + split_twist)
     skel, bones, pose = _pose_case(rng, scale=True)
-    parent_bone = joint_parent_bones(bones, skel)
+    splits = twist_split_joints(bones, skel)
+    assert splits.any() and not splits.all()
     n = skel.joint_count
     rotation, relative, swing = (wp.empty(n, dtype=wp.quat, device=device) for _ in range(3))
     twist, relative_power, swing_power = (wp.empty(n, dtype=float, device=device),
@@ -390,10 +390,10 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     inverse = wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device)
     parents = wp.array(skel.joint_parent, dtype=wp.int32, device=device)
     wp.launch(pose_joint_rotations_kernel, dim=n,
-              inputs=[joint_skel, inverse, parents, wp.array((parent_bone >= 0).astype(np.int32), dtype=wp.int32, device=device),
+              inputs=[joint_skel, inverse, parents, wp.array(splits.astype(np.int32), dtype=wp.int32, device=device),
                       int(split_twist), 0, history[0], history[1], twist_history],
               outputs=[rotation, relative, swing, twist, relative_power, swing_power], device=device)
-    expected = joint_frames(skel, pose, parent_bone, split_twist)
+    expected = joint_frames(skel, pose, splits, split_twist)
     sign = np.where(np.sum(rotation.numpy() * expected["rotation"], axis=1) < 0, -1.0, 1.0)[:, None]
     np.testing.assert_allclose(rotation.numpy() * sign, expected["rotation"], atol=1e-5)
     np.testing.assert_allclose(relative.numpy(), expected["relative"], atol=1e-5)

@@ -193,6 +193,34 @@ def joint_parent_bones(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     return parent_bone
 
 
+TWIST_SPLIT_MAX_ANGLE = 45.0
+"""Degrees: a joint's twist is spread along its parent bone only when one of its own bones continues
+the parent bone within this angle at rest (a forearm into the hand, a thigh into the shin)."""
+
+
+def twist_split_joints(bones: Bones, skeleton: Skeleton) -> np.ndarray:
+    """Per joint, whether its twist about the parent bone is spread along that bone (METHOD.md 3.4's
+    forearm-style twist), (joint_count,) bool.
+
+    The swing/twist split measures twist about the parent bone's axis, which is the child's own twist
+    only when the child continues along that axis. Where the child leaves at an angle (a clavicle into
+    an A-pose arm, a pelvis → hip connector into the thigh), a plain swing of the child (flexing the arm
+    forward) has a large component about the parent's axis, and spreading it would twist the parent's
+    vertices (the torso's top, the pelvis): so only joints with a parent bone and a candidate bone of
+    their own within :data:`TWIST_SPLIT_MAX_ANGLE` of it split.
+    """
+    parent_bone = joint_parent_bones(bones, skeleton)
+    axis = bones.bone_tail - bones.bone_head
+    length = np.linalg.norm(axis, axis=1)
+    unit = np.divide(axis, length[:, None], out=np.zeros_like(axis), where=length[:, None] > 0)
+    threshold = np.cos(np.radians(TWIST_SPLIT_MAX_ANGLE))
+    splits = np.zeros(skeleton.joint_count, bool)
+    for j in np.flatnonzero(parent_bone >= 0):
+        own = (bones.bone_joint == j) & (bones.bone_candidate != 0) & (length > 0)
+        splits[j] = bool(own.any() and (unit[own] @ unit[parent_bone[j]]).max() >= threshold)
+    return splits
+
+
 INFLUENCE_PER_RADIUS = 1.5
 """Default influence length in limb radii (METHOD.md 3.3: L >= r theta / 2 avoids inner folds to ~170 deg)."""
 

@@ -17,7 +17,13 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .binding import default_influence, distal_partners, driving_joints, joint_parent_bones
+from .binding import (
+    default_influence,
+    distal_partners,
+    driving_joints,
+    joint_parent_bones,
+    twist_split_joints,
+)
 from .device import RangeLaunch, Readback, Staging, column_matrices, resolve_device, to_device, warp_mat44
 from .errors import InputError
 from .kernels.pose import pose_bone_ends_kernel, pose_dual_quaternion_kernel, pose_joint_rotations_kernel
@@ -167,7 +173,7 @@ class AttachmentDeformer(Deformer):
                 self._joints_in.joint_skel.array,
                 self._joints_in.joint_bind_inverse,
                 joint_parent,
-                to_device((parent_bone >= 0).astype(np.int32), wp.int32, device),
+                to_device(twist_split_joints(bones, skeleton).astype(np.int32), wp.int32, device),
                 int(settings.split_twist),
                 0,
                 self._relative_history,
