@@ -205,7 +205,8 @@ def axis_angle_quat(axis, angle):
 
 def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
     """Joints whose twist is spread along their parent bone: they have a parent bone (a candidate pair
-    bone ending at them) and a candidate bone of their own within ``max_angle_degrees`` of it at rest."""
+    bone ending at them), and either no candidate bone of their own of positive length or one within
+    ``max_angle_degrees`` of the parent bone at rest."""
     splits = np.zeros(skeleton.joint_count, bool)
     for j in range(skeleton.joint_count):
         parents = [b for b in range(bones.bone_count) if bones.bone_child[b] == j and bones.bone_candidate[b]]
@@ -213,12 +214,16 @@ def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
             continue
         p = parents[-1]
         parent_axis = bones.bone_tail[p] - bones.bone_head[p]
+        own = 0
         for b in range(bones.bone_count):
             axis = bones.bone_tail[b] - bones.bone_head[b]
             if bones.bone_joint[b] == j and bones.bone_candidate[b] and np.linalg.norm(axis) > 0:
+                own += 1
                 cos = axis @ parent_axis / (np.linalg.norm(axis) * np.linalg.norm(parent_axis))
                 if cos >= np.cos(np.radians(max_angle_degrees)):
                     splits[j] = True
+        if own == 0:
+            splits[j] = True
     return splits
 
 

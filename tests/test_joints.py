@@ -312,3 +312,21 @@ def test_twist_splits_only_where_the_child_continues_the_parent_bone():
             assert not by_name["shoulder"] and by_name["elbow"] and by_name["wrist"]
         else:
             assert 0 < splits.sum() < len(splits)
+
+
+def test_twist_split_rule_on_a_hand_made_chain():
+    """Verify the rule's three cases on a three-joint chain: a straight middle joint splits, one whose
+    child leaves at 90 degrees does not, and an end joint with no bone of its own (a zero-length leaf,
+    a sleeve's wrist) splits; the root has no parent bone and never does."""
+    from warpdeform.binding import twist_split_joints
+    from warpdeform.synthetic import translation_matrix
+    from warpdeform.types import Bones, Skeleton
+
+    for bent in (False, True):
+        joints = np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0] if bent else [4, 0, 0]], float)
+        skeleton = Skeleton("/chain", ["a", "a/b", "a/b/c"], np.array([-1, 0, 1]),
+                            np.stack([translation_matrix(p) for p in joints]))
+        bones = Bones(bone_joint=np.array([0, 1, 2], np.int32), bone_child=np.array([1, 2, -1], np.int32),
+                      bone_head=joints.copy(), bone_tail=np.array([joints[1], joints[2], joints[2]]),
+                      bone_candidate=np.array([1, 1, 0], np.int32), bone_name=["b", "c", "c (leaf)"])
+        np.testing.assert_array_equal(twist_split_joints(bones, skeleton), [False, not bent, True])

@@ -195,7 +195,8 @@ def joint_parent_bones(bones: Bones, skeleton: Skeleton) -> np.ndarray:
 
 TWIST_SPLIT_MAX_ANGLE = 45.0
 """Degrees: a joint's twist is spread along its parent bone only when one of its own bones continues
-the parent bone within this angle at rest (a forearm into the hand, a thigh into the shin)."""
+the parent bone within this angle at rest (a forearm into the hand, a thigh into the shin), or when it
+has none."""
 
 
 def twist_split_joints(bones: Bones, skeleton: Skeleton) -> np.ndarray:
@@ -206,8 +207,9 @@ def twist_split_joints(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     only when the child continues along that axis. Where the child leaves at an angle (a clavicle into
     an A-pose arm, a pelvis → hip connector into the thigh), a plain swing of the child (flexing the arm
     forward) has a large component about the parent's axis, and spreading it would twist the parent's
-    vertices (the torso's top, the pelvis): so only joints with a parent bone and a candidate bone of
-    their own within :data:`TWIST_SPLIT_MAX_ANGLE` of it split.
+    vertices (the torso's top, the pelvis): so a joint with a parent bone splits unless it has bones of
+    its own and none of them is within :data:`TWIST_SPLIT_MAX_ANGLE` of the parent bone. A joint with no
+    bone of its own (nothing of this mesh beyond it: a sleeve's wrist) splits, as a forearm should.
     """
     parent_bone = joint_parent_bones(bones, skeleton)
     axis = bones.bone_tail - bones.bone_head
@@ -217,7 +219,7 @@ def twist_split_joints(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     splits = np.zeros(skeleton.joint_count, bool)
     for j in np.flatnonzero(parent_bone >= 0):
         own = (bones.bone_joint == j) & (bones.bone_candidate != 0) & (length > 0)
-        splits[j] = bool(own.any() and (unit[own] @ unit[parent_bone[j]]).max() >= threshold)
+        splits[j] = bool(not own.any() or (unit[own] @ unit[parent_bone[j]]).max() >= threshold)
     return splits
 
 
