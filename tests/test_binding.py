@@ -62,3 +62,15 @@ def test_driving_joints_restrict_the_candidates():
     np.testing.assert_array_equal(drivers, [2])
     binding = bind_closest(mesh.points_skel, skel, driving_joints=drivers, device="cpu")
     np.testing.assert_array_equal(np.unique(binding.bones.bone_joint[binding.vertex_bone]), [2])
+
+
+def test_partition_median_equals_numpy():
+    """Verify binding._median (the per-joint window median of the default influences) equals np.median
+    for odd and even sizes, ties included."""
+    from warpdeform.binding import _median
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 4, 9, 10, 1001):
+        values = rng.normal(size=n)
+        assert _median(values) == np.median(values)
+        assert _median(np.round(values)) == np.median(np.round(values))

@@ -129,7 +129,11 @@ def build_bones(
         roots = np.asarray(leaves)
         nearest = np.argmin(np.linalg.norm(points[:, None, :] - skeleton.joint_position[roots][None], axis=2), axis=1)
         beyond_leaf = roots[nearest]
-    leaf_tail = np.array([leaf_extension(skeleton, j, points[beyond_leaf == j]) for j in leaves]).reshape(-1, 3)
+    # The points beyond each leaf, grouped with one sort instead of a mask per leaf.
+    order = np.argsort(beyond_leaf, kind="stable")
+    bounds = np.searchsorted(beyond_leaf[order], np.stack([leaves, np.asarray(leaves) + 1]) if leaves else np.zeros((2, 0)))
+    leaf_tail = np.array([leaf_extension(skeleton, j, points[order[bounds[0, k]:bounds[1, k]]])
+                          for k, j in enumerate(leaves)]).reshape(-1, 3)
 
     leaf_index = np.asarray(leaves, dtype=np.int32)
     bones = Bones(
@@ -249,9 +253,20 @@ def joint_radius(binding: AttachmentBinding, skeleton: Skeleton) -> np.ndarray:
     return _joint_radius(binding, skeleton)[0]
 
 
+def _median(values: np.ndarray) -> float:
+    """np.median of a 1-D array by one partition (no NaN checks: 2-4x faster on the per-joint windows)."""
+    n = len(values)
+    half = n // 2
+    if n % 2:
+        return float(np.partition(values, half)[half])
+    part = np.partition(values, [half - 1, half])
+    return 0.5 * float(part[half - 1] + part[half])
+
+
 def _joint_radius(binding: AttachmentBinding, skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray]:
     bones = binding.bones
-    length = bones.bone_length[binding.vertex_bone]
+    bone_length = bones.bone_length  # a property: computed once here
+    length = bone_length[binding.vertex_bone]
     l0 = np.linalg.norm(binding.vertex_offset.astype(np.float64), axis=1)
     t = binding.vertex_t.astype(np.float64)
     from_head = t * length
@@ -265,7 +280,7 @@ def _joint_radius(binding: AttachmentBinding, skeleton: Skeleton) -> tuple[np.nd
     for j in range(skeleton.joint_count):
         outgoing = [b for b in np.flatnonzero(bones.bone_joint == j) if bones.bone_candidate[b]]
         incoming = [parent_bone[j]] if parent_bone[j] >= 0 else []
-        lengths = [bones.bone_length[b] for b in outgoing + incoming]
+        lengths = [bone_length[b] for b in outgoing + incoming]
         if not lengths:
             continue
         distance = np.concatenate([from_head[members[b]] for b in outgoing] + [from_tail[members[b]] for b in incoming])
@@ -276,7 +291,7 @@ def _joint_radius(binding: AttachmentBinding, skeleton: Skeleton) -> tuple[np.nd
             near = radius[distance <= window]
             if len(near) == 0:
                 break
-            radii[j] = float(np.median(near))
+            radii[j] = _median(near)
             window = 0.5 * radii[j]
     return radii, fallback
 

@@ -109,12 +109,21 @@ class MeshTopology:
     face: np.ndarray
     neighbour_start: np.ndarray
     neighbour: np.ndarray
+    device_copies: dict = field(default_factory=dict, repr=False, compare=False)
+    """The CSR arrays above as built, by name, on the device that built them (read-only)."""
+
+    def on_device(self, name: str, device) -> wp.array:
+        """CSR array ``name`` on ``device``: the one built there, else an upload."""
+        built = self.device_copies.get(name)
+        if built is not None and built.device == device:
+            return built
+        return to_device(np.asarray(getattr(self, name), np.int32), wp.int32, device)
 
     def adjacency(self, device) -> MeshAdjacency:
         """The vertex -> neighbours CSR on ``device``, as the binding kernels read it."""
         adjacency = MeshAdjacency()
-        adjacency.neighbour_start = to_device(self.neighbour_start, wp.int32, device)
-        adjacency.neighbour = to_device(self.neighbour, wp.int32, device)
+        adjacency.neighbour_start = self.on_device("neighbour_start", device)
+        adjacency.neighbour = self.on_device("neighbour", device)
         return adjacency
 
     @classmethod
@@ -166,6 +175,8 @@ class MeshTopology:
             face=to_host(corner_face)[:3 * m].astype(np.int32),
             neighbour_start=to_host(neighbour_start, np.int32),
             neighbour=to_host(neighbour)[:distinct].astype(np.int32),
+            device_copies={"face_start": face_start, "face": corner_face[:3 * m], "neighbour_start": neighbour_start,
+                           "neighbour": neighbour[:distinct]},
         )
 
 
@@ -205,27 +216,34 @@ class _Visibility:
         _, vertex_component = connected_components(graph, directed=False)
         face_component = vertex_component[tris[:, 0]] if len(tris) else np.zeros(0, np.int64)
         # Renumber components that own faces 0..c-1; vertices on no face get -1.
-        owners, face_component = np.unique(face_component, return_inverse=True)
+        owners = np.flatnonzero(np.bincount(face_component, minlength=vertex_component.max(initial=0) + 1))
         lookup = np.full(vertex_component.max(initial=0) + 1, -1, np.int64)
         lookup[owners] = np.arange(len(owners))
         vertex_component = lookup[vertex_component]
-        order = np.argsort(face_component, kind="stable")
-        sorted_tris = tris[order]
-        start = np.searchsorted(face_component[order], np.arange(len(owners) + 1)).astype(np.int32)
         self.component_count = len(owners)
+        if len(owners) <= 1:
+            # One component (the common case): the faces keep their order.
+            sorted_tris, start = tris, np.array([0, len(tris)], np.int32)[:len(owners) + 1]
+            vertex_face = topology.on_device("face", device)
+        else:
+            face_component = lookup[face_component]
+            order = np.argsort(face_component, kind="stable")
+            sorted_tris = tris[order]
+            start = np.searchsorted(face_component[order], np.arange(len(owners) + 1)).astype(np.int32)
+            # Vertex -> faces in the sorted face order.
+            rank = np.empty(len(order), np.int64)
+            rank[order] = np.arange(len(order))
+            vertex_face = to_device(rank[topology.face].astype(np.int32), wp.int32, device)
         self.meshes = [
             wp.Mesh(points=self.points, indices=to_device(sorted_tris[start[c]:start[c + 1]].ravel(), wp.int32, device))
             for c in range(len(owners))
         ]
-        # Vertex -> faces in the sorted face order.
-        rank = np.empty(len(order), np.int64)
-        rank[order] = np.arange(len(order))
         surface = SurfaceQuery()
         surface.component_mesh = to_device(np.array([m.id for m in self.meshes] or [0], np.uint64), wp.uint64, device)
         surface.component_face_start = to_device(start, wp.int32, device)
         surface.vertex_component = to_device(vertex_component.astype(np.int32), wp.int32, device)
-        surface.vertex_face_start = to_device(topology.face_start, wp.int32, device)
-        surface.vertex_face = to_device(rank[topology.face].astype(np.int32), wp.int32, device)
+        surface.vertex_face_start = topology.on_device("face_start", device)
+        surface.vertex_face = vertex_face
         self.surface = surface
 
     def sees(self, origins: np.ndarray, vertices: np.ndarray) -> np.ndarray:
@@ -302,6 +320,32 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
             if known.any():
                 profile[b] = profile[known].mean(axis=0)
     return np.nan_to_num(profile, nan=0.0)
+
+
+class _LaplacianSteps:
+    """Two recorded launches that alternate; ``run(count)`` launches them ``count`` times. On a CUDA
+    device each count is captured once as a CUDA graph and replayed (one launch instead of ``count``:
+    B1 runs 50 steps per round, each a ~0.1 ms kernel on 100 k vertices that Python would launch)."""
+
+    def __init__(self, launches: list[RangeLaunch], device):
+        self.launches = launches
+        self.device = device
+        self.graphs = {}
+
+    def _launch(self, count: int) -> None:
+        for k in range(count):
+            self.launches[k % 2].launch()
+
+    def run(self, count: int) -> None:
+        if not self.device.is_cuda or count < 2:
+            self._launch(count)
+            return
+        graph = self.graphs.get(count)
+        if graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self._launch(count)
+            graph = self.graphs[count] = capture.graph
+        wp.capture_launch(graph)
 
 
 def _vertex_binding(n: int, device) -> VertexBinding:
@@ -433,17 +477,17 @@ class _BindingState:
                 return round_index
         return max_rounds
 
-    def laplacian_steps(self, pinned: wp.array, step: float = 0.5) -> list[RangeLaunch]:
-        """Two recorded uniform Laplacian steps (kernels.binding.smooth_attachments_kernel) that ping-pong
-        the field between ``_smoothed`` and ``_smoothed_b``; :meth:`relax` runs them."""
+    def laplacian_steps(self, pinned: wp.array, step: float = 0.5) -> _LaplacianSteps:
+        """Uniform Laplacian steps (kernels.binding.smooth_attachments_kernel) that ping-pong the field
+        between ``_smoothed`` and ``_smoothed_b``; :meth:`relax` runs them."""
         n = self.vertex_count
-        return [RangeLaunch(smooth_attachments_kernel, n, [a, pinned, self.mesh, step], [b], self.device)
-                for a, b in ((self._smoothed, self._smoothed_b), (self._smoothed_b, self._smoothed))]
+        return _LaplacianSteps([RangeLaunch(smooth_attachments_kernel, n, [a, pinned, self.mesh, step], [b], self.device)
+                                for a, b in ((self._smoothed, self._smoothed_b), (self._smoothed_b, self._smoothed))],
+                               self.device)
 
-    def relax(self, steps: list[RangeLaunch], count: int) -> wp.array:
+    def relax(self, steps: _LaplacianSteps, count: int) -> wp.array:
         """``count`` Laplacian steps of the field in ``_smoothed``; returns the buffer that holds the result."""
-        for k in range(count):
-            steps[k % 2].launch()
+        steps.run(count)
         return self._smoothed_b if count % 2 else self._smoothed
 
     def smooth(self, pinned: np.ndarray, *, rounds: int, substeps: int, step: float = 0.5) -> int:

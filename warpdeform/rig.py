@@ -47,12 +47,12 @@ LEAF_CENTROID_FRACTION = 0.1
 
 def rig_scale(skeleton: Skeleton, points_skel: np.ndarray | None = None) -> float:
     """Bounding-box diagonal of the bind-pose joints and points, skeleton space (>= 1e-12)."""
-    coords = skeleton.joint_position
-    if points_skel is not None and len(points_skel):
-        coords = np.concatenate([coords, points_skel], axis=0)
-    if len(coords) == 0:
+    parts = [np.asarray(c, np.float64).reshape(-1, 3) for c in (skeleton.joint_position, points_skel) if c is not None and len(c)]
+    if not parts:
         return 1.0
-    return float(max(np.linalg.norm(coords.max(0) - coords.min(0)), 1e-12))
+    low = np.min([part.min(axis=0) for part in parts], axis=0)
+    high = np.max([part.max(axis=0) for part in parts], axis=0)
+    return float(max(np.linalg.norm(high - low), 1e-12))
 
 
 def skinning_transforms(joint_bind: np.ndarray, joint_skel: np.ndarray) -> np.ndarray:
