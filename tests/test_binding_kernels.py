@@ -359,3 +359,27 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     every = refine.bone_radius_profile(bones, moved_bone, vertex_t, np.linalg.norm(offset, axis=1), device=device)
     assert not np.allclose(state.radius_host, every)
+
+
+def test_laplacian_steps_replay_equals_launching_each_step(device):
+    """Verify that ``relax`` (on CUDA a captured graph replayed, on the CPU plain launches) gives exactly
+    the field of launching smooth_attachments_kernel step by step, for odd and even counts, twice (the
+    second replay reuses the graph)."""
+    rig = _coarse_armpit()
+    skeleton = _skeleton(rig)
+    state, _, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
+    rng = np.random.default_rng(9)
+    field = rng.normal(size=(len(rig.points), 3))
+    pinned = to_device((rng.uniform(size=len(rig.points)) < 0.2).astype(np.int32), wp.int32, state.device)
+    steps = state.laplacian_steps(pinned, 0.5)
+    for count in (7, 8, 7):
+        expected = to_device(field, wp.vec3, state.device)
+        scratch = wp.empty_like(expected)
+        for k in range(count):
+            source, target = (expected, scratch) if k % 2 == 0 else (scratch, expected)
+            wp.launch(smooth_attachments_kernel, dim=len(rig.points),
+                      inputs=[0, source, pinned, state.mesh, 0.5], outputs=[target], device=state.device)
+        reference = scratch if count % 2 else expected
+        wp.copy(state._smoothed, to_device(field, wp.vec3, state.device))
+        result = state.relax(steps, count)
+        np.testing.assert_array_equal(result.numpy(), reference.numpy())
