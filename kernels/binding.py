@@ -213,6 +213,12 @@ def project_visible_bone_kernel(
                 if later and (s < pick_score or (s == pick_score and b < pick)):
                     pick = b
                     pick_score = s
+        if pick < 0:
+            break  # every candidate bone ranked
+        if best_bone >= 0 and second_score < 3.0e38 and pick_score > best_score + tie_tolerance:
+            # Ranks ascend: no later candidate can beat the best (not even on the tie rule) or lower the
+            # runner-up, so the remaining ranks (and their rays) would change nothing.
+            break
         if pick >= 0:
             previous_score = pick_score
             previous_bone = pick
