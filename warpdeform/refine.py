@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .binding import build_bones, driving_joints, finish_binding, project_closest
+from .binding import bind_closest, build_bones, driving_joints, finish_binding, project_closest
 from .device import RangeLaunch, launch_range, resolve_device, to_device, to_host
 from .errors import InputError
 from .kernels.binding import (
@@ -638,10 +638,7 @@ def bind(
     device = resolve_device(device)
     points = np.asarray(points_skel, np.float64).reshape(-1, 3)
     if mode == "closest":
-        bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, device=device)
-        vertex_bone, vertex_t, vertex_offset = project_closest(
-            points, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance=tolerance, device=device)
-        return finish_binding(skeleton, bones, vertex_bone, vertex_t, vertex_offset)
+        return bind_closest(points, skeleton, driving_joints=driving_joints, device=device)
     topology = MeshTopology.build(len(points), triangles, device)
     visibility = _Visibility(points, topology, device)
     bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, sees=visibility.sees, device=device)
