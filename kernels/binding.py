@@ -512,12 +512,8 @@ def check_visibility_kernel(
 def measure_binding_edges_kernel(
     edge_vertex: wp.array[wp.vec2i],
     vertex_position: wp.array[wp.vec3],
-    attach: wp.array[wp.vec3],
-    vertex_bone: wp.array[wp.int32],
-    vertex_t: wp.array[float],
-    bone_adjacent: wp.array2d[wp.int32],
-    bone_head: wp.array[wp.vec3],
-    bone_tail: wp.array[wp.vec3],
+    binding: VertexBinding,
+    bones: BindingBones,
     # outputs
     edge_gap: wp.array[float],
     edge_violation: wp.array[wp.int32],
@@ -530,19 +526,19 @@ def measure_binding_edges_kernel(
     j = edge_vertex[e][1]
     span = vertex_position[j] - vertex_position[i]
     length = wp.length(span)
-    edge_gap[e] = wp.length(attach[j] - attach[i]) / wp.max(length, 1.0e-20)
-    bi = vertex_bone[i]
-    bj = vertex_bone[j]
+    edge_gap[e] = wp.length(binding.attach[j] - binding.attach[i]) / wp.max(length, 1.0e-20)
+    bi = binding.bone[i]
+    bj = binding.bone[j]
     edge_violation[e] = 0
-    if bi != bj and bone_adjacent[bi, bj] == 0:
+    if bi != bj and bones.adjacent[bi, bj] == 0:
         edge_violation[e] = 1
     edge_flip[e] = 0
     if bi == bj:
-        axis = bone_tail[bi] - bone_head[bi]
+        axis = bones.tail[bi] - bones.head[bi]
         axis_length = wp.length(axis)
         if axis_length > 0.0:
             along = wp.dot(span, axis / axis_length)
-            dt = vertex_t[j] - vertex_t[i]
+            dt = binding.t[j] - binding.t[i]
             if wp.abs(along) > 0.5 * length and dt * along < 0.0:
                 edge_flip[e] = 1
 

@@ -356,6 +356,38 @@ def _vertex_binding(n: int, device) -> VertexBinding:
     return binding
 
 
+def _upload_binding(bones: Bones, vertex_bone, vertex_t, device) -> tuple[VertexBinding, np.ndarray]:
+    """(bone, t) per vertex on the device with their attachments a = p + t (c - p), and those on the host."""
+    vertex_bone = np.asarray(vertex_bone, np.int32)
+    vertex_t = np.asarray(vertex_t, np.float64)
+    head = bones.bone_head[vertex_bone]
+    attach = head + vertex_t[:, None] * (bones.bone_tail[vertex_bone] - head)
+    binding = VertexBinding()
+    binding.bone = to_device(vertex_bone, wp.int32, device)
+    binding.t = to_device(vertex_t, float, device)
+    binding.attach = to_device(attach, wp.vec3, device)
+    return binding, attach
+
+
+def _bones_table(bones: Bones, device, open_end: np.ndarray | None = None) -> BindingBones:
+    """The bones as the refinement kernels read them (kernels.binding.BindingBones), envelopes 0;
+    ``open_end`` as :func:`bone_open_ends` (default: no open end)."""
+    adjacent = bone_adjacency(bones)
+    rows, cols = np.nonzero(adjacent & ~np.eye(bones.bone_count, dtype=bool))
+    table = BindingBones()
+    table.head = to_device(bones.bone_head, wp.vec3, device)
+    table.tail = to_device(bones.bone_tail, wp.vec3, device)
+    table.candidate = to_device(bones.bone_candidate, wp.int32, device)
+    table.open_end = to_device(np.zeros(bones.bone_count, np.int32) if open_end is None else open_end, wp.int32, device)
+    table.adjacent = to_device(adjacent.astype(np.int32), wp.int32, device)
+    table.hops = to_device(bone_hops(bones), wp.int32, device)
+    table.neighbour_start = to_device(
+        np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=bones.bone_count))]).astype(np.int32), wp.int32, device)
+    table.neighbour = to_device(cols.astype(np.int32), wp.int32, device)
+    table.radius = to_device(np.zeros((bones.bone_count, int(RADIUS_BINS))), float, device)
+    return table
+
+
 class _BindingState:
     """Device copies of everything the per-vertex binding kernels read: the surface for visibility rays,
     mesh adjacency (kernels.binding.MeshAdjacency), the bones with their envelopes and skeleton adjacency
@@ -374,21 +406,9 @@ class _BindingState:
         self.visibility = visibility
         self.vertex_count = n = len(points)
         self.mesh = topology.adjacency(device)
-        adjacent = bone_adjacency(bones)
-        rows, cols = np.nonzero(adjacent & ~np.eye(bones.bone_count, dtype=bool))
-        table = BindingBones()
-        table.head = to_device(bones.bone_head, wp.vec3, device)
-        table.tail = to_device(bones.bone_tail, wp.vec3, device)
-        table.candidate = to_device(bones.bone_candidate, wp.int32, device)
         self.open_end_host = bone_open_ends(bones, skeleton)
-        table.open_end = to_device(self.open_end_host, wp.int32, device)
-        table.adjacent = to_device(adjacent.astype(np.int32), wp.int32, device)
-        table.hops = to_device(bone_hops(bones), wp.int32, device)
-        table.neighbour_start = to_device(
-            np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=bones.bone_count))]).astype(np.int32), wp.int32, device)
-        table.neighbour = to_device(cols.astype(np.int32), wp.int32, device)
-        self.table = table
-        self.set_radius(np.zeros((bones.bone_count, int(RADIUS_BINS))))
+        self.table = _bones_table(bones, device, self.open_end_host)
+        self.radius_host = np.zeros((bones.bone_count, int(RADIUS_BINS)))
         # The current binding and a second one the kernels write into (swapped after each pass).
         self.current, self._next, self._proposal = (_vertex_binding(n, device) for _ in range(3))
         self.vertex_visible = wp.zeros(n, dtype=wp.int32, device=device)
@@ -417,13 +437,7 @@ class _BindingState:
         self.table.radius = to_device(self.radius_host, float, self.device)
 
     def set_binding(self, vertex_bone, vertex_t) -> None:
-        bones = self.bones
-        vertex_bone = np.asarray(vertex_bone, np.int32)
-        vertex_t = np.asarray(vertex_t, np.float64)
-        attach = bones.bone_head[vertex_bone] + vertex_t[:, None] * (bones.bone_tail[vertex_bone] - bones.bone_head[vertex_bone])
-        self.current.bone = to_device(vertex_bone, wp.int32, self.device)
-        self.current.t = to_device(vertex_t, float, self.device)
-        self.current.attach = to_device(attach, wp.vec3, self.device)
+        self.current, _ = _upload_binding(self.bones, vertex_bone, vertex_t, self.device)
 
     def host(self):
         """(vertex_bone, vertex_t, vertex_offset) on the host."""
@@ -510,9 +524,9 @@ class _BindingState:
         :meth:`host` gives it."""
         nobody = wp.zeros(self.vertex_count, dtype=wp.int32, device=self.device)
         steps = self.laplacian_steps(nobody)
-        edges = _EdgeMeasure(self.visibility.points, self.topology.edges, self.bones, self.device)
+        edges = _EdgeMeasure(self.visibility.points, self.topology.edges, self.table, self.device)
         wp.copy(self._smoothed, self.visibility.points)
-        best, best_gaps = self.host(), edges.gap_fraction(self.vertex_bone, self.vertex_t, self.attach)
+        best, best_gaps = self.host(), edges.gap_fraction(self.current)
         for _ in range(rounds):
             smoothed = self.relax(steps, substeps)
             if smoothed is not self._smoothed:
@@ -521,7 +535,7 @@ class _BindingState:
                                              self.bones.bone_candidate, tie_tolerance=self.tolerance, device=self.device)
             target = self.bones.bone_head[bone_s] + t_s[:, None] * (self.bones.bone_tail[bone_s] - self.bones.bone_head[bone_s])
             self.reproject(to_device(target, wp.vec3, self.device), nobody)
-            gaps = edges.gap_fraction(self.vertex_bone, self.vertex_t, self.attach)
+            gaps = edges.gap_fraction(self.current)
             if gaps >= best_gaps:
                 break
             best, best_gaps = self.host(), gaps
@@ -694,31 +708,28 @@ class _EdgeMeasure:
     """Per-edge binding metrics of METHOD.md 5.5 (kernels.binding.measure_binding_edges_kernel) on one mesh:
     the report's and B2's stopping rule's single implementation."""
 
-    def __init__(self, points: wp.array, edges: np.ndarray, bones: Bones, device):
+    def __init__(self, points: wp.array, edges: np.ndarray, table: BindingBones, device):
         self.device = device
         self.points = points
+        self.table = table
         self.edge_count = len(edges)
         self.edges = to_device(np.asarray(edges, np.int32).reshape(-1, 2), wp.vec2i, device)
-        self.bone_adjacent = to_device(bone_adjacency(bones).astype(np.int32), wp.int32, device)
-        self.head = to_device(bones.bone_head, wp.vec3, device)
-        self.tail = to_device(bones.bone_tail, wp.vec3, device)
         k = max(self.edge_count, 1)
         self.gap = wp.zeros(k, dtype=float, device=device)
         self.violation = wp.zeros(k, dtype=wp.int32, device=device)
         self.flip = wp.zeros(k, dtype=wp.int32, device=device)
 
-    def measure(self, vertex_bone: wp.array, vertex_t: wp.array, attach: wp.array):
+    def measure(self, binding: VertexBinding):
         """(gap ratio (k,) float, violation (k,) bool, t flip (k,) bool) per edge, on the host."""
         k = self.edge_count
         if k:
-            wp.launch(measure_binding_edges_kernel, dim=k,
-                      inputs=[self.edges, self.points, attach, vertex_bone, vertex_t, self.bone_adjacent, self.head, self.tail],
+            wp.launch(measure_binding_edges_kernel, dim=k, inputs=[self.edges, self.points, binding, self.table],
                       outputs=[self.gap, self.violation, self.flip], device=self.device)
         return to_host(self.gap)[:k], to_host(self.violation)[:k] == 1, to_host(self.flip)[:k] == 1
 
-    def gap_fraction(self, vertex_bone: wp.array, vertex_t: wp.array, attach: wp.array) -> float:
+    def gap_fraction(self, binding: VertexBinding) -> float:
         """Fraction of edges whose attachments are more than :data:`GAP_RATIO` times farther apart than their vertices."""
-        gap = self.measure(vertex_bone, vertex_t, attach)[0]
+        gap = self.measure(binding)[0]
         return float(np.mean(gap > GAP_RATIO)) if len(gap) else 0.0
 
 
@@ -749,11 +760,9 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
     bones = binding.bones
     topology = MeshTopology.build(len(points), triangles, device)
     visibility = _Visibility(points, topology, device)
-    attach = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None].astype(np.float64) * (
-        bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone])
-    edges = _EdgeMeasure(visibility.points, topology.edges, bones, device)
-    gaps, violation, flip = edges.measure(to_device(binding.vertex_bone, wp.int32, device),
-                                          to_device(binding.vertex_t, float, device), to_device(attach, wp.vec3, device))
+    on_device, attach = _upload_binding(bones, binding.vertex_bone, binding.vertex_t, device)
+    edges = _EdgeMeasure(visibility.points, topology.edges, _bones_table(bones, device), device)
+    gaps, violation, flip = edges.measure(on_device)
     k = edges.edge_count
     visible = visibility.sees(attach, np.arange(len(points)))
     counts = np.bincount(binding.vertex_bone, minlength=bones.bone_count)
