@@ -35,17 +35,13 @@ import warpdeform as wd
 from warpdeform.device import init_warp, resolve_device
 from warpdeform.refine import MeshTopology, bind, binding_report
 from warpdeform.sdf_rigs import armpit, creature, crotch, multi_component, touching_fingers
-from warpdeform.synthetic import rotation_matrix, translation_matrix
+from warpdeform.synthetic import rotation_matrix
 from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, Skeleton
 
 X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 D = np.pi / 180
 CREATURE_SPACING = 0.0215  # ~100 k vertices
 
-
-def skeleton_of(rig) -> Skeleton:
-    return Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
-                    np.stack([translation_matrix(p) for p in rig.joint_position]))
 
 
 def pose(skeleton: Skeleton, rotations: dict) -> np.ndarray:
@@ -94,7 +90,7 @@ def zone_mask(binding, joints: list[int]) -> np.ndarray:
 
 
 def rig_quality(rig, mode: str, device) -> dict:
-    skeleton = skeleton_of(rig)
+    skeleton = rig.skeleton()
     started = time.perf_counter()
     binding = bind(rig.points, rig.triangles, skeleton, mode=mode, device=device)
     seconds = time.perf_counter() - started
@@ -131,9 +127,7 @@ def asset_quality(mode: str, device) -> list[dict]:
         for rig in source.rigs:
             for mesh in rig.meshes:
                 binding = wd.bind_mesh(mesh, rig.skeleton, mode=mode, device=device)
-                weight = np.zeros((mesh.point_count, rig.skeleton.joint_count + 1))
-                np.add.at(weight, (np.repeat(np.arange(mesh.point_count), mesh.joint_indices.shape[1]), mesh.joint_indices.ravel()),
-                          mesh.joint_weights.ravel())
+                weight = mesh.joint_weight_matrix(rig.skeleton.joint_count)
                 driver = binding.bones.bone_joint[binding.vertex_bone]
                 report = binding_report(binding, mesh.points_skel, mesh.triangles(), device=device)
                 rows.append({"asset": os.path.basename(path), "mesh": mesh.path.split("/")[-1], "points": mesh.point_count,
@@ -149,7 +143,7 @@ def bench_speed(device, repeats: int) -> dict:
     started = time.perf_counter()
     rig = creature(CREATURE_SPACING)
     build_seconds = time.perf_counter() - started
-    skeleton = skeleton_of(rig)
+    skeleton = rig.skeleton()
     bones = int((rig.joint_parent >= 0).sum())
     print(f"creature.vertices {len(rig.points)}\ncreature.triangles {len(rig.triangles)}\ncreature.bones {bones}\n"
           f"creature.build_s {build_seconds:.2f}")
@@ -196,7 +190,7 @@ def profile_phases(device, repeats: int) -> None:
     import warpdeform.refine as refine
 
     rig = creature(CREATURE_SPACING)
-    skeleton = skeleton_of(rig)
+    skeleton = rig.skeleton()
     totals: dict[str, list[float]] = {}
 
     def timed(owner, name: str, label: str):

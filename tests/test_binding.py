@@ -1,6 +1,7 @@
 """Closest-projection binding: reference agreement, invariants, determinism, driving joints."""
 
 import numpy as np
+import pytest
 from meshes import chain_mesh, chain_skeleton
 from reference import closest_projection
 from tolerances import KERNEL_ATOL, KERNEL_RTOL
@@ -74,3 +75,20 @@ def test_partition_median_equals_numpy():
         values = rng.normal(size=n)
         assert _median(values) == np.median(values)
         assert _median(np.round(values)) == np.median(np.round(values))
+
+
+def test_joint_weight_matrix_sums_each_points_influences(example_usda):
+    """Verify SkinnedMesh.joint_weight_matrix equals a per-point loop over its (index, weight) pairs, with
+    a joint repeated in one point's influences summed."""
+    import warpdeform as wd
+
+    rig = wd.SkelStage(example_usda).rigs[0]
+    mesh = rig.meshes[0]
+    mesh.joint_indices = mesh.joint_indices.copy()
+    mesh.joint_indices[0, :] = mesh.joint_indices[0, 0]  # every influence of point 0 on one joint
+    expected = np.zeros((mesh.point_count, rig.skeleton.joint_count))
+    for i in range(mesh.point_count):
+        for j, w in zip(mesh.joint_indices[i], mesh.joint_weights[i], strict=True):
+            expected[i, j] += w
+    np.testing.assert_allclose(mesh.joint_weight_matrix(rig.skeleton.joint_count), expected)
+    assert expected[0, mesh.joint_indices[0, 0]] == pytest.approx(float(mesh.joint_weights[0].sum()))

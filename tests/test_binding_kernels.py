@@ -28,16 +28,11 @@ from warpdeform.refine import (
     bone_open_ends,
 )
 from warpdeform.sdf_rigs import armpit, creature, multi_component
-from warpdeform.synthetic import translation_matrix
-from warpdeform.types import Bones, Skeleton
+from warpdeform.types import Bones
 
 AMBIGUOUS_FRACTION = 0.05
 """Queries allowed to be skipped as ambiguous (grazing rays, float32 near-ties)."""
 
-
-def _skeleton(rig):
-    return Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
-                    np.stack([translation_matrix(p) for p in rig.joint_position]))
 
 
 def _coarse_armpit():
@@ -52,7 +47,7 @@ def _coarse_armpit():
 @pytest.fixture(scope="module", params=["armpit", "multi-component"])
 def scene(request):
     rig = _coarse_armpit() if request.param == "armpit" else multi_component()
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     topology = MeshTopology.build(len(rig.points), rig.triangles)
     face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
     return rig, skeleton, topology, face_component, vertex_component
@@ -189,7 +184,7 @@ def test_reprojection_matches_reference(device, switch_bones):
     """Verify reproject_attachments_kernel equals the reference B1 reprojection (candidate set C, no new
     adjacency violations, visibility from the vertex)."""
     rig = _coarse_armpit()
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     topology = MeshTopology.build(len(rig.points), rig.triangles)
     state, bones, _ = _state(rig, skeleton, topology, device)
     vertex_bone, t = _scrambled(state, bones, rig, 5)
@@ -214,7 +209,7 @@ def test_reprojection_matches_reference(device, switch_bones):
 def test_adjacency_repair_matches_reference(device):
     """Verify one repair_adjacency_kernel round equals the reference and leaves fewer violations."""
     rig = _coarse_armpit()
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     topology = MeshTopology.build(len(rig.points), rig.triangles)
     state, bones, _ = _state(rig, skeleton, topology, device)
     radius = np.random.default_rng(7).uniform(0.2, 1.0, (bones.bone_count, int(RADIUS_BINS)))
@@ -241,7 +236,7 @@ def test_binding_report_matches_reference(device):
     """Verify measure_binding_edges_kernel (gap ratio, violations, flips) and the invisible count of
     binding_report equal the references on a scrambled binding."""
     rig = _coarse_armpit()
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     binding = bind(rig.points, rig.triangles, skeleton, mode="closest", device=device)
     rng = np.random.default_rng(9)
     moved = rng.uniform(size=binding.vertex_count) < 0.05
@@ -270,7 +265,7 @@ def test_binding_report_matches_reference(device):
 def test_bone_adjacency_matches_reference():
     """Verify bone_adjacency marks exactly the bones that share a joint."""
     rig = _coarse_armpit()
-    bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
+    bones, _ = build_bones(rig.points, rig.skeleton(), device="cpu")
     np.testing.assert_array_equal(bone_adjacency(bones), ref.bone_adjacency(bones.bone_joint, bones.bone_child))
 
 
@@ -278,7 +273,7 @@ def test_bone_hops_match_reference():
     """Verify bone_hops equals Floyd-Warshall over the bone adjacency on the 50-bone figure, and marks
     bones of two separate skeletons as unreachable (bone_count)."""
     rig = creature(0.08)
-    bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
+    bones, _ = build_bones(rig.points, rig.skeleton(), device="cpu")
     hops = bone_hops(bones)
     np.testing.assert_array_equal(hops, ref.bone_hops(ref.bone_adjacency(bones.bone_joint, bones.bone_child)))
     assert hops.max() > 4
@@ -313,7 +308,7 @@ def test_bone_radius_profile_matches_numpy_quantiles(device):
     over the sampled vertices (bone -1: left out), with the fallbacks (few vertices: the bone's own
     quantile; none: the neighbours' mean)."""
     rig = _coarse_armpit()
-    bones, _ = build_bones(rig.points, _skeleton(rig), device="cpu")
+    bones, _ = build_bones(rig.points, rig.skeleton(), device="cpu")
     rng = np.random.default_rng(11)
     n = 3000
     vertex_bone = rng.choice([0, 1, 2], size=n, p=[0.6, 0.395, 0.005])  # bone 2: too few per bin; 3, 4: none
@@ -339,7 +334,7 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     equals the profile of the NumPy distances |v - a| of the vertices whose bone is still the one of the
     first (plain) fit, and that a vertex moved to another bone is left out of both bones."""
     rig = _coarse_armpit()
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
     state.project()
     state.fit_envelopes()
@@ -366,7 +361,7 @@ def test_laplacian_steps_replay_equals_launching_each_step(device):
     the field of launching smooth_attachments_kernel step by step, for odd and even counts, twice (the
     second replay reuses the graph)."""
     rig = _coarse_armpit()
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     state, _, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
     rng = np.random.default_rng(9)
     field = rng.normal(size=(len(rig.points), 3))

@@ -12,17 +12,13 @@ from meshes import pose_local_rotations
 import warpdeform as wd
 from warpdeform.refine import bind, binding_report, contract_mesh
 from warpdeform.sdf_rigs import armpit, crotch, multi_component, touching_fingers
-from warpdeform.synthetic import translation_matrix, tube_mesh
-from warpdeform.types import DEFAULT_BIND_MODE, Skeleton
+from warpdeform.synthetic import tube_mesh
+from warpdeform.types import DEFAULT_BIND_MODE
 
 RIGS = {"crotch": crotch, "armpit": armpit, "fingers": touching_fingers, "multi-component": multi_component}
 LEAK_RELATIVE = 1e-4
 """METHOD.md 11.9: unmoved limbs move by less than 1e-4 of the limb radius."""
 
-
-def _skeleton(rig):
-    return Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
-                    np.stack([translation_matrix(p) for p in rig.joint_position]))
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +38,7 @@ def test_default_mode_binds_every_vertex_to_its_limb(rigs, name):
     """Verify the default mode misbinds no labelled vertex and leaves no adjacency violation."""
     rig = rigs[name]
     assert (rig.vertex_limb >= 0).mean() > 0.7  # the fillet bands leave most vertices labelled
-    binding = bind(rig.points, rig.triangles, _skeleton(rig), device="cpu")
+    binding = bind(rig.points, rig.triangles, rig.skeleton(), device="cpu")
     assert _misbound(rig, binding) == 0.0
     report = binding_report(binding, rig.points, rig.triangles, device="cpu")
     assert report.adjacency_violations == 0
@@ -52,7 +48,7 @@ def test_default_mode_binds_every_vertex_to_its_limb(rigs, name):
 def test_closest_projection_fails_on_the_same_rigs(rigs):
     """Verify the remedy matters: closest projection puts torso vertices on the legs and arm (R3, R4) and
     binds the finger web across the fingers (R5), which the default mode does not."""
-    closest = {name: bind(rig.points, rig.triangles, _skeleton(rig), mode="closest", device="cpu") for name, rig in rigs.items()
+    closest = {name: bind(rig.points, rig.triangles, rig.skeleton(), mode="closest", device="cpu") for name, rig in rigs.items()
                if name != "multi-component"}
     assert _misbound(rigs["crotch"], closest["crotch"]) > 0.05
     assert _misbound(rigs["armpit"], closest["armpit"]) > 0.05
@@ -67,9 +63,9 @@ def test_each_remedy_on_its_own(rigs):
     error inside one blob), the limb envelopes fix the crotch, the adjacency repair (the default) and
     ``smooth`` remove the violations the envelope step leaves."""
     rig = rigs["armpit"]
-    assert _misbound(rig, bind(rig.points, rig.triangles, _skeleton(rig), mode="visibility", device="cpu")) == 0.0
+    assert _misbound(rig, bind(rig.points, rig.triangles, rig.skeleton(), mode="visibility", device="cpu")) == 0.0
     rig = rigs["crotch"]
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     assert _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="visibility", device="cpu")) > 0.05
     envelope = bind(rig.points, rig.triangles, skeleton, mode="envelope", device="cpu")
     assert _misbound(rig, envelope) == 0.0
@@ -84,7 +80,7 @@ def test_rotating_one_hip_moves_no_vertex_of_the_other_leg(rigs):
     """Verify leak = 0 on R3: flexing (90, 120 degrees) or abducting (45) the left hip, or bending its
     knee, moves no vertex of the right leg by 1e-4 of the leg radius."""
     rig = rigs["crotch"]
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
     deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
     hip, knee = rig.joint_names.index("pelvis/hipL"), rig.joint_names.index("pelvis/hipL/kneeL")
@@ -115,7 +111,7 @@ def test_moving_the_arm_moves_no_torso_vertex_outside_the_shoulder(rigs):
     chest -> shoulder bone's axis: before twist was split only where the child continues the parent bone
     (binding.twist_split_joints), it twisted the torso's top by up to 2.8 r."""
     rig = rigs["armpit"]
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
     deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
     shoulder = rig.joint_names.index("spine/chest/shoulder")
@@ -153,18 +149,10 @@ def test_contraction_collapses_a_tube_onto_its_axis():
 def test_contraction_mode_beats_closest_projection_on_the_crotch():
     """Verify the contracted points choose better bones than the vertices themselves on a coarse R3."""
     rig = crotch(spacing=0.08)
-    skeleton = _skeleton(rig)
+    skeleton = rig.skeleton()
     contract = _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="contract", device="cpu"))
     closest = _misbound(rig, bind(rig.points, rig.triangles, skeleton, mode="closest", device="cpu"))
     assert contract < 0.5 * closest
-
-
-def _artist_weight_of_bound_joint(mesh, skeleton, binding):
-    """Per vertex, the artist's skin weight on the joint that drives the vertex's bound bone."""
-    weight = np.zeros((mesh.point_count, skeleton.joint_count + 1))
-    rows = np.repeat(np.arange(mesh.point_count), mesh.joint_indices.shape[1])
-    np.add.at(weight, (rows, mesh.joint_indices.ravel()), mesh.joint_weights.ravel())
-    return weight[np.arange(mesh.point_count), binding.bones.bone_joint[binding.vertex_bone]]
 
 
 def test_envelopes_do_not_feed_back_on_cesium_man():
@@ -179,13 +167,11 @@ def test_envelopes_do_not_feed_back_on_cesium_man():
     rig = wd.SkelStage(asset_path("CesiumMan.usdz")).rigs[0]
     mesh, skeleton = rig.meshes[0], rig.skeleton
     binding = wd.bind_mesh(mesh, skeleton, mode=DEFAULT_BIND_MODE, device="cpu")
-    agreement = float((_artist_weight_of_bound_joint(mesh, skeleton, binding) >= 0.25).mean())
-    assert agreement >= 0.98
-    weight = np.zeros((mesh.point_count, skeleton.joint_count + 1))
-    np.add.at(weight, (np.repeat(np.arange(mesh.point_count), mesh.joint_indices.shape[1]), mesh.joint_indices.ravel()),
-              mesh.joint_weights.ravel())
+    weight = mesh.joint_weight_matrix(skeleton.joint_count)
+    bound_joint_weight = weight[np.arange(mesh.point_count), binding.bones.bone_joint[binding.vertex_bone]]
+    assert float((bound_joint_weight >= 0.25).mean()) >= 0.98
     names = [name.split("/")[-1] for name in skeleton.joint_names]
-    top = np.array([names[j] for j in weight[:, :skeleton.joint_count].argmax(axis=1)])
+    top = np.array([names[j] for j in weight.argmax(axis=1)])
     child = binding.bones.bone_child[binding.vertex_bone]
     on_clavicle = np.isin([names[c] if c >= 0 else "" for c in child], ["Skeleton_arm_joint_R", "Skeleton_arm_joint_L__4_"])
     neck = np.char.startswith(top.astype(str), "Skeleton_neck_joint")

@@ -298,12 +298,9 @@ def test_twist_splits_only_where_the_child_continues_the_parent_bone():
     from warpdeform.binding import twist_split_joints
     from warpdeform.refine import bind
     from warpdeform.sdf_rigs import armpit, creature
-    from warpdeform.synthetic import translation_matrix
-    from warpdeform.types import Skeleton
 
     for rig in (armpit(), creature(0.08)):
-        skeleton = Skeleton(f"/{rig.name}", rig.joint_names, rig.joint_parent,
-                            np.stack([translation_matrix(p) for p in rig.joint_position]))
+        skeleton = rig.skeleton()
         bones = bind(rig.points, rig.triangles, skeleton, device="cpu").bones
         splits = twist_split_joints(bones, skeleton)
         np.testing.assert_array_equal(splits, reference_splits(bones, skeleton))

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .synthetic import translation_matrix
+from .types import Skeleton
+
 __all__ = ["LabelledRig", "armpit", "creature", "crotch", "multi_component", "touching_fingers"]
 
 
@@ -35,6 +38,11 @@ class LabelledRig:
     limb_names: list[str]
     radius: float
     """Typical limb radius (for leak tolerances)."""
+
+    def skeleton(self) -> Skeleton:
+        """The rig's skeleton (bind transforms are the joint positions: the joints carry no rotation)."""
+        return Skeleton(f"/{self.name}", self.joint_names, self.joint_parent,
+                        np.stack([translation_matrix(p) for p in self.joint_position]))
 
 
 def _capsule(points, a, b, radius):

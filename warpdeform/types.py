@@ -130,6 +130,13 @@ class SkinnedMesh:
         p = self.points.astype(np.float64)
         return p @ self.geom_bind[:3, :3] + self.geom_bind[3, :3]
 
+    def joint_weight_matrix(self, joint_count: int) -> np.ndarray:
+        """The skin weights as a dense (point_count, joint_count) float64 matrix (repeated joints summed)."""
+        weight = np.zeros((self.point_count, joint_count + 1))
+        rows = np.repeat(np.arange(self.point_count), self.joint_indices.shape[1]) if self.joint_indices.size else []
+        np.add.at(weight, (rows, self.joint_indices.ravel()), self.joint_weights.ravel())
+        return weight[:, :joint_count]
+
     def triangles(self) -> np.ndarray:
         """Fan triangulation for internal queries only, shape (triangle_count, 3), int32."""
         counts = self.face_vertex_counts.astype(np.int64)
