@@ -20,7 +20,7 @@ from .device import init_warp, resolve_device
 from .errors import InputError
 from .geometry import MeshGeometry
 from .io_usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
-from .refine import BIND_MODES, DEFAULT_BIND_MODE, bind_mesh
+from .refine import DEFAULT_BIND_MODE, bind_mesh, check_mode
 from .types import AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
 
 __all__ = ["BakeReport", "bake", "default_output_path"]
@@ -66,8 +66,8 @@ class BakeReport:
 
 
 def check_bind_mode(bind_mode: str | None) -> None:
-    if bind_mode is not None and bind_mode not in BIND_MODES:
-        raise InputError(f"--bind {bind_mode!r}: choose one of {', '.join(BIND_MODES)}")
+    if bind_mode is not None:
+        check_mode(bind_mode, "--bind")
 
 
 def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None, device) -> tuple[AttachmentBinding, str]:

@@ -15,9 +15,8 @@ from dataclasses import asdict, dataclass, field
 from . import __version__
 from .bake import check_output_path
 from .device import init_warp, resolve_device
-from .errors import InputError
 from .io_usd import BindingLayerWriter, SkelStage
-from .refine import BIND_MODES, DEFAULT_BIND_MODE, bind_mesh, binding_report
+from .refine import DEFAULT_BIND_MODE, bind_mesh, binding_report, check_mode
 
 __all__ = ["BindReport", "bind_layer", "default_binding_path"]
 
@@ -86,8 +85,7 @@ def bind_layer(
         InputError: bad input, mode or output; nothing is written.
     """
     started = _time.perf_counter()
-    if mode not in BIND_MODES:
-        raise InputError(f"--mode {mode!r}: choose one of {', '.join(BIND_MODES)}")
+    check_mode(mode)
     if output_path is None:
         output_path = default_binding_path(input_path)
     output = check_output_path(input_path, output_path, force=force)

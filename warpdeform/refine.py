@@ -400,7 +400,6 @@ class _BindingState:
         self.device = device
         self.points = points
         self.bones = bones
-        self.skeleton = skeleton
         self.tolerance = float(tolerance)
         self.topology = topology
         self.visibility = visibility
@@ -625,6 +624,12 @@ def contract_mesh(points, triangles, *, max_iterations: int = 60, area_ratio: fl
     return x
 
 
+def check_mode(mode: str, option: str = "--mode") -> None:
+    """Raise InputError, naming ``option``, unless ``mode`` is one of :data:`BIND_MODES`."""
+    if mode not in BIND_MODES:
+        raise InputError(f"{option} {mode!r}: choose one of {', '.join(BIND_MODES)}")
+
+
 def bind(
     points_skel: np.ndarray,
     triangles: np.ndarray,
@@ -647,8 +652,7 @@ def bind(
     Returns:
         The binding with default influences, skeleton space.
     """
-    if mode not in BIND_MODES:
-        raise InputError(f"--mode {mode!r}: choose one of {', '.join(BIND_MODES)}")
+    check_mode(mode)
     device = resolve_device(device)
     points = np.asarray(points_skel, np.float64).reshape(-1, 3)
     if mode == "closest":
