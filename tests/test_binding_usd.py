@@ -174,3 +174,23 @@ def test_compare_reports_the_binding_it_used(tmp_path):
     bind_layer(source, layer_path, mode="closest")
     assert wd.compare(layer_path, methods=("attach",))["meshes"][0]["binding"] == "stored"
     assert wd.compare(layer_path, methods=("attach",), bind_mode="envelope")["meshes"][0]["binding"] == "envelope"
+
+
+def test_bind_with_report_equals_bind_then_report():
+    """Verify bind_mesh_with_report (one connectivity and BVH build) gives the binding bind_mesh gives and
+    the report binding_report gives, in the default and the closest mode."""
+    import dataclasses
+
+    from warpdeform.cli import example_path
+    from warpdeform.refine import bind_mesh, bind_mesh_with_report, binding_report
+
+    rig = wd.SkelStage(example_path()).rigs[0]
+    mesh = rig.meshes[0]
+    for mode in ("repair", "closest"):
+        binding, report = bind_mesh_with_report(mesh, rig.skeleton, mode=mode, device="cpu")
+        expected = bind_mesh(mesh, rig.skeleton, mode=mode, device="cpu")
+        np.testing.assert_array_equal(binding.vertex_bone, expected.vertex_bone)
+        np.testing.assert_array_equal(binding.vertex_t, expected.vertex_t)
+        np.testing.assert_array_equal(binding.vertex_offset, expected.vertex_offset)
+        assert dataclasses.asdict(report) == dataclasses.asdict(
+            binding_report(expected, mesh.points_skel, mesh.triangles(), device="cpu"))

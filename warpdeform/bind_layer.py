@@ -1,7 +1,7 @@
 """``bind``: compute an attachment binding for every skinned mesh of a stage and store it in a new layer.
 
 The data's path: USD stage -> rigs (io_usd) -> per mesh, bones and binding (refine) -> binding-quality
-report (refine.binding_report) -> a layer of ``over``s holding the binding as primvars (io_usd,
+report (refine.bind_mesh_with_report: one connectivity and BVH build for both) -> a layer of ``over``s holding the binding as primvars (io_usd,
 BINDING_ATTRIBUTES), renamed into place only when complete. ``bake`` and ``compare`` then use the
 stored binding instead of binding again; a TD can inspect or edit it like any primvar.
 """
@@ -16,7 +16,7 @@ from . import __version__
 from .bake import check_output_path
 from .device import init_warp, resolve_device
 from .io_usd import BindingLayerWriter, SkelStage
-from .refine import DEFAULT_BIND_MODE, bind_mesh, binding_report, check_mode
+from .refine import DEFAULT_BIND_MODE, bind_mesh_with_report, check_mode
 
 __all__ = ["BindReport", "bind_layer", "default_binding_path"]
 
@@ -98,9 +98,8 @@ def bind_layer(
     for rig in source.rigs:
         for mesh in rig.meshes:
             mesh_started = _time.perf_counter()
-            binding = bind_mesh(mesh, rig.skeleton, mode=mode, device=warp_device)
+            binding, quality = bind_mesh_with_report(mesh, rig.skeleton, mode=mode, device=warp_device)
             seconds = _time.perf_counter() - mesh_started
-            quality = binding_report(binding, mesh.points_skel, mesh.triangles(), device=warp_device)
             results.append((mesh, rig.skeleton, binding))
             report.meshes.append({"path": mesh.path, "points": mesh.point_count, "seconds": seconds, "quality": asdict(quality)})
             report.point_count += mesh.point_count

@@ -65,6 +65,7 @@ __all__ = [
     "MeshTopology",
     "bind",
     "bind_mesh",
+    "bind_mesh_with_report",
     "binding_report",
     "contract_mesh",
 ]
@@ -657,8 +658,21 @@ def bind(
     points = np.asarray(points_skel, np.float64).reshape(-1, 3)
     if mode == "closest":
         return bind_closest(points, skeleton, driving_joints=driving_joints, device=device)
-    topology = MeshTopology.build(len(points), triangles, device)
-    visibility = _Visibility(points, topology, device)
+    return _bind(points, skeleton, mode, driving_joints, _Surface(points, triangles, device))
+
+
+class _Surface:
+    """A mesh's connectivity and its visibility BVHs, built once for a bind and its report."""
+
+    def __init__(self, points: np.ndarray, triangles, device):
+        self.device = device
+        self.topology = MeshTopology.build(len(points), triangles, device)
+        self.visibility = _Visibility(points, self.topology, device)
+
+
+def _bind(points: np.ndarray, skeleton: Skeleton, mode: str, driving_joints, surface: _Surface) -> AttachmentBinding:
+    """:func:`bind` for every mode but ``closest``, on a prebuilt surface."""
+    device, topology, visibility = surface.device, surface.topology, surface.visibility
     bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, sees=visibility.sees, device=device)
     state = _BindingState(points, skeleton, bones, tolerance, topology, visibility)
     state.project(keep_across_joint=mode != "visibility")
@@ -698,6 +712,21 @@ def bind_mesh(mesh: SkinnedMesh, skeleton: Skeleton, *, mode: str | None = None,
     that carry skin weight on it, using its own (fanned) faces for visibility and adjacency."""
     return bind(mesh.points_skel, mesh.triangles(), skeleton, mode=mode or DEFAULT_BIND_MODE,
                 driving_joints=driving_joints(mesh, skeleton.joint_count), device=device)
+
+
+def bind_mesh_with_report(mesh: SkinnedMesh, skeleton: Skeleton, *, mode: str | None = None,
+                          device=None) -> tuple[AttachmentBinding, BindingReport]:
+    """:func:`bind_mesh` and its :func:`binding_report`, building the mesh's connectivity and visibility
+    BVHs once for both."""
+    mode = mode or DEFAULT_BIND_MODE
+    check_mode(mode)
+    device = resolve_device(device)
+    points = np.asarray(mesh.points_skel, np.float64).reshape(-1, 3)
+    surface = _Surface(points, mesh.triangles(), device)
+    joints = driving_joints(mesh, skeleton.joint_count)
+    binding = (bind_closest(points, skeleton, driving_joints=joints, device=device) if mode == "closest"
+               else _bind(points, skeleton, mode, joints, surface))
+    return binding, _report(binding, points, surface)
 
 
 def _project_t(points, bones: Bones, vertex_bone) -> np.ndarray:
@@ -761,9 +790,12 @@ def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device
     """Measure a binding (METHOD.md 5.5) on its bind-pose mesh (skeleton space)."""
     device = resolve_device(device)
     points = np.asarray(points_skel, np.float64)
+    return _report(binding, points, _Surface(points, triangles, device))
+
+
+def _report(binding: AttachmentBinding, points: np.ndarray, surface: _Surface) -> BindingReport:
+    device, topology, visibility = surface.device, surface.topology, surface.visibility
     bones = binding.bones
-    topology = MeshTopology.build(len(points), triangles, device)
-    visibility = _Visibility(points, topology, device)
     on_device, attach = _upload_binding(bones, binding.vertex_bone, binding.vertex_t, device)
     edges = _EdgeMeasure(visibility.points, topology.edges, _bones_table(bones, device), device)
     gaps, violation, flip = edges.measure(on_device)
