@@ -33,6 +33,7 @@ from common import machine
 
 import warpdeform as wd
 from warpdeform.device import init_warp, resolve_device
+from warpdeform.metrics import smoothing_zone_mask
 from warpdeform.refine import MeshTopology, bind, binding_report
 from warpdeform.sdf_rigs import armpit, creature, crotch, multi_component, touching_fingers
 from warpdeform.synthetic import rotation_matrix
@@ -76,19 +77,6 @@ POSES = {
 }
 
 
-def zone_mask(binding, joints: list[int]) -> np.ndarray:
-    """Vertices inside the smoothing zone of any of ``joints`` (within its influence of the joint)."""
-    bones, influence = binding.bones, binding.joint_influence
-    t = binding.vertex_t.astype(np.float64)
-    length = bones.bone_length[binding.vertex_bone]
-    zone = np.zeros(len(t), bool)
-    for j in joints:
-        outgoing = bones.bone_joint[binding.vertex_bone] == j
-        incoming = bones.bone_child[binding.vertex_bone] == j
-        zone |= (outgoing & (t * length < influence[j])) | (incoming & ((1 - t) * length < influence[j]))
-    return zone
-
-
 def rig_quality(rig, mode: str, device) -> dict:
     skeleton = rig.skeleton()
     started = time.perf_counter()
@@ -108,7 +96,7 @@ def rig_quality(rig, mode: str, device) -> dict:
         stretch = np.linalg.norm(posed[edges[:, 0]] - posed[edges[:, 1]], axis=1) / rest_length
         torn = max(torn, int((stretch > 3.0).sum()))
         if still is not None:
-            outside = (rig.vertex_limb == still) & ~zone_mask(binding, [short.index(n) for n in rotations])
+            outside = (rig.vertex_limb == still) & ~smoothing_zone_mask(binding, [short.index(n) for n in rotations])
             leak = max(leak, float(np.linalg.norm(posed - rig.points, axis=1)[outside].max(initial=0.0)) / rig.radius)
     return {
         "misbound": float(((limb != rig.vertex_limb) & labelled).sum() / labelled.sum()),

@@ -10,6 +10,7 @@ import pytest
 from meshes import pose_local_rotations
 
 import warpdeform as wd
+from warpdeform.metrics import smoothing_zone_mask
 from warpdeform.refine import bind, binding_report, contract_mesh
 from warpdeform.sdf_rigs import armpit, crotch, multi_component, touching_fingers
 from warpdeform.synthetic import tube_mesh
@@ -94,17 +95,6 @@ def test_rotating_one_hip_moves_no_vertex_of_the_other_leg(rigs):
         assert moved[moved_left].max() > 0.5 * rig.radius  # the pose does move the left leg
 
 
-def _outside_zone(binding, joint):
-    """Vertices outside ``joint``'s smoothing zone: not within its influence of it along a bone ending or
-    starting there."""
-    bones, t = binding.bones, binding.vertex_t.astype(np.float64)
-    length = bones.bone_length[binding.vertex_bone]
-    influence = binding.joint_influence[joint]
-    outgoing = (bones.bone_joint[binding.vertex_bone] == joint) & (t * length < influence)
-    incoming = (bones.bone_child[binding.vertex_bone] == joint) & ((1 - t) * length < influence)
-    return ~(outgoing | incoming)
-
-
 def test_moving_the_arm_moves_no_torso_vertex_outside_the_shoulder(rigs):
     """Verify leak = 0 on R4: abducting (90, 150 degrees), flexing (90) or adducting (10) the shoulder moves
     no torso vertex outside the shoulder's zone by 1e-4 of the arm radius. Flexion is a rotation about the
@@ -115,7 +105,7 @@ def test_moving_the_arm_moves_no_torso_vertex_outside_the_shoulder(rigs):
     binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
     deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
     shoulder = rig.joint_names.index("spine/chest/shoulder")
-    torso = (rig.vertex_limb == 0) & _outside_zone(binding, shoulder)
+    torso = (rig.vertex_limb == 0) & ~smoothing_zone_mask(binding, [shoulder])
     arm = rig.vertex_limb == 1
     for rotation in ({shoulder: ((0, 0, 1), np.pi / 2)}, {shoulder: ((0, 0, 1), 5 * np.pi / 6)},
                      {shoulder: ((1, 0, 0), -np.pi / 2)}, {shoulder: ((0, 0, 1), -np.pi / 18)}):

@@ -114,3 +114,26 @@ def test_lbs_joint_thickness_is_cos_half_angle():
         expected = np.cos(np.radians(degrees) / 2)
         assert zone.thickness_inner == pytest.approx(expected, abs=1e-3)
         assert zone.thickness_outer == pytest.approx(expected, abs=1e-3)
+
+
+def test_smoothing_zone_mask_matches_a_per_vertex_loop():
+    """Verify smoothing_zone_mask against a per-vertex loop: a vertex is in a joint's zone when its bone
+    starts there and t l < L_j, or ends there and (1 - t) l < L_j."""
+    from warpdeform.metrics import smoothing_zone_mask
+    from warpdeform.sdf_rigs import armpit
+
+    rig = armpit()
+    binding = wd.bind_closest(rig.points, rig.skeleton(), device="cpu")
+    bones = binding.bones
+    for joints in ([2], [1, 3]):
+        expected = np.zeros(binding.vertex_count, bool)
+        for i in range(binding.vertex_count):
+            b, t = binding.vertex_bone[i], float(binding.vertex_t[i])
+            for j in joints:
+                influence, length = binding.joint_influence[j], bones.bone_length[b]
+                if (bones.bone_joint[b] == j and t * length < influence) or (
+                        bones.bone_child[b] == j and (1 - t) * length < influence):
+                    expected[i] = True
+        mask = smoothing_zone_mask(binding, joints)
+        np.testing.assert_array_equal(mask, expected)
+        assert 0 < mask.sum() < len(mask)
