@@ -51,8 +51,8 @@ def dense_arm(folder: str, points: int) -> str:
     """The packaged arm's skeleton and animation around one dense tube (no normals), written to ``folder``."""
     import numpy as np
 
-    from warpdeform.io_usd import author_skinned_stage
-    from warpdeform.synthetic import tube_mesh, twisting_arm
+    from warpdeform.rigs import tube_mesh, twisting_arm
+    from warpdeform.usd import author_skinned_stage
 
     spec = twisting_arm()
     segments = 512

@@ -32,11 +32,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import machine
 
 import warpdeform as wd
+from warpdeform.binding import MeshTopology, bind, binding_report
 from warpdeform.device import init_warp, resolve_device
-from warpdeform.metrics import smoothing_zone_mask
-from warpdeform.refine import MeshTopology, bind, binding_report
-from warpdeform.sdf_rigs import armpit, creature, crotch, multi_component, touching_fingers
-from warpdeform.synthetic import rotation_matrix
+from warpdeform.quality import smoothing_zone_mask
+from warpdeform.rigs import armpit, creature, crotch, multi_component, rotation_matrix, touching_fingers
 from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, Skeleton
 
 X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
@@ -175,7 +174,7 @@ def bench_speed(device, repeats: int) -> dict:
 def profile_phases(device, repeats: int) -> None:
     """Where the default bind spends its time: each phase wrapped with a device synchronize, median of
     ``repeats`` after a warm-up (the wrappers add a sync per phase, so the sum exceeds the plain timing)."""
-    import warpdeform.refine as refine
+    import warpdeform.binding.refine as refine
 
     rig = creature(CREATURE_SPACING)
     skeleton = rig.skeleton()

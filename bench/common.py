@@ -10,7 +10,7 @@ import time
 import numpy as np
 import warp as wp
 
-from warpdeform.synthetic import rotation_matrix, translation_matrix
+from warpdeform.rigs import rotation_matrix, translation_matrix
 from warpdeform.types import Skeleton, SkinnedMesh
 
 

@@ -21,8 +21,8 @@ import numpy as np
 import warpdeform as wd
 from warpdeform.deform import resolve_influence
 from warpdeform.device import init_warp
-from warpdeform.metrics import joint_zones, measure_pose, self_intersections, turning_angles
-from warpdeform.synthetic import (
+from warpdeform.quality import joint_zones, measure_pose, self_intersections, turning_angles
+from warpdeform.rigs import (
     CYLINDER_POSES,
     FINGER_POSES,
     TAPERED_POSES,
@@ -55,7 +55,7 @@ def _build(spec):
 
 def _pose(spec, frame):
     """Joint-to-skeleton transforms of a synthetic stage's frame (index into its animation)."""
-    from warpdeform.synthetic import rotation_matrix
+    from warpdeform.rigs import rotation_matrix
 
     anim = spec["animation"]
     names = spec["joint_names"]
@@ -157,7 +157,7 @@ def crease_sweep(device):
     triangles = mesh.triangles()
     binding = wd.bind_closest(rest, skeleton, device=device)
     zones = joint_zones(binding, skeleton, triangles)
-    from warpdeform.synthetic import rotation_matrix
+    from warpdeform.rigs import rotation_matrix
 
     lines = ["| crease width | " + " | ".join(f"bend {a}" for a in (30, 60, 90, 120, 135, 150)) + " |",
              "| --- | " + " | ".join("---" for _ in range(6)) + " |"]
@@ -184,7 +184,7 @@ def cesiumman(device):
     folder = os.environ.get("WARPDEFORM_ASSETS")
     if not folder or not os.path.isfile(os.path.join(folder, "CesiumMan.usdz")):
         return None
-    from warpdeform.compare import compare, format_table
+    from warpdeform.jobs import compare, format_table
 
     report = compare(os.path.join(folder, "CesiumMan.usdz"), device=device)
     mesh = report["meshes"][0]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from warpdeform.io_usd import author_skinned_stage
-from warpdeform.synthetic import limb_weights, quat_axis_angle, rotation_matrix, translation_matrix, tube_mesh
+from warpdeform.rigs import limb_weights, quat_axis_angle, rotation_matrix, translation_matrix, tube_mesh
 from warpdeform.types import Skeleton, SkinnedMesh
+from warpdeform.usd import author_skinned_stage
 
 
 def chain_skeleton(positions, names=None, parents=None, path="/Rig/Skeleton") -> Skeleton:

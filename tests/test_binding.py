@@ -68,7 +68,7 @@ def test_driving_joints_restrict_the_candidates():
 def test_partition_median_equals_numpy():
     """Verify binding._median (the per-joint window median of the default influences) equals np.median
     for odd and even sizes, ties included."""
-    from warpdeform.binding import _median
+    from warpdeform.binding.projection import _median
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 3, 4, 9, 10, 1001):

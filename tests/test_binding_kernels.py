@@ -12,11 +12,8 @@ import reference as ref
 import warp as wp
 from tolerances import KERNEL_ATOL, KERNEL_RTOL
 
-from warpdeform import refine
-from warpdeform.binding import build_bones
-from warpdeform.device import launch_range, resolve_device, to_device
-from warpdeform.kernels.binding import RADIUS_BINS, smooth_attachments_kernel
-from warpdeform.refine import (
+from warpdeform.binding import build_bones, refine
+from warpdeform.binding.refine import (
     VISIBILITY_EPSILON,
     MeshTopology,
     _BindingState,
@@ -27,7 +24,9 @@ from warpdeform.refine import (
     bone_hops,
     bone_open_ends,
 )
-from warpdeform.sdf_rigs import armpit, creature, multi_component
+from warpdeform.device import launch_range, resolve_device, to_device
+from warpdeform.kernels.binding.projection import RADIUS_BINS, smooth_attachments_kernel
+from warpdeform.rigs import armpit, creature, multi_component
 from warpdeform.types import Bones
 
 AMBIGUOUS_FRACTION = 0.05

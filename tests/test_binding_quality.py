@@ -10,10 +10,9 @@ import pytest
 from meshes import pose_local_rotations
 
 import warpdeform as wd
-from warpdeform.metrics import smoothing_zone_mask
-from warpdeform.refine import bind, binding_report, contract_mesh
-from warpdeform.sdf_rigs import armpit, crotch, multi_component, touching_fingers
-from warpdeform.synthetic import tube_mesh
+from warpdeform.binding import bind, binding_report, contract_mesh
+from warpdeform.quality import smoothing_zone_mask
+from warpdeform.rigs import armpit, crotch, multi_component, touching_fingers, tube_mesh
 from warpdeform.types import DEFAULT_BIND_MODE
 
 RIGS = {"crotch": crotch, "armpit": armpit, "fingers": touching_fingers, "multi-component": multi_component}

@@ -12,10 +12,10 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 from usd_checks import file_hash, folder_listing, validation_issues
 
 import warpdeform as wd
-from warpdeform.bind_layer import bind_layer
+from warpdeform.binding import bind_mesh
 from warpdeform.cli import example_path, main
-from warpdeform.io_usd import BINDING_ATTRIBUTES, SkelStage
-from warpdeform.refine import bind_mesh
+from warpdeform.jobs import bind_layer
+from warpdeform.usd import BINDING_ATTRIBUTES, SkelStage
 
 
 def _binding_arrays(binding):
@@ -181,8 +181,8 @@ def test_bind_with_report_equals_bind_then_report():
     the report binding_report gives, in the default and the closest mode."""
     import dataclasses
 
+    from warpdeform.binding import bind_mesh, bind_mesh_with_report, binding_report
     from warpdeform.cli import example_path
-    from warpdeform.refine import bind_mesh, bind_mesh_with_report, binding_report
 
     rig = wd.SkelStage(example_path()).rigs[0]
     mesh = rig.meshes[0]

@@ -8,7 +8,7 @@ from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE, RIGID_RELAT
 
 from warpdeform import AttachmentSettings, SkelStage, make_deformer
 from warpdeform.rig import dual_quaternion_pose, pose_bones, skinning_transforms
-from warpdeform.synthetic import rotation_matrix, translation_matrix
+from warpdeform.rigs import rotation_matrix, translation_matrix
 
 
 def _rig():

@@ -6,7 +6,7 @@ import numpy as np
 from pxr import Usd
 
 from warpdeform.cli import example_path
-from warpdeform.synthetic import EXAMPLES, write_examples
+from warpdeform.rigs import EXAMPLES, write_examples
 
 
 def _values(attr):

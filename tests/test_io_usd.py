@@ -7,7 +7,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from tolerances import HOST_ATOL
 
 from warpdeform import InputError, SkelStage, make_deformer, parse_frame_spec
-from warpdeform.synthetic import rotation_matrix, translation_matrix
+from warpdeform.rigs import rotation_matrix, translation_matrix
 
 
 def test_example_rig_is_read_through_usdskel(example_usda):

@@ -9,7 +9,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt
 
 import warpdeform as wd
 from warpdeform.cli import main
-from warpdeform.io_usd import CONTROL_ATTRIBUTES, INFLUENCE_ATTRIBUTE
+from warpdeform.usd import CONTROL_ATTRIBUTES, INFLUENCE_ATTRIBUTE
 
 
 def _skeleton(stage):

@@ -8,11 +8,10 @@ from reference import attachment_full
 from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE
 
 import warpdeform as wd
-from warpdeform.binding import distal_partners, joint_parent_bones
+from warpdeform.binding import bind, distal_partners, joint_parent_bones
 from warpdeform.deform import resolve_influence
-from warpdeform.metrics import joint_zones, measure_pose, turning_angles
-from warpdeform.refine import bind
-from warpdeform.synthetic import capped_cylinder, finger, limb_rig, rotation_matrix, tapered_elliptic_arm
+from warpdeform.quality import joint_zones, measure_pose, turning_angles
+from warpdeform.rigs import capped_cylinder, finger, limb_rig, rotation_matrix, tapered_elliptic_arm
 
 Z = (0.0, 0.0, 1.0)
 X = (1.0, 0.0, 0.0)
@@ -295,9 +294,8 @@ def test_twist_splits_only_where_the_child_continues_the_parent_bone():
     and wrist (straight at rest) do."""
     from reference import twist_split_joints as reference_splits
 
-    from warpdeform.binding import twist_split_joints
-    from warpdeform.refine import bind
-    from warpdeform.sdf_rigs import armpit, creature
+    from warpdeform.binding import bind, twist_split_joints
+    from warpdeform.rigs import armpit, creature
 
     for rig in (armpit(), creature(0.08)):
         skeleton = rig.skeleton()
@@ -316,7 +314,7 @@ def test_twist_split_rule_on_a_hand_made_chain():
     child leaves at 90 degrees does not, and an end joint with no bone of its own (a zero-length leaf,
     a sleeve's wrist) splits; the root has no parent bone and never does."""
     from warpdeform.binding import twist_split_joints
-    from warpdeform.synthetic import translation_matrix
+    from warpdeform.rigs import translation_matrix
     from warpdeform.types import Bones, Skeleton
 
     for bent in (False, True):

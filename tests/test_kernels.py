@@ -14,21 +14,21 @@ from reference import (
 from tolerances import KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
 
 from warpdeform.device import column_matrices, launch_range, warp_mat44
-from warpdeform.kernels.binding import project_closest_bone_kernel
-from warpdeform.kernels.geometry import (
+from warpdeform.kernels.binding.projection import project_closest_bone_kernel
+from warpdeform.kernels.deform.attach import make_deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.deform.geometry import (
     compute_extent_kernel,
     compute_face_normal_kernel,
     gather_normal_kernel,
 )
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
-from warpdeform.kernels.pose import (
+from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
     pose_dual_quaternion_kernel,
     pose_joint_rotations_kernel,
 )
-from warpdeform.kernels.skinning import make_deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
 from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
-from warpdeform.synthetic import rotation_matrix, translation_matrix
+from warpdeform.rigs import rotation_matrix, translation_matrix
 
 # Rigid bones: the specialised fast path, and the general path with every option that is a no-op here.
 RIGID_KERNEL = make_deform_attachment_kernel(0, 0, False, True, True, False, False, False)
@@ -111,7 +111,7 @@ def test_project_closest_bone_kernel_ties(device):
 
 def _rigid_attachment_inputs(rng, n, b, device):
     """Inputs of deform_attachment_kernel for random bones with smoothing and twist split off."""
-    from warpdeform.kernels.skinning import AttachmentBones, AttachmentJoints, AttachmentOptions
+    from warpdeform.kernels.deform.attach import AttachmentBones, AttachmentJoints, AttachmentOptions
 
     head, tail = rng.normal(size=(b, 3)), rng.normal(size=(b, 3))
     rotation = _random_quats(rng, b)

@@ -7,7 +7,7 @@ from reference import first_hit, intersecting_pairs, segment_distance
 from tolerances import KERNEL_ATOL, KERNEL_RTOL
 
 import warpdeform as wd
-from warpdeform.metrics import (
+from warpdeform.quality import (
     cast_rays,
     dihedral_angles,
     distance_to_bone_axis,
@@ -20,7 +20,7 @@ from warpdeform.metrics import (
     triangle_volumes,
     turning_angles,
 )
-from warpdeform.synthetic import capped_cylinder
+from warpdeform.rigs import capped_cylinder
 
 CUBE_POINTS = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
 CUBE_TRIANGLES = np.array([
@@ -101,7 +101,7 @@ def test_lbs_joint_thickness_is_cos_half_angle():
     triangles = triangulated(rig)
     zones = joint_zones(binding, skel, triangles)
     points = rig["points"].astype(np.float32)
-    from warpdeform.synthetic import limb_weights
+    from warpdeform.rigs import limb_weights
     from warpdeform.types import SkinnedMesh
 
     indices, weights = limb_weights(rig["points"][:, 0], skel.joint_position[:, 0], np.ones(3))
@@ -119,8 +119,8 @@ def test_lbs_joint_thickness_is_cos_half_angle():
 def test_smoothing_zone_mask_matches_a_per_vertex_loop():
     """Verify smoothing_zone_mask against a per-vertex loop: a vertex is in a joint's zone when its bone
     starts there and t l < L_j, or ends there and (1 - t) l < L_j."""
-    from warpdeform.metrics import smoothing_zone_mask
-    from warpdeform.sdf_rigs import armpit
+    from warpdeform.quality import smoothing_zone_mask
+    from warpdeform.rigs import armpit
 
     rig = armpit()
     binding = wd.bind_closest(rig.points, rig.skeleton(), device="cpu")

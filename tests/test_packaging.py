@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_kernels_import_under_the_package_name_only(tmp_path):
     """Verify warpdeform.kernels imports and a bare `kernels` does not (run away from the checkout root)."""
     code = (
-        "import importlib, warpdeform.kernels.skinning\n"
+        "import importlib, warpdeform.kernels.deform.attach\n"
         "try:\n    importlib.import_module('kernels')\nexcept ModuleNotFoundError:\n    print('bare-kernels-absent')\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=False,
@@ -42,7 +42,7 @@ def test_package_list_is_complete():
 def test_installed_package_ships_kernels_and_example():
     """Verify the installed package holds its kernels and the example asset."""
     installed = Path(warpdeform.__file__).parent
-    for module in ("binding", "geometry", "math", "skinning"):
+    for module in ("binding.projection", "deform.geometry", "math", "deform.attach"):
         assert importlib.import_module(f"warpdeform.kernels.{module}")
     from warpdeform.cli import example_path
 
@@ -54,7 +54,7 @@ def test_kernels_folder_holds_only_warp_code():
     """Verify kernels/ imports only warp, numpy, functools (kernel factories) and its own modules, and opens no files."""
     import ast
 
-    for path in (ROOT / "kernels").glob("*.py"):
+    for path in (ROOT / "kernels").rglob("*.py"):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):

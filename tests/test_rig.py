@@ -16,7 +16,7 @@ from warpdeform.rig import (
     rig_scale,
     skinning_transforms,
 )
-from warpdeform.synthetic import rotation_matrix
+from warpdeform.rigs import rotation_matrix
 
 
 def test_joint_pairs_make_bones():

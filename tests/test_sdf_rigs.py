@@ -9,8 +9,8 @@ import warp as wp
 from tolerances import KERNEL_ATOL
 
 from warpdeform.device import launch_range, resolve_device, to_device, to_host
-from warpdeform.kernels.sdf import evaluate_capsule_union_kernel
-from warpdeform.sdf_rigs import _capsule_union_field
+from warpdeform.kernels.rigs.sdf import evaluate_capsule_union_kernel
+from warpdeform.rigs.sdf import _capsule_union_field
 
 CAPSULES = [((0.0, 0.0, 0.0), (0.0, 2.0, 0.0), 0.6), ((0.3, 0.0, 0.0), (1.8, -0.4, 0.2), 0.25),
             ((-0.2, 2.0, 0.0), (-1.4, 2.6, 0.1), 0.2)]

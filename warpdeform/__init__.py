@@ -17,10 +17,15 @@ Typical use::
 
 __version__ = "0.1.0"
 
-from .bake import BakeReport, bake, default_output_path
-from .bind_layer import BindReport, bind_layer
-from .binding import bind_closest, default_influence, project_closest
-from .compare import compare
+from .binding import (
+    BindingReport,
+    bind,
+    bind_closest,
+    bind_mesh,
+    binding_report,
+    default_influence,
+    project_closest,
+)
 from .deform import (
     METHODS,
     AttachmentDeformer,
@@ -30,8 +35,7 @@ from .deform import (
     make_deformer,
 )
 from .errors import InputError, WarpdeformError
-from .io_usd import SkelStage, StageInfo, open_stage, parse_frame_spec
-from .refine import BindingReport, bind, bind_mesh, binding_report
+from .jobs import BakeReport, BindReport, bake, bind_layer, compare, default_output_path
 from .rig import pose_bones, skinning_transforms
 from .types import (
     BIND_MODES,
@@ -46,6 +50,7 @@ from .types import (
     Skeleton,
     SkinnedMesh,
 )
+from .usd import SkelStage, StageInfo, open_stage, parse_frame_spec
 
 __all__ = [
     "BIND_MODES",

@@ -161,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _bake(args) -> int:
-    from .bake import bake, default_output_path
+    from .jobs import bake, default_output_path
 
     input_path = args.input
     output_path = args.output
@@ -191,7 +191,7 @@ def _bake(args) -> int:
 
 
 def _compare(args) -> int:
-    from .compare import compare, format_table
+    from .jobs import compare, format_table
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     report = compare(args.input, frames=args.frames, methods=methods, device=args.device, settings=joint_settings(args),
@@ -203,7 +203,7 @@ def _compare(args) -> int:
 def _bind(args) -> int:
     from dataclasses import asdict
 
-    from .bind_layer import bind_layer
+    from .jobs import bind_layer
 
     report = bind_layer(args.input, args.output, mode=args.mode, device=args.device, force=args.force)
     if args.json:

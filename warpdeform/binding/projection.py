@@ -9,14 +9,15 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .device import launch_range, resolve_device, to_device, to_host
-from .errors import InputError
-from .kernels.binding import project_closest_bone_kernel
-from .rig import ZERO_LENGTH_TOLERANCE, joint_pair_bones, leaf_extension, rig_scale
-from .types import AttachmentBinding, Bones, Skeleton, SkinnedMesh
+from warpdeform.device import launch_range, resolve_device, to_device, to_host
+from warpdeform.errors import InputError
+from warpdeform.kernels.binding.projection import project_closest_bone_kernel
+from warpdeform.rig import ZERO_LENGTH_TOLERANCE, joint_pair_bones, leaf_extension, rig_scale
+from warpdeform.types import AttachmentBinding, Bones, Skeleton, SkinnedMesh
 
 __all__ = [
     "INFLUENCE_PER_RADIUS",
+    "TWIST_SPLIT_MAX_ANGLE",
     "bind_closest",
     "build_bones",
     "default_influence",
@@ -26,6 +27,7 @@ __all__ = [
     "joint_parent_bones",
     "joint_radius",
     "project_closest",
+    "twist_split_joints",
 ]
 
 

@@ -28,10 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .binding import bind_closest, build_bones, driving_joints, finish_binding, project_closest
-from .device import RangeLaunch, launch_range, resolve_device, to_device, to_host
-from .errors import InputError
-from .kernels.binding import (
+from warpdeform.device import RangeLaunch, launch_range, resolve_device, to_device, to_host
+from warpdeform.errors import InputError
+from warpdeform.kernels.binding.projection import (
     RADIUS_BINS,
     BindingBones,
     MeshAdjacency,
@@ -49,24 +48,34 @@ from .kernels.binding import (
     reproject_attachments_kernel,
     smooth_attachments_kernel,
 )
-from .kernels.topology import (
+from warpdeform.kernels.binding.topology import (
     compact_edges_kernel,
     compact_half_edges_kernel,
     emit_corner_keys_kernel,
     emit_half_edge_keys_kernel,
     mark_distinct_half_edges_kernel,
 )
-from .types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentBinding, Bones, Skeleton, SkinnedMesh
+from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentBinding, Bones, Skeleton, SkinnedMesh
+
+from .projection import bind_closest, build_bones, driving_joints, finish_binding, project_closest
 
 __all__ = [
     "BIND_MODES",
     "DEFAULT_BIND_MODE",
+    "GAP_RATIO",
+    "RADIUS_QUANTILE",
+    "VISIBILITY_EPSILON",
     "BindingReport",
     "MeshTopology",
     "bind",
     "bind_mesh",
     "bind_mesh_with_report",
     "binding_report",
+    "bone_adjacency",
+    "bone_hops",
+    "bone_open_ends",
+    "bone_radius_profile",
+    "check_mode",
     "contract_mesh",
 ]
 

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdeform.types import Skeleton
+
 from .synthetic import translation_matrix
-from .types import Skeleton
 
 __all__ = ["LabelledRig", "armpit", "creature", "crotch", "multi_component", "touching_fingers"]
 
@@ -66,8 +67,8 @@ def _capsule_union_field(capsules, blend):
     def evaluate(lower, counts, spacing):
         import warp as wp
 
-        from .device import launch_range, resolve_device, to_device, to_host
-        from .kernels.sdf import evaluate_capsule_union_kernel
+        from warpdeform.device import launch_range, resolve_device, to_device, to_host
+        from warpdeform.kernels.rigs.sdf import evaluate_capsule_union_kernel
 
         device = resolve_device("cpu")
         heads, tails, radii = (to_device(np.array([c[i] for c in capsules], float), dtype, device)
@@ -104,7 +105,7 @@ def _polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
     import warp as wp
     from warp.geometry import IsoSurfaceMarchingCubes
 
-    from .device import init_warp, resolve_device, to_device, to_host
+    from warpdeform.device import init_warp, resolve_device, to_device, to_host
 
     init_warp()
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)

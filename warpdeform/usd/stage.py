@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
-from .errors import InputError
-from .types import AttachmentBinding, Bones, JointControls, NormalsSpec, Rig, Skeleton, SkinnedMesh
+from warpdeform.errors import InputError
+from warpdeform.types import AttachmentBinding, Bones, JointControls, NormalsSpec, Rig, Skeleton, SkinnedMesh
 
 __all__ = [
     "BINDING_ATTRIBUTES",

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from .binding import default_influence, distal_partners, joint_parent_bones, joint_radius
-from .device import resolve_device, to_device, to_host
-from .kernels.metrics import (
+from warpdeform.binding import default_influence, distal_partners, joint_parent_bones, joint_radius
+from warpdeform.device import resolve_device, to_device, to_host
+from warpdeform.kernels.quality.metrics import (
     cast_rays_kernel,
     dihedral_angle_kernel,
     distance_to_bone_axis_kernel,
@@ -27,12 +27,13 @@ from .kernels.metrics import (
     find_intersecting_triangles_kernel,
     triangle_signed_volume_kernel,
 )
-from .rig import pose_bones
-from .types import AttachmentBinding, Skeleton
+from warpdeform.rig import pose_bones
+from warpdeform.types import AttachmentBinding, Skeleton
 
 __all__ = [
     "JointZone",
     "ZoneMetrics",
+    "cast_rays",
     "dihedral_angles",
     "distance_to_bone_axis",
     "distance_to_segments",

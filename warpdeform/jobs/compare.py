@@ -13,13 +13,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from warpdeform.deform import METHODS, make_deformer, resolve_influence
+from warpdeform.device import init_warp, resolve_device
+from warpdeform.errors import InputError
+from warpdeform.quality import joint_zones, measure_pose, self_intersections
+from warpdeform.types import AttachmentSettings
+from warpdeform.usd import SkelStage
+
 from .bake import check_bind_mode, mesh_binding
-from .deform import METHODS, make_deformer, resolve_influence
-from .device import init_warp, resolve_device
-from .errors import InputError
-from .io_usd import SkelStage
-from .metrics import joint_zones, measure_pose, self_intersections
-from .types import AttachmentSettings
 
 __all__ = ["SUMMARY_ROWS", "compare", "format_table"]
 

@@ -17,17 +17,24 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .binding import (
+from warpdeform.binding import (
     default_influence,
     distal_partners,
     driving_joints,
     joint_parent_bones,
     twist_split_joints,
 )
-from .device import RangeLaunch, Readback, Staging, column_matrices, resolve_device, to_device, warp_mat44
-from .errors import InputError
-from .kernels.pose import pose_bone_ends_kernel, pose_dual_quaternion_kernel, pose_joint_rotations_kernel
-from .kernels.skinning import (
+from warpdeform.device import (
+    RangeLaunch,
+    Readback,
+    Staging,
+    column_matrices,
+    resolve_device,
+    to_device,
+    warp_mat44,
+)
+from warpdeform.errors import InputError
+from warpdeform.kernels.deform.attach import (
     AttachmentBones,
     AttachmentJoints,
     AttachmentOptions,
@@ -35,7 +42,12 @@ from .kernels.skinning import (
     skin_dqs_kernel,
     skin_lbs_kernel,
 )
-from .types import AttachmentBinding, AttachmentSettings, JointControls, Skeleton, SkinnedMesh
+from warpdeform.kernels.rig.pose import (
+    pose_bone_ends_kernel,
+    pose_dual_quaternion_kernel,
+    pose_joint_rotations_kernel,
+)
+from warpdeform.types import AttachmentBinding, AttachmentSettings, JointControls, Skeleton, SkinnedMesh
 
 __all__ = [
     "METHODS",
@@ -455,7 +467,7 @@ def make_deformer(
         if binding is None:
             binding = mesh.binding
         if binding is None:
-            from .refine import bind_mesh
+            from warpdeform.binding import bind_mesh
 
             binding = bind_mesh(mesh, skeleton, device=device)
         return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)

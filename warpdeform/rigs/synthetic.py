@@ -437,7 +437,7 @@ EXAMPLES = {
 
 def write_examples(folder: str) -> list[str]:
     """Write every example asset into ``folder``; returns the paths written."""
-    from .io_usd import author_skinned_stage
+    from warpdeform.usd import author_skinned_stage
 
     os.makedirs(folder, exist_ok=True)
     written = []

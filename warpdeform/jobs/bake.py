@@ -14,14 +14,13 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
-from . import __version__
-from .deform import METHODS, make_deformer
-from .device import init_warp, resolve_device
-from .errors import InputError
-from .geometry import MeshGeometry
-from .io_usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
-from .refine import DEFAULT_BIND_MODE, bind_mesh, check_mode
-from .types import AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
+from warpdeform import __version__
+from warpdeform.binding import DEFAULT_BIND_MODE, bind_mesh, check_mode
+from warpdeform.deform import METHODS, MeshGeometry, make_deformer
+from warpdeform.device import init_warp, resolve_device
+from warpdeform.errors import InputError
+from warpdeform.types import AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
+from warpdeform.usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
 
 __all__ = ["BakeReport", "bake", "default_output_path"]
 

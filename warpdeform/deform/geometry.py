@@ -15,9 +15,13 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from .device import RangeLaunch, Readback, to_device
-from .kernels.geometry import compute_extent_kernel, compute_face_normal_kernel, gather_normal_kernel
-from .types import SkinnedMesh
+from warpdeform.device import RangeLaunch, Readback, to_device
+from warpdeform.kernels.deform.geometry import (
+    compute_extent_kernel,
+    compute_face_normal_kernel,
+    gather_normal_kernel,
+)
+from warpdeform.types import SkinnedMesh
 
 __all__ = ["MeshGeometry", "normal_groups"]
 

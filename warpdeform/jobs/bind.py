@@ -12,11 +12,12 @@ import os
 import time as _time
 from dataclasses import asdict, dataclass, field
 
-from . import __version__
+from warpdeform import __version__
+from warpdeform.binding import DEFAULT_BIND_MODE, bind_mesh_with_report, check_mode
+from warpdeform.device import init_warp, resolve_device
+from warpdeform.usd import BindingLayerWriter, SkelStage
+
 from .bake import check_output_path
-from .device import init_warp, resolve_device
-from .io_usd import BindingLayerWriter, SkelStage
-from .refine import DEFAULT_BIND_MODE, bind_mesh_with_report, check_mode
 
 __all__ = ["BindReport", "bind_layer", "default_binding_path"]
 

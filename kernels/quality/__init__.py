@@ -1,0 +1,1 @@
+"""Warp device code of warpdeform.quality."""

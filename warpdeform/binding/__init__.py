@@ -1,0 +1,72 @@
+"""Binding: which bone each vertex hangs from, where along it (t) and with which scale vector (s).
+
+Owns: closest projection, the bones vertices may bind to, mesh topology, visibility, envelopes,
+adjacency repair, Laplacian smoothing (B1, B2), mesh contraction, influence lengths, the binding report
+and the mode dispatch. Imports ``rig``, ``device``, ``types``, ``errors`` and ``warpdeform.kernels.binding``.
+"""
+
+from .projection import (
+    INFLUENCE_PER_RADIUS,
+    TWIST_SPLIT_MAX_ANGLE,
+    bind_closest,
+    build_bones,
+    default_influence,
+    distal_partners,
+    driving_joints,
+    finish_binding,
+    joint_parent_bones,
+    joint_radius,
+    project_closest,
+    twist_split_joints,
+)
+from .refine import (
+    BIND_MODES,
+    DEFAULT_BIND_MODE,
+    GAP_RATIO,
+    RADIUS_QUANTILE,
+    VISIBILITY_EPSILON,
+    BindingReport,
+    MeshTopology,
+    bind,
+    bind_mesh,
+    bind_mesh_with_report,
+    binding_report,
+    bone_adjacency,
+    bone_hops,
+    bone_open_ends,
+    bone_radius_profile,
+    check_mode,
+    contract_mesh,
+)
+
+__all__ = [
+    "BIND_MODES",
+    "DEFAULT_BIND_MODE",
+    "GAP_RATIO",
+    "INFLUENCE_PER_RADIUS",
+    "RADIUS_QUANTILE",
+    "TWIST_SPLIT_MAX_ANGLE",
+    "VISIBILITY_EPSILON",
+    "BindingReport",
+    "MeshTopology",
+    "bind",
+    "bind_closest",
+    "bind_mesh",
+    "bind_mesh_with_report",
+    "binding_report",
+    "bone_adjacency",
+    "bone_hops",
+    "bone_open_ends",
+    "bone_radius_profile",
+    "build_bones",
+    "check_mode",
+    "contract_mesh",
+    "default_influence",
+    "distal_partners",
+    "driving_joints",
+    "finish_binding",
+    "joint_parent_bones",
+    "joint_radius",
+    "project_closest",
+    "twist_split_joints",
+]
