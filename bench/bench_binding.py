@@ -33,6 +33,7 @@ from common import machine
 
 import warpdeform as wd
 from warpdeform.binding import MeshTopology, bind, binding_report
+from warpdeform.deform import AttachmentDeformer
 from warpdeform.device import init_warp, resolve_device
 from warpdeform.quality import smoothing_zone_mask
 from warpdeform.rigs import armpit, creature, crotch, multi_component, rotation_matrix, touching_fingers
@@ -86,7 +87,7 @@ def rig_quality(rig, mode: str, device) -> dict:
     report = binding_report(binding, rig.points, rig.triangles, device=device)
     edges = MeshTopology.build(len(rig.points), rig.triangles).edges
     rest_length = np.linalg.norm(rig.points[edges[:, 0]] - rig.points[edges[:, 1]], axis=1)
-    deformer = wd.AttachmentDeformer(skeleton, binding, device=device)
+    deformer = AttachmentDeformer(skeleton, binding, device=device)
     leak, torn = 0.0, 0
     short = [name.split("/")[-1] for name in skeleton.joint_names]
     for _, rotations, still in POSES[rig.name]:

@@ -19,7 +19,8 @@ from datetime import date
 import numpy as np
 
 import warpdeform as wd
-from warpdeform.deform import resolve_influence
+from warpdeform.binding import bind_closest
+from warpdeform.deform import AttachmentDeformer, resolve_influence
 from warpdeform.device import init_warp
 from warpdeform.quality import joint_zones, measure_pose, self_intersections, turning_angles
 from warpdeform.rigs import (
@@ -87,7 +88,7 @@ def rig_rows(spec, poses, methods, device, bend_axes):
     skeleton, mesh = _build(spec)
     rest = mesh.points.astype(np.float64)
     triangles = mesh.triangles()
-    binding = wd.bind_closest(rest, skeleton, device=device)
+    binding = bind_closest(rest, skeleton, device=device)
     zones = joint_zones(binding, skeleton, triangles, influence=resolve_influence(skeleton, binding, {}))
     rest_pairs = self_intersections(rest, triangles, device=device)
     rows = []
@@ -155,14 +156,14 @@ def crease_sweep(device):
     skeleton, mesh = _build(spec)
     rest = mesh.points.astype(np.float64)
     triangles = mesh.triangles()
-    binding = wd.bind_closest(rest, skeleton, device=device)
+    binding = bind_closest(rest, skeleton, device=device)
     zones = joint_zones(binding, skeleton, triangles)
     from warpdeform.rigs import rotation_matrix
 
     lines = ["| crease width | " + " | ".join(f"bend {a}" for a in (30, 60, 90, 120, 135, 150)) + " |",
              "| --- | " + " | ".join("---" for _ in range(6)) + " |"]
     for width in (0.0, 0.15, 0.2, 0.25, 0.3, 0.4, 0.6, 1.0):
-        deformer = wd.AttachmentDeformer(skeleton, binding, settings=S(crease_width=width), device=device)
+        deformer = AttachmentDeformer(skeleton, binding, settings=S(crease_width=width), device=device)
         cells = []
         for angle in (30, 60, 90, 120, 135, 150):
             pose = skeleton.joint_bind.copy()

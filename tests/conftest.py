@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import pytest
 import warp as wp
+from shared_assets import ASSET_NAMES, asset_path
 
 from warpdeform.device import init_warp
 
 init_warp()
-
-ASSET_NAMES = ("CesiumMan.usdz", "RiggedFigure.usdz", "RiggedSimple.usdz")
 
 
 def pytest_addoption(parser):
@@ -41,19 +37,10 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip_cuda)
 
 
-def asset_path(name: str) -> str:
-    """Path of a shared third-party asset, or skip the test saying why."""
-    folder = os.environ.get("WARPDEFORM_ASSETS")
-    if not folder:
-        pytest.skip("WARPDEFORM_ASSETS is not set (CI sets it to ../shared/assets)")
-    path = Path(folder) / name
-    if not path.is_file():
-        pytest.skip(f"{path} is missing")
-    return str(path)
-
-
 @pytest.fixture(params=ASSET_NAMES)
 def shared_asset(request) -> str:
+    """Path of each shared asset (shared_assets.asset_path: skip if WARPDEFORM_ASSETS is unset, fail if
+    it is set and the asset is missing)."""
     return asset_path(request.param)
 
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from meshes import write_chain_stage
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
-from reference import corner_normals, vertex_normals
-from tolerances import NORMAL_ATOL, USDSKEL_PARITY_RELATIVE
+from reference_deform import corner_normals, vertex_normals
+from tolerances import EXACT, FLOAT32_ATOL, NORMAL_ATOL, USDSKEL_PARITY_RELATIVE
 from usd_checks import file_hash, folder_listing, skinning_targets, validation_issues, world_points
 
 from warpdeform import bake
@@ -177,7 +177,7 @@ def test_skel_root_extent_is_updated_when_authored(tmp_path):
     out = Usd.Stage.Open(str(tmp_path / "out.usda"))
     extent = np.array(UsdGeom.Boundable(out.GetPrimAtPath("/Rig")).GetExtentAttr().Get(3.0))
     points = world_points(out, "/Rig/Tube", 3.0)
-    assert np.all(points.min(0) >= extent[0] - 1e-5) and np.all(points.max(0) <= extent[1] + 1e-5)
+    assert np.all(points.min(0) >= extent[0] - FLOAT32_ATOL) and np.all(points.max(0) <= extent[1] + FLOAT32_ATOL)
 
 
 def test_attach_bake_on_the_device(tmp_path, device):
@@ -187,4 +187,5 @@ def test_attach_bake_on_the_device(tmp_path, device):
     bake(source, str(tmp_path / "dev.usdc"), device=device)
     a, b = Usd.Stage.Open(str(tmp_path / "cpu.usdc")), Usd.Stage.Open(str(tmp_path / "dev.usdc"))
     for time in (1.0, 2.0, 3.0):
-        np.testing.assert_allclose(world_points(b, "/Rig/Tube", time), world_points(a, "/Rig/Tube", time), atol=1e-5)
+        np.testing.assert_allclose(world_points(b, "/Rig/Tube", time), world_points(a, "/Rig/Tube", time), rtol=EXACT,
+                                   atol=FLOAT32_ATOL)

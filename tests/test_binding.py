@@ -6,8 +6,7 @@ from meshes import chain_mesh, chain_skeleton
 from reference import closest_projection
 from tolerances import KERNEL_ATOL, KERNEL_RTOL
 
-from warpdeform.binding import bind_closest
-from warpdeform.deform import driving_joints
+from warpdeform.binding import bind_closest, driving_joints
 
 
 def test_bind_closest_matches_reference(device):

@@ -11,6 +11,7 @@ from meshes import pose_local_rotations
 
 import warpdeform as wd
 from warpdeform.binding import bind, binding_report, contract_mesh
+from warpdeform.deform import AttachmentDeformer
 from warpdeform.quality import smoothing_zone_mask
 from warpdeform.rigs import armpit, crotch, multi_component, touching_fingers, tube_mesh
 from warpdeform.types import DEFAULT_BIND_MODE
@@ -82,7 +83,7 @@ def test_rotating_one_hip_moves_no_vertex_of_the_other_leg(rigs):
     rig = rigs["crotch"]
     skeleton = rig.skeleton()
     binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
-    deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
+    deformer = AttachmentDeformer(skeleton, binding, device="cpu")
     hip, knee = rig.joint_names.index("pelvis/hipL"), rig.joint_names.index("pelvis/hipL/kneeL")
     right_leg = rig.vertex_limb == 2
     moved_left = rig.vertex_limb == 1
@@ -102,7 +103,7 @@ def test_moving_the_arm_moves_no_torso_vertex_outside_the_shoulder(rigs):
     rig = rigs["armpit"]
     skeleton = rig.skeleton()
     binding = bind(rig.points, rig.triangles, skeleton, device="cpu")
-    deformer = wd.AttachmentDeformer(skeleton, binding, device="cpu")
+    deformer = AttachmentDeformer(skeleton, binding, device="cpu")
     shoulder = rig.joint_names.index("spine/chest/shoulder")
     torso = (rig.vertex_limb == 0) & ~smoothing_zone_mask(binding, [shoulder])
     arm = rig.vertex_limb == 1

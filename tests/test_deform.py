@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 from meshes import chain_mesh, chain_skeleton, random_pose
-from reference import attachment_deform, dual_quaternion_blend, linear_blend
+from reference_deform import attachment_deform, dual_quaternion_blend, linear_blend
+from reference_rig import joint_dual_quaternions, pose_bone_ends, skinning_matrices
 from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE, RIGID_RELATIVE
 
 from warpdeform import AttachmentSettings, SkelStage, make_deformer
-from warpdeform.rig import dual_quaternion_pose, pose_bones, skinning_transforms
 from warpdeform.rigs import rotation_matrix, translation_matrix
 
 
@@ -65,9 +65,10 @@ def test_rigid_attach_matches_reference_under_random_stretched_poses(device):
     for _ in range(3):
         pose = random_pose(skel, rng, stretch=True)
         deformer.deform(pose, output)
-        bp = pose_bones(binding.bones, skel, pose)
-        expected = attachment_deform(binding.vertex_bone, binding.vertex_t, binding.vertex_offset,
-                                     bp.bone_head, bp.bone_tail, bp.bone_rotation, output)
+        bones = binding.bones
+        head, tail, rotation = pose_bone_ends(bones.bone_joint, bones.bone_child, bones.bone_tail, skel.joint_bind, pose)
+        expected = attachment_deform(binding.vertex_bone, binding.vertex_t, binding.vertex_offset, head, tail, rotation,
+                                     output)
         np.testing.assert_allclose(deformer.download(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
@@ -77,7 +78,7 @@ def test_lbs_and_dqs_match_references(device):
     skel, mesh = _rig()
     pose = random_pose(skel, rng)
     pose[2] = np.diag([1.3, 0.8, 1.1, 1.0]) @ pose[2]  # a scaled joint exercises DQS's stretch path
-    skinning = skinning_transforms(skel.joint_bind, pose)
+    skinning = skinning_matrices(skel.joint_bind, pose)
     rest = mesh.points_skel.astype(np.float32).astype(float)
     lbs = make_deformer("lbs", skel, mesh, device=device)
     lbs.deform(pose)
@@ -85,7 +86,7 @@ def test_lbs_and_dqs_match_references(device):
                                rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     dqs = make_deformer("dqs", skel, mesh, device=device)
     dqs.deform(pose)
-    real, dual, stretch, has_stretch = dual_quaternion_pose(skinning)
+    real, dual, stretch, has_stretch = joint_dual_quaternions(skel.joint_bind, pose)
     assert has_stretch
     expected = dual_quaternion_blend(rest, mesh.joint_indices, mesh.joint_weights, real, dual, stretch, has_stretch, np.eye(4))
     np.testing.assert_allclose(dqs.download(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)

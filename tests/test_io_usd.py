@@ -6,8 +6,9 @@ from meshes import write_chain_stage
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
 from tolerances import HOST_ATOL
 
-from warpdeform import InputError, SkelStage, make_deformer, parse_frame_spec
+from warpdeform import InputError, SkelStage, make_deformer
 from warpdeform.rigs import rotation_matrix, translation_matrix
+from warpdeform.usd import parse_frame_spec
 
 
 def test_example_rig_is_read_through_usdskel(example_usda):

@@ -8,10 +8,11 @@ from reference import attachment_full
 from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE
 
 import warpdeform as wd
-from warpdeform.binding import bind, distal_partners, joint_parent_bones
-from warpdeform.deform import resolve_influence
+from warpdeform.binding import bind, bind_closest, distal_partners, joint_parent_bones
+from warpdeform.deform import AttachmentDeformer, resolve_influence
 from warpdeform.quality import joint_zones, measure_pose, turning_angles
 from warpdeform.rigs import capped_cylinder, finger, limb_rig, rotation_matrix, tapered_elliptic_arm
+from warpdeform.types import JointControls
 
 Z = (0.0, 0.0, 1.0)
 X = (1.0, 0.0, 0.0)
@@ -40,11 +41,11 @@ def test_attachment_kernel_matches_reference(device, name, mode):
     rig, skel = _small_limb()
     settings = SETTINGS[name]
     binding = bind(rig["points"], triangulated(rig), skel, mode=mode, device=device)
-    deformer = wd.AttachmentDeformer(skel, binding, settings=settings, device=device)
+    deformer = AttachmentDeformer(skel, binding, settings=settings, device=device)
     influence = resolve_influence(skel, binding, settings.influence)
     partner = distal_partners(binding, skel)
     parent_bone = joint_parent_bones(binding.bones, skel)
-    controls = wd.JointControls.neutral(skel.joint_count)
+    controls = JointControls.neutral(skel.joint_count)
     controls.thickness[1] = 1.3
     controls.bulge[2], controls.bulge_center[2], controls.bulge_width[2] = 0.25, 0.5, 0.3
     rng = np.random.default_rng(7)
@@ -63,7 +64,7 @@ def test_rest_pose_is_identity_for_every_setting(device, name):
     """Verify the bind pose reproduces the mesh within 1e-6 of its diagonal with every option."""
     rig = capped_cylinder()
     skel = limb_skeleton(rig)
-    deformer = wd.AttachmentDeformer(skel, wd.bind_closest(rig["points"], skel, device=device), settings=SETTINGS[name],
+    deformer = AttachmentDeformer(skel, bind_closest(rig["points"], skel, device=device), settings=SETTINGS[name],
                                      device=device)
     deformer.deform(skel.joint_bind)
     diag = np.linalg.norm(rig["points"].max(0) - rig["points"].min(0))
@@ -91,10 +92,10 @@ def cylinder():
 def _bake_pose(cylinder, rotations, settings=None):
     rig, skel, binding, triangles, zones = cylinder
     pose = pose_local_rotations(skel, rotations)
-    deformer = wd.AttachmentDeformer(skel, binding, settings=settings, device="cpu")
+    deformer = AttachmentDeformer(skel, binding, settings=settings, device="cpu")
     deformer.deform(pose)
     posed = deformer.download().copy()
-    rigid = wd.AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(smoothing="none"), device="cpu")
+    rigid = AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(smoothing="none"), device="cpu")
     rigid.deform(pose)
     return pose, posed, measure_pose(rig["points"], posed, triangles, skel, binding, pose, zones,
                                      rigid_points=rigid.download())
@@ -173,7 +174,7 @@ def test_joint_plane_vertices_agree_from_both_sides(device, rig_name):
     """Verify a joint-plane vertex lands on the same point whether bound to the parent or the child bone."""
     rig = {"cylinder": capped_cylinder, "finger": finger, "tapered": tapered_elliptic_arm}[rig_name]()
     skel = limb_skeleton(rig)
-    binding = wd.bind_closest(rig["points"], skel, device=device)
+    binding = bind_closest(rig["points"], skel, device=device)
     rng = np.random.default_rng(3)
     joints = range(1, skel.joint_count - 1)
     for joint in joints:
@@ -183,7 +184,7 @@ def test_joint_plane_vertices_agree_from_both_sides(device, rig_name):
             pose = pose_local_rotations(skel, rotations)
             results = []
             for side in (parent_side, child_side):
-                deformer = wd.AttachmentDeformer(skel, side, device=device)
+                deformer = AttachmentDeformer(skel, side, device=device)
                 deformer.deform(pose)
                 results.append(deformer.download()[on_plane].copy())
             np.testing.assert_allclose(results[0], results[1], atol=1e-5)
@@ -195,7 +196,7 @@ def test_branching_joint_is_continuous_with_every_child(device):
     skel = chain_skeleton(positions, parents=[-1, 0, 1, 1])
     rng = np.random.default_rng(5)
     points = rng.normal(size=(400, 3)) * 0.4 + rng.choice([[0, 1.5, 0], [-0.5, -1.5, 0], [0.5, -1.5, 0]], 400)
-    binding = wd.bind_closest(points, skel, device=device)
+    binding = bind_closest(points, skel, device=device)
     pose = pose_local_rotations(skel, {1: (Z, 0.4), 2: (Z, 0.9), 3: ((1, 0, 0), -0.7)})
     bones = binding.bones
     for child in (2, 3):
@@ -206,7 +207,7 @@ def test_branching_joint_is_continuous_with_every_child(device):
         for bone, t in ((parent_bone, 1.0), (child_bone, 0.0)):
             one = wd.AttachmentBinding(bones, np.array([bone], np.int32), np.array([t], np.float32),
                                        (direction * 0.5)[None].astype(np.float32), binding.joint_influence)
-            deformer = wd.AttachmentDeformer(skel, one, device=device)
+            deformer = AttachmentDeformer(skel, one, device=device)
             deformer.deform(pose)
             sides.append(deformer.download()[0].copy())
         # The parent-side vertex pairs with the child bone nearest to it; both children see the same joint ring
@@ -220,7 +221,7 @@ def test_branching_joint_is_continuous_with_every_child(device):
 def test_twist_through_half_turns_has_no_flip(cylinder):
     """Verify animating a twist from 0 to 360 degrees moves every vertex smoothly (no jump at 180)."""
     _, skel, binding, _, _ = cylinder
-    deformer = wd.AttachmentDeformer(skel, binding, device="cpu")
+    deformer = AttachmentDeformer(skel, binding, device="cpu")
     previous = None
     worst = 0.0
     for degrees in np.arange(0.0, 361.0, 4.0):
@@ -247,7 +248,7 @@ def test_stretch_keeps_cross_sections_and_squash_preserves_volume(cylinder):
     pose[2, 3, 0] = 8.0  # the forearm (4 long) stretches to 8: k = 2
     middle = (binding.vertex_bone == 1) & (np.abs(rig["points"][:, 0] - 2.0) < 0.5)
     for squash, expected_radius in ((False, 1.0), (True, 2.0 ** -0.5)):
-        deformer = wd.AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(squash=squash), device="cpu")
+        deformer = AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(squash=squash), device="cpu")
         deformer.deform(pose)
         posed = deformer.download()
         np.testing.assert_allclose(np.linalg.norm(posed[middle, 1:], axis=1), expected_radius, atol=1e-5)
@@ -257,8 +258,8 @@ def test_stretch_keeps_cross_sections_and_squash_preserves_volume(cylinder):
 def test_thickness_and_bulge_controls(cylinder):
     """Verify thickness scales the bone it drives, blends at the joint, and a bulge peaks where asked."""
     rig, skel, binding, _, _ = cylinder
-    deformer = wd.AttachmentDeformer(skel, binding, device="cpu")
-    controls = wd.JointControls.neutral(skel.joint_count)
+    deformer = AttachmentDeformer(skel, binding, device="cpu")
+    controls = JointControls.neutral(skel.joint_count)
     controls.thickness[1] = 1.4  # joint 1 drives the forearm
     deformer.deform(skel.joint_bind, controls=controls)
     posed = deformer.download()
@@ -268,7 +269,7 @@ def test_thickness_and_bulge_controls(cylinder):
     np.testing.assert_allclose(radius[(x > 1.6) & (x < 2.4)], 1.4, atol=1e-5)  # between the elbow and wrist zones
     np.testing.assert_allclose(radius[x < -2.0], 1.0, atol=1e-5)
     np.testing.assert_allclose(radius[ring], np.sqrt(1.4), atol=1e-5)  # geometric mean at the joint plane
-    controls = wd.JointControls.neutral(skel.joint_count)
+    controls = JointControls.neutral(skel.joint_count)
     controls.bulge[0], controls.bulge_center[0], controls.bulge_width[0] = 0.2, 0.5, 0.25
     deformer.deform(skel.joint_bind, controls=controls)
     radius = np.linalg.norm(deformer.download()[:, 1:], axis=1)
@@ -280,7 +281,7 @@ def test_default_influence_follows_the_limb_radius():
     """Verify L_j = 1.5 r_j from the local radius and that overrides by joint name win."""
     rig = limb_rig([4.0, 4.0], ([-4.0, 4.0], [2.0, 2.0]), segments=24, ring_spacing=0.1, start=-4.0)
     skel = limb_skeleton(rig)
-    binding = wd.bind_closest(rig["points"], skel, device="cpu")
+    binding = bind_closest(rig["points"], skel, device="cpu")
     np.testing.assert_allclose(binding.joint_influence[1], 3.0, rtol=1e-3)
     overridden = resolve_influence(skel, binding, {"j1": 1.25})
     assert overridden[1] == 1.25 and overridden[0] == binding.joint_influence[0]

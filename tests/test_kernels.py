@@ -1,33 +1,29 @@
-"""Every Warp kernel against its NumPy reference (tests/reference.py), on every test device."""
+"""Every Warp kernel against its NumPy reference (tests/reference_*.py), on every test device."""
 
 import numpy as np
 import pytest
 import warp as wp
-from reference import (
-    attachment_deform,
-    closest_projection,
-    dual_quaternion_blend,
-    face_normals,
-    linear_blend,
-    vertex_normals,
-)
-from tolerances import KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
+from reference_binding import closest_projection, twist_split_joints
+from reference_deform import attachment_deform, dual_quaternion_blend, face_normals, linear_blend, vertex_normals
+from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends
+from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
 
 from warpdeform.device import column_matrices, launch_range, warp_mat44
 from warpdeform.kernels.binding.projection import project_closest_bone_kernel
-from warpdeform.kernels.deform.attach import make_deform_attachment_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.deform.attach import make_deform_attachment_kernel
 from warpdeform.kernels.deform.geometry import (
     compute_extent_kernel,
     compute_face_normal_kernel,
     gather_normal_kernel,
 )
+from warpdeform.kernels.deform.skinning import skin_dqs_kernel, skin_lbs_kernel
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
 from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
     pose_dual_quaternion_kernel,
     pose_joint_rotations_kernel,
 )
-from warpdeform.rig import dual_quaternion_pose, polar_decompose, quat_from_rotation
+from warpdeform.rig import polar_decompose, quat_from_rotation
 from warpdeform.rigs import rotation_matrix, translation_matrix
 
 # Rigid bones: the specialised fast path, and the general path with every option that is a no-op here.
@@ -106,7 +102,7 @@ def test_project_closest_bone_kernel_ties(device):
     )
     np.testing.assert_array_equal(bone_out.numpy(), [1, 0, 0, 0])
     np.testing.assert_array_equal(closest_projection(points, head, tail, np.ones(2))[0], [1, 0, 0, 0])
-    np.testing.assert_allclose(t_out.numpy(), [0.0, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(t_out.numpy(), [0.0, 1.0, 1.0, 1.0])
 
 
 def _rigid_attachment_inputs(rng, n, b, device):
@@ -224,7 +220,7 @@ def test_skin_dqs_kernel(device, with_scale):
     jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
     jw /= jw.sum(1, keepdims=True)
     skinning = _random_affine(rng, joints, scale=with_scale)
-    real, dual, stretch, has_stretch = dual_quaternion_pose(skinning)
+    real, dual, stretch, has_stretch = joint_dual_quaternions(np.tile(np.eye(4), (joints, 1, 1)), skinning)
     assert has_stretch == with_scale
     real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
     dual[::2] *= -1.0
@@ -247,7 +243,7 @@ def test_dqs_of_rigid_joint_is_rigid(device):
     """Verify a point with one influence moves exactly by that joint's rigid transform."""
     rng = np.random.default_rng(5)
     skinning = _random_affine(rng, 2)
-    real, dual, stretch, has_stretch = dual_quaternion_pose(skinning)
+    real, dual, stretch, has_stretch = joint_dual_quaternions(np.tile(np.eye(4), (2, 1, 1)), skinning)
     rest = rng.normal(size=(20, 3))
     ji = np.zeros((20, 2), np.int32)
     jw = np.zeros((20, 2), np.float32)
@@ -344,7 +340,7 @@ def test_polar_decompose_and_quaternions_match_gf():
     rng = np.random.default_rng(7)
     mats = _random_affine(rng, 10, scale=True)
     rotation, stretch = polar_decompose(mats[:, :3, :3])
-    np.testing.assert_allclose(stretch @ rotation, mats[:, :3, :3], atol=1e-12)
+    np.testing.assert_allclose(stretch @ rotation, mats[:, :3, :3], rtol=EXACT, atol=FLOAT64_ROUNDING_ATOL)
     quats = quat_from_rotation(rotation)
     for m, q in zip(mats, quats, strict=True):
         ok, _r, _s, u, _t, _p = Gf.Matrix4d(m.tolist()).Factor()
@@ -353,7 +349,7 @@ def test_polar_decompose_and_quaternions_match_gf():
         gq = u.ExtractRotationQuat()
         gfq = np.array([*gq.GetImaginary(), gq.GetReal()])
         gfq *= np.sign(gfq[3]) if gfq[3] != 0 else 1.0
-        np.testing.assert_allclose(q, gfq, atol=1e-9)
+        np.testing.assert_allclose(q, gfq, rtol=EXACT, atol=HOST_ATOL)
 
 
 def _pose_case(rng, scale):
@@ -372,10 +368,6 @@ def _pose_case(rng, scale):
 @pytest.mark.parametrize("split_twist", [False, True])
 def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     """Verify joint rotations, relative rotations, swing/twist and posed bone ends against the references."""
-    from reference import joint_frames, twist_split_joints
-
-    from warpdeform.rig import pose_bones
-
     rng = np.random.default_rng(20 + split_twist)
     skel, bones, pose = _pose_case(rng, scale=True)
     splits = twist_split_joints(bones, skel)
@@ -395,14 +387,14 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
               outputs=[rotation, relative, swing, twist, relative_power, swing_power], device=device)
     expected = joint_frames(skel, pose, splits, split_twist)
     sign = np.where(np.sum(rotation.numpy() * expected["rotation"], axis=1) < 0, -1.0, 1.0)[:, None]
-    np.testing.assert_allclose(rotation.numpy() * sign, expected["rotation"], atol=1e-5)
-    np.testing.assert_allclose(relative.numpy(), expected["relative"], atol=1e-5)
-    np.testing.assert_allclose(swing.numpy(), expected["swing"], atol=1e-5)
-    np.testing.assert_allclose(twist.numpy(), expected["twist_angle"], atol=1e-5)
+    np.testing.assert_allclose(rotation.numpy() * sign, expected["rotation"], rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(relative.numpy(), expected["relative"], rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(swing.numpy(), expected["swing"], rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(twist.numpy(), expected["twist_angle"], rtol=EXACT, atol=KERNEL_ATOL)
     # (axis, half angle): rebuilding the quaternion gives the relative rotation back.
     power = relative_power.numpy()
     rebuilt = np.concatenate([power[:, :3] * np.sin(power[:, 3:]), np.cos(power[:, 3:])], axis=1)
-    np.testing.assert_allclose(rebuilt, expected["relative"], atol=1e-5)
+    np.testing.assert_allclose(rebuilt, expected["relative"], rtol=EXACT, atol=KERNEL_ATOL)
 
     heads, tails, axes = (wp.empty(bones.bone_count, dtype=wp.vec3, device=device) for _ in range(3))
     wp.launch(pose_bone_ends_kernel, dim=bones.bone_count,
@@ -410,22 +402,21 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
                       wp.array(bones.bone_child, dtype=wp.int32, device=device),
                       wp.array(bones.bone_tail.astype(np.float32), dtype=wp.vec3, device=device)],
               outputs=[heads, tails, axes], device=device)
-    bp = pose_bones(bones, skel, pose)
-    np.testing.assert_allclose(heads.numpy(), bp.bone_head, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(tails.numpy(), bp.bone_tail, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    positive = np.linalg.norm(bp.bone_tail - bp.bone_head, axis=1) > 0
-    unit = (bp.bone_tail - bp.bone_head)[positive] / np.linalg.norm((bp.bone_tail - bp.bone_head)[positive], axis=1, keepdims=True)
-    np.testing.assert_allclose(axes.numpy()[positive], unit, atol=1e-5)
+    head_ref, tail_ref, _ = pose_bone_ends(bones.bone_joint, bones.bone_child, bones.bone_tail, skel.joint_bind, pose)
+    np.testing.assert_allclose(heads.numpy(), head_ref, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(tails.numpy(), tail_ref, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    positive = np.linalg.norm(tail_ref - head_ref, axis=1) > 0
+    assert positive.any() and (bones.bone_child < 0).any()  # pair bones and a leaf bone
+    unit = (tail_ref - head_ref)[positive] / np.linalg.norm((tail_ref - head_ref)[positive], axis=1, keepdims=True)
+    np.testing.assert_allclose(axes.numpy()[positive], unit, rtol=EXACT, atol=KERNEL_ATOL)
 
 
 @pytest.mark.parametrize("scale", [False, True])
 def test_pose_dual_quaternion_kernel(device, scale):
-    """Verify per-joint dual quaternions, stretch and the stretch flag against rig.dual_quaternion_pose."""
-    from warpdeform.rig import skinning_transforms
-
+    """Verify per-joint dual quaternions, stretch and the stretch flag against the SciPy reference."""
     rng = np.random.default_rng(30 + scale)
     skel, _, pose = _pose_case(rng, scale)
-    real_ref, dual_ref, stretch_ref, any_ref = dual_quaternion_pose(skinning_transforms(skel.joint_bind, pose))
+    real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skel.joint_bind, pose)
     n = skel.joint_count
     real = wp.empty(n, dtype=wp.quat, device=device)
     dual = wp.empty(n, dtype=wp.quat, device=device)
@@ -438,7 +429,7 @@ def test_pose_dual_quaternion_kernel(device, scale):
         outputs=[real, dual, stretch, flag], device=device,
     )
     sign = np.where(np.sum(real.numpy() * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
-    np.testing.assert_allclose(real.numpy() * sign, real_ref, atol=1e-5)
-    np.testing.assert_allclose(dual.numpy() * sign, dual_ref, atol=1e-5)
-    np.testing.assert_allclose(stretch.numpy(), stretch_ref, atol=1e-5)
+    np.testing.assert_allclose(real.numpy() * sign, real_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(dual.numpy() * sign, dual_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(stretch.numpy(), stretch_ref, rtol=EXACT, atol=KERNEL_ATOL)
     assert bool(flag.numpy()[0]) == any_ref == scale

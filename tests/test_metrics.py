@@ -3,10 +3,19 @@
 import numpy as np
 import pytest
 from meshes import limb_skeleton, pose_local_rotations, triangulated
-from reference import first_hit, intersecting_pairs, segment_distance
-from tolerances import KERNEL_ATOL, KERNEL_RTOL
+from reference_quality import first_hit, intersecting_pairs, segment_distance
+from tolerances import (
+    ANGLE_DEGREES_ATOL,
+    EXACT,
+    FLOAT32_ROUNDING_ATOL,
+    FLOAT32_SUM_ATOL,
+    KERNEL_ATOL,
+    KERNEL_RTOL,
+    LBS_THICKNESS_ATOL,
+)
 
 import warpdeform as wd
+from warpdeform.binding import bind_closest
 from warpdeform.quality import (
     cast_rays,
     dihedral_angles,
@@ -48,16 +57,16 @@ def test_distances_to_segments_and_axes(device):
 
 def test_signed_volume_of_a_cube_and_a_sphere(device):
     """Verify the divergence-theorem volume: exactly 1 for the unit cube, any reference point for closed meshes."""
-    assert signed_volume(CUBE_POINTS, CUBE_TRIANGLES, device=device) == pytest.approx(1.0, abs=1e-6)
+    assert signed_volume(CUBE_POINTS, CUBE_TRIANGLES, device=device) == pytest.approx(1.0, abs=FLOAT32_SUM_ATOL)
     shifted = triangle_volumes(CUBE_POINTS, CUBE_TRIANGLES, np.full((12, 3), 5.0), device=device).sum()
-    assert shifted == pytest.approx(1.0, abs=1e-5)
+    assert shifted == pytest.approx(1.0, abs=KERNEL_ATOL)
     per = triangle_volumes(CUBE_POINTS, CUBE_TRIANGLES, device=device)
     a, b, c = (CUBE_POINTS[CUBE_TRIANGLES[:, k]] for k in range(3))
-    np.testing.assert_allclose(per, np.einsum("ij,ij->i", a, np.cross(b, c)) / 6, atol=1e-7)
+    np.testing.assert_allclose(per, np.einsum("ij,ij->i", a, np.cross(b, c)) / 6, rtol=EXACT, atol=FLOAT32_ROUNDING_ATOL)
     rig = capped_cylinder()
     volume = signed_volume(rig["points"], triangulated(rig), device=device)
     polygon_area = 0.5 * 64 * np.sin(2 * np.pi / 64)  # the n-gon section of a unit circle
-    assert volume == pytest.approx(polygon_area * 8.0, rel=1e-5)
+    assert volume == pytest.approx(polygon_area * 8.0, rel=KERNEL_RTOL)
 
 
 def test_self_intersections_match_brute_force(device):
@@ -80,7 +89,7 @@ def test_cast_rays_match_brute_force(device):
     directions = rng.normal(size=(20, 3))
     hits = cast_rays(CUBE_POINTS, CUBE_TRIANGLES, origins, directions, device=device)
     expected = [first_hit(CUBE_POINTS, CUBE_TRIANGLES, o, d) for o, d in zip(origins, directions, strict=True)]
-    np.testing.assert_allclose(hits, expected, atol=1e-5)
+    np.testing.assert_allclose(hits, expected, rtol=EXACT, atol=KERNEL_ATOL)
     assert cast_rays(CUBE_POINTS, CUBE_TRIANGLES, [[5.0, 5, 5]], [[1.0, 0, 0]], device=device)[0] == -1.0
 
 
@@ -89,7 +98,7 @@ def test_dihedral_angles_and_edges(device):
     edges, faces = interior_edges(CUBE_TRIANGLES)
     assert len(edges) == 18  # 12 cube edges + 6 face diagonals
     angles = dihedral_angles(CUBE_POINTS, CUBE_TRIANGLES, faces, device=device)
-    np.testing.assert_allclose(np.sort(angles), [0.0] * 6 + [90.0] * 12, atol=1e-4)
+    np.testing.assert_allclose(np.sort(angles), [0.0] * 6 + [90.0] * 12, rtol=EXACT, atol=ANGLE_DEGREES_ATOL)
     assert turning_angles([[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0]]).tolist() == pytest.approx([0.0, 90.0])
 
 
@@ -97,7 +106,7 @@ def test_lbs_joint_thickness_is_cos_half_angle():
     """Verify METHOD.md 11.8: with equal weights at the joint, LBS thickness along the bisector is cos(theta/2)."""
     rig = capped_cylinder()
     skel = limb_skeleton(rig)
-    binding = wd.bind_closest(rig["points"], skel, device="cpu")
+    binding = bind_closest(rig["points"], skel, device="cpu")
     triangles = triangulated(rig)
     zones = joint_zones(binding, skel, triangles)
     points = rig["points"].astype(np.float32)
@@ -112,8 +121,8 @@ def test_lbs_joint_thickness_is_cos_half_angle():
         lbs.deform(pose)
         zone = measure_pose(rig["points"], lbs.download(), triangles, skel, binding, pose, zones).zones[0]
         expected = np.cos(np.radians(degrees) / 2)
-        assert zone.thickness_inner == pytest.approx(expected, abs=1e-3)
-        assert zone.thickness_outer == pytest.approx(expected, abs=1e-3)
+        assert zone.thickness_inner == pytest.approx(expected, abs=LBS_THICKNESS_ATOL)
+        assert zone.thickness_outer == pytest.approx(expected, abs=LBS_THICKNESS_ATOL)
 
 
 def test_smoothing_zone_mask_matches_a_per_vertex_loop():
@@ -123,7 +132,7 @@ def test_smoothing_zone_mask_matches_a_per_vertex_loop():
     from warpdeform.rigs import armpit
 
     rig = armpit()
-    binding = wd.bind_closest(rig.points, rig.skeleton(), device="cpu")
+    binding = bind_closest(rig.points, rig.skeleton(), device="cpu")
     bones = binding.bones
     for joints in ([2], [1, 3]):
         expected = np.zeros(binding.vertex_count, bool)

@@ -1,16 +1,16 @@
-"""The capsule-union field behind the synthetic binding rigs (kernels/sdf.py) against a NumPy reference,
+"""The capsule-union field behind the synthetic binding rigs (kernels/rigs/sdf.py) against a NumPy reference,
 and its coarse-to-fine grid evaluation against evaluating every node exactly."""
 
 from __future__ import annotations
 
 import numpy as np
-import reference as ref
 import warp as wp
-from tolerances import KERNEL_ATOL
+from reference_rigs import capsule_union
+from tolerances import EXACT, KERNEL_ATOL
 
 from warpdeform.device import launch_range, resolve_device, to_device, to_host
 from warpdeform.kernels.rigs.sdf import evaluate_capsule_union_kernel
-from warpdeform.rigs.sdf import _capsule_union_field
+from warpdeform.rigs import capsule_union_field
 
 CAPSULES = [((0.0, 0.0, 0.0), (0.0, 2.0, 0.0), 0.6), ((0.3, 0.0, 0.0), (1.8, -0.4, 0.2), 0.25),
             ((-0.2, 2.0, 0.0), (-1.4, 2.6, 0.1), 0.2)]
@@ -30,9 +30,9 @@ def _kernel(points, device):
 def test_capsule_union_kernel_matches_reference(device):
     """Verify the kernel equals the point-by-point smooth-min fold, inside, outside and in the fillets."""
     points = np.random.default_rng(0).uniform((-2.0, -1.0, -1.0), (2.5, 3.5, 1.0), size=(2000, 3))
-    expected = ref.capsule_union(points, CAPSULES, BLEND)
+    expected = capsule_union(points, CAPSULES, BLEND)
     assert (expected < 0).any() and (expected > 0).any()
-    np.testing.assert_allclose(_kernel(points, device), expected, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(_kernel(points, device), expected, rtol=EXACT, atol=KERNEL_ATOL)
 
 
 def test_coarse_to_fine_field_matches_every_node():
@@ -41,10 +41,10 @@ def test_coarse_to_fine_field_matches_every_node():
     surface."""
     lower, spacing = np.array([-2.0, -1.0, -1.0]), 0.05
     counts = np.array([91, 91, 41])
-    field = _capsule_union_field(CAPSULES, BLEND)(lower, counts, spacing)
+    field = capsule_union_field(CAPSULES, BLEND)(lower, counts, spacing)
     nodes = lower + spacing * np.indices(counts).reshape(3, -1).T
     exact = _kernel(nodes, "cpu").reshape(tuple(counts))
     np.testing.assert_array_equal(np.sign(field), np.sign(exact))
     near = np.abs(exact) <= 2 * spacing
     assert near.sum() > 1000
-    np.testing.assert_allclose(field[near], exact[near], atol=KERNEL_ATOL)
+    np.testing.assert_allclose(field[near], exact[near], rtol=EXACT, atol=KERNEL_ATOL)

@@ -1,8 +1,10 @@
-"""Third-party UsdSkel characters (../shared/assets via WARPDEFORM_ASSETS): parity, validation, rest pose."""
+"""Third-party UsdSkel characters (../shared/assets via WARPDEFORM_ASSETS): the asset lookup's policy,
+parity, validation, rest pose."""
 
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom, UsdSkel, Vt
+from shared_assets import ASSET_NAMES, ASSET_VARIABLE, asset_folder, asset_path
 from tolerances import REST_POSE_RELATIVE, USDSKEL_PARITY_RELATIVE
 from usd_checks import file_hash, skinning_targets, validation_issues
 
@@ -38,6 +40,37 @@ def usdskel_points(stage, mesh_path, time, method):
     raise AssertionError(f"{mesh_path} is not skinned")
 
 
+def test_asset_lookup_skips_only_when_the_variable_is_unset(tmp_path, monkeypatch):
+    """Verify the lookup skips when WARPDEFORM_ASSETS is unset, and fails when it is set but names no
+    folder, or a folder where an expected asset is missing or renamed."""
+    monkeypatch.delenv(ASSET_VARIABLE, raising=False)
+    with pytest.raises(pytest.skip.Exception, match="is not set"):
+        asset_path("CesiumMan.usdz")
+    monkeypatch.setenv(ASSET_VARIABLE, str(tmp_path / "nowhere"))
+    with pytest.raises(pytest.fail.Exception, match="is not a folder"):
+        asset_path("CesiumMan.usdz")
+    for name in ASSET_NAMES:
+        (tmp_path / name.lower()).write_bytes(b"")  # every asset renamed
+    monkeypatch.setenv(ASSET_VARIABLE, str(tmp_path))
+    for name in ASSET_NAMES:
+        with pytest.raises(pytest.fail.Exception, match=rf"{name} is missing.*{name.lower()}"):
+            asset_path(name)
+    (tmp_path / "CesiumMan.usdz").write_bytes(b"")
+    assert asset_path("CesiumMan.usdz") == str(tmp_path / "CesiumMan.usdz")
+
+
+def test_every_expected_asset_is_a_skinned_usd_stage():
+    """Verify the asset folder holds each expected character and each opens with a SkelRoot and a skinned
+    mesh (skips only when WARPDEFORM_ASSETS is unset)."""
+    folder = asset_folder()
+    assert {p.name for p in folder.glob("*.usdz")} >= set(ASSET_NAMES)
+    for name in ASSET_NAMES:
+        stage = Usd.Stage.Open(asset_path(name))
+        roots = [prim for prim in stage.Traverse() if prim.IsA(UsdSkel.Root)]
+        assert roots, name
+        assert SkelStage(asset_path(name)).rigs[0].meshes, name
+
+
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
 def test_bake_matches_usdskel_at_every_time_code(shared_asset, method, tmp_path):
     """Verify lbs/dqs bakes equal UsdSkel.SkinPoints within 1e-5 x bbox diagonal at every time code."""
@@ -45,6 +78,7 @@ def test_bake_matches_usdskel_at_every_time_code(shared_asset, method, tmp_path)
     report = bake(shared_asset, output, method=method)
     source = Usd.Stage.Open(shared_asset)
     baked = Usd.Stage.Open(output)
+    assert report.meshes
     worst = 0.0
     for mesh in report.meshes:
         rest = np.array(UsdGeom.Mesh(source.GetPrimAtPath(mesh["path"])).GetPointsAttr().Get(), dtype=np.float64)
@@ -80,6 +114,7 @@ def test_bake_validates_and_switches_skinning_off(shared_asset, method, tmp_path
 def test_attach_rest_pose_reproduces_each_asset(shared_asset):
     """Verify attachment deformation at the bind pose reproduces every mesh within 1e-6 of its diagonal."""
     source = SkelStage(shared_asset)
+    assert source.rigs and all(rig.meshes for rig in source.rigs)
     for rig in source.rigs:
         for mesh in rig.meshes:
             deformer = make_deformer("attach", rig.skeleton, mesh, device="cpu")

@@ -1,8 +1,59 @@
-"""Named tolerances for every numeric comparison in the tests."""
+"""Named tolerances for every numeric comparison in the tests.
 
-# One float32 kernel against a float64 NumPy reference (relative to the data's magnitude).
+Every ``np.testing.assert_allclose`` names both its ``rtol`` and its ``atol`` here (``rtol=EXACT`` makes a
+comparison purely absolute); results that must be bit for bit equal use ``assert_array_equal``.
+"""
+
+# No slack at all. As an ``rtol`` it makes a comparison purely absolute.
+EXACT = 0.0
+
+# One float32 kernel against a float64 NumPy reference (relative to the data's magnitude, data of order 1).
 KERNEL_RTOL = 1e-5
 KERNEL_ATOL = 1e-5
+
+# A chain of dependent float32 steps against a float64 reference: the full attachment model (rotations,
+# their powers, length adjustment, crease) and the binding's reprojection and repair (projection, then
+# visibility); ten times KERNEL_ATOL.
+KERNEL_CHAIN_ATOL = 1e-4
+
+# The same float32 computation of an order-1 point by two routes: a bake on CPU and on CUDA (which may
+# contract to FMA), a joint-plane vertex bound to the parent bone or to the child bone, a baked extent
+# against the baked points. Absolute, with rtol=EXACT.
+FLOAT32_ATOL = 1e-5
+
+# Our float32 skinned points against UsdSkel's own float32 ComputeSkinnedPoints (points a few units from
+# the origin), in skeleton space, and moved to the mesh's own space through two more float32-rounded
+# transforms.
+USDSKEL_POINTS_ATOL = 1e-5
+USDSKEL_POINTS_IN_MESH_SPACE_ATOL = 2e-5
+
+# The visible projection's margin (second best - best) / |v - a|: a ratio of float32 differences.
+MARGIN_RTOL = 1e-3
+MARGIN_ATOL = 1e-4
+
+# The binding report's largest gap ratio |a_j - a_i| / |v_j - v_i|, float32 attachments.
+GAP_RATIO_RTOL = 1e-4
+
+# Edges whose gap ratio may fall either side of the report's cut (3.0) in float32 against float64.
+GAP_CUT_EDGES = 2
+
+# Float32 sums of a few order-1 terms against exact values: the unit cube's volume from its 12
+# triangles (FLOAT32_SUM_ATOL), one triangle's volume term (FLOAT32_ROUNDING_ATOL).
+FLOAT32_SUM_ATOL = 1e-6
+FLOAT32_ROUNDING_ATOL = 1e-7
+
+# Dihedral angles in degrees from float32 normals (acos is steep near 0 degrees).
+ANGLE_DEGREES_ATOL = 1e-4
+
+# METHOD.md 11.8's LBS joint thickness cos(theta / 2), measured on the capped cylinder's rings.
+LBS_THICKNESS_ATOL = 1e-3
+
+# The automatic influence L_j = 1.5 r_j, r_j measured on a 24-sided tube (not a circle).
+INFLUENCE_RTOL = 1e-3
+
+# A leaf bone's tail reaches the farthest vertex beyond it along the centroid direction, not exactly
+# along the bone it continues (test_rig's four fingertip points).
+LEAF_TAIL_ATOL = 0.05
 
 # Rest pose and rigid motion: relative to the mesh's bounding-box diagonal (the issue's 1e-6).
 REST_POSE_RELATIVE = 1e-6
@@ -11,8 +62,28 @@ RIGID_RELATIVE = 2e-6
 # Parity of our lbs/dqs bakes with UsdSkel's own skinning, relative to the bounding-box diagonal.
 USDSKEL_PARITY_RELATIVE = 1e-5
 
-# Host-side float64 math against USD's own float64 math (Gf, UsdSkel queries).
+# Host-side float64 math against an independent float64 computation (USD's Gf and UsdSkel, the NumPy
+# and SciPy references, analytic values).
 HOST_ATOL = 1e-9
+
+# Host-side float64 math on data that carries float32 rounding: a binding's t and offsets (stored as
+# float32), points jittered by 1e-7.
+HOST_FLOAT32_ATOL = 1e-6
+
+# A float64 identity that only round-off separates (the polar factors multiplied back, a quaternion
+# product against two rotations in turn).
+FLOAT64_ROUNDING_ATOL = 1e-12
+
+# Committed usd_examples/ against a fresh regeneration: float64 generator math may round differently
+# across NumPy and BLAS builds before it is written as float32 text.
+GENERATED_EXAMPLE_ATOL = 1e-6
 
 # Normals of a float32 mesh (unit vectors).
 NORMAL_ATOL = 1e-5
+
+# Corners whose authored rest normals agree this closely share a smoothing group
+# (warpdeform.deform.geometry quantises them to 1e-4).
+SAME_NORMAL_ATOL = 1e-4
+
+# Contraction keeps a tube within its length: float64 sparse solves, a few ulps of slack.
+CONTRACTION_SLACK = 1e-6

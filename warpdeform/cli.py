@@ -191,7 +191,8 @@ def _bake(args) -> int:
 
 
 def _compare(args) -> int:
-    from .jobs import compare, format_table
+    from .jobs import compare
+    from .quality import format_table
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     report = compare(args.input, frames=args.frames, methods=methods, device=args.device, settings=joint_settings(args),

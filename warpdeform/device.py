@@ -27,6 +27,7 @@ __all__ = [
     "RangeLaunch",
     "Readback",
     "Staging",
+    "as_device",
     "column_matrices",
     "cpu_thread_count",
     "init_warp",
@@ -108,6 +109,15 @@ def to_device(values: np.ndarray, dtype, device) -> wp.array:
     return wp.array(np.ascontiguousarray(values), dtype=dtype, device=device, copy=True)
 
 
+def as_device(values, dtype, device) -> wp.array:
+    """``values`` itself when it already is a Warp array of ``dtype`` on ``device`` (data kept on the
+    device between calls), else :func:`to_device` of it."""
+    warp_dtype = wp.float32 if dtype is float else dtype
+    if isinstance(values, wp.array) and values.dtype == warp_dtype and values.device == device:
+        return values
+    return to_device(values, dtype, device)
+
+
 def to_host(array: wp.array, dtype=None) -> np.ndarray:
     """A host copy of a device array (a copy on the CPU device too, where ``numpy()`` would alias the
     array and change under the next launch), optionally cast to ``dtype``."""
@@ -173,29 +183,53 @@ class Readback(_Mirrored):
         return self.host_view
 
 
+def _split_is_safe(kernel) -> bool:
+    """Whether ``kernel``'s module is built so that its CPU entry points may run on several threads at once
+    (see :class:`RangeLaunch`): release mode at optimization level 1 or more."""
+    options = kernel.module.options
+    mode = options.get("mode") or wp.config.mode
+    level = options.get("optimization_level")
+    if level is None:
+        level = getattr(wp.config, "optimization_level", None)
+    return mode == "release" and level != 0
+
+
 class RangeLaunch:
     """A kernel launch over a 1-D range (vertices, faces, ...), recorded once and replayed every frame.
 
     The kernel's first parameter is the offset of the range it covers (``first_vertex``, ``first_face``).
-    Every thread must write only its own elements (no atomics). On the CPU the range is split into
-    contiguous chunks, one recorded launch each, run from ``threads`` Python threads (default
-    :func:`cpu_thread_count`); on CUDA it is one launch. Arrays passed at construction are bound for
-    good (refresh them in place, e.g. with :class:`Staging`); scalars and matrices can be changed per
-    frame with :meth:`set_param`.
+    Every thread must write only its own elements (no atomics, no tiles). On the CPU the range is split
+    into contiguous chunks (:meth:`chunk_bounds`), one recorded launch each, run from ``threads`` Python
+    threads (default :func:`cpu_thread_count`); on CUDA it is one launch. Arrays passed at construction
+    are bound for good (refresh them in place, e.g. with :class:`Staging`); scalars and matrices can be
+    changed per frame with :meth:`set_param`. One object must not be launched from two threads at once.
+
+    Why concurrent CPU launches are safe here (read in warp-lang 1.20.1; ``tests/test_cpu_threads.py``
+    checks 500 split launches bit for bit against one launch):
+
+    - ``Launch.launch`` -> ``invoke`` (``warp/_src/context.py``) calls the kernel's ``*_cpu_forward``
+      entry through a ``ctypes.CFUNCTYPE`` pointer (``ModuleExec.get_kernel_hooks``), and ctypes releases
+      the GIL around such calls; ``invoke`` packs the arguments into a new ctypes struct per call and
+      every chunk is its own ``Launch``, so the threads share no launch state.
+    - Each entry keeps its task index on its own stack: Warp 1.3.0 removed the static CPU task index that
+      made launches from several threads unsafe (CHANGELOG 1.3.0, NVIDIA/warp#224).
+    - The module is compiled and loaded, and the entry looked up, when the chunks are recorded
+      (``Launch.__init__`` calls ``Module.load``) on the constructing thread; replays never touch the
+      CPU JIT or its registry (whose concurrent-load race was NVIDIA/warp#1705).
+    - What is left shared is the tile-storage pointer ``wp::shared_tile_storage``, a ``static`` per module
+      on x86-64 (``warp/native/tile.h``; "LLVM's JIT doesn't support TLS"), saved, set and restored by
+      every entry. Release builds of kernels without tiles only save and restore it, never dereference
+      it (read in the compiled objects). Debug builds do (``tile_shared_storage_t::check``) and crash
+      under concurrent launches, and -O0 builds reload it (``init``): modules built either way run as
+      one launch.
     """
 
     def __init__(self, kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None):
         self.device = device
         self.count = int(count)
-        thread_count = 1
-        if not device.is_cuda:
-            thread_count = cpu_thread_count() if threads is None else max(1, threads)
-            thread_count = min(thread_count, max(1, self.count // _MIN_ELEMENTS_PER_THREAD))
-        bounds = np.linspace(0, self.count, thread_count + 1).astype(np.int64)
         self._commands = [
-            wp.launch(kernel, dim=int(hi - lo), inputs=[int(lo), *inputs], outputs=outputs, device=device, record_cmd=True)
-            for lo, hi in itertools.pairwise(bounds)
-            if hi > lo
+            wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs], outputs=outputs, device=device, record_cmd=True)
+            for lo, hi in self.chunk_bounds(self.count, device, threads=threads, kernel=kernel)
         ]
         if len(self._commands) > 1:
             global _pool
@@ -203,6 +237,27 @@ class RangeLaunch:
                 if _pool is None or _pool._max_workers < len(self._commands):
                     _pool = ThreadPoolExecutor(max_workers=len(self._commands), thread_name_prefix="warpdeform-cpu")
             self._pool = _pool
+
+    @staticmethod
+    def chunk_bounds(count: int, device, *, threads: int | None = None, kernel=None) -> list[tuple[int, int]]:
+        """The ``(first, end)`` element ranges a launch of ``count`` elements on ``device`` is split into.
+
+        One range on CUDA, for a ``kernel`` whose module is built in debug mode or at optimization level
+        0, or below 2 x 32768 elements; otherwise up to ``threads`` (default :func:`cpu_thread_count`)
+        near-equal ranges of at least 32768 elements each. No range for ``count`` 0.
+        """
+        count = int(count)
+        thread_count = 1
+        if not device.is_cuda and (kernel is None or _split_is_safe(kernel)):
+            thread_count = cpu_thread_count() if threads is None else max(1, threads)
+            thread_count = min(thread_count, max(1, count // _MIN_ELEMENTS_PER_THREAD))
+        bounds = np.linspace(0, count, thread_count + 1).astype(np.int64)
+        return [(int(lo), int(hi)) for lo, hi in itertools.pairwise(bounds) if hi > lo]
+
+    @property
+    def chunk_count(self) -> int:
+        """How many recorded launches (and threads) one :meth:`launch` runs."""
+        return len(self._commands)
 
     def set_param(self, name: str, value) -> None:
         for command in self._commands:

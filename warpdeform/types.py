@@ -12,23 +12,98 @@ Units and conventions (all modules):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from functools import cached_property
 
 import numpy as np
 
+from warpdeform.errors import InputError
+
 __all__ = [
     "BIND_MODES",
     "DEFAULT_BIND_MODE",
+    "METHODS",
     "AttachmentBinding",
     "AttachmentSettings",
+    "BindMode",
     "BonePose",
     "Bones",
+    "Choice",
     "JointControls",
+    "Method",
     "NormalsSpec",
+    "Profile",
     "Rig",
     "Skeleton",
     "SkinnedMesh",
+    "Smoothing",
 ]
+
+
+class Choice(str, Enum):
+    """A closed set of option values. Members are ``str``s, so ``Method.ATTACH == "attach"`` and every
+    function that takes one also takes the CLI's spelling."""
+
+    def __str__(self) -> str:
+        return self.value
+
+    @classmethod
+    def parse(cls, value: str | Choice, option: str | None = None) -> Choice:
+        """The member spelled ``value``.
+
+        Raises:
+            InputError: ``value`` is not one of the set, naming ``option`` (default: the set's name).
+        """
+        try:
+            return cls(value)
+        except ValueError:
+            name = option or cls.__name__
+            raise InputError(f"{name} {value!r}: choose one of {', '.join(m.value for m in cls)}") from None
+
+
+class Method(Choice):
+    """How a mesh is deformed."""
+
+    ATTACH = "attach"
+    """Attachment deformation (Toothman & Neff), the default."""
+    LBS = "lbs"
+    """Linear blend skinning from the asset's weights (``UsdSkel`` classicLinear)."""
+    DQS = "dqs"
+    """Dual quaternion skinning from the asset's weights (``UsdSkel`` dualQuaternion)."""
+
+
+class BindMode(Choice):
+    """How a mesh is bound (:func:`warpdeform.binding.bind`); docs/BINDING.md measures each."""
+
+    CLOSEST = "closest"
+    VISIBILITY = "visibility"
+    ENVELOPE = "envelope"
+    REPAIR = "repair"
+    SMOOTH = "smooth"
+    SMOOTH_MESH = "smooth-mesh"
+    CONTRACT = "contract"
+
+
+class Smoothing(Choice):
+    """How attachment deformation blends rotations across a joint."""
+
+    S2 = "s2"
+    """Symmetric half-angle blend (default)."""
+    S1 = "s1"
+    """One-sided blend."""
+    NONE = "none"
+    """Rigid bones."""
+
+
+class Profile(Choice):
+    """The blend profile S across a joint's zone."""
+
+    LINEAR = "linear"
+    SMOOTHSTEP = "smoothstep"
+
+
+METHODS = tuple(m.value for m in Method)
+"""The values of :class:`Method`, in order."""
 
 
 @dataclass
@@ -186,6 +261,20 @@ class Bones:
     def bone_length(self) -> np.ndarray:
         return np.linalg.norm(self.bone_tail - self.bone_head, axis=1)
 
+    def attachment_points(self, vertex_bone: np.ndarray, vertex_t: np.ndarray) -> np.ndarray:
+        """Attachment points a = p + t (c - p) on the bind-pose bones: the one host implementation.
+
+        Args:
+            vertex_bone: bone per vertex, (vertex_count,) int.
+            vertex_t: t per vertex, (vertex_count,), any float type (computed in float64).
+
+        Returns:
+            (vertex_count, 3) float64, skeleton space.
+        """
+        vertex_bone = np.asarray(vertex_bone)
+        head = self.bone_head[vertex_bone]
+        return head + np.asarray(vertex_t, np.float64)[:, None] * (self.bone_tail[vertex_bone] - head)
+
 
 @dataclass
 class BonePose:
@@ -199,9 +288,9 @@ class BonePose:
     """Rest-to-posed rotation Q_b of each bone, twist included, (bone_count, 4) float64 quaternions (x, y, z, w)."""
 
 
-BIND_MODES = ("closest", "visibility", "envelope", "repair", "smooth", "smooth-mesh", "contract")
-"""How a mesh can be bound (:func:`warpdeform.refine.bind`)."""
-DEFAULT_BIND_MODE = "repair"
+BIND_MODES = tuple(m.value for m in BindMode)
+"""The values of :class:`BindMode`, in order."""
+DEFAULT_BIND_MODE = BindMode.REPAIR.value
 """The mode ``bake`` and ``bind`` use unless told otherwise: of the modes that bind no vertex of the
 failure rigs to the wrong limb and leave no adjacency violation, the one with the fewest gaps and
 flips (docs/BINDING.md)."""
@@ -227,15 +316,23 @@ class AttachmentBinding:
     def vertex_count(self) -> int:
         return int(self.vertex_bone.shape[0])
 
+    def attachment_points(self) -> np.ndarray:
+        """Rest attachment points a = p + t (c - p), (vertex_count, 3) float64, skeleton space."""
+        return self.bones.attachment_points(self.vertex_bone, self.vertex_t)
+
+    def rest_points(self) -> np.ndarray:
+        """The binding's own rest shape a + s, (vertex_count, 3) float64, skeleton space."""
+        return self.attachment_points() + self.vertex_offset
+
 
 @dataclass
 class AttachmentSettings:
     """How attachment deformation treats joints. The defaults are the measured best (docs/JOINTS.md)."""
 
-    smoothing: str = "s2"
-    """``s2`` (symmetric half-angle blend), ``s1`` (one-sided) or ``none`` (rigid bones)."""
-    profile: str = "linear"
-    """Blend profile S across a zone: ``linear`` or ``smoothstep``."""
+    smoothing: Smoothing | str = "s2"
+    """A :class:`Smoothing`: ``s2`` (symmetric half-angle blend), ``s1`` (one-sided) or ``none`` (rigid bones)."""
+    profile: Profile | str = "linear"
+    """A :class:`Profile` of the blend across a zone: ``linear`` or ``smoothstep``."""
     split_twist: bool = True
     """Distribute each joint's twist along its parent bone (swing/twist decomposition)."""
     length_adjust: bool = True

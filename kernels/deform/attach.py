@@ -1,6 +1,6 @@
-"""Per-frame skinning kernels: attachment deformation (METHOD.md sections 3-4), LBS and DQS.
+"""Per-frame attachment deformation kernel (METHOD.md sections 3-4) and its device records.
 
-All three read rest data in skeleton space and write points in the mesh's own space through
+It reads rest data in skeleton space and write points in the mesh's own space through
 ``output_transform`` (skeleton space -> mesh space, column-vector mat44). ``first_vertex`` offsets the
 thread index so that a CPU launch can be split over several threads on disjoint vertex ranges.
 
@@ -23,7 +23,7 @@ import functools
 
 import warp as wp
 
-from warpdeform.kernels.math import dual_quat_translation, quat_from_axis_half, smoothstep01, zone_profile
+from warpdeform.kernels.math import quat_from_axis_half, smoothstep01, zone_profile
 
 wp.set_module_options({"enable_backward": False})
 
@@ -247,82 +247,3 @@ def make_deform_attachment_kernel(
         vertex_out[i] = wp.transform_point(output_transform, posed)
 
     return deform_attachment_kernel
-
-
-@wp.kernel
-def skin_lbs_kernel(
-    first_vertex: int,
-    vertex_rest: wp.array[wp.vec3],
-    influence_joint: wp.array2d[wp.int32],
-    influence_weight: wp.array2d[float],
-    joint_matrix: wp.array[wp.mat44],
-    output_transform: wp.mat44,
-    # outputs
-    vertex_out: wp.array[wp.vec3],
-):
-    # Same sum as UsdSkelSkinPointsLBS: zero weights are skipped, weights are not renormalised.
-    i = first_vertex + wp.tid()
-    rest = vertex_rest[i]
-    posed = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(influence_joint.shape[1]):
-        w = influence_weight[i, k]
-        if w != 0.0:
-            posed += w * wp.transform_point(joint_matrix[influence_joint[i, k]], rest)
-    vertex_out[i] = wp.transform_point(output_transform, posed)
-
-
-@wp.kernel
-def skin_dqs_kernel(
-    first_vertex: int,
-    vertex_rest: wp.array[wp.vec3],
-    influence_joint: wp.array2d[wp.int32],
-    influence_weight: wp.array2d[float],
-    joint_real: wp.array[wp.quat],
-    joint_dual: wp.array[wp.quat],
-    joint_stretch: wp.array[wp.mat33],
-    any_stretch: wp.array[wp.int32],
-    output_transform: wp.mat44,
-    # outputs
-    vertex_out: wp.array[wp.vec3],
-):
-    # Same algorithm as UsdSkel's dualQuaternion method: scale/shear blended linearly first, rotation and
-    # translation blended as dual quaternions with signs aligned to the largest-weight (pivot) joint.
-    i = first_vertex + wp.tid()
-    rest = vertex_rest[i]
-    influence_count = influence_joint.shape[1]
-
-    pivot = int(-1)
-    pivot_weight = float(-1.0)
-    for k in range(influence_count):
-        w = influence_weight[i, k]
-        if pivot < 0 or pivot_weight < w:
-            pivot_weight = w
-            pivot = influence_joint[i, k]
-    pivot_real = wp.quat(0.0, 0.0, 0.0, 0.0)
-    if pivot >= 0:
-        pivot_real = joint_real[pivot]
-
-    real_sum = wp.quat(0.0, 0.0, 0.0, 0.0)
-    dual_sum = wp.quat(0.0, 0.0, 0.0, 0.0)
-    stretched = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(influence_count):
-        w = influence_weight[i, k]
-        if w != 0.0:
-            j = influence_joint[i, k]
-            if any_stretch[0] != 0:
-                stretched += w * (joint_stretch[j] * rest)
-            real = joint_real[j]
-            if wp.dot(real, pivot_real) < 0.0:
-                w = -w
-            real_sum += w * real
-            dual_sum += w * joint_dual[j]
-    if any_stretch[0] == 0:
-        stretched = rest
-
-    real_length = wp.length(real_sum)
-    posed = stretched
-    if real_length >= 1.0e-10:
-        real = real_sum / real_length
-        dual = dual_sum / real_length
-        posed = wp.quat_rotate(real, stretched) + dual_quat_translation(real, dual)
-    vertex_out[i] = wp.transform_point(output_transform, posed)

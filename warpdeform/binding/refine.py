@@ -29,7 +29,6 @@ import numpy as np
 import warp as wp
 
 from warpdeform.device import RangeLaunch, launch_range, resolve_device, to_device, to_host
-from warpdeform.errors import InputError
 from warpdeform.kernels.binding.projection import (
     RADIUS_BINS,
     BindingBones,
@@ -55,7 +54,15 @@ from warpdeform.kernels.binding.topology import (
     emit_half_edge_keys_kernel,
     mark_distinct_half_edges_kernel,
 )
-from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentBinding, Bones, Skeleton, SkinnedMesh
+from warpdeform.types import (
+    BIND_MODES,
+    DEFAULT_BIND_MODE,
+    AttachmentBinding,
+    BindMode,
+    Bones,
+    Skeleton,
+    SkinnedMesh,
+)
 
 from .projection import bind_closest, build_bones, driving_joints, finish_binding, project_closest
 
@@ -635,9 +642,8 @@ def contract_mesh(points, triangles, *, max_iterations: int = 60, area_ratio: fl
 
 
 def check_mode(mode: str, option: str = "--mode") -> None:
-    """Raise InputError, naming ``option``, unless ``mode`` is one of :data:`BIND_MODES`."""
-    if mode not in BIND_MODES:
-        raise InputError(f"{option} {mode!r}: choose one of {', '.join(BIND_MODES)}")
+    """Raise InputError, naming ``option``, unless ``mode`` is one of :class:`~warpdeform.types.BindMode`."""
+    BindMode.parse(mode, option)
 
 
 def bind(

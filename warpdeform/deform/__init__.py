@@ -3,29 +3,24 @@ extents of deformed frames. Imports ``binding`` (to bind a mesh that has no bind
 ``types``, ``errors`` and ``warpdeform.kernels.deform`` / ``warpdeform.kernels.rig``.
 """
 
-from .deformers import (
-    METHODS,
-    AttachmentDeformer,
-    Deformer,
-    DualQuaternionDeformer,
-    LinearBlendDeformer,
-    bone_influence_fractions,
-    driving_joints,
-    make_deformer,
-    resolve_influence,
-)
+from .attach import AttachmentDeformer, bone_influence_fractions, resolve_influence
+from .base import IDENTITY, Deformer, JointPoseInputs
+from .factory import METHODS, make_deformer, mesh_binding
 from .geometry import MeshGeometry, normal_groups
+from .skinning import DualQuaternionDeformer, LinearBlendDeformer
 
 __all__ = [
+    "IDENTITY",
     "METHODS",
     "AttachmentDeformer",
     "Deformer",
     "DualQuaternionDeformer",
+    "JointPoseInputs",
     "LinearBlendDeformer",
     "MeshGeometry",
     "bone_influence_fractions",
-    "driving_joints",
     "make_deformer",
+    "mesh_binding",
     "normal_groups",
     "resolve_influence",
 ]

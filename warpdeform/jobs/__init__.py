@@ -3,18 +3,28 @@ and a layer or report out, with the shared preamble (output checks, Warp start, 
 (``warpdeform.cli``) parses arguments and calls these. Imports every stage package.
 """
 
-from .bake import BakeReport, bake, default_output_path
-from .bind import BindReport, bind_layer, default_binding_path
-from .compare import SUMMARY_ROWS, compare, format_table
+from .bake import BakeReport, bake
+from .bind import BindReport, bind_layer
+from .common import (
+    JobStart,
+    check_output_path,
+    default_binding_path,
+    default_output_path,
+    output_beside,
+    start_job,
+)
+from .compare import compare
 
 __all__ = [
-    "SUMMARY_ROWS",
     "BakeReport",
     "BindReport",
+    "JobStart",
     "bake",
     "bind_layer",
+    "check_output_path",
     "compare",
     "default_binding_path",
     "default_output_path",
-    "format_table",
+    "output_beside",
+    "start_job",
 ]

@@ -1,8 +1,8 @@
 """``bake``: deform every skinned mesh of a UsdSkel stage over a frame range into a new USD layer.
 
-The data's path: USD stage -> rigs (io_usd) -> per-mesh deformer (binding + kernels) -> per-frame
-points, normals, extent (geometry) -> a layer of ``over``s beside the output (io_usd), renamed into
-place only when complete. Bad input raises :class:`~warpdeform.errors.InputError` before anything is
+The data's path: USD stage -> rigs (``warpdeform.usd``) -> per-mesh deformer and its binding
+(``warpdeform.deform``) -> per-frame points, normals, extent -> a layer of ``over``s beside the output
+(``warpdeform.usd``), renamed into place only when complete. Bad input raises :class:`~warpdeform.errors.InputError` before anything is
 written; the input file is only ever opened for reading.
 """
 
@@ -15,14 +15,12 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from warpdeform import __version__
-from warpdeform.binding import DEFAULT_BIND_MODE, bind_mesh, check_mode
-from warpdeform.deform import METHODS, MeshGeometry, make_deformer
-from warpdeform.device import init_warp, resolve_device
-from warpdeform.errors import InputError
-from warpdeform.types import AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
-from warpdeform.usd import OUTPUT_EXTENSIONS, BakeLayerWriter, SkelStage
+from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
+from warpdeform.jobs.common import default_output_path, start_job
+from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
+from warpdeform.usd import BakeLayerWriter
 
-__all__ = ["BakeReport", "bake", "default_output_path"]
+__all__ = ["BakeReport", "bake"]
 
 
 @dataclass
@@ -64,64 +62,17 @@ class BakeReport:
         return data
 
 
-def check_bind_mode(bind_mode: str | None) -> None:
-    if bind_mode is not None:
-        check_mode(bind_mode, "--bind")
-
-
-def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None, device) -> tuple[AttachmentBinding, str]:
-    """The binding to deform ``mesh`` with, and where it came from (``stored`` or the mode used)."""
-    if bind_mode is None and mesh.binding_problem is not None:
-        raise InputError(mesh.binding_problem)
-    if bind_mode is None and mesh.binding is not None:
-        return mesh.binding, "stored"
-    mode = bind_mode or DEFAULT_BIND_MODE
-    return bind_mesh(mesh, skeleton, mode=mode, device=device), mode
-
-
-def default_output_path(input_path: str, folder: str | None = None) -> str:
-    """``<stem>.baked.usdc`` beside the input (or in ``folder``)."""
-    stem = os.path.splitext(os.path.basename(input_path))[0]
-    return os.path.join(folder if folder is not None else os.path.dirname(os.path.abspath(input_path)), f"{stem}.baked.usdc")
-
-
-def check_output_path(input_path: str, output_path: str, *, force: bool) -> str:
-    """Validate where a bake may write, before any work. Returns the absolute output path.
-
-    Raises:
-        InputError: wrong extension, output equals input, exists without ``force``, or the folder is
-            missing or not writable.
-    """
-    output = os.path.abspath(output_path)
-    extension = os.path.splitext(output)[1].lower()
-    if extension not in OUTPUT_EXTENSIONS:
-        raise InputError(f"{output_path}: the output must end in {', '.join(OUTPUT_EXTENSIONS)}")
-    source = os.path.abspath(input_path)
-    if output == source or (os.path.exists(output) and os.path.exists(source) and os.path.samefile(output, source)):
-        raise InputError(f"{output_path}: the output is the input file; choose another -o OUTPUT")
-    if os.path.exists(output) and not force:
-        raise InputError(f"{output_path}: already exists (use --force to replace it)")
-    if os.path.isdir(output):
-        raise InputError(f"{output_path}: is a folder")
-    folder = os.path.dirname(output)
-    if not os.path.isdir(folder):
-        raise InputError(f"{folder}: the output folder does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{folder}: the output folder is not writable")
-    return output
-
-
 def bake(
     input_path: str,
     output_path: str | None = None,
     *,
     frames: str | None = None,
-    method: str = "attach",
-    device: str | None = "cpu",
+    method: Method | str = Method.ATTACH,
+    device: str | None = None,
     force: bool = False,
     progress: bool = False,
     settings: AttachmentSettings | None = None,
-    bind_mode: str | None = None,
+    bind_mode: BindMode | str | None = None,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -130,13 +81,14 @@ def bake(
         output_path: ``.usda``, ``.usdc`` or ``.usd`` file to create; default ``<stem>.baked.usdc``
             beside the input.
         frames: usdrecord-style FRAMESPEC (``1:48x1``); default the stage's start to end time code.
-        method: ``attach`` (attachment deformation, default), ``lbs`` or ``dqs`` (the asset's weights).
-        device: Warp device (``cpu``, ``cuda:0``).
+        method: a :class:`~warpdeform.types.Method`: ``attach`` (attachment deformation, default), ``lbs``
+            or ``dqs`` (the asset's weights).
+        device: Warp device (``cpu``, ``cuda:0``); None is Warp's default device.
         force: replace an existing output.
         progress: show a progress bar on stderr.
         settings: attachment deformation settings (default :class:`AttachmentSettings`); the skeleton's
             authored ``warpdeform:*`` controls and influences apply on top.
-        bind_mode: binding mode for ``attach`` (:data:`~warpdeform.refine.BIND_MODES`). None uses each
+        bind_mode: a :class:`~warpdeform.types.BindMode` for ``attach``. None uses each
             mesh's stored binding (``warpdeform bind``) and binds meshes without one with the default
             mode; a mode binds every mesh afresh with it.
 
@@ -144,16 +96,10 @@ def bake(
         InputError: bad input or output; nothing is written.
     """
     started = _time.perf_counter()
-    if method not in METHODS:
-        raise InputError(f"--method {method!r}: choose one of {', '.join(METHODS)}")
-    check_bind_mode(bind_mode)
-    if output_path is None:
-        output_path = default_output_path(input_path)
-    output = check_output_path(input_path, output_path, force=force)
-    init_warp()
-    warp_device = resolve_device(device)
-
-    source = SkelStage(input_path)
+    method = Method.parse(method, "--method").value
+    bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
+    job = start_job(input_path, device=device, output_path=output_path or default_output_path(input_path), force=force)
+    source, warp_device, output = job.source, job.device, job.output
     times, frame_range = source.sample_times(frames)
     # Read and check every transform before any output exists (NaN/inf animation is bad input).
     joint_samples = [np.stack([source.joint_transforms(r, t) for t in times]) for r in range(len(source.rigs))]
@@ -171,14 +117,14 @@ def bake(
         device=str(warp_device),
         frame_range=frame_range,
         sample_count=len(times),
-        settings={f.name: getattr(settings, f.name) for f in fields(settings)} if method == "attach" else {},
+        settings={f.name: _plain(getattr(settings, f.name)) for f in fields(settings)} if method == "attach" else {},
         warnings=list(source.warnings),
     )
     jobs = []
     for r, rig in enumerate(source.rigs):
         for m, mesh in enumerate(rig.meshes):
-            binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, warp_device) if method == "attach"
-                                       else (None, None))
+            binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
+                                       if method == "attach" else (None, None))
             deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
             geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
             jobs.append((r, m, mesh, deformer, geometry))
@@ -239,6 +185,11 @@ def bake(
         raise
     report.seconds = _time.perf_counter() - started
     return report
+
+
+def _plain(value):
+    """A setting as the report and the layer store it (a :class:`~warpdeform.types.Choice` as its string)."""
+    return value.value if isinstance(value, Choice) else value
 
 
 def _layer_safe(settings: dict) -> dict:

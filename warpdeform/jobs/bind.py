@@ -1,8 +1,9 @@
 """``bind``: compute an attachment binding for every skinned mesh of a stage and store it in a new layer.
 
-The data's path: USD stage -> rigs (io_usd) -> per mesh, bones and binding (refine) -> binding-quality
-report (refine.bind_mesh_with_report: one connectivity and BVH build for both) -> a layer of ``over``s holding the binding as primvars (io_usd,
-BINDING_ATTRIBUTES), renamed into place only when complete. ``bake`` and ``compare`` then use the
+The data's path: USD stage -> rigs (``warpdeform.usd``) -> per mesh, bones, binding and its quality
+report (``warpdeform.binding.bind_mesh_with_report``: one connectivity and BVH build for both) -> a
+layer of ``over``s holding the binding as primvars (``warpdeform.usd``), renamed into place only when
+complete. ``bake`` and ``compare`` then use the
 stored binding instead of binding again; a TD can inspect or edit it like any primvar.
 """
 
@@ -13,13 +14,12 @@ import time as _time
 from dataclasses import asdict, dataclass, field
 
 from warpdeform import __version__
-from warpdeform.binding import DEFAULT_BIND_MODE, bind_mesh_with_report, check_mode
-from warpdeform.device import init_warp, resolve_device
-from warpdeform.usd import BindingLayerWriter, SkelStage
+from warpdeform.binding import bind_mesh_with_report
+from warpdeform.jobs.common import default_binding_path, start_job
+from warpdeform.types import DEFAULT_BIND_MODE, BindMode
+from warpdeform.usd import BindingLayerWriter
 
-from .bake import check_output_path
-
-__all__ = ["BindReport", "bind_layer", "default_binding_path"]
+__all__ = ["BindReport", "bind_layer"]
 
 
 @dataclass
@@ -59,18 +59,12 @@ class BindReport:
         return "\n".join(lines)
 
 
-def default_binding_path(input_path: str, folder: str | None = None) -> str:
-    """``<stem>.binding.usda`` beside the input (or in ``folder``): text, so a TD can read it."""
-    stem = os.path.splitext(os.path.basename(input_path))[0]
-    return os.path.join(folder if folder is not None else os.path.dirname(os.path.abspath(input_path)), f"{stem}.binding.usda")
-
-
 def bind_layer(
     input_path: str,
     output_path: str | None = None,
     *,
-    mode: str = DEFAULT_BIND_MODE,
-    device: str | None = "cpu",
+    mode: BindMode | str = DEFAULT_BIND_MODE,
+    device: str | None = None,
     force: bool = False,
 ) -> BindReport:
     """Bind every skinned mesh of ``input_path`` with ``mode`` and write the bindings to a new layer.
@@ -78,21 +72,17 @@ def bind_layer(
     Args:
         input_path: a USD file with at least one SkelRoot and skinned Mesh (never modified).
         output_path: ``.usda``, ``.usdc`` or ``.usd`` file to create; default ``<stem>.binding.usda``.
-        mode: one of :data:`~warpdeform.refine.BIND_MODES`.
-        device: Warp device.
+        mode: a :class:`~warpdeform.types.BindMode`.
+        device: Warp device; None is Warp's default device.
         force: replace an existing output.
 
     Raises:
         InputError: bad input, mode or output; nothing is written.
     """
     started = _time.perf_counter()
-    check_mode(mode)
-    if output_path is None:
-        output_path = default_binding_path(input_path)
-    output = check_output_path(input_path, output_path, force=force)
-    init_warp()
-    warp_device = resolve_device(device)
-    source = SkelStage(input_path)
+    mode = BindMode.parse(mode, "--mode").value
+    job = start_job(input_path, device=device, output_path=output_path or default_binding_path(input_path), force=force)
+    source, warp_device, output = job.source, job.device, job.output
     report = BindReport(input=os.path.abspath(input_path), output=output, mode=mode, device=str(warp_device),
                         warnings=list(source.warnings))
     results = []

@@ -3,36 +3,52 @@ wrapper, self-intersections). Imports ``binding``, ``rig``, ``device``, ``types`
 ``warpdeform.kernels.quality``.
 """
 
-from .metrics import (
-    JointZone,
+from .compare import (
+    SUMMARY_ROWS,
+    MethodSummary,
+    format_table,
+    summarise,
+)
+from .pose import (
+    PoseMeasure,
+    PoseMetrics,
     ZoneMetrics,
+    measure_pose,
+)
+from .primitives import (
+    SurfaceMesh,
     cast_rays,
     dihedral_angles,
     distance_to_bone_axis,
     distance_to_segments,
     interior_edges,
-    joint_zones,
-    measure_pose,
     self_intersections,
     signed_volume,
-    smoothing_zone_mask,
     triangle_volumes,
     turning_angles,
 )
+from .zones import JointZone, joint_zones, smoothing_zone_mask
 
 __all__ = [
+    "SUMMARY_ROWS",
     "JointZone",
+    "MethodSummary",
+    "PoseMeasure",
+    "PoseMetrics",
+    "SurfaceMesh",
     "ZoneMetrics",
     "cast_rays",
     "dihedral_angles",
     "distance_to_bone_axis",
     "distance_to_segments",
+    "format_table",
     "interior_edges",
     "joint_zones",
     "measure_pose",
     "self_intersections",
     "signed_volume",
     "smoothing_zone_mask",
+    "summarise",
     "triangle_volumes",
     "turning_angles",
 ]

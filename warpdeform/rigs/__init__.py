@@ -6,6 +6,7 @@ stages), ``device``, ``types`` and ``warpdeform.kernels.rigs``.
 from .sdf import (
     LabelledRig,
     armpit,
+    capsule_union_field,
     creature,
     crotch,
     multi_component,
@@ -41,6 +42,7 @@ __all__ = [
     "LabelledRig",
     "armpit",
     "capped_cylinder",
+    "capsule_union_field",
     "creature",
     "crotch",
     "cylinder_elbow",

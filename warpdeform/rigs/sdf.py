@@ -16,7 +16,7 @@ from warpdeform.types import Skeleton
 
 from .synthetic import translation_matrix
 
-__all__ = ["LabelledRig", "armpit", "creature", "crotch", "multi_component", "touching_fingers"]
+__all__ = ["LabelledRig", "armpit", "capsule_union_field", "creature", "crotch", "multi_component", "touching_fingers"]
 
 
 @dataclass
@@ -58,11 +58,25 @@ def _smooth_min(a, b, k):
     return np.minimum(a, b) - h * h * k * 0.25
 
 
-def _capsule_union_field(capsules, blend):
-    """A grid field function for :func:`_polygonise`: capsules smooth-unioned in order, evaluated by a
-    Warp kernel exactly near the surface and from a grid four times coarser elsewhere (the distance
-    is 1-Lipschitz, so a coarse node farther than a coarse cell from the surface keeps its sign over
-    the fine nodes around it, and marching cubes needs only the signs there)."""
+def capsule_union_field(capsules, blend):
+    """The signed distance of a smooth union of capsules on a regular grid, as marching cubes needs it.
+
+    The capsules are smooth-unioned in order (polynomial smooth min of width ``blend``, the fold of
+    ``kernels/rigs/sdf.py``'s ``evaluate_capsule_union_kernel``). The returned function evaluates the
+    kernel on a grid four times coarser, then exactly at every fine node whose nearest coarse value is
+    within six fine cells of the surface, and keeps the coarse value elsewhere: the distance is
+    1-Lipschitz, so a coarse node farther than a coarse cell from the surface has the sign of the fine
+    nodes around it, and marching cubes needs only the signs there. This is the ``grid_field`` the SDF rigs hand to marching cubes (``creature``).
+
+    Args:
+        capsules: sequence of (head (3,), tail (3,), radius) capsules.
+        blend: width of the smooth-min fillet between consecutive capsules, > 0.
+
+    Returns:
+        A function ``field(lower, counts, spacing)`` of the grid's lower corner (3,), its node counts
+        per axis (3,) and its node spacing, returning the field as a float64 array of shape ``counts``
+        (node ``(i, j, k)`` at ``lower + spacing * (i, j, k)``). It runs on the CPU.
+    """
 
     def evaluate(lower, counts, spacing):
         import warp as wp
@@ -345,7 +359,7 @@ def creature(spacing: float = 0.03) -> LabelledRig:
         capsule_limb.append(joint_limb[p])  # the flesh of a bone moves with the joint that drives it
     k = 0.05
     points, triangles = _polygonise(None, (-3.8, -3.5, -2.9), (3.8, 4.1, 0.8), spacing,
-                                    grid_field=_capsule_union_field(capsules, k))
+                                    grid_field=capsule_union_field(capsules, k))
     limbs = sorted(set(capsule_limb))
     per_limb = [np.min([_capsule(points, *c) for c, owner in zip(capsules, capsule_limb, strict=True) if owner == limb], axis=0)
                 for limb in limbs]

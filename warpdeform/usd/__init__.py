@@ -4,21 +4,24 @@ Owns: opening stages and reading rigs through UsdSkel (skeletons, skinned meshes
 controls), the stored binding's primvars and topology fingerprint, the bake and binding layer writers
 with their atomic save, and authoring the project's synthetic stages. Imports ``warpdeform.types`` and
 ``warpdeform.errors`` only.
+
+Modules, one job each: ``stage`` (open a stage, read its rigs, per-time transforms), ``mesh`` (one
+skinned Mesh prim), ``stored_binding`` (the binding's attributes, fingerprint, reading and authoring
+it), ``layers`` (the layer writers and their atomic save), ``author`` (synthetic stages) and
+``values`` (small helpers they share).
 """
 
-from .stage import (
-    BINDING_ATTRIBUTES,
+from warpdeform.usd.author import author_skinned_stage
+from warpdeform.usd.layers import OUTPUT_EXTENSIONS, BakeLayerWriter, BindingLayerWriter
+from warpdeform.usd.stage import (
     CONTROL_ATTRIBUTES,
     INFLUENCE_ATTRIBUTE,
-    OUTPUT_EXTENSIONS,
-    BakeLayerWriter,
-    BindingLayerWriter,
     SkelStage,
     StageInfo,
-    author_skinned_stage,
     open_stage,
     parse_frame_spec,
 )
+from warpdeform.usd.stored_binding import BINDING_ATTRIBUTES
 
 __all__ = [
     "BINDING_ATTRIBUTES",

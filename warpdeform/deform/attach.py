@@ -1,135 +1,32 @@
-"""Per-frame deformers: attachment (the default), linear blend and dual quaternion skinning.
-
-A deformer is built once per mesh (all device buffers allocated and its launches recorded up front)
-and called every frame with the skeleton's pose; ``deform`` writes into a preallocated output and
-allocates no device memory per frame. CPU and CUDA run the same kernels; the device is chosen at
-construction.
-
-The pose is given as joint-to-skeleton-space transforms (what ``UsdSkel.SkeletonQuery.
-ComputeJointSkelTransforms`` returns) plus the skeleton-space -> mesh-space transform of the frame,
-so the output is in the mesh's own space, ready to author as its ``points``. Per frame the host only
-uploads the joint transforms; bone ends, rotations and dual quaternions are computed by kernels
-(``kernels/pose.py``).
-"""
+"""Attachment deformation (Toothman & Neff; METHOD.md sections 3-4): the per-frame deformer and the
+influence lengths and fractions it reads."""
 
 from __future__ import annotations
 
 import numpy as np
 import warp as wp
 
-from warpdeform.binding import (
-    default_influence,
-    distal_partners,
-    driving_joints,
-    joint_parent_bones,
-    twist_split_joints,
-)
-from warpdeform.device import (
-    RangeLaunch,
-    Readback,
-    Staging,
-    column_matrices,
-    resolve_device,
-    to_device,
-    warp_mat44,
-)
+from warpdeform.binding import default_influence, distal_partners, joint_parent_bones, twist_split_joints
+from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
+from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.attach import (
     AttachmentBones,
     AttachmentJoints,
     AttachmentOptions,
     make_deform_attachment_kernel,
-    skin_dqs_kernel,
-    skin_lbs_kernel,
 )
-from warpdeform.kernels.rig.pose import (
-    pose_bone_ends_kernel,
-    pose_dual_quaternion_kernel,
-    pose_joint_rotations_kernel,
+from warpdeform.kernels.rig.pose import pose_bone_ends_kernel, pose_joint_rotations_kernel
+from warpdeform.types import (
+    AttachmentBinding,
+    AttachmentSettings,
+    JointControls,
+    Profile,
+    Skeleton,
+    Smoothing,
 )
-from warpdeform.types import AttachmentBinding, AttachmentSettings, JointControls, Skeleton, SkinnedMesh
 
-__all__ = [
-    "METHODS",
-    "AttachmentDeformer",
-    "Deformer",
-    "DualQuaternionDeformer",
-    "LinearBlendDeformer",
-    "bone_influence_fractions",
-    "driving_joints",
-    "make_deformer",
-    "resolve_influence",
-]
-
-METHODS = ("attach", "lbs", "dqs")
-
-_IDENTITY = np.eye(4)
-
-# UsdSkel's threshold (GfIsClose) for treating a joint's scale/shear part as the identity.
-_STRETCH_TOLERANCE = 1e-6
-
-
-class Deformer:
-    """Common interface: ``deform(joint_skel, skel_to_mesh) -> wp.array`` and ``download()``."""
-
-    method: str = ""
-
-    def __init__(self, skeleton: Skeleton, vertex_count: int, *, device=None):
-        self.skeleton = skeleton
-        self.device = resolve_device(device)
-        self.vertex_count = int(vertex_count)
-        self._output = Readback(self.vertex_count, wp.vec3, self.device)
-        self._command: RangeLaunch | None = None
-
-    @property
-    def points(self) -> wp.array:
-        """The output array, (vertex_count,) wp.vec3 on the deformer's device, mesh space."""
-        return self._output.array
-
-    def deform(
-        self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None = None, controls: JointControls | None = None
-    ) -> wp.array:
-        """Pose the mesh.
-
-        Args:
-            joint_skel: joint-to-skeleton-space transforms, (joint_count, 4, 4) float64 row-vector.
-            skel_to_mesh: skeleton space -> mesh space at this frame, (4, 4) row-vector; None = identity.
-            controls: per-joint shape controls for this frame (attachment deformation only; None keeps
-                the last ones, neutral at first).
-
-        Returns:
-            The deformer's output array (reused every call), (vertex_count,) wp.vec3, mesh space.
-        """
-        joint_skel = np.asarray(joint_skel, dtype=np.float64)
-        if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
-            raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
-        self._stage(joint_skel, controls)
-        self._command.set_param("output_transform", warp_mat44(_IDENTITY if skel_to_mesh is None else skel_to_mesh))
-        self._command.launch()
-        return self._output.array
-
-    def download(self) -> np.ndarray:
-        """Host view (vertex_count, 3) float32 of the last output; reused by the next frame."""
-        return self._output.download()
-
-    def _stage(self, joint_skel: np.ndarray, controls: JointControls | None) -> None:
-        """Refresh the device inputs of the recorded launch ``self._command`` for this pose."""
-        raise NotImplementedError
-
-
-class _JointPoseInputs:
-    """Device copies of a skeleton's inverse bind transforms and, per frame, its posed joints."""
-
-    def __init__(self, skeleton: Skeleton, device, *, slots: int):
-        self.joint_count = skeleton.joint_count
-        self.joint_skel = Staging(slots, wp.mat44, device)
-        self.joint_skel.host_view[...] = np.eye(4, dtype=np.float32)  # extra slots stay the identity
-        inverse = np.repeat(np.eye(4)[None], slots, axis=0)
-        inverse[: self.joint_count] = skeleton.joint_bind_inverse
-        self.joint_bind_inverse = to_device(column_matrices(inverse), wp.mat44, device)
-
-    def upload(self, joint_skel: np.ndarray) -> None:
-        self.joint_skel.upload(np.swapaxes(joint_skel, -1, -2), count=self.joint_count)  # to column vectors
+__all__ = ["AttachmentDeformer", "bone_influence_fractions", "resolve_influence"]
 
 
 class AttachmentDeformer(Deformer):
@@ -139,7 +36,7 @@ class AttachmentDeformer(Deformer):
     its joint-relative rotation and that rotation's swing/twist split (with signs kept coherent from
     frame to frame, so blends stay continuous through half turns); a bone kernel computes the posed
     bone ends; the vertex kernel applies smoothing, twist distribution, length adjustment, crease
-    rigidity and thickness controls (``kernels/skinning.py``). Call :meth:`reset_history` before
+    rigidity and thickness controls (``kernels/deform/attach.py``). Call :meth:`reset_history` before
     jumping to an unrelated frame.
     """
 
@@ -165,7 +62,7 @@ class AttachmentDeformer(Deformer):
         rho_plus, rho_minus = bone_influence_fractions(bones, self.joint_influence)
         parent_bone = joint_parent_bones(bones, skeleton)
 
-        self._joints_in = _JointPoseInputs(skeleton, device, slots=joint_count)
+        self._joints_in = JointPoseInputs(skeleton, device, slots=joint_count)
         joint_parent = to_device(skeleton.joint_parent.astype(np.int32), wp.int32, device)
         joint_rotation = wp.empty(joint_count, dtype=wp.quat, device=device)
         joint_relative = wp.empty(joint_count, dtype=wp.quat, device=device)
@@ -248,8 +145,8 @@ class AttachmentDeformer(Deformer):
         joint_data.joint_bulge_center = self._controls["bulge_center"].array
         joint_data.joint_bulge_width = self._controls["bulge_width"].array
         options = AttachmentOptions()
-        options.smoothing = {"none": 0, "s1": 1, "s2": 2}[settings.smoothing]
-        options.smooth_profile = int(settings.profile == "smoothstep")
+        options.smoothing = {"none": 0, "s1": 1, "s2": 2}[Smoothing.parse(settings.smoothing).value]
+        options.smooth_profile = int(Profile.parse(settings.profile) is Profile.SMOOTHSTEP)
         options.split_twist = int(settings.split_twist)
         options.length_adjust = int(settings.length_adjust)
         options.concave_clamp = int(settings.concave_clamp)
@@ -284,7 +181,7 @@ class AttachmentDeformer(Deformer):
                 settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1],
             )
             self._commands[key] = RangeLaunch(
-                kernel, self.vertex_count, inputs=[*self._vertex_inputs, options, warp_mat44(_IDENTITY)],
+                kernel, self.vertex_count, inputs=[*self._vertex_inputs, options, warp_mat44(IDENTITY)],
                 outputs=[self._output.array], device=self.device, threads=self._threads,
             )
         self._command = self._commands[key]
@@ -310,10 +207,8 @@ class AttachmentDeformer(Deformer):
 
 
 def _check_settings(settings: AttachmentSettings) -> None:
-    if settings.smoothing not in ("none", "s1", "s2"):
-        raise InputError(f"smoothing {settings.smoothing!r}: choose s2, s1 or none")
-    if settings.profile not in ("linear", "smoothstep"):
-        raise InputError(f"profile {settings.profile!r}: choose linear or smoothstep")
+    Smoothing.parse(settings.smoothing, "smoothing")
+    Profile.parse(settings.profile, "profile")
     if not 0.0 <= settings.crease_width <= 1.0:
         raise InputError(f"crease width {settings.crease_width}: must lie in [0, 1]")
 
@@ -359,120 +254,3 @@ def bone_influence_fractions(bones, joint_influence: np.ndarray) -> tuple[np.nda
     plus = np.clip(np.nan_to_num(plus, nan=0.5, posinf=0.5), 0.05, 0.5)
     minus = np.clip(np.nan_to_num(minus, nan=0.5, posinf=0.5), 0.05, 0.5)
     return plus.astype(np.float32), minus.astype(np.float32)
-
-
-class _WeightedDeformer(Deformer):
-    """Shared set-up of the weight-based baselines: rest points in skeleton space and influences."""
-
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None):
-        super().__init__(skeleton, mesh.point_count, device=device)
-        if mesh.joint_indices.size == 0:
-            raise InputError(f"mesh {mesh.path}: has no joint influences, so --method {self.method} cannot skin it")
-        self._rest = to_device(mesh.points_skel, wp.vec3, self.device)
-        self._influence_joint = to_device(mesh.joint_indices.astype(np.int32), wp.int32, self.device)
-        self._influence_weight = to_device(mesh.joint_weights.astype(np.float32), float, self.device)
-        # One slot past the skeleton's joints holds the identity, for mesh joints the skeleton lacks.
-        self._slot_count = skeleton.joint_count + 1
-
-
-class LinearBlendDeformer(_WeightedDeformer):
-    """Linear blend skinning from the asset's joint weights, matching ``UsdSkel.SkinPointsLBS``."""
-
-    method = "lbs"
-
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh, device=device)
-        self._joint_matrix = Staging(self._slot_count, wp.mat44, self.device)
-        self._joint_matrix.host_view[...] = np.eye(4, dtype=np.float32)
-        self._command = RangeLaunch(
-            skin_lbs_kernel,
-            self.vertex_count,
-            inputs=[self._rest, self._influence_joint, self._influence_weight, self._joint_matrix.array, warp_mat44(_IDENTITY)],
-            outputs=[self._output.array],
-            device=self.device,
-            threads=threads,
-        )
-
-    def _stage(self, joint_skel, controls=None):
-        # Skinning transforms inv(bind) * skel in float64 on the host (a few joints), then float32 columns.
-        skinning = self.skeleton.joint_bind_inverse @ joint_skel
-        self._joint_matrix.upload(np.swapaxes(skinning, -1, -2), count=self.skeleton.joint_count)
-
-
-class DualQuaternionDeformer(_WeightedDeformer):
-    """Dual quaternion skinning from the asset's joint weights, matching UsdSkel's dualQuaternion method."""
-
-    method = "dqs"
-
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh, device=device)
-        device = self.device
-        slots = self._slot_count
-        self._joints = _JointPoseInputs(skeleton, device, slots=slots)
-        identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (slots, 1))
-        self._joint_real = to_device(identity_real, wp.quat, device)
-        self._joint_dual = wp.zeros(slots, dtype=wp.quat, device=device)
-        self._joint_stretch = to_device(np.repeat(np.eye(3, dtype=np.float32)[None], slots, axis=0), wp.mat33, device)
-        self._any_stretch = wp.zeros(1, dtype=wp.int32, device=device)
-        self._pose = wp.launch(
-            pose_dual_quaternion_kernel,
-            dim=skeleton.joint_count,
-            inputs=[self._joints.joint_skel.array, self._joints.joint_bind_inverse, _STRETCH_TOLERANCE],
-            outputs=[self._joint_real, self._joint_dual, self._joint_stretch, self._any_stretch],
-            device=device,
-            record_cmd=True,
-        )
-        self._command = RangeLaunch(
-            skin_dqs_kernel,
-            self.vertex_count,
-            inputs=[
-                self._rest,
-                self._influence_joint,
-                self._influence_weight,
-                self._joint_real,
-                self._joint_dual,
-                self._joint_stretch,
-                self._any_stretch,
-                warp_mat44(_IDENTITY),
-            ],
-            outputs=[self._output.array],
-            device=device,
-            threads=threads,
-        )
-
-    def _stage(self, joint_skel, controls=None):
-        self._joints.upload(joint_skel)
-        self._any_stretch.zero_()
-        self._pose.launch()
-
-
-def make_deformer(
-    method: str,
-    skeleton: Skeleton,
-    mesh: SkinnedMesh,
-    *,
-    binding: AttachmentBinding | None = None,
-    settings: AttachmentSettings | None = None,
-    device=None,
-    threads: int | None = None,
-) -> Deformer:
-    """Build the deformer of ``method`` (``attach``, ``lbs`` or ``dqs``) for one mesh.
-
-    For ``attach`` without a ``binding``, the mesh's stored binding is used (``mesh.binding``), else it is
-    bound with the default mode (:func:`warpdeform.refine.bind_mesh`).
-    """
-    if method == "attach":
-        if binding is None and mesh.binding_problem is not None:
-            raise InputError(mesh.binding_problem)
-        if binding is None:
-            binding = mesh.binding
-        if binding is None:
-            from warpdeform.binding import bind_mesh
-
-            binding = bind_mesh(mesh, skeleton, device=device)
-        return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)
-    if method == "lbs":
-        return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads)
-    if method == "dqs":
-        return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads)
-    raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

@@ -1,0 +1,371 @@
+"""Slow NumPy references for the binding stage (warpdeform.binding, kernels/binding): closest and
+visible projection, ray casting per component, envelopes, bone adjacency and hops, Laplacian smoothing,
+reprojection, adjacency repair, the binding report's edge metrics, mesh topology and the twist-split rule
+(METHOD.md 5.2-5.5)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def closest_projection(points, bone_head, bone_tail, bone_candidate):
+    """Per vertex: (bone, t, offset) of the nearest candidate segment; ties -> least overshoot -> lowest index."""
+    n = len(points)
+    bones = np.full(n, -1, dtype=np.int64)
+    ts = np.zeros(n)
+    offsets = np.zeros((n, 3))
+    for i, v in enumerate(np.asarray(points, dtype=np.float64)):
+        best = None
+        for b in range(len(bone_head)):
+            if not bone_candidate[b]:
+                continue
+            p, c = np.asarray(bone_head[b], float), np.asarray(bone_tail[b], float)
+            a, t = closest_point_on_segment(v, p, c)
+            key = (np.linalg.norm(v - a), _overshoot(v, p, c))
+            if best is None or key < best[0]:
+                best = (key, b, t, v - a)
+        if best is not None:
+            _, bones[i], ts[i], offsets[i] = best
+    return bones, ts, offsets
+
+
+def ray_hits(points, triangles, origin, direction):
+    """(distance, face, edge margin) of every triangle (either side) a ray crosses at distance >= 0,
+    vectorised Moller-Trumbore; the margin is the smallest barycentric coordinate (near 0: the ray grazes
+    an edge, where float32 and float64 may disagree)."""
+    p = np.asarray(points, float)
+    tri = np.asarray(triangles, np.int64).reshape(-1, 3)
+    v0, v1, v2 = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+    e1, e2 = v1 - v0, v2 - v0
+    h = np.cross(direction, e2)
+    det = np.einsum("ij,ij->i", e1, h)
+    ok = np.abs(det) > 1e-12
+    det = np.where(ok, det, 1.0)
+    s = origin - v0
+    u = np.einsum("ij,ij->i", s, h) / det
+    q = np.cross(s, e1)
+    w = q @ direction / det
+    t = np.einsum("ij,ij->i", e2, q) / det
+    margin = np.minimum(np.minimum(u, w), 1 - u - w)
+    hit = ok & (margin >= -1e-4) & (t >= 0)
+    return t[hit], np.nonzero(hit)[0], margin[hit]
+
+
+def components(vertex_count, triangles):
+    """(face component, vertex component) by union-find over face corners; -1 for vertices on no face."""
+    parent = list(range(vertex_count))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for a, b, c in triangles:
+        for x, y in ((a, b), (b, c)):
+            rx, ry = find(int(x)), find(int(y))
+            if rx != ry:
+                parent[max(rx, ry)] = min(rx, ry)
+    roots = {}
+    face = np.array([roots.setdefault(find(int(t[0])), len(roots)) for t in triangles], np.int64)
+    used = np.zeros(vertex_count, bool)
+    used[np.asarray(triangles).ravel()] = True
+    vertex = np.array([roots[find(i)] if used[i] else -1 for i in range(vertex_count)], np.int64)
+    return face, vertex
+
+
+def sees_vertex(points, triangles, face_component, vertex_component, origin, vertex, epsilon):
+    """METHOD.md 5.2 with per-component occlusion: (visible, ambiguous). Visible when the first face of
+    the vertex's own component that the segment origin -> vertex crosses before (1 - epsilon) of its
+    length is incident to it, or there is none. Ambiguous when a crossing grazes an edge or the cut-off,
+    where float32 may decide either way."""
+    target = np.asarray(points[vertex], float)
+    offset = target - np.asarray(origin, float)
+    distance = np.linalg.norm(offset)
+    component = vertex_component[vertex]
+    if distance <= 0 or component < 0:
+        return 1, False
+    mine = np.nonzero(face_component == component)[0]
+    t, face, margin = ray_hits(points, np.asarray(triangles)[mine], np.asarray(origin, float), offset / distance)
+    cut = distance * (1 - epsilon)
+    faces = mine[face]
+    incident = np.array([vertex in triangles[f] for f in faces], bool)
+    band = 1e-5 * distance
+    grazing = np.abs(margin) < 1e-5
+    clear = ~grazing & (t <= cut - band)
+    first_clear = t[clear].min() if clear.any() else cut
+    # Only a doubtful crossing before the first certain one can change the answer.
+    ambiguous = bool(np.any(~incident & (t <= first_clear + band) & (grazing | (np.abs(t - cut) < band))))
+    keep = (t <= cut) & (margin >= 0)
+    if not keep.any():
+        return 1, ambiguous
+    first = mine[face[keep][np.argmin(t[keep])]]
+    return int(vertex in triangles[first]), ambiguous
+
+
+def closest_point_on_segment(v, head, tail):
+    """(closest point, clamped t) of the segment head -> tail to v (a point bone: its head, t = 0)."""
+    axis = tail - head
+    lsq = axis @ axis
+    t = 0.0 if lsq == 0 else min(max((v - head) @ axis / lsq, 0.0), 1.0)
+    return head + t * axis, t
+
+
+def _overshoot(v, head, tail):
+    axis = tail - head
+    length = np.sqrt(axis @ axis)
+    if length == 0:
+        return 0.0
+    along = (v - head) @ axis / length
+    return max(-along, along - length, 0.0)
+
+
+def envelope_radius(radius, open_end, b, t):
+    """Linear between bin centres; 0 past an end that another bone continues."""
+    if t <= 0 and not open_end[b] & 1:
+        return 0.0
+    if t >= 1 and not open_end[b] & 2:
+        return 0.0
+    bins = radius.shape[1]
+    return float(np.interp(t, (np.arange(bins) + 0.5) / bins, radius[b]))
+
+
+def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
+                    adjacent=None):
+    """Per vertex (bone, t, attachment, visible, margin, ambiguous): the best-scoring visible bone among the
+    ``candidate_count`` best by envelope score (ties: within the tolerance, least overshoot); none
+    visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k.
+    With ``adjacent`` (bone adjacency), a chosen bone that shares a joint with a hidden nearest bone (plain
+    distance, lowest index on ties) gives way to it, flagged."""
+    n = len(points)
+    out_bone = np.zeros(n, np.int64)
+    out_t, out_margin = np.zeros(n), np.zeros(n)
+    out_attach = np.zeros((n, 3))
+    out_visible = np.zeros(n, np.int64)
+    out_ambiguous = np.zeros(n, bool)
+    for i in range(n):
+        v = np.asarray(points[i], float)
+        ranked = []
+        for b in range(len(head)):
+            if candidate[b]:
+                a, t = closest_point_on_segment(v, head[b], tail[b])
+                ranked.append((np.linalg.norm(v - a) - envelope_radius(radius, open_end, b, t), b, a, t))
+        ranked.sort(key=lambda item: (item[0], item[1]))
+        # Scores this close at the edge of the candidate set may fall either side of it in float32.
+        if len(ranked) > candidate_count:
+            out_ambiguous[i] |= abs(ranked[candidate_count][0] - ranked[candidate_count - 1][0]) < 1e-5
+        best, second = None, np.inf
+        seen_keys = []
+        for score, b, a, t in ranked[:candidate_count]:
+            seen, unsure = sees(a, i)
+            out_ambiguous[i] |= unsure
+            if not seen:
+                continue
+            overshoot = _overshoot(v, head[b], tail[b])
+            seen_keys.append((score, overshoot, b))
+            better = best is None or score < best[0] - tie_tolerance or (
+                score <= best[0] + tie_tolerance and overshoot < best[1] - tie_tolerance)
+            if better:
+                if best is not None:
+                    second = min(second, best[0])
+                best = (score, overshoot, b, a, t)
+            else:
+                second = min(second, score)
+        if best is not None and adjacent is not None:
+            # The nearest bone as closest projection picks it: ties within the tolerance by overshoot.
+            plain, plain_key = None, None
+            for b in range(len(head)):
+                if not candidate[b]:
+                    continue
+                d, o = np.linalg.norm(v - closest_point_on_segment(v, head[b], tail[b])[0]), _overshoot(v, head[b], tail[b])
+                if plain is None or d < plain_key[0] - tie_tolerance or (
+                        d <= plain_key[0] + tie_tolerance and o < plain_key[1] - tie_tolerance):
+                    if plain is not None:
+                        # Decisions this close to the tolerance can go either way in float32.
+                        out_ambiguous[i] |= abs(abs(d - plain_key[0]) - tie_tolerance) < 1e-6
+                    plain, plain_key = b, (d, o)
+            if plain != best[2] and adjacent[best[2], plain]:
+                a, t = closest_point_on_segment(v, head[plain], tail[plain])
+                seen, unsure = sees(a, i)
+                out_ambiguous[i] |= unsure
+                if not seen:
+                    best = None
+                    ranked = [(0.0, plain, a, t)]
+        if best is not None:
+            # Two visible bones equal in score and overshoot within the tolerance: rank order decides.
+            out_ambiguous[i] |= any(other != best[2] and abs(sc - best[0]) < tie_tolerance + 1e-5
+                                    and abs(ov - best[1]) < tie_tolerance + 1e-5 for sc, ov, other in seen_keys)
+        if best is None:
+            # Nothing visible: the best-ranked bone, which a float32 near-tie may swap.
+            out_ambiguous[i] |= len(ranked) > 1 and abs(ranked[1][0] - ranked[0][0]) < 1e-5
+            _, b, a, t = ranked[0]
+            out_bone[i], out_t[i], out_attach[i], out_visible[i], out_margin[i] = b, t, a, 0, 0.0
+        else:
+            score, _, b, a, t = best
+            out_bone[i], out_t[i], out_attach[i], out_visible[i] = b, t, a, 1
+            out_margin[i] = (second - score) / max(np.linalg.norm(v - a), 1e-20)
+    return out_bone, out_t, out_attach, out_visible, out_margin, out_ambiguous
+
+
+def bone_adjacency(bone_joint, bone_child):
+    """Bones sharing a joint (a bone is adjacent to itself)."""
+    ends = [{bone_joint[b]} | ({bone_child[b]} if bone_child[b] >= 0 else set()) for b in range(len(bone_joint))]
+    return np.array([[bool(ea & eb) for eb in ends] for ea in ends])
+
+
+def _candidates(i, bone, vertex_bone, neighbours, adjacent):
+    skeleton = [c for c in range(len(adjacent)) if adjacent[bone, c] and c != bone]
+    return [bone] + skeleton + [vertex_bone[j] for j in neighbours[i]]
+
+
+def _violations(bone, i, vertex_bone, neighbours, adjacent):
+    return sum(1 for j in neighbours[i] if not adjacent[bone, vertex_bone[j]])
+
+
+def smooth_attachments(attach, pinned, neighbours, step):
+    """One uniform Laplacian step; pinned vertices and isolated ones keep theirs."""
+    out = np.array(attach, float)
+    for i, ring in enumerate(neighbours):
+        if not pinned[i] and ring:
+            out[i] = attach[i] + step * (np.mean([attach[j] for j in ring], axis=0) - attach[i])
+    return out
+
+
+def reproject_attachments(points, triangles, face_component, vertex_component, smoothed, pinned, neighbours, adjacent,
+                          head, tail, candidate, switch_bones, epsilon, vertex_bone, vertex_t, attach):
+    """B1's reprojection: the nearest bone of C (only the own bone unless ``switch_bones``) to the smoothed
+    point that adds no adjacency violation, taken when it sees the vertex."""
+    n = len(points)
+    bone_out, t_out, attach_out = np.array(vertex_bone), np.array(vertex_t, float), np.array(attach, float)
+    for i in range(n):
+        if pinned[i]:
+            continue
+        bone = vertex_bone[i]
+        allowed = _violations(bone, i, vertex_bone, neighbours, adjacent)
+        options = _candidates(i, bone, vertex_bone, neighbours, adjacent) if switch_bones else [bone]
+        pick = None
+        for c in options:
+            if candidate[c] and _violations(c, i, vertex_bone, neighbours, adjacent) <= allowed:
+                a, t = closest_point_on_segment(np.asarray(smoothed[i], float), head[c], tail[c])
+                key = (np.linalg.norm(smoothed[i] - a), c)
+                if pick is None or key < pick[0]:
+                    pick = (key, c, a, t)
+        if pick is not None and sees_vertex(points, triangles, face_component, vertex_component, pick[2], i, epsilon)[0]:
+            bone_out[i], attach_out[i], t_out[i] = pick[1], pick[2], pick[3]
+    return bone_out, t_out, attach_out
+
+
+def bone_hops(adjacent):
+    """Fewest steps between bones through shared joints (Floyd-Warshall); len(adjacent) if unreachable."""
+    count = len(adjacent)
+    hops = np.where(adjacent, 1, count).astype(np.int64)
+    np.fill_diagonal(hops, 0)
+    for k in range(count):
+        hops = np.minimum(hops, hops[:, k:k + 1] + hops[k:k + 1, :])
+    return np.minimum(hops, count)
+
+
+def _excess_hops(bone, i, vertex_bone, neighbours, hops):
+    return sum(max(int(hops[bone, vertex_bone[j]]) - 1, 0) for j in neighbours[i])
+
+
+def repair_adjacency(points, triangles, face_component, vertex_component, neighbours, adjacent, head, tail, radius,
+                     open_end, candidate, epsilon, vertex_bone, vertex_t, attach):
+    """One repair round. Proposal: a vertex on a violation picks the bone of C leaving the fewest excess
+    skeleton hops to its neighbours' bones (best envelope score, then lowest index, among equals) if fewer
+    than now and visible; its gain is the hops removed. A proposal is taken when no neighbour has a larger gain, or an equal
+    one and a lower index. Returns (bone, t, attachment, taken)."""
+    n = len(points)
+    hops = bone_hops(adjacent)
+    proposal = {}
+    gain = np.zeros(n, np.int64)
+    for i in range(n):
+        bone = vertex_bone[i]
+        current = _excess_hops(bone, i, vertex_bone, neighbours, hops)
+        if current == 0:
+            continue
+        v = np.asarray(points[i], float)
+        pick = None
+        for c in _candidates(i, bone, vertex_bone, neighbours, adjacent)[1:]:
+            if not candidate[c] or c == bone:
+                continue
+            count = _excess_hops(c, i, vertex_bone, neighbours, hops)
+            a, t = closest_point_on_segment(v, head[c], tail[c])
+            score = np.linalg.norm(v - a) - envelope_radius(radius, open_end, c, t)
+            key = (count, score, c)
+            if count < current and (pick is None or key < pick[0]) and sees_vertex(
+                    points, triangles, face_component, vertex_component, a, i, epsilon)[0]:
+                pick = (key, c, a, t)
+        if pick is not None:
+            proposal[i] = pick
+            gain[i] = current - pick[0][0]
+    bone_out, t_out, attach_out = np.array(vertex_bone), np.array(vertex_t, float), np.array(attach, float)
+    taken = np.zeros(n, np.int64)
+    for i, pick in proposal.items():
+        if all(not (gain[j] > gain[i] or (gain[j] == gain[i] and j < i)) for j in neighbours[i]):
+            bone_out[i], attach_out[i], t_out[i], taken[i] = pick[1], pick[2], pick[3], 1
+    return bone_out, t_out, attach_out, taken
+
+
+def binding_edges(edges, points, attach, vertex_bone, vertex_t, adjacent, head, tail):
+    """METHOD.md 5.5 per edge: (gap ratio, adjacency violation, t-ordering flip)."""
+    gap, violation, flip = [], [], []
+    for i, j in edges:
+        span = points[j] - points[i]
+        length = np.linalg.norm(span)
+        gap.append(np.linalg.norm(attach[j] - attach[i]) / max(length, 1e-20))
+        bi, bj = vertex_bone[i], vertex_bone[j]
+        violation.append(int(bi != bj and not adjacent[bi, bj]))
+        flipped = 0
+        if bi == bj and np.linalg.norm(tail[bi] - head[bi]) > 0:
+            along = span @ (tail[bi] - head[bi]) / np.linalg.norm(tail[bi] - head[bi])
+            if abs(along) > 0.5 * length and (vertex_t[j] - vertex_t[i]) * along < 0:
+                flipped = 1
+        flip.append(flipped)
+    return np.array(gap), np.array(violation), np.array(flip)
+
+
+def mesh_topology(vertex_count, triangles):
+    """(face_start, face, neighbour_start, neighbour, edges): vertex -> faces in face order, vertex ->
+    distinct neighbours in increasing order (no self loops), sorted unique edges u < v."""
+    tris = np.asarray(triangles, np.int64).reshape(-1, 3)
+    faces = [[] for _ in range(vertex_count)]
+    neighbours = [set() for _ in range(vertex_count)]
+    for f, tri in enumerate(tris):
+        for k in range(3):
+            faces[tri[k]].append(f)
+            u, v = tri[k], tri[(k + 1) % 3]
+            if u != v:
+                neighbours[u].add(v)
+                neighbours[v].add(u)
+    face_start = np.concatenate([[0], np.cumsum([len(f) for f in faces])])
+    rows = [sorted(s) for s in neighbours]
+    neighbour_start = np.concatenate([[0], np.cumsum([len(r) for r in rows])])
+    edges = sorted((u, v) for u, row in enumerate(rows) for v in row if u < v)
+    return (face_start, np.array([f for row in faces for f in row], np.int64), neighbour_start,
+            np.array([v for row in rows for v in row], np.int64), np.array(edges, np.int64).reshape(-1, 2))
+
+
+def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
+    """Joints whose twist is spread along their parent bone: they have a parent bone (a candidate pair
+    bone ending at them), and either no candidate bone of their own of positive length or one within
+    ``max_angle_degrees`` of the parent bone at rest."""
+    splits = np.zeros(skeleton.joint_count, bool)
+    for j in range(skeleton.joint_count):
+        parents = [b for b in range(bones.bone_count) if bones.bone_child[b] == j and bones.bone_candidate[b]]
+        if not parents:
+            continue
+        p = parents[-1]
+        parent_axis = bones.bone_tail[p] - bones.bone_head[p]
+        own = 0
+        for b in range(bones.bone_count):
+            axis = bones.bone_tail[b] - bones.bone_head[b]
+            if bones.bone_joint[b] == j and bones.bone_candidate[b] and np.linalg.norm(axis) > 0:
+                own += 1
+                cos = axis @ parent_axis / (np.linalg.norm(axis) * np.linalg.norm(parent_axis))
+                if cos >= np.cos(np.radians(max_angle_degrees)):
+                    splits[j] = True
+        if own == 0:
+            splits[j] = True
+    return splits
+

@@ -1,0 +1,59 @@
+"""Which deformer a mesh gets and which binding attachment deformation uses (the one policy for bake,
+compare and the Python API)."""
+
+from __future__ import annotations
+
+from warpdeform.binding import bind_mesh
+from warpdeform.deform.attach import AttachmentDeformer
+from warpdeform.deform.base import Deformer
+from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeformer
+from warpdeform.errors import InputError
+from warpdeform.types import DEFAULT_BIND_MODE, AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
+
+__all__ = ["METHODS", "make_deformer", "mesh_binding"]
+
+METHODS = ("attach", "lbs", "dqs")
+
+
+def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = None, *,
+                 device=None) -> tuple[AttachmentBinding, str]:
+    """The binding attachment deformation uses for ``mesh``, and where it came from.
+
+    With ``bind_mode`` None: the binding stored on the mesh (``"stored"``), else a fresh bind with
+    :data:`~warpdeform.types.DEFAULT_BIND_MODE`; a stored binding that no longer fits the mesh is refused.
+    With a mode: a fresh bind with that mode, whatever is stored.
+
+    Raises:
+        InputError: the stored binding does not fit (``mesh.binding_problem``) and no mode was given.
+    """
+    if bind_mode is None and mesh.binding_problem is not None:
+        raise InputError(mesh.binding_problem)
+    if bind_mode is None and mesh.binding is not None:
+        return mesh.binding, "stored"
+    mode = bind_mode or DEFAULT_BIND_MODE
+    return bind_mesh(mesh, skeleton, mode=mode, device=device), mode
+
+
+def make_deformer(
+    method: str,
+    skeleton: Skeleton,
+    mesh: SkinnedMesh,
+    *,
+    binding: AttachmentBinding | None = None,
+    settings: AttachmentSettings | None = None,
+    device=None,
+    threads: int | None = None,
+) -> Deformer:
+    """Build the deformer of ``method`` (``attach``, ``lbs`` or ``dqs``) for one mesh.
+
+    For ``attach`` without a ``binding``, :func:`mesh_binding` chooses it (the stored one, else a default bind).
+    """
+    if method == "attach":
+        if binding is None:
+            binding, _ = mesh_binding(mesh, skeleton, device=device)
+        return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)
+    if method == "lbs":
+        return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads)
+    if method == "dqs":
+        return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads)
+    raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

@@ -1,0 +1,83 @@
+"""The preamble every job shares: where it may write, Warp's start, the device and the stage read.
+
+Everything here runs before any output exists, so bad input or options fail with one
+:class:`~warpdeform.errors.InputError` line and nothing written.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+from warpdeform.device import init_warp, resolve_device
+from warpdeform.errors import InputError
+from warpdeform.usd import OUTPUT_EXTENSIONS, SkelStage
+
+__all__ = ["JobStart", "check_output_path", "default_binding_path", "default_output_path", "output_beside", "start_job"]
+
+
+def output_beside(input_path: str, suffix: str, folder: str | None = None) -> str:
+    """``<stem><suffix>`` beside the input (or in ``folder``)."""
+    stem = os.path.splitext(os.path.basename(input_path))[0]
+    return os.path.join(folder if folder is not None else os.path.dirname(os.path.abspath(input_path)), stem + suffix)
+
+
+def default_output_path(input_path: str, folder: str | None = None) -> str:
+    """Where ``bake`` writes by default: ``<stem>.baked.usdc`` beside the input (or in ``folder``)."""
+    return output_beside(input_path, ".baked.usdc", folder)
+
+
+def default_binding_path(input_path: str, folder: str | None = None) -> str:
+    """Where ``bind`` writes by default: ``<stem>.binding.usda`` beside the input (or in ``folder``); text,
+    so a TD can read it."""
+    return output_beside(input_path, ".binding.usda", folder)
+
+
+def check_output_path(input_path: str, output_path: str, *, force: bool) -> str:
+    """Validate where a job may write, before any work. Returns the absolute output path.
+
+    Raises:
+        InputError: wrong extension, output equals input, exists without ``force``, or the folder is
+            missing or not writable.
+    """
+    output = os.path.abspath(output_path)
+    extension = os.path.splitext(output)[1].lower()
+    if extension not in OUTPUT_EXTENSIONS:
+        raise InputError(f"{output_path}: the output must end in {', '.join(OUTPUT_EXTENSIONS)}")
+    source = os.path.abspath(input_path)
+    if output == source or (os.path.exists(output) and os.path.exists(source) and os.path.samefile(output, source)):
+        raise InputError(f"{output_path}: the output is the input file; choose another -o OUTPUT")
+    if os.path.exists(output) and not force:
+        raise InputError(f"{output_path}: already exists (use --force to replace it)")
+    if os.path.isdir(output):
+        raise InputError(f"{output_path}: is a folder")
+    folder = os.path.dirname(output)
+    if not os.path.isdir(folder):
+        raise InputError(f"{folder}: the output folder does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: the output folder is not writable")
+    return output
+
+
+@dataclass
+class JobStart:
+    """What a job has once its preamble passed."""
+
+    source: SkelStage
+    """The input stage's rigs, read through UsdSkel."""
+    device: object
+    """The resolved Warp device."""
+    output: str | None
+    """Absolute path of the layer to write, or None for a job that writes nothing."""
+
+
+def start_job(input_path: str, *, device=None, output_path: str | None = None, force: bool = False) -> JobStart:
+    """Check the output (when the job writes one), start Warp, resolve ``device`` and read the stage.
+
+    Raises:
+        InputError: bad output path, unknown device or unreadable stage; nothing is written.
+    """
+    output = check_output_path(input_path, output_path, force=force) if output_path is not None else None
+    init_warp()
+    warp_device = resolve_device(device)
+    return JobStart(source=SkelStage(input_path), device=warp_device, output=output)
