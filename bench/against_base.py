@@ -12,11 +12,12 @@ with the range of the per-round ratios (each round's pair ran back to back).
 Rows marked ``peer`` time the same USD code on both sides (``UsdSkel`` skinning / BakeSkinning): their
 ratio is the noise floor of the run. ``geomean`` lines summarise a bench's own (non-peer) rows.
 
-    WARPDEFORM_ASSETS=../shared/assets python bench/against_base.py [--base issue8-start] [--rounds 3]
+    WARPDEFORM_ASSETS=../shared/assets python bench/against_base.py [--base issue8-start] [--current REV] [--rounds 3]
         [--benches deform,bake] [--deform-args "--sizes 100000 --repeats 5"]
         [--bake-args "--repeats 3 --dense-points 50000"] [--json] [--keep]
 
-The scripts run from a temporary folder with ``PYTHONSAFEPATH=1``; ``WARPDEFORM_ASSETS`` (default
+``--current REV`` installs REV the same way and runs its scripts (default: this checkout's scripts and
+the working tree as installed in this environment). The scripts run from a temporary folder with ``PYTHONSAFEPATH=1``; ``WARPDEFORM_ASSETS`` (default
 ``../shared/assets`` beside the checkout) is passed to both as an absolute path. Exit status 0, or 2
 when a bench run fails (its stderr tail is printed).
 """
@@ -24,6 +25,7 @@ when a bench run fails (its stderr tail is printed).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -36,11 +38,9 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from base_revision import (
     DEFAULT_BASE,
-    REPO,
     BaseRevision,
-    current_env,
     default_assets_folder,
-    describe_current,
+    open_side,
     run_retrying,
     scratch_dir,
 )
@@ -94,6 +94,8 @@ def summarise(name: str, rounds: list[dict[str, dict[str, float]]]) -> list[dict
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--base", default=DEFAULT_BASE, help=f"revision to compare against (default {DEFAULT_BASE})")
+    parser.add_argument("--current", default=None, metavar="REV",
+                        help="install REV as the current side too (default: the working tree as installed here)")
     parser.add_argument("--benches", default=",".join(BENCHES), help="comma list of deform, bake (default both)")
     parser.add_argument("--rounds", type=int, default=3, help="alternating base/current runs of each bench (default 3)")
     for name in BENCHES:
@@ -119,17 +121,19 @@ def main() -> int:
     results: dict[str, list[dict]] = {b: [] for b in benches}
     machines = set()
     try:
-        current_desc = describe_current()
-        with BaseRevision(args.base, keep=args.keep, log=log) as base:
-            log(f"# base: {args.base} = {base.commit[:7]} installed by {base.how}; current: {current_desc}")
+        with contextlib.ExitStack() as stack:
+            base = stack.enter_context(BaseRevision(args.base, keep=args.keep, log=log))
+            current = stack.enter_context(open_side(args.current, keep=args.keep, log=log))
+            log(f"# base: {base.description}; current: {current.description}")
             scripts = {}
             for name in benches:
-                scripts[name] = {"base": os.path.join(base.worktree, "bench", f"bench_{name}.py"),
-                                 "current": os.path.join(REPO, "bench", f"bench_{name}.py")}
+                scripts[name] = {side: os.path.join(code.root, "bench", f"bench_{name}.py")
+                                 for side, code in (("base", base), ("current", current))}
                 for side, script in scripts[name].items():
                     if not os.path.isfile(script):
-                        raise RuntimeError(f"{side} has no {os.path.relpath(script, base.worktree if side == 'base' else REPO)}")
-            envs = {"base": base.env(extra_env), "current": current_env(extra_env)}
+                        raise RuntimeError(f"{side} has no bench/bench_{name}.py")
+            envs = {"base": base.env(extra_env), "current": current.env(extra_env)}
+            retries = args.import_retries if args.current is None else 0
             for r in range(args.rounds):
                 order = ("base", "current") if r % 2 == 0 else ("current", "base")
                 log(f"# round {r + 1}/{args.rounds}: {' then '.join(order)}")
@@ -138,7 +142,7 @@ def main() -> int:
                     measured = {}
                     for side in order:
                         measured[side], machine = run_bench(scripts[name][side], extra, envs[side], work, side,
-                                                            f"bench_{name}", log, args.import_retries)
+                                                            f"bench_{name}", log, retries)
                         machines.add(machine)
                     results[name].append(measured)
     except RuntimeError as error:
@@ -157,7 +161,7 @@ def main() -> int:
         geomeans[name] = {key: math.exp(statistics.fmean(math.log(v) for v in values)) if values else math.nan
                           for key, values in (("own", own), ("peer", peers))}
     if args.json:
-        print(json.dumps({"base": args.base, "base_commit": base.commit, "current": current_desc,
+        print(json.dumps({"base": base.description, "current": current.description,
                           "rounds": args.rounds, "machines": sorted(machines), "rows": rows, "geomean": geomeans,
                           "args": {b: getattr(args, f"{b}_args") for b in benches}},
                          indent=1, default=str))
@@ -165,13 +169,13 @@ def main() -> int:
     for machine in sorted(machines):
         print(machine)
     print(f"# ratio = current / base of the median over {args.rounds} alternating rounds (< 1: current faster); "
-          f"[per-round range]; base {args.base} = {base.commit[:7]}, current {current_desc}")
+          f"[per-round range]; base {base.description}, current {current.description}")
     width = max((len(row["metric"]) for row in rows if row.get("metric")), default=20)
     for row in rows:
         if not row.get("metric"):
             print(f"# {row['bench']}: metrics on one side only (not compared): {', '.join(row['missing'])}")
             continue
-        print(f"{row['metric']:<{width}}  base {row['base_ms']:10.3f}  current {row['current_ms']:10.3f}  "
+        print(f"{row['metric']:<{width}}  base {row['base_ms']:9.4g} ms  current {row['current_ms']:9.4g} ms  "
               f"ratio {row['ratio']:.3f} [{row['ratio_min']:.3f}-{row['ratio_max']:.3f}]"
               + ("  peer" if row["peer"] else ""))
     for name, g in geomeans.items():

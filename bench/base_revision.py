@@ -15,6 +15,10 @@ named ``warpdeform/`` shadows the install.
 
     with BaseRevision("issue8-start") as base:
         subprocess.run([sys.executable, "-m", "warpdeform", ...], env=base.env(), cwd=some_temp_dir)
+
+:func:`open_side` gives either that or :class:`CurrentCode` (the working tree as installed in this
+environment), so a script can also pit two revisions against each other (``--current REV``), e.g. a
+commit against the base while others have uncommitted work in the checkout.
 """
 
 from __future__ import annotations
@@ -142,7 +146,7 @@ class BaseRevision:
             self.folder = tempfile.mkdtemp(prefix="warpdeform-base-")
             self.worktree = os.path.join(self.folder, "src")
             self.site = os.path.join(self.folder, "site")
-            self.log(f"# base {self.rev} ({self.commit[:7]}): worktree and install in {self.folder}")
+            self.log(f"# {self.rev} ({self.commit[:7]}): worktree and install in {self.folder}")
             _git("worktree", "add", "--detach", self.worktree, self.commit)
             self._worktree_added = True
             self.how = self._install()
@@ -205,6 +209,15 @@ class BaseRevision:
 
     # -- using ------------------------------------------------------------------------------------
 
+    @property
+    def root(self) -> str:
+        """Source tree of the revision (its bench/ scripts, usd_examples/)."""
+        return self.worktree
+
+    @property
+    def description(self) -> str:
+        return f"{self.rev} = {self.commit[:7]} (installed by {self.how})"
+
     def env(self, extra: dict | None = None) -> dict:
         """Environment for a subprocess that imports the base (its install first on the path)."""
         env = {**os.environ, "PYTHONSAFEPATH": "1", **(extra or {})}
@@ -227,3 +240,24 @@ class BaseRevision:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class CurrentCode:
+    """The current code as a side like :class:`BaseRevision`: this checkout, this interpreter's install."""
+
+    root = REPO
+
+    def __enter__(self) -> CurrentCode:
+        self.description = f"working tree {describe_current()}"
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def env(self, extra: dict | None = None) -> dict:
+        return current_env(extra)
+
+
+def open_side(rev: str | None, **kwargs):
+    """:class:`BaseRevision` of ``rev`` installed in a temporary folder, or :class:`CurrentCode` when None."""
+    return BaseRevision(rev, **kwargs) if rev else CurrentCode()

@@ -1,4 +1,4 @@
-"""Whole bakes: ``warpdeform.bake`` against ``UsdSkel.BakeSkinning``, in process, warm caches.
+"""Whole bakes: ``warpdeform.bake`` (``warpdeform.jobs.bake``) against ``UsdSkel.BakeSkinning``, in process, warm caches.
 
 Cases: CesiumMan (3273 points, 48 frames) and a dense version of the packaged arm (``--dense-points``,
 default about 250 k points, no authored normals, 48 frames), generated into a temporary folder.

@@ -1,7 +1,7 @@
 """Binding: time per mode at 100 k vertices / 50 bones, and binding quality per mode on the failure rigs.
 
 Performance: the 50-bone ``creature`` rig of ``warpdeform.sdf_rigs`` polygonised to ~100 k vertices;
-each mode's whole ``refine.bind`` (topology, BVHs, bones, projection, envelopes, repair, smoothing) is
+each mode's whole ``warpdeform.binding.bind`` (topology, BVHs, bones, projection, envelopes, repair, smoothing) is
 timed after a warm-up (kernel modules loaded), median of ``--repeats``. Peers in the same run on the
 same mesh: our closest projection, and one frame of ``UsdSkel.SkinPointsLBS`` (Matrix4f,
 ``inSerial=False``) with 4 influences, to say what a binding costs in frames of skinning.
@@ -173,50 +173,23 @@ def bench_speed(device, repeats: int) -> dict:
 
 
 def profile_phases(device, repeats: int) -> None:
-    """Where the default bind spends its time: each phase wrapped with a device synchronize, median of
-    ``repeats`` after a warm-up (the wrappers add a sync per phase, so the sum exceeds the plain timing)."""
-    import warpdeform.binding.refine as refine
-
+    """Where the default bind spends its time: each phase's seconds as ``bind(..., timings=...)`` records
+    them (warpdeform.binding.BIND_PHASES; the device is synchronised around each phase, so the sum
+    exceeds the plain timing), median run of ``repeats`` after a warm-up."""
     rig = creature(CREATURE_SPACING)
     skeleton = rig.skeleton()
-    totals: dict[str, list[float]] = {}
-
-    def timed(owner, name: str, label: str):
-        original = getattr(owner, name)
-
-        def wrapper(*args, **kwargs):
-            wp.synchronize_device(device)
+    for mode in (DEFAULT_BIND_MODE, "smooth"):
+        bind(rig.points, rig.triangles, skeleton, mode=mode, device=device)  # warm-up
+        per_run = []
+        for _ in range(repeats):
+            timings: dict[str, float] = {}
             t0 = time.perf_counter()
-            result = original(*args, **kwargs)
+            bind(rig.points, rig.triangles, skeleton, mode=mode, device=device, timings=timings)
             wp.synchronize_device(device)
-            totals.setdefault(label, []).append(time.perf_counter() - t0)
-            return result
-        setattr(owner, name, wrapper)
-        return original
-
-    phases = [(refine.MeshTopology, "build", "topology"), (refine._Visibility, "__init__", "bvh"),
-              (refine, "build_bones", "bones"), (refine._BindingState, "__init__", "state"),
-              (refine._BindingState, "project", "project"), (refine._BindingState, "fit_envelopes", "envelopes"),
-              (refine._BindingState, "repair_adjacency", "repair"), (refine._BindingState, "smooth", "smooth"),
-              (refine._BindingState, "confident", "pins"), (refine._BindingState, "host", "readback"),
-              (refine, "finish_binding", "influences")]
-    originals = [(owner, name, timed(owner, name, label)) for owner, name, label in phases]
-    try:
-        for mode in (DEFAULT_BIND_MODE, "smooth"):
-            bind(rig.points, rig.triangles, skeleton, mode=mode, device=device)  # warm-up
-            per_run = []
-            for _ in range(repeats):
-                totals.clear()
-                t0 = time.perf_counter()
-                bind(rig.points, rig.triangles, skeleton, mode=mode, device=device)
-                wp.synchronize_device(device)
-                per_run.append((time.perf_counter() - t0, {k: sum(v) for k, v in totals.items()}))
-            per_run.sort(key=lambda item: item[0])
-            total, split = per_run[len(per_run) // 2]
-            print(f"profile.{mode}.total_s {total:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in split.items()))
-    finally:
-        for owner, name, original in originals:
-            setattr(owner, name, original)
+            per_run.append((time.perf_counter() - t0, timings))
+        per_run.sort(key=lambda item: item[0])
+        total, split = per_run[len(per_run) // 2]
+        print(f"profile.{mode}.total_s {total:.3f} " + " ".join(f"{k} {v:.3f}" for k, v in split.items()))
 
 
 def write_tables(path: str, rows: dict, assets: dict, device) -> None:

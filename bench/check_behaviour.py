@@ -28,11 +28,12 @@ whose differences are reported and accepted up to their limit; 1 when any differ
 the comparison cannot run (bad options, no inputs, the base does not install, the current code does
 not import).
 
-    python bench/check_behaviour.py [--base issue8-start] [--methods attach,lbs,dqs] [--json]
+    python bench/check_behaviour.py [--base issue8-start] [--current REV] [--methods attach,lbs,dqs] [--json]
         [--allow dqs[=REL]] [--allow-relative 1e-6] [--assets DIR] [--no-examples] [--device cpu]
         [--jobs N] [--import-retries N] [--keep] [INPUT ...]
 
-``--allow dqs`` accepts dqs differences up to ``--allow-relative`` (default 1e-6 of the diagonal);
+``--current REV`` installs REV the same way as the current side (e.g. a commit, while the working tree
+holds others' unfinished edits); the examples are then REV's. ``--allow dqs`` accepts dqs differences up to ``--allow-relative`` (default 1e-6 of the diagonal);
 ``--allow dqs=1e-4`` sets that method's own limit; ``--allow all`` applies to every method (e.g. where
 host math moved to a library). INPUT arguments replace the default list of inputs.
 """
@@ -41,11 +42,13 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import glob
 import json
 import math
 import os
 import shutil
+import signal
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -55,7 +58,7 @@ from base_revision import (
     BaseRevision,
     current_env,
     default_assets_folder,
-    describe_current,
+    open_side,
     probe_import,
     run_retrying,
     scratch_dir,
@@ -68,7 +71,7 @@ NORMAL_NAMES = ("normals", "primvars:normals")
 # -- inputs --------------------------------------------------------------------------------------
 
 
-def collect_inputs(args) -> list[str]:
+def collect_inputs(args, root: str) -> list[str]:
     if args.inputs:
         return [os.path.abspath(p) for p in args.inputs]
     inputs = []
@@ -77,7 +80,7 @@ def collect_inputs(args) -> list[str]:
     elif args.assets:
         print(f"# no shared assets: {args.assets} is not a folder", file=sys.stderr)
     if not args.no_examples:
-        inputs += sorted(glob.glob(os.path.join(REPO, "usd_examples", "*.usda")))
+        inputs += sorted(glob.glob(os.path.join(root, "usd_examples", "*.usda")))
     return inputs
 
 
@@ -93,6 +96,11 @@ def bake(env: dict, cwd: str, source: str, output: str, method: str, device: str
                                             log=log, label=f"{os.path.basename(source)} {method}")
     lines = result.stderr.strip().splitlines()
     error = lines[-1] if result.returncode and lines else None
+    if result.returncode < 0:  # no Python traceback: the process died (a crash in native code)
+        try:
+            error = f"killed by signal {-result.returncode} ({signal.Signals(-result.returncode).name})"
+        except ValueError:
+            error = f"killed by signal {-result.returncode}"
     return {"rc": result.returncode, "seconds": seconds, "error": error, "retried": retried, "output": output}
 
 
@@ -337,6 +345,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("inputs", nargs="*", metavar="INPUT", help="inputs to bake (default: shared assets + examples)")
     parser.add_argument("--base", default=DEFAULT_BASE, help=f"revision to compare against (default {DEFAULT_BASE})")
+    parser.add_argument("--current", default=None, metavar="REV",
+                        help="install REV as the current side too (default: the working tree as installed here)")
     parser.add_argument("--methods", default=",".join(METHODS), help="comma list (default attach,lbs,dqs)")
     parser.add_argument("--allow", action="append", default=[], metavar="METHOD[=REL]",
                         help="accept this method's differences up to REL of the diagonal (default --allow-relative); "
@@ -358,39 +368,41 @@ def main() -> int:
     if not methods or any(m not in METHODS for m in methods):
         parser.error(f"--methods: choose from {', '.join(METHODS)}")
     allowed = parse_allow(args.allow, args.allow_relative, METHODS)
-    inputs = collect_inputs(args)
-    if not inputs:
-        print("check_behaviour.py: no inputs (no shared assets and no examples)", file=sys.stderr)
-        return 2
     log = (lambda message: print(message, file=sys.stderr, flush=True)) if args.json else \
         (lambda message: print(message, flush=True))
 
     work = scratch_dir("warpdeform-check-")
+    retries = args.import_retries if args.current is None else 0
     try:
-        try:
-            found = probe_import(current_env(), work)
-        except RuntimeError as error:
-            print(f"check_behaviour.py: current code: {error}", file=sys.stderr)
-            return 2
-        if os.path.abspath(found["kernels"]).startswith(os.path.join(REPO, "warpdeform") + os.sep):
-            print("check_behaviour.py: warning: current kernels come from inside warpdeform/", file=sys.stderr)
-        current_desc = describe_current()
-        with BaseRevision(args.base, keep=args.keep, log=log) as base:
-            log(f"# base: {args.base} = {base.commit[:7]} installed by {base.how}; current: {current_desc} "
-                f"({os.path.dirname(found['package'])}); device {args.device}")
+        if args.current is None:  # fail fast (before installing the base) if the working tree does not import
+            try:
+                found = probe_import(current_env(), work)
+            except RuntimeError as error:
+                print(f"check_behaviour.py: current code: {error}", file=sys.stderr)
+                return 2
+            if os.path.abspath(found["kernels"]).startswith(os.path.join(REPO, "warpdeform") + os.sep):
+                print("check_behaviour.py: warning: current kernels come from inside warpdeform/", file=sys.stderr)
+        with contextlib.ExitStack() as stack:
+            base = stack.enter_context(BaseRevision(args.base, keep=args.keep, log=log))
+            current = stack.enter_context(open_side(args.current, keep=args.keep, log=log))
+            inputs = collect_inputs(args, current.root)
+            if not inputs:
+                print("check_behaviour.py: no inputs (no shared assets and no examples)", file=sys.stderr)
+                return 2
+            log(f"# base: {base.description}; current: {current.description}; device {args.device}")
             log(f"# {len(inputs)} inputs x {len(methods)} methods; allowed: "
                 + (", ".join(f"{m} <= {v:g}" for m, v in allowed.items()) or "none (all must be equal)"))
             jobs = []
-            for source in inputs:
-                stem = os.path.splitext(os.path.basename(source))[0]
+            for number, source in enumerate(inputs):
+                stem = f"{number:02d}_{os.path.splitext(os.path.basename(source))[0]}"
                 for method in methods:
-                    for side, env in (("base", base.env()), ("current", current_env())):
+                    for side, env in (("base", base.env()), ("current", current.env())):
                         output = os.path.join(work, f"{stem}.{method}.{side}.usdc")
                         jobs.append(((source, method, side), env, output))
             runs = {}
             with concurrent.futures.ThreadPoolExecutor(max(1, args.jobs)) as pool:
                 futures = {key: pool.submit(bake, env, work, key[0], output, key[1], args.device,
-                                            args.import_retries if key[2] == "current" else 0, 30.0, log)
+                                            retries if key[2] == "current" else 0, 30.0, log)
                            for key, env, output in jobs}
                 cases = []
                 for source in inputs:
@@ -419,7 +431,7 @@ def main() -> int:
         counts[case["verdict"]] = counts.get(case["verdict"], 0) + 1
     failed = counts.get("DIFFERENT", 0)
     if args.json:
-        document = {"base": args.base, "base_commit": base.commit, "current": current_desc, "device": args.device,
+        document = {"base": base.description, "current": current.description, "device": args.device,
                     "allowed": allowed, "counts": counts, "ok": not failed, "cases": cases}
         print(json.dumps(_json_safe(document), indent=1))
     else:

@@ -1,7 +1,7 @@
 """Joint-quality tables: attachment variants, LBS and DQS on the synthetic rigs and CesiumMan.
 
 Writes the measured tables of docs/JOINTS.md (``--output``, default stdout). Every number comes from
-running the product's deformers and ``warpdeform.metrics`` on the rigs of ``warpdeform.synthetic``
+running the product's deformers and ``warpdeform.quality`` on the rigs of ``warpdeform.rigs.synthetic``
 (METHOD.md R1, R1b, R2; LBS/DQS weights blend across +-1 limb radius, METHOD.md's baselines) and,
 when WARPDEFORM_ASSETS is set, on CesiumMan's walk.
 

@@ -7,6 +7,11 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+# Array element types generic over the float precision (a kernel taking them is compiled per precision it
+# is launched with): quaternions and 4x4 matrices of float32 or float64.
+FloatQuat = wp.types.quaternion(dtype=wp.Float)
+FloatMat44 = wp.types.matrix(shape=(4, 4), dtype=wp.Float)
+
 
 @wp.func
 def closest_t_on_segment(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
@@ -51,10 +56,10 @@ def segment_overshoot(point: wp.vec3, head: wp.vec3, tail: wp.vec3) -> float:
 
 
 @wp.func
-def dual_quat_translation(real: wp.quat, dual: wp.quat) -> wp.vec3:
-    """Translation 2 * imag(dual * conj(real)) of a unit dual quaternion."""
+def dual_quat_translation(real: wp.quatd, dual: wp.quatd) -> wp.vec3d:
+    """Translation 2 * imag(dual * conj(real)) of a unit dual quaternion (float64, as GfDualQuatd)."""
     t = dual * wp.quat_inverse(real)
-    return 2.0 * wp.vec3(t[0], t[1], t[2])
+    return wp.float64(2.0) * wp.vec3d(t[0], t[1], t[2])
 
 
 @wp.func
@@ -65,6 +70,40 @@ def polar_rotation(linear: wp.mat33) -> wp.mat33:
     if wp.determinant(rotation) < 0.0:
         rotation = -rotation
     return rotation
+
+
+@wp.func
+def polar_rotation64(linear: wp.mat33d) -> wp.mat33d:
+    """Orthogonal polar factor U of a non-singular ``linear`` = U P (column vectors), in float64, by
+    Newton's iteration U <- (U + U^-T) / 2 (Higham), determinant-scaled while far from orthogonal.
+
+    Converges to rounding (~1e-16) in a handful of steps for skinning transforms, where ``wp.svd3`` in
+    float32 leaves the factor off by ~1e-6 (it misses UsdSkel by that times the distance from the
+    origin). A reflection is turned into a rotation by negating it, as GfMatrix4d::Factor does.
+    """
+    u = linear
+    for _step in range(32):
+        inverse_t = wp.transpose(wp.inverse(u))
+        gamma = wp.float64(1.0)
+        det = wp.abs(wp.determinant(u))
+        if wp.abs(det - wp.float64(1.0)) > wp.float64(1.0e-3):
+            gamma = wp.pow(det, wp.float64(-1.0 / 3.0))
+        nxt = wp.float64(0.5) * (gamma * u + inverse_t / gamma)
+        change = wp.float64(0.0)
+        for r in range(3):
+            for c in range(3):
+                change = wp.max(change, wp.abs(nxt[r, c] - u[r, c]))
+        u = nxt
+        if change < wp.float64(1.0e-14):
+            break
+    if wp.determinant(u) < wp.float64(0.0):
+        u = -u
+    return u
+
+
+@wp.func
+def upper_left64(m: wp.mat44d) -> wp.mat33d:
+    return wp.mat33d(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
 
 
 @wp.func

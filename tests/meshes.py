@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from warpdeform.binding import bind_closest
 from warpdeform.rigs import limb_weights, quat_axis_angle, rotation_matrix, translation_matrix, tube_mesh
 from warpdeform.types import Skeleton, SkinnedMesh
 from warpdeform.usd import author_skinned_stage
@@ -71,6 +72,18 @@ def random_pose(skeleton: Skeleton, rng, max_angle=1.2, stretch=False):
             rest_local[3, :3] *= rng.uniform(0.6, 1.6)
         local[j] = rot @ rest_local
     return local_to_skel(parents, local)
+
+
+def branching_pose_case(rng, scale=False):
+    """(skeleton, bones, pose): a chain whose joint 1 branches into two children, the bones closest
+    projection builds for 200 random points around it, and a random pose with stretched bones (joint 1
+    also scaled by (1.4, 0.7, 1.1) when ``scale``)."""
+    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [3.5, 2.0, 0.5]], parents=[-1, 0, 1, 1])
+    bones = bind_closest(rng.normal(size=(200, 3)) + np.array([2, 0.5, 0]), skel, device="cpu").bones
+    pose = random_pose(skel, rng, stretch=True)
+    if scale:
+        pose[1] = np.diag([1.4, 0.7, 1.1, 1.0]) @ pose[1]
+    return skel, bones, pose
 
 
 def write_chain_stage(path, *, joint_x=(0.0, 2.0, 4.0), times=(1.0, 2.0, 3.0), bend=np.pi / 3,

@@ -88,11 +88,11 @@ def pose_bone_ends(bone_joint, bone_child, bone_rest_tail, joint_bind, joint_ske
     return head, tail, rotation
 
 
-def joint_dual_quaternions(joint_bind, joint_skel):
-    """Per joint, UsdSkel's dual-quaternion skinning inputs: the skinning matrix M = [P U; T] gives the
-    unit dual quaternion (real q of U, dual 0.5 (T, 0) q) and P, returned as (real (n, 4), dual (n, 4),
-    stretch as column-vector (n, 3, 3) matrices, whether any stretch is not the identity)."""
-    skinning = skinning_matrices(joint_bind, joint_skel)
+def joint_dual_quaternions(skinning):
+    """Per joint, UsdSkel's dual-quaternion skinning inputs from its skinning matrix (row-vector, see
+    :func:`skinning_matrices`): M = [P U; T] gives the unit dual quaternion (real q of U, dual
+    0.5 (T, 0) q) and P, returned as (real (n, 4), dual (n, 4), stretch as column-vector (n, 3, 3)
+    matrices, whether any stretch is not the identity)."""
     count = len(skinning)
     real, dual, stretch = np.zeros((count, 4)), np.zeros((count, 4)), np.zeros((count, 3, 3))
     for j, m in enumerate(skinning):

@@ -100,12 +100,12 @@ def test_normals_are_recomputed_not_stale(baked_example):
     for time in (1.0, 24.5):
         points = np.array(arm.GetPointsAttr().Get(time), dtype=float)
         expected = corner_normals(points, counts, indices, rest_corner)
-        np.testing.assert_allclose(np.array(primvar.Get(time)), expected, atol=NORMAL_ATOL)
+        np.testing.assert_allclose(np.array(primvar.Get(time)), expected, rtol=EXACT, atol=NORMAL_ATOL)
     bracelet = UsdGeom.Mesh(stage.GetPrimAtPath("/TwistingArm/Bracelet"))
     points = np.array(bracelet.GetPointsAttr().Get(30.0), dtype=float)
     expected = vertex_normals(points, np.array(bracelet.GetFaceVertexCountsAttr().Get()),
                               np.array(bracelet.GetFaceVertexIndicesAttr().Get()))
-    np.testing.assert_allclose(np.array(bracelet.GetNormalsAttr().Get(30.0)), expected, atol=NORMAL_ATOL)
+    np.testing.assert_allclose(np.array(bracelet.GetNormalsAttr().Get(30.0)), expected, rtol=EXACT, atol=NORMAL_ATOL)
 
 
 def test_lbs_bake_matches_usdskel_bake_skinning(tmp_path):

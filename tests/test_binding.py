@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 from meshes import chain_mesh, chain_skeleton
-from reference import closest_projection
-from tolerances import KERNEL_ATOL, KERNEL_RTOL
+from reference_binding import closest_projection
+from tolerances import EXACT, KERNEL_ATOL, KERNEL_RTOL
 
 from warpdeform.binding import bind_closest, driving_joints
 
@@ -31,7 +31,7 @@ def test_binding_invariants(device):
     b = binding.vertex_bone
     assert b.min() >= 0 and np.all(bones.bone_candidate[b] == 1)
     attach = bones.bone_head[b] + binding.vertex_t[:, None] * (bones.bone_tail[b] - bones.bone_head[b])
-    np.testing.assert_allclose(attach + binding.vertex_offset, mesh.points_skel, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(attach + binding.vertex_offset, mesh.points_skel, rtol=EXACT, atol=KERNEL_ATOL)
 
 
 def test_binding_is_deterministic_across_threads_and_devices(device, monkeypatch):
@@ -49,7 +49,7 @@ def test_binding_is_deterministic_across_threads_and_devices(device, monkeypatch
     if device == "cpu":
         np.testing.assert_array_equal(first.vertex_t, single.vertex_t)
     else:  # CUDA may contract to FMA: same bones, t within float32 rounding
-        np.testing.assert_allclose(first.vertex_t, single.vertex_t, atol=KERNEL_ATOL)
+        np.testing.assert_allclose(first.vertex_t, single.vertex_t, rtol=EXACT, atol=KERNEL_ATOL)
 
 
 def test_driving_joints_restrict_the_candidates():
@@ -65,15 +65,15 @@ def test_driving_joints_restrict_the_candidates():
 
 
 def test_partition_median_equals_numpy():
-    """Verify binding._median (the per-joint window median of the default influences) equals np.median
+    """Verify partition_median (the per-joint window median of the default influences) equals np.median
     for odd and even sizes, ties included."""
-    from warpdeform.binding.projection import _median
+    from warpdeform.binding.influence import partition_median
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 3, 4, 9, 10, 1001):
         values = rng.normal(size=n)
-        assert _median(values) == np.median(values)
-        assert _median(np.round(values)) == np.median(np.round(values))
+        assert partition_median(values) == np.median(values)
+        assert partition_median(np.round(values)) == np.median(np.round(values))
 
 
 def test_joint_weight_matrix_sums_each_points_influences(example_usda):
@@ -89,5 +89,5 @@ def test_joint_weight_matrix_sums_each_points_influences(example_usda):
     for i in range(mesh.point_count):
         for j, w in zip(mesh.joint_indices[i], mesh.joint_weights[i], strict=True):
             expected[i, j] += w
-    np.testing.assert_allclose(mesh.joint_weight_matrix(rig.skeleton.joint_count), expected)
+    np.testing.assert_array_equal(mesh.joint_weight_matrix(rig.skeleton.joint_count), expected)
     assert expected[0, mesh.joint_indices[0, 0]] == pytest.approx(float(mesh.joint_weights[0].sum()))

@@ -1,4 +1,4 @@
-"""Binding-refinement kernels (kernels/binding.py) against the slow NumPy references in reference.py.
+"""Binding-refinement kernels (kernels/binding/) against the slow NumPy references in reference_binding.py.
 
 Rays that graze a triangle edge or end right at the cut-off can go either way in float32; the
 references flag those queries as ambiguous and the comparisons skip them (at most AMBIGUOUS_FRACTION).
@@ -8,24 +8,36 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import reference as ref
+import reference_binding as ref
 import warp as wp
-from tolerances import KERNEL_ATOL, KERNEL_RTOL
+from tolerances import (
+    EXACT,
+    GAP_CUT_EDGES,
+    GAP_RATIO_RTOL,
+    KERNEL_ATOL,
+    KERNEL_CHAIN_ATOL,
+    KERNEL_RTOL,
+    MARGIN_ATOL,
+    MARGIN_RTOL,
+)
 
-from warpdeform.binding import build_bones, refine
-from warpdeform.binding.refine import (
+from warpdeform.binding import (
+    RADIUS_QUANTILE,
     VISIBILITY_EPSILON,
+    BindingState,
     MeshTopology,
-    _BindingState,
-    _Visibility,
+    Visibility,
     bind,
     binding_report,
     bone_adjacency,
     bone_hops,
     bone_open_ends,
+    bone_radius_profile,
+    build_bones,
 )
 from warpdeform.device import launch_range, resolve_device, to_device
-from warpdeform.kernels.binding.projection import RADIUS_BINS, smooth_attachments_kernel
+from warpdeform.kernels.binding.refine import smooth_attachments_kernel
+from warpdeform.kernels.records import RADIUS_BINS
 from warpdeform.rigs import armpit, creature, multi_component
 from warpdeform.types import Bones
 
@@ -54,9 +66,9 @@ def scene(request):
 
 def _state(rig, skeleton, topology, device):
     device = resolve_device(device)
-    visibility = _Visibility(rig.points, topology, device)
+    visibility = Visibility(rig.points, topology, device)
     bones, tolerance = build_bones(rig.points, skeleton, sees=visibility.sees, device=device)
-    return _BindingState(rig.points, skeleton, bones, tolerance, topology, visibility), bones, tolerance
+    return BindingState(rig.points, skeleton, bones, tolerance, topology, visibility), bones, tolerance
 
 
 def _queries(rig, count, seed):
@@ -72,7 +84,7 @@ def test_visibility_matches_reference(device, scene):
     origins, targets = [], []
     for b in np.nonzero(bones.bone_candidate)[0]:
         for i in vertices:
-            a, _ = ref._on_segment(rig.points[i], bones.bone_head[b], bones.bone_tail[b])
+            a, _ = ref.closest_point_on_segment(rig.points[i], bones.bone_head[b], bones.bone_tail[b])
             origins.append(a)
             targets.append(i)
     origins, targets = np.array(origins), np.array(targets)
@@ -93,7 +105,7 @@ def test_other_components_do_not_hide():
     upper arm of R6), while testing against every face would."""
     rig = multi_component()
     topology = MeshTopology.build(len(rig.points), rig.triangles)
-    visibility = _Visibility(rig.points, topology, resolve_device("cpu"))
+    visibility = Visibility(rig.points, topology, resolve_device("cpu"))
     _, vertex_component = ref.components(len(rig.points), rig.triangles)
     body = np.nonzero((vertex_component == vertex_component[0]) & (np.abs(rig.points[:, 0] + 2.0) < 0.05))[0]
     origins = np.column_stack([rig.points[body, 0], np.zeros(len(body)), np.zeros(len(body))])  # on the bone axis
@@ -107,7 +119,7 @@ def test_other_components_do_not_hide():
 @pytest.mark.parametrize("keep_across_joint", [False, True])
 @pytest.mark.parametrize("envelopes", [False, True])
 @pytest.mark.parametrize("candidates", [2, "all"])
-def test_visible_projection_matches_reference(device, scene, envelopes, candidates, keep_across_joint, monkeypatch):
+def test_visible_projection_matches_reference(device, scene, envelopes, candidates, keep_across_joint):
     """Verify project_visible_bone_kernel equals the reference: the best-scoring visible bone among the
     best ``candidates``, plain distance or envelope distance, and its margin. (With fewer candidates than
     bones, bones tied at a shared joint can fall either side of the cut in float32; the references
@@ -115,7 +127,7 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     rig, skeleton, topology, face_component, vertex_component = scene
     state, bones, tolerance = _state(rig, skeleton, topology, device)
     count = bones.bone_count if candidates == "all" else candidates
-    monkeypatch.setattr(refine, "CANDIDATE_BONES", count)
+    state.candidate_bones = count
     radius = np.zeros((bones.bone_count, int(RADIUS_BINS)))
     if envelopes:
         radius = np.random.default_rng(3).uniform(0.2, 1.2, radius.shape)
@@ -138,7 +150,7 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     finite = clear & (margin < 1e30)
-    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL, atol=MARGIN_ATOL)
 
 
 def test_smoothing_kernel_matches_reference(device):
@@ -202,7 +214,7 @@ def test_reprojection_matches_reference(device, switch_bones):
     changed = (bone != vertex_bone) | (np.abs(t_ref - t) > 1e-6)
     assert changed.any()
     np.testing.assert_array_equal(state.vertex_bone.numpy(), bone)
-    np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=10 * KERNEL_ATOL)
+    np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=KERNEL_CHAIN_ATOL)
 
 
 def test_adjacency_repair_matches_reference(device):
@@ -224,7 +236,7 @@ def test_adjacency_repair_matches_reference(device):
         vertex_bone, t, attach)
     assert changed.sum() > 10
     np.testing.assert_array_equal(state.vertex_bone.numpy(), bone)
-    np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=10 * KERNEL_ATOL)
+    np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=KERNEL_CHAIN_ATOL)
     edges = topology.edges
     before = (~adjacent[vertex_bone[edges[:, 0]], vertex_bone[edges[:, 1]]]).sum()
     after_bone = state.vertex_bone.numpy()
@@ -243,16 +255,16 @@ def test_binding_report_matches_reference(device):
     binding.vertex_t[moved] = rng.uniform(size=moved.sum())
     report = binding_report(binding, rig.points, rig.triangles, device=device)
     bones = binding.bones
-    attach = bones.bone_head[binding.vertex_bone] + binding.vertex_t[:, None] * (bones.bone_tail[binding.vertex_bone] - bones.bone_head[binding.vertex_bone])
+    attach = binding.attachment_points()
     edges = MeshTopology.build(len(rig.points), rig.triangles).edges
     gap, violation, flip = ref.binding_edges(edges, rig.points, attach, binding.vertex_bone, binding.vertex_t,
                                              ref.bone_adjacency(bones.bone_joint, bones.bone_child), bones.bone_head, bones.bone_tail)
     assert report.edge_count == len(edges)
     assert report.adjacency_violations == violation.sum() > 0
     assert abs(report.t_flips - flip.sum()) <= max(1, 0.01 * flip.sum()) and flip.sum() > 0  # float32 t
-    assert report.gap_fraction == pytest.approx(np.mean(gap > 3.0), abs=1.0 / len(edges) * 2)
-    assert report.gap_max == pytest.approx(gap.max(), rel=1e-4)
-    np.testing.assert_allclose(report.vertices_per_bone[bones.bone_name[0]], (binding.vertex_bone == 0).sum())
+    assert report.gap_fraction == pytest.approx(np.mean(gap > 3.0), abs=GAP_CUT_EDGES / len(edges))
+    assert report.gap_max == pytest.approx(gap.max(), rel=GAP_RATIO_RTOL)
+    assert report.vertices_per_bone[bones.bone_name[0]] == (binding.vertex_bone == 0).sum()
     face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
     expected = [ref.sees_vertex(rig.points, rig.triangles, face_component, vertex_component, attach[i], i, VISIBILITY_EPSILON)
                 for i in range(len(rig.points))]
@@ -316,16 +328,17 @@ def test_bone_radius_profile_matches_numpy_quantiles(device):
     distance = rng.uniform(0.1, 1.0, size=n).astype(np.float32)
     sampled = vertex_bone.copy()
     sampled[rng.uniform(size=n) < 0.2] = -1  # not sampled: must not count anywhere
-    profile = refine.bone_radius_profile(bones, sampled, vertex_t, distance, device=device)
+    profile = bone_radius_profile(bones, sampled, vertex_t, distance, device=device)
     bins = profile.shape[1]
     for b in range(3):
         mine = sampled == b
         for k in range(bins):
             here = mine & (np.minimum((vertex_t.astype(np.float64) * bins).astype(int), bins - 1) == k)
-            expected = np.quantile(distance[here if here.sum() >= 8 else mine].astype(np.float64), refine.RADIUS_QUANTILE)
+            expected = np.quantile(distance[here if here.sum() >= 8 else mine].astype(np.float64), RADIUS_QUANTILE)
             assert profile[b, k] == pytest.approx(expected, rel=KERNEL_RTOL)
     adjacent = ref.bone_adjacency(bones.bone_joint, bones.bone_child)
-    assert np.allclose(profile[3], profile[adjacent[3] & (np.arange(bones.bone_count) < 3)].mean(axis=0))
+    np.testing.assert_allclose(profile[3], profile[adjacent[3] & (np.arange(bones.bone_count) < 3)].mean(axis=0),
+                               rtol=KERNEL_RTOL, atol=EXACT)
 
 
 def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
@@ -338,7 +351,7 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     state.project()
     state.fit_envelopes()
     plain_bone, vertex_t, vertex_offset = state.host()
-    expected = refine.bone_radius_profile(bones, plain_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1), device=device)
+    expected = bone_radius_profile(bones, plain_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1), device=device)
     assert state.radius_host.any()
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     # Move a third of bone 0's vertices onto bone 1 (a far-away bone inflates nothing now).
@@ -349,10 +362,11 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     state.fit_envelopes()
     _, _, offset = state.host()
     sampled = np.where(moved_bone == plain_bone, moved_bone, -1)
-    expected = refine.bone_radius_profile(bones, sampled, vertex_t, np.linalg.norm(offset, axis=1), device=device)
+    expected = bone_radius_profile(bones, sampled, vertex_t, np.linalg.norm(offset, axis=1), device=device)
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    every = refine.bone_radius_profile(bones, moved_bone, vertex_t, np.linalg.norm(offset, axis=1), device=device)
-    assert not np.allclose(state.radius_host, every)
+    every = bone_radius_profile(bones, moved_bone, vertex_t, np.linalg.norm(offset, axis=1), device=device)
+    # Sampling the moved vertices too gives a profile the comparison above tells apart.
+    assert np.abs(state.radius_host - every).max() > KERNEL_ATOL + KERNEL_RTOL * np.abs(every).max()
 
 
 def test_laplacian_steps_replay_equals_launching_each_step(device):
@@ -374,6 +388,5 @@ def test_laplacian_steps_replay_equals_launching_each_step(device):
             wp.launch(smooth_attachments_kernel, dim=len(rig.points),
                       inputs=[0, source, pinned, state.mesh, 0.5], outputs=[target], device=state.device)
         reference = scratch if count % 2 else expected
-        wp.copy(state._smoothed, to_device(field, wp.vec3, state.device))
-        result = state.relax(steps, count)
+        result = state.relax(steps, count, to_device(field, wp.vec3, state.device))
         np.testing.assert_array_equal(result.numpy(), reference.numpy())

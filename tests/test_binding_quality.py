@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from meshes import pose_local_rotations
+from shared_assets import asset_path
+from tolerances import CONTRACTION_SLACK
 
 import warpdeform as wd
 from warpdeform.binding import bind, binding_report, contract_mesh
@@ -61,8 +63,8 @@ def test_closest_projection_fails_on_the_same_rigs(rigs):
 
 def test_each_remedy_on_its_own(rigs):
     """Verify what each step adds: visibility alone fixes the armpit but not the crotch (a Euclidean
-    error inside one blob), the limb envelopes fix the crotch, the adjacency repair (the default) and
-    ``smooth`` remove the violations the envelope step leaves."""
+    error inside one blob), the limb envelopes fix the crotch, the adjacency repair (what ``bind`` does
+    when no mode is given) and ``smooth`` remove the violations the envelope step leaves."""
     rig = rigs["armpit"]
     assert _misbound(rig, bind(rig.points, rig.triangles, rig.skeleton(), mode="visibility", device="cpu")) == 0.0
     rig = rigs["crotch"]
@@ -71,7 +73,12 @@ def test_each_remedy_on_its_own(rigs):
     envelope = bind(rig.points, rig.triangles, skeleton, mode="envelope", device="cpu")
     assert _misbound(rig, envelope) == 0.0
     assert binding_report(envelope, rig.points, rig.triangles, device="cpu").adjacency_violations > 100
-    assert DEFAULT_BIND_MODE == "repair"
+    repair = bind(rig.points, rig.triangles, skeleton, mode="repair", device="cpu")
+    assert _misbound(rig, repair) == 0.0
+    assert binding_report(repair, rig.points, rig.triangles, device="cpu").adjacency_violations == 0
+    default = bind(rig.points, rig.triangles, skeleton, device="cpu")
+    np.testing.assert_array_equal(default.vertex_bone, repair.vertex_bone)
+    np.testing.assert_array_equal(default.vertex_t, repair.vertex_t)
     smooth = bind(rig.points, rig.triangles, skeleton, mode="smooth", device="cpu")
     assert _misbound(rig, smooth) == 0.0
     assert binding_report(smooth, rig.points, rig.triangles, device="cpu").adjacency_violations == 0
@@ -133,7 +140,7 @@ def test_contraction_collapses_a_tube_onto_its_axis():
 
     assert area(contracted) < 0.05 * area(points)
     assert np.linalg.norm(contracted[:, 1:], axis=1).mean() < 0.1
-    assert np.abs(contracted[:, 0]).max() <= 4.0 + 1e-6  # it contracts, it does not spread
+    assert np.abs(contracted[:, 0]).max() <= 4.0 + CONTRACTION_SLACK  # it contracts, it does not spread
 
 
 def test_contraction_mode_beats_closest_projection_on_the_crotch():
@@ -152,8 +159,6 @@ def test_envelopes_do_not_feed_back_on_cesium_man():
     it 41 neck vertices), and fewer than 10 vertices whose top artist joint is a neck joint end on a
     clavicle (27 with the old refit, 0 with closest projection: the first envelope round still moves
     some, see docs/BINDING.md)."""
-    from conftest import asset_path
-
     rig = wd.SkelStage(asset_path("CesiumMan.usdz")).rigs[0]
     mesh, skeleton = rig.meshes[0], rig.skeleton
     binding = wd.bind_mesh(mesh, skeleton, mode=DEFAULT_BIND_MODE, device="cpu")

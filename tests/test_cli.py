@@ -70,7 +70,12 @@ def test_force_replaces_an_existing_output(tmp_path):
 
 
 def test_module_and_console_script_run(tmp_path):
-    """Verify `python -m warpdeform --help` and the `warpdeform` console script start."""
+    """Verify `python -m warpdeform --help` starts, the installed distribution declares the `warpdeform`
+    console script for cli.main, and that script runs."""
+    from importlib.metadata import entry_points
+
+    scripts = {entry.name: entry.value for entry in entry_points(group="console_scripts") if entry.name == "warpdeform"}
+    assert scripts == {"warpdeform": "warpdeform.cli:main"}
     env = dict(os.environ, PYTHONSAFEPATH="1")
     result = subprocess.run([sys.executable, "-m", "warpdeform", "bake", "--help"], capture_output=True, text=True,
                             cwd=tmp_path, env=env, check=False)

@@ -8,7 +8,9 @@ is noted in :class:`warpdeform.device.RangeLaunch`.
 
 from __future__ import annotations
 
+import sys
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -22,19 +24,32 @@ from warpdeform.kernels.binding.projection import project_closest_bone_kernel
 from warpdeform.rigs import tube_mesh
 
 LAUNCHES = 500
-THREADS = 4
+THREADS = 3
 POSES = 5
 NAN3 = wp.vec3(np.nan, np.nan, np.nan)
 
 
+@pytest.fixture(autouse=True)
+def frequent_thread_switches():
+    """Hand the GIL over every 10 us instead of every 5 ms, so the Python side of concurrent launches
+    (argument packing, parameter updates) interleaves far more often than in production."""
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)
+    yield
+    sys.setswitchinterval(interval)
+
+
 @pytest.fixture(scope="module")
 def big_rig():
-    """A 4-joint chain inside a 520-ring x 256-segment tube: 133,120 vertices, enough for 4 chunks."""
+    """A 4-joint chain inside a 389-ring x 253-segment tube: 98,417 vertices, 3 chunks of 32,805 or
+    32,806 (at least the 32,768 a chunk needs; odd sizes, so chunks start off SIMD boundaries)."""
     skeleton = chain_skeleton([[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [5, 0, 0]])
-    x = np.linspace(-0.5, 6.0, 520)
+    x = np.linspace(-0.5, 6.0, 389)
     radius = 0.5 + 0.1 * np.sin(x)
-    points, _, _, _ = tube_mesh(x, radius, 0.8 * radius, 256)
-    binding = bind_closest(points, skeleton, device="cpu")
+    points, _, _, _ = tube_mesh(x, radius, 0.8 * radius, 253)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("WARPDEFORM_CPU_THREADS", "1")  # the rig itself does not depend on the split under test
+        binding = bind_closest(points, skeleton, device="cpu")
     return skeleton, points, binding
 
 
@@ -60,7 +75,7 @@ def _attach_setup(big_rig):
 
 
 def test_attach_split_launches_are_bit_identical(big_rig):
-    """Verify 500 launches of the attachment kernel split over 4 threads equal the single-threaded one."""
+    """Verify 500 launches of the attachment kernel split over 3 threads equal the single-threaded one."""
     skeleton, _, binding = big_rig
     poses, expected = _attach_setup(big_rig)
     split = AttachmentDeformer(skeleton, binding, device="cpu", threads=THREADS)
@@ -120,27 +135,21 @@ def test_split_launches_from_two_python_threads(big_rig):
     split = AttachmentDeformer(skeleton, binding, device="cpu", threads=THREADS)
     rounds = LAUNCHES // 5
     start = threading.Barrier(2)
-    failures: list[str] = []
 
-    def deform():
+    def deform() -> list[int]:
         start.wait()
-        for k, frame in _attach_frames(split, poses, rounds):
-            if not np.array_equal(frame, expected_frames[k % POSES]):
-                failures.append(f"deformer launch {k}")
+        return [k for k, frame in _attach_frames(split, poses, rounds) if not np.array_equal(frame, expected_frames[k % POSES])]
 
-    def project():
+    def project() -> list[int]:
         start.wait()
-        for k in range(rounds):
-            for got, want in zip(projection.run(THREADS), expected_projection, strict=True):
-                if not np.array_equal(got, want):
-                    failures.append(f"projection launch {k}")
+        return [k for k in range(rounds)
+                if not all(map(np.array_equal, projection.run(THREADS), expected_projection))]
 
-    workers = [threading.Thread(target=deform), threading.Thread(target=project)]
-    for worker in workers:
-        worker.start()
-    for worker in workers:
-        worker.join()
-    assert not failures, failures[:5]
+    with ThreadPoolExecutor(max_workers=2) as callers:
+        deformer_failures, projection_failures = (future.result() for future in [callers.submit(deform),
+                                                                                   callers.submit(project)])
+    assert not deformer_failures, f"deformer launches {deformer_failures[:5]} differ"
+    assert not projection_failures, f"projection launches {projection_failures[:5]} differ"
 
 
 @wp.kernel(module="unique")

@@ -5,7 +5,7 @@ import pytest
 from meshes import chain_mesh, chain_skeleton, random_pose
 from reference_deform import attachment_deform, dual_quaternion_blend, linear_blend
 from reference_rig import joint_dual_quaternions, pose_bone_ends, skinning_matrices
-from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE, RIGID_RELATIVE
+from tolerances import EXACT, KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE, RIGID_RELATIVE
 
 from warpdeform import AttachmentSettings, SkelStage, make_deformer
 from warpdeform.rigs import rotation_matrix, translation_matrix
@@ -86,7 +86,7 @@ def test_lbs_and_dqs_match_references(device):
                                rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     dqs = make_deformer("dqs", skel, mesh, device=device)
     dqs.deform(pose)
-    real, dual, stretch, has_stretch = joint_dual_quaternions(skel.joint_bind, pose)
+    real, dual, stretch, has_stretch = joint_dual_quaternions(skinning)
     assert has_stretch
     expected = dual_quaternion_blend(rest, mesh.joint_indices, mesh.joint_weights, real, dual, stretch, has_stretch, np.eye(4))
     np.testing.assert_allclose(dqs.download(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
@@ -104,9 +104,9 @@ def test_attach_stretch_slides_attachments_and_keeps_cross_sections(device):
     binding = deformer.binding
     on_first = binding.vertex_bone == 0
     slide = binding.vertex_t[on_first] * (k - 1.0) * 2.0
-    np.testing.assert_allclose(out[on_first, 0], mesh.points[on_first, 0] + slide, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(out[on_first, 0], mesh.points[on_first, 0] + slide, rtol=EXACT, atol=KERNEL_ATOL)
     np.testing.assert_allclose(np.linalg.norm(out[on_first, 1:], axis=1), np.linalg.norm(mesh.points[on_first, 1:], axis=1),
-                               atol=KERNEL_ATOL)
+                               rtol=EXACT, atol=KERNEL_ATOL)
 
 
 @pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])

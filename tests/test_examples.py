@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 from pxr import Usd
+from tolerances import EXACT, GENERATED_EXAMPLE_ATOL
 
 from warpdeform.cli import example_path
 from warpdeform.rigs import EXAMPLES, write_examples
@@ -18,7 +19,8 @@ def _values(attr):
 
 def _same(a, b, where):
     try:
-        np.testing.assert_allclose(np.array(a, dtype=np.float64), np.array(b, dtype=np.float64), atol=1e-6, err_msg=where)
+        np.testing.assert_allclose(np.array(a, dtype=np.float64), np.array(b, dtype=np.float64), rtol=EXACT,
+                                   atol=GENERATED_EXAMPLE_ATOL, err_msg=where)
     except (TypeError, ValueError):
         assert a == b, where
 

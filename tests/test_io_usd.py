@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from meshes import write_chain_stage
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
-from tolerances import HOST_ATOL
+from tolerances import EXACT, HOST_ATOL, USDSKEL_POINTS_ATOL, USDSKEL_POINTS_IN_MESH_SPACE_ATOL
 
 from warpdeform import InputError, SkelStage, make_deformer
 from warpdeform.rigs import rotation_matrix, translation_matrix
@@ -20,8 +20,9 @@ def test_example_rig_is_read_through_usdskel(example_usda):
     assert rig.animation_path == "/TwistingArm/Skeleton/Animation"
     assert rig.skeleton.joint_names == ["shoulder", "shoulder/elbow", "shoulder/elbow/wrist"]
     np.testing.assert_array_equal(rig.skeleton.joint_parent, [-1, 0, 1])
-    np.testing.assert_allclose(rig.skeleton.joint_position, [[0, 0, 0], [3, 0, 0], [5.8, 0, 0]])
-    np.testing.assert_allclose(rig.skeleton.joint_rest[:, 3, :3], [[0, 0, 0], [3, 0, 0], [2.8, 0, 0]])  # local
+    np.testing.assert_allclose(rig.skeleton.joint_position, [[0, 0, 0], [3, 0, 0], [5.8, 0, 0]], rtol=EXACT, atol=HOST_ATOL)
+    np.testing.assert_allclose(rig.skeleton.joint_rest[:, 3, :3], [[0, 0, 0], [3, 0, 0], [2.8, 0, 0]], rtol=EXACT,
+                               atol=HOST_ATOL)  # local
     arm, bracelet = rig.meshes
     assert arm.path == "/TwistingArm/Arm" and bracelet.path == "/TwistingArm/Bracelet"
     assert set(arm.face_vertex_counts.tolist()) == {4, 24}  # quads and two 24-gon caps, kept as authored
@@ -31,7 +32,7 @@ def test_example_rig_is_read_through_usdskel(example_usda):
     # Rigid (constant) influences are expanded to every point.
     assert bracelet.joint_indices.shape == (bracelet.point_count, 1)
     np.testing.assert_array_equal(bracelet.joint_indices, 1)
-    np.testing.assert_allclose(arm.geom_bind, translation_matrix([1.0, 0.0, 0.0]), atol=HOST_ATOL)
+    np.testing.assert_allclose(arm.geom_bind, translation_matrix([1.0, 0.0, 0.0]), rtol=EXACT, atol=HOST_ATOL)
     assert 24.5 in rig.key_times
 
 
@@ -72,7 +73,8 @@ def test_skel_to_mesh_goes_through_world(example_usda):
     skel_world = np.array(cache.GetLocalToWorldTransform(stage.GetPrimAtPath("/TwistingArm/Skeleton")))
     for m, name in enumerate(["Arm", "Bracelet"]):
         mesh_world = np.array(cache.GetLocalToWorldTransform(stage.GetPrimAtPath(f"/TwistingArm/{name}")))
-        np.testing.assert_allclose(source.skel_to_mesh(0, m, 5.0), skel_world @ np.linalg.inv(mesh_world), atol=HOST_ATOL)
+        np.testing.assert_allclose(source.skel_to_mesh(0, m, 5.0), skel_world @ np.linalg.inv(mesh_world), rtol=EXACT,
+                                   atol=HOST_ATOL)
 
 
 def test_several_skeletons_per_stage(tmp_path):
@@ -115,7 +117,7 @@ def test_mesh_joint_order_is_mapped_to_the_skeleton(tmp_path):
     assert len(query.GetJointOrder()) == 3
     expected = Vt.Vec3fArray.FromNumpy(mesh.points)
     assert query.ComputeSkinnedPoints(skel_query.ComputeSkinningTransforms(time), expected, time)
-    np.testing.assert_allclose(deformer.download(), np.array(expected), atol=1e-5)
+    np.testing.assert_allclose(deformer.download(), np.array(expected), rtol=EXACT, atol=USDSKEL_POINTS_ATOL)
 
 
 def test_animation_joint_order_is_mapped_by_skeleton_query(tmp_path):
@@ -132,7 +134,7 @@ def test_animation_joint_order_is_mapped_by_skeleton_query(tmp_path):
             values = list(attr.Get(t))
             attr.Set(type(attr.Get(t))([values[i] for i in order]), t)
     stage.GetRootLayer().Save()
-    np.testing.assert_allclose(SkelStage(path).joint_transforms(0, 3.0), reference, atol=1e-6)
+    np.testing.assert_array_equal(SkelStage(path).joint_transforms(0, 3.0), reference)  # the same values, reordered
 
 
 def test_mesh_transform_differs_from_skeleton(tmp_path):
@@ -158,4 +160,4 @@ def test_mesh_transform_differs_from_skeleton(tmp_path):
         to_mesh = np.array(xf.GetLocalToWorldTransform(stage.GetPrimAtPath("/Rig/Skeleton"))) @ np.linalg.inv(
             np.array(xf.GetLocalToWorldTransform(stage.GetPrimAtPath("/Rig/Tube"))))
         expected = skel_space @ to_mesh[:3, :3] + to_mesh[3, :3]
-        np.testing.assert_allclose(deformer.download(), expected, atol=2e-5)
+        np.testing.assert_allclose(deformer.download(), expected, rtol=EXACT, atol=USDSKEL_POINTS_IN_MESH_SPACE_ATOL)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from meshes import write_chain_stage
 from pxr import Sdf, Usd, UsdGeom, Vt
+from tolerances import BASELINE_BULGE_ATOL, BASELINE_VOLUME_PERCENT_ATOL, EXACT, KERNEL_RTOL
 
 import warpdeform as wd
 from warpdeform.cli import main
@@ -24,7 +25,7 @@ def test_influence_attribute_overrides_the_automatic_length(tmp_path):
     stage.GetRootLayer().Save()
     source = wd.SkelStage(path)
     rig = source.rigs[0]
-    np.testing.assert_allclose(rig.skeleton.joint_influence, [0.0, 0.9, -1.0])
+    np.testing.assert_array_equal(rig.skeleton.joint_influence, np.float32([0.0, 0.9, -1.0]))  # as authored (float[])
     deformer = wd.make_deformer("attach", rig.skeleton, rig.meshes[0], device="cpu")
     assert deformer.joint_influence[1] == pytest.approx(0.9)
     assert deformer.joint_influence[0] == pytest.approx(deformer.binding.joint_influence[0])
@@ -49,8 +50,9 @@ def test_animated_thickness_is_baked_at_its_own_keys(tmp_path):
     mid_upper = np.abs(rest[:, 0] - 0.5) < 0.1  # on bone j0 -> j1, outside the elbow zone
     radius_rest = np.linalg.norm(rest[mid_upper, 1:], axis=1)
     radius_key = np.linalg.norm(np.array(points.Get(2.5))[mid_upper, 1:], axis=1)
-    np.testing.assert_allclose(radius_key, 1.5 * radius_rest, rtol=1e-5)
-    np.testing.assert_allclose(np.linalg.norm(np.array(points.Get(1.0))[mid_upper, 1:], axis=1), radius_rest, rtol=1e-5)
+    np.testing.assert_allclose(radius_key, 1.5 * radius_rest, rtol=KERNEL_RTOL, atol=EXACT)
+    np.testing.assert_allclose(np.linalg.norm(np.array(points.Get(1.0))[mid_upper, 1:], axis=1), radius_rest,
+                               rtol=KERNEL_RTOL, atol=EXACT)
 
 
 def test_bad_control_attribute_is_refused(tmp_path, capfd):
@@ -103,9 +105,9 @@ def test_compare_reports_every_method(tmp_path, capsys):
     methods = report["meshes"][0]["methods"]
     assert set(methods) == {"attach", "lbs", "dqs"}
     # bend 135: LBS loses ~22 % of the zone, DQS keeps it and bulges ~11 %, attach keeps it without bulge.
-    assert methods["lbs"]["summary"]["zone_volume_worst"] == pytest.approx(-21.98, abs=0.5)
+    assert methods["lbs"]["summary"]["zone_volume_worst"] == pytest.approx(-21.98, abs=BASELINE_VOLUME_PERCENT_ATOL)
     assert abs(methods["dqs"]["summary"]["zone_volume_worst"]) < 0.5
-    assert methods["dqs"]["summary"]["bulge_max"] == pytest.approx(0.107, abs=0.01)
+    assert methods["dqs"]["summary"]["bulge_max"] == pytest.approx(0.107, abs=BASELINE_BULGE_ATOL)
     assert abs(methods["attach"]["summary"]["zone_volume_worst"]) < 4.0
     assert methods["attach"]["summary"]["bulge_max"] < 0.01
     assert methods["attach"]["summary"]["same_side_max"] == 0

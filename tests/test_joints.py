@@ -4,8 +4,17 @@ two-bone cylinder, continuity at joints, twist coherence, stretch, thickness con
 import numpy as np
 import pytest
 from meshes import chain_skeleton, limb_skeleton, pose_local_rotations, random_pose, triangulated
-from reference import attachment_full
-from tolerances import KERNEL_ATOL, KERNEL_RTOL, REST_POSE_RELATIVE
+from reference_binding import twist_split_joints as reference_splits
+from reference_deform import attachment_full
+from tolerances import (
+    EXACT,
+    FLOAT32_ATOL,
+    INFLUENCE_RTOL,
+    KERNEL_ATOL,
+    KERNEL_CHAIN_ATOL,
+    KERNEL_RTOL,
+    REST_POSE_RELATIVE,
+)
 
 import warpdeform as wd
 from warpdeform.binding import bind, bind_closest, distal_partners, joint_parent_bones
@@ -56,7 +65,7 @@ def test_attachment_kernel_matches_reference(device, name, mode):
         deformer.deform(pose, output, controls)
         expected, previous = attachment_full(skel, binding, pose, settings, influence, partner, parent_bone,
                                              controls=controls, output=output, previous=previous)
-        np.testing.assert_allclose(deformer.download(), expected, rtol=KERNEL_RTOL, atol=10 * KERNEL_ATOL)
+        np.testing.assert_allclose(deformer.download(), expected, rtol=KERNEL_RTOL, atol=KERNEL_CHAIN_ATOL)
 
 
 @pytest.mark.parametrize("name", list(SETTINGS))
@@ -187,11 +196,13 @@ def test_joint_plane_vertices_agree_from_both_sides(device, rig_name):
                 deformer = AttachmentDeformer(skel, side, device=device)
                 deformer.deform(pose)
                 results.append(deformer.download()[on_plane].copy())
-            np.testing.assert_allclose(results[0], results[1], atol=1e-5)
+            np.testing.assert_allclose(results[0], results[1], rtol=EXACT, atol=FLOAT32_ATOL)
 
 
 def test_branching_joint_is_continuous_with_every_child(device):
-    """Verify at a pelvis-like joint with two child bones both child surfaces meet the parent surface."""
+    """Verify at a pelvis-like joint with two child bones both child surfaces meet the parent surface: a
+    joint-ring vertex pairs with the child bone nearest its rest position (distal_partners) and lands on
+    the same point bound to the parent bone (t = 1) or to either child bone (t = 0)."""
     positions = [[0, 3, 0], [0, 0, 0], [-1, -3, 0], [1, -3, 0]]
     skel = chain_skeleton(positions, parents=[-1, 0, 1, 1])
     rng = np.random.default_rng(5)
@@ -199,23 +210,23 @@ def test_branching_joint_is_continuous_with_every_child(device):
     binding = bind_closest(points, skel, device=device)
     pose = pose_local_rotations(skel, {1: (Z, 0.4), 2: (Z, 0.9), 3: ((1, 0, 0), -0.7)})
     bones = binding.bones
-    for child in (2, 3):
-        child_bone = int(np.flatnonzero((bones.bone_joint == 1) & (bones.bone_child == child))[0])
-        parent_bone = joint_parent_bones(bones, skel)[1]
-        direction = np.array([0.3, 0.0, 1.0])
-        sides = []
-        for bone, t in ((parent_bone, 1.0), (child_bone, 0.0)):
-            one = wd.AttachmentBinding(bones, np.array([bone], np.int32), np.array([t], np.float32),
-                                       (direction * 0.5)[None].astype(np.float32), binding.joint_influence)
-            deformer = AttachmentDeformer(skel, one, device=device)
-            deformer.deform(pose)
-            sides.append(deformer.download()[0].copy())
-        # The parent-side vertex pairs with the child bone nearest to it; both children see the same joint ring
-        # only when that child is its partner, which distal_partners decides from the rest position.
-        partner = distal_partners(wd.AttachmentBinding(bones, np.array([parent_bone], np.int32), np.array([1.0], np.float32),
-                                                       (direction * 0.5)[None].astype(np.float32)), skel)[0]
-        if partner == child_bone:
-            np.testing.assert_allclose(sides[0], sides[1], atol=1e-5)
+    parent_bone = joint_parent_bones(bones, skel)[1]
+    child_bones = {child: int(np.flatnonzero((bones.bone_joint == 1) & (bones.bone_child == child))[0]) for child in (2, 3)}
+    offset = 0.5 * np.array([0.3, 0.0, 1.0])  # leaning towards child 3 (+x)
+
+    def one_vertex(bone, t):
+        return wd.AttachmentBinding(bones, np.array([bone], np.int32), np.array([t], np.float32),
+                                    offset[None].astype(np.float32), binding.joint_influence)
+
+    def posed(bone, t):
+        deformer = AttachmentDeformer(skel, one_vertex(bone, t), device=device)
+        deformer.deform(pose)
+        return deformer.download()[0].copy()
+
+    assert distal_partners(one_vertex(parent_bone, 1.0), skel)[0] == child_bones[3]
+    parent_side = posed(parent_bone, 1.0)
+    for child_bone in child_bones.values():
+        np.testing.assert_allclose(parent_side, posed(child_bone, 0.0), rtol=EXACT, atol=FLOAT32_ATOL)
 
 
 def test_twist_through_half_turns_has_no_flip(cylinder):
@@ -251,8 +262,8 @@ def test_stretch_keeps_cross_sections_and_squash_preserves_volume(cylinder):
         deformer = AttachmentDeformer(skel, binding, settings=wd.AttachmentSettings(squash=squash), device="cpu")
         deformer.deform(pose)
         posed = deformer.download()
-        np.testing.assert_allclose(np.linalg.norm(posed[middle, 1:], axis=1), expected_radius, atol=1e-5)
-        assert np.abs(posed[:, 0].max() - 8.0) < 1e-5  # the cap moved with the joint: no explosion
+        np.testing.assert_allclose(np.linalg.norm(posed[middle, 1:], axis=1), expected_radius, rtol=EXACT, atol=KERNEL_ATOL)
+        assert np.abs(posed[:, 0].max() - 8.0) < KERNEL_ATOL  # the cap moved with the joint: no explosion
 
 
 def test_thickness_and_bulge_controls(cylinder):
@@ -266,15 +277,15 @@ def test_thickness_and_bulge_controls(cylinder):
     radius = np.linalg.norm(posed[:, 1:], axis=1)
     x = rig["points"][:, 0]
     ring = np.abs(x) < 1e-6
-    np.testing.assert_allclose(radius[(x > 1.6) & (x < 2.4)], 1.4, atol=1e-5)  # between the elbow and wrist zones
-    np.testing.assert_allclose(radius[x < -2.0], 1.0, atol=1e-5)
-    np.testing.assert_allclose(radius[ring], np.sqrt(1.4), atol=1e-5)  # geometric mean at the joint plane
+    np.testing.assert_allclose(radius[(x > 1.6) & (x < 2.4)], 1.4, rtol=EXACT, atol=KERNEL_ATOL)  # between the elbow and wrist zones
+    np.testing.assert_allclose(radius[x < -2.0], 1.0, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(radius[ring], np.sqrt(1.4), rtol=EXACT, atol=KERNEL_ATOL)  # geometric mean at the joint plane
     controls = JointControls.neutral(skel.joint_count)
     controls.bulge[0], controls.bulge_center[0], controls.bulge_width[0] = 0.2, 0.5, 0.25
     deformer.deform(skel.joint_bind, controls=controls)
     radius = np.linalg.norm(deformer.download()[:, 1:], axis=1)
-    assert radius[np.abs(x + 2.0) < 1e-6].min() == pytest.approx(1.2, abs=1e-5)  # t = 0.5 of the upper arm
-    np.testing.assert_allclose(radius[x > -0.9], 1.0, atol=1e-5)  # zero beyond the bulge's width
+    assert radius[np.abs(x + 2.0) < 1e-6].min() == pytest.approx(1.2, abs=KERNEL_ATOL)  # t = 0.5 of the upper arm
+    np.testing.assert_allclose(radius[x > -0.9], 1.0, rtol=EXACT, atol=KERNEL_ATOL)  # zero beyond the bulge's width
 
 
 def test_default_influence_follows_the_limb_radius():
@@ -282,7 +293,7 @@ def test_default_influence_follows_the_limb_radius():
     rig = limb_rig([4.0, 4.0], ([-4.0, 4.0], [2.0, 2.0]), segments=24, ring_spacing=0.1, start=-4.0)
     skel = limb_skeleton(rig)
     binding = bind_closest(rig["points"], skel, device="cpu")
-    np.testing.assert_allclose(binding.joint_influence[1], 3.0, rtol=1e-3)
+    np.testing.assert_allclose(binding.joint_influence[1], 3.0, rtol=INFLUENCE_RTOL, atol=EXACT)
     overridden = resolve_influence(skel, binding, {"j1": 1.25})
     assert overridden[1] == 1.25 and overridden[0] == binding.joint_influence[0]
     with pytest.raises(wd.InputError, match="no joint 'elbow'"):
@@ -293,8 +304,6 @@ def test_twist_splits_only_where_the_child_continues_the_parent_bone():
     """Verify binding.twist_split_joints equals the reference rule on R4 and the 50-bone figure: the A-pose
     shoulder (its arm leaves the chest -> shoulder bone at about 70 degrees) does not split, the elbow
     and wrist (straight at rest) do."""
-    from reference import twist_split_joints as reference_splits
-
     from warpdeform.binding import bind, twist_split_joints
     from warpdeform.rigs import armpit, creature
 

@@ -3,9 +3,16 @@
 import numpy as np
 import pytest
 import warp as wp
+from meshes import branching_pose_case
 from reference_binding import closest_projection, twist_split_joints
-from reference_deform import attachment_deform, dual_quaternion_blend, face_normals, linear_blend, vertex_normals
-from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends
+from reference_deform import (
+    attachment_deform,
+    dual_quaternion_blend,
+    face_normals,
+    linear_blend,
+    vertex_normals,
+)
+from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends, skinning_matrices
 from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
 
 from warpdeform.device import column_matrices, launch_range, warp_mat44
@@ -107,7 +114,9 @@ def test_project_closest_bone_kernel_ties(device):
 
 def _rigid_attachment_inputs(rng, n, b, device):
     """Inputs of deform_attachment_kernel for random bones with smoothing and twist split off."""
-    from warpdeform.kernels.deform.attach import AttachmentBones, AttachmentJoints, AttachmentOptions
+    from warpdeform.device_model import put_binding, put_bones
+    from warpdeform.kernels.deform.attach import AttachmentJoints, AttachmentOptions
+    from warpdeform.types import Bones
 
     head, tail = rng.normal(size=(b, 3)), rng.normal(size=(b, 3))
     rotation = _random_quats(rng, b)
@@ -117,17 +126,10 @@ def _rigid_attachment_inputs(rng, n, b, device):
         "vertex_offset": rng.normal(size=(n, 3)).astype(np.float32),
         "head": head, "tail": tail, "rotation": rotation,
     }
-    bones = AttachmentBones()
-    bones.bone_joint = wp.array(np.arange(b, dtype=np.int32), dtype=wp.int32, device=device)  # bone k driven by joint k
-    bones.bone_child = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
-    bones.bone_rest_length = wp.array(np.linalg.norm(tail - head, axis=1), dtype=float, device=device)
-    bones.bone_rho_plus = wp.array(np.full(b, 0.3, np.float32), dtype=float, device=device)
-    bones.bone_rho_minus = wp.array(np.full(b, 0.3, np.float32), dtype=float, device=device)
-    bones.bone_head = wp.array(head, dtype=wp.vec3, device=device)
-    bones.bone_tail = wp.array(tail, dtype=wp.vec3, device=device)
-    axis = (tail - head) / np.linalg.norm(tail - head, axis=1, keepdims=True)
-    bones.bone_axis = wp.array(axis, dtype=wp.vec3, device=device)
-    bones.bone_rest_axis = wp.array(axis, dtype=wp.vec3, device=device)
+    # Bone k driven by joint k; unposed records, so the kernel reads these ends as the posed ones.
+    host_bones = Bones(bone_joint=np.arange(b, dtype=np.int32), bone_child=np.full(b, -1, np.int32), bone_head=head,
+                       bone_tail=tail, bone_candidate=np.ones(b, np.int32), bone_name=[f"b{k}" for k in range(b)])
+    bones = put_bones(host_bones, device, influence_fractions=(np.full(b, 0.3), np.full(b, 0.3)))
     joints = AttachmentJoints()
     joints.joint_parent_bone = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
     joints.joint_rotation = wp.array(rotation, dtype=wp.quat, device=device)
@@ -149,13 +151,9 @@ def _rigid_attachment_inputs(rng, n, b, device):
     options.squash = 0
     options.scaled = 0
     options.bulged = 0
-    arrays = [
-        wp.array(data["vertex_bone"], dtype=wp.int32, device=device),
-        wp.array(data["vertex_t"], dtype=float, device=device),
-        wp.array(data["vertex_offset"], dtype=wp.vec3, device=device),
-        wp.array(np.full(n, -1, np.int32), dtype=wp.int32, device=device),
-        bones, joints, options,
-    ]
+    binding = put_binding(host_bones, data["vertex_bone"], data["vertex_t"], device, vertex_offset=data["vertex_offset"],
+                          vertex_partner=np.full(n, -1, np.int32), attach=False)
+    arrays = [binding, bones, joints, options]
     return data, arrays
 
 
@@ -220,7 +218,7 @@ def test_skin_dqs_kernel(device, with_scale):
     jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
     jw /= jw.sum(1, keepdims=True)
     skinning = _random_affine(rng, joints, scale=with_scale)
-    real, dual, stretch, has_stretch = joint_dual_quaternions(np.tile(np.eye(4), (joints, 1, 1)), skinning)
+    real, dual, stretch, has_stretch = joint_dual_quaternions(skinning)
     assert has_stretch == with_scale
     real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
     dual[::2] *= -1.0
@@ -243,7 +241,7 @@ def test_dqs_of_rigid_joint_is_rigid(device):
     """Verify a point with one influence moves exactly by that joint's rigid transform."""
     rng = np.random.default_rng(5)
     skinning = _random_affine(rng, 2)
-    real, dual, stretch, has_stretch = joint_dual_quaternions(np.tile(np.eye(4), (2, 1, 1)), skinning)
+    real, dual, stretch, has_stretch = joint_dual_quaternions(skinning)
     rest = rng.normal(size=(20, 3))
     ji = np.zeros((20, 2), np.int32)
     jw = np.zeros((20, 2), np.float32)
@@ -304,7 +302,7 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
                 wp.zeros(len(points), dtype=wp.vec3, device=device)],
         outputs=[normals], device=device,
     )
-    np.testing.assert_allclose(normals.numpy(), vertex_normals(points, counts, indices, left_handed), atol=NORMAL_ATOL)
+    np.testing.assert_allclose(normals.numpy(), vertex_normals(points, counts, indices, left_handed), rtol=EXACT, atol=NORMAL_ATOL)
 
 
 def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
@@ -352,24 +350,11 @@ def test_polar_decompose_and_quaternions_match_gf():
         np.testing.assert_allclose(q, gfq, rtol=EXACT, atol=HOST_ATOL)
 
 
-def _pose_case(rng, scale):
-    from meshes import chain_skeleton, random_pose
-
-    from warpdeform.binding import bind_closest
-
-    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [3.5, 2.0, 0.5]], parents=[-1, 0, 1, 1])
-    bones = bind_closest(rng.normal(size=(200, 3)) + np.array([2, 0.5, 0]), skel, device="cpu").bones
-    pose = random_pose(skel, rng, stretch=True)
-    if scale:
-        pose[1] = np.diag([1.4, 0.7, 1.1, 1.0]) @ pose[1]
-    return skel, bones, pose
-
-
 @pytest.mark.parametrize("split_twist", [False, True])
 def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     """Verify joint rotations, relative rotations, swing/twist and posed bone ends against the references."""
     rng = np.random.default_rng(20 + split_twist)
-    skel, bones, pose = _pose_case(rng, scale=True)
+    skel, bones, pose = branching_pose_case(rng, scale=True)
     splits = twist_split_joints(bones, skel)
     assert splits.any() and not splits.all()
     n = skel.joint_count
@@ -415,8 +400,8 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
 def test_pose_dual_quaternion_kernel(device, scale):
     """Verify per-joint dual quaternions, stretch and the stretch flag against the SciPy reference."""
     rng = np.random.default_rng(30 + scale)
-    skel, _, pose = _pose_case(rng, scale)
-    real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skel.joint_bind, pose)
+    skel, _, pose = branching_pose_case(rng, scale)
+    real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
     n = skel.joint_count
     real = wp.empty(n, dtype=wp.quat, device=device)
     dual = wp.empty(n, dtype=wp.quat, device=device)

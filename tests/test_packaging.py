@@ -1,5 +1,6 @@
 """Packaging: kernels install as warpdeform.kernels only, the package list is complete, the example ships."""
 
+import ast
 import importlib
 import os
 import subprocess
@@ -7,8 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
-import warpdeform
+import warp as wp
+from pxr import Usd, UsdGeom, UsdSkel
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -39,22 +40,66 @@ def test_package_list_is_complete():
     assert found == listed
 
 
-def test_installed_package_ships_kernels_and_example():
-    """Verify the installed package holds its kernels and the example asset."""
-    installed = Path(warpdeform.__file__).parent
-    for module in ("binding.projection", "deform.geometry", "math", "deform.attach"):
-        assert importlib.import_module(f"warpdeform.kernels.{module}")
-    from warpdeform.cli import example_path
+KERNELS = {
+    # Kernels of every stage, by name: the installed package must define each in one of its modules,
+    # whichever file of its stage holds it (a source file that lost one fails too).
+    "binding": {"project_closest_bone_kernel", "smooth_attachments_kernel"},
+    "deform": {"compute_extent_kernel", "compute_face_normal_kernel", "gather_normal_kernel", "skin_dqs_kernel",
+               "skin_lbs_kernel"},
+    "rig": {"pose_bone_ends_kernel", "pose_dual_quaternion_kernel", "pose_joint_rotations_kernel"},
+    "rigs": {"evaluate_capsule_union_kernel"},
+}
 
-    assert Path(example_path()).is_file()
-    assert installed.exists()
+
+def _module_kernels(path: Path) -> set[str]:
+    """Names of the module-scope functions a kernels/ source file decorates with @wp.kernel."""
+    names = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.FunctionDef):
+            for decorator in node.decorator_list:
+                target = decorator.func if isinstance(decorator, ast.Call) else decorator
+                if ast.unparse(target) == "wp.kernel":
+                    names.add(node.name)
+    return names
+
+
+def test_installed_package_ships_kernels_and_example():
+    """Verify the installed warpdeform.kernels holds every kernels/ source file, byte for byte, each
+    defining its Warp kernels, and the installed example opens as a USD stage with a skinned SkelRoot."""
+    sources = sorted(p for p in (ROOT / "kernels").rglob("*.py") if p.name != "__init__.py")
+    found = {stage: set() for stage in KERNELS}
+    for path in sources:
+        name = ".".join(path.relative_to(ROOT / "kernels").with_suffix("").parts)
+        module = importlib.import_module(f"warpdeform.kernels.{name}")
+        assert Path(module.__file__).read_bytes() == path.read_bytes(), f"installed {module.__file__} differs from {path}"
+        for kernel in _module_kernels(path):
+            assert isinstance(getattr(module, kernel, None), wp.Kernel), f"warpdeform.kernels.{name}.{kernel}"
+        stage = name.split(".")[0]
+        found.setdefault(stage, set()).update(k for k, v in vars(module).items() if isinstance(v, wp.Kernel))
+    for stage, kernels in KERNELS.items():
+        assert kernels <= found[stage], (stage, kernels - found[stage])
+
+    from warpdeform.cli import example_path
+    from warpdeform.rigs import EXAMPLES
+
+    installed = Path(example_path())
+    assert installed.parent == Path(importlib.import_module("warpdeform.usd_examples").__file__).parent
+    assert sorted(p.name for p in installed.parent.glob("*.usda")) == sorted(EXAMPLES)
+    stage = Usd.Stage.Open(str(installed))
+    roots = [prim for prim in stage.Traverse() if prim.IsA(UsdSkel.Root)]
+    assert [str(prim.GetPath()) for prim in roots] == ["/TwistingArm"]
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(roots[0]), Usd.PrimDefaultPredicate)
+    bindings = cache.ComputeSkelBindings(UsdSkel.Root(roots[0]), Usd.PrimDefaultPredicate)
+    targets = [query.GetPrim() for binding in bindings for query in binding.GetSkinningTargets()]
+    assert targets and all(prim.IsA(UsdGeom.Mesh) for prim in targets)
 
 
 def test_kernels_folder_holds_only_warp_code():
     """Verify kernels/ imports only warp, numpy, functools (kernel factories) and its own modules, and opens no files."""
-    import ast
-
-    for path in (ROOT / "kernels").rglob("*.py"):
+    paths = sorted((ROOT / "kernels").rglob("*.py"))
+    assert paths
+    for path in paths:
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from meshes import chain_skeleton, random_pose
+from meshes import branching_pose_case, chain_skeleton, random_pose
 from pxr import Usd, UsdSkel
 from reference_deform import attachment_deform
-from reference_rig import joint_dual_quaternions, pose_bone_ends, quat_rotate
+from reference_rig import joint_dual_quaternions, pose_bone_ends, quat_rotate, skinning_matrices
 from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, HOST_FLOAT32_ATOL, LEAF_TAIL_ATOL
 
 from warpdeform import InputError, SkelStage
@@ -134,19 +134,14 @@ def test_pose_bones_follow_joints():
 def test_pose_bones_and_dual_quaternions_match_the_scipy_references(scale):
     """Verify rig.pose_bones and rig.dual_quaternion_pose equal the per-bone and per-joint references
     built on scipy.linalg.polar and scipy.spatial.transform.Rotation, with and without joint scale."""
-    rng = np.random.default_rng(40 + scale)
-    skel = chain_skeleton([[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [3.5, 2.0, 0.5]], parents=[-1, 0, 1, 1])
-    bones = bind_closest(rng.normal(size=(200, 3)) + np.array([2, 0.5, 0]), skel, device="cpu").bones
-    pose = random_pose(skel, rng, stretch=True)
-    if scale:
-        pose[1] = np.diag([1.4, 0.7, 1.1, 1.0]) @ pose[1]
+    skel, bones, pose = branching_pose_case(np.random.default_rng(40 + scale), scale)
     bp = pose_bones(bones, skel, pose)
     head, tail, rotation = pose_bone_ends(bones.bone_joint, bones.bone_child, bones.bone_tail, skel.joint_bind, pose)
     np.testing.assert_allclose(bp.bone_head, head, rtol=EXACT, atol=HOST_ATOL)
     np.testing.assert_allclose(bp.bone_tail, tail, rtol=EXACT, atol=HOST_ATOL)
     np.testing.assert_allclose(bp.bone_rotation, rotation, rtol=EXACT, atol=HOST_ATOL)  # both w >= 0
     real, dual, stretch, has_stretch = dual_quaternion_pose(skinning_transforms(skel.joint_bind, pose))
-    real_ref, dual_ref, stretch_ref, has_stretch_ref = joint_dual_quaternions(skel.joint_bind, pose)
+    real_ref, dual_ref, stretch_ref, has_stretch_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
     np.testing.assert_allclose(real, real_ref, rtol=EXACT, atol=HOST_ATOL)
     np.testing.assert_allclose(dual, dual_ref, rtol=EXACT, atol=HOST_ATOL)
     np.testing.assert_allclose(stretch, stretch_ref, rtol=EXACT, atol=HOST_ATOL)

@@ -47,4 +47,4 @@ def test_coarse_to_fine_field_matches_every_node():
     np.testing.assert_array_equal(np.sign(field), np.sign(exact))
     near = np.abs(exact) <= 2 * spacing
     assert near.sum() > 1000
-    np.testing.assert_allclose(field[near], exact[near], rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_array_equal(field[near], exact[near])  # the same kernel at the same nodes

@@ -55,6 +55,11 @@ INFLUENCE_RTOL = 1e-3
 # along the bone it continues (test_rig's four fingertip points).
 LEAF_TAIL_ATOL = 0.05
 
+# METHOD.md's baselines on the cylinder elbow at 135 degrees (compare --json): LBS's worst zone volume
+# change (-21.98 %) within half a percentage point, DQS's bulge (0.107) within 0.01.
+BASELINE_VOLUME_PERCENT_ATOL = 0.5
+BASELINE_BULGE_ATOL = 0.01
+
 # Rest pose and rigid motion: relative to the mesh's bounding-box diagonal (the 1e-6).
 REST_POSE_RELATIVE = 1e-6
 RIGID_RELATIVE = 2e-6

@@ -1,7 +1,7 @@
 """Plain data records passed between USD I/O, binding and deformation.
 
 Units and conventions (all modules):
-- lengths are in the stage's scene units; angles in radians (USD rotate ops use degrees, converted in io_usd);
+- lengths are in the stage's scene units; angles in radians (USD rotate ops use degrees, converted in warpdeform.usd);
 - host transforms are float64 USD matrices in *row-vector* form: ``p' = p @ M[:3, :3] + M[3, :3]``;
   device code uses column vectors, converted in ``warpdeform.device``;
 - "skeleton space" is the space of the Skeleton prim (UsdSkel skinning happens there); "mesh space" is

@@ -1,6 +1,7 @@
-"""Per-frame attachment deformation kernel (METHOD.md sections 3-4) and its device records.
+"""Per-frame attachment deformation kernel (METHOD.md sections 3-4) and its joint and option records.
 
-It reads rest data in skeleton space and write points in the mesh's own space through
+The bones and the binding it reads are the shared records of ``kernels/records.py`` (``DeviceBones``,
+``VertexBinding``). It reads rest data in skeleton space and write points in the mesh's own space through
 ``output_transform`` (skeleton space -> mesh space, column-vector mat44). ``first_vertex`` offsets the
 thread index so that a CPU launch can be split over several threads on disjoint vertex ranges.
 
@@ -24,21 +25,9 @@ import functools
 import warp as wp
 
 from warpdeform.kernels.math import quat_from_axis_half, smoothstep01, zone_profile
+from warpdeform.kernels.records import DeviceBones, VertexBinding
 
 wp.set_module_options({"enable_backward": False})
-
-
-@wp.struct
-class AttachmentBones:
-    bone_joint: wp.array[wp.int32]
-    bone_child: wp.array[wp.int32]
-    bone_rest_length: wp.array[float]
-    bone_rho_plus: wp.array[float]
-    bone_rho_minus: wp.array[float]
-    bone_head: wp.array[wp.vec3]
-    bone_tail: wp.array[wp.vec3]
-    bone_axis: wp.array[wp.vec3]
-    bone_rest_axis: wp.array[wp.vec3]
 
 
 @wp.struct
@@ -68,7 +57,7 @@ class AttachmentOptions:
 
 
 @wp.func
-def bone_scale(bones: AttachmentBones, joints: AttachmentJoints, options: AttachmentOptions, b: int) -> float:
+def bone_scale(bones: DeviceBones, joints: AttachmentJoints, options: AttachmentOptions, b: int) -> float:
     """Radial factor of bone b: its driving joint's thickness, times k^-1/2 under squash (k = stretch)."""
     scale = wp.max(joints.joint_thickness[bones.bone_joint[b]], 1.0e-3)
     rest_length = bones.bone_rest_length[b]
@@ -92,11 +81,8 @@ def make_deform_attachment_kernel(
     @wp.kernel(module="unique", enable_backward=False)
     def deform_attachment_kernel(
         first_vertex: int,
-        vertex_bone: wp.array[wp.int32],
-        vertex_t: wp.array[float],
-        vertex_offset: wp.array[wp.vec3],
-        vertex_partner: wp.array[wp.int32],
-        bones: AttachmentBones,
+        binding: VertexBinding,
+        bones: DeviceBones,
         joints: AttachmentJoints,
         options: AttachmentOptions,
         output_transform: wp.mat44,
@@ -104,21 +90,21 @@ def make_deform_attachment_kernel(
         vertex_out: wp.array[wp.vec3],
     ):
         i = first_vertex + wp.tid()
-        b = vertex_bone[i]
-        t = vertex_t[i]
+        b = binding.vertex_bone[i]
+        t = binding.vertex_t[i]
         p = bones.bone_joint[b]
         c = bones.bone_child[b]
         head = bones.bone_head[b]
         tail = bones.bone_tail[b]
         attach = head + t * (tail - head)
-        offset = vertex_offset[i]
+        offset = binding.vertex_offset[i]
         base = joints.joint_rotation[p]
         if wp.static(smoothing == 0 and not split_twist and not scaled and not bulged):
             # Rigid bones (Toothman & Neff without smoothing): v' = a' + Q_b s.
             vertex_out[i] = wp.transform_point(output_transform, attach + wp.quat_rotate(base, offset))
             return
         parent_bone = joints.joint_parent_bone[p]
-        partner = vertex_partner[i]
+        partner = binding.vertex_partner[i]
 
         # Zone weights: 1 at the joint, 0 at the zone's end (a fraction rho of the bone from the joint).
         near_p = float(0.0)

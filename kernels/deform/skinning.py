@@ -8,7 +8,7 @@ thread index so that a CPU launch can be split over several threads on disjoint 
 
 import warp as wp
 
-from warpdeform.kernels.math import dual_quat_translation
+from warpdeform.kernels.math import FloatQuat, dual_quat_translation
 
 wp.set_module_options({"enable_backward": False})
 
@@ -41,16 +41,19 @@ def skin_dqs_kernel(
     vertex_rest: wp.array[wp.vec3],
     influence_joint: wp.array2d[wp.int32],
     influence_weight: wp.array2d[float],
-    joint_real: wp.array[wp.quat],
-    joint_dual: wp.array[wp.quat],
+    joint_real: wp.array(dtype=FloatQuat),
+    joint_dual: wp.array(dtype=FloatQuat),
     joint_stretch: wp.array[wp.mat33],
     any_stretch: wp.array[wp.int32],
     output_transform: wp.mat44,
     # outputs
     vertex_out: wp.array[wp.vec3],
 ):
-    # Same algorithm as UsdSkel's dualQuaternion method: scale/shear blended linearly first, rotation and
-    # translation blended as dual quaternions with signs aligned to the largest-weight (pivot) joint.
+    # UsdSkel's _SkinPointsDQS (usdSkel/utils.cpp), in its precisions: when any joint's scale matrix is not
+    # the identity, the scale/shear matrices are blended linearly first (float32, the weights as authored);
+    # rotation and translation are blended as dual quaternions in float64, signs aligned to the
+    # largest-weight (pivot) joint, normalised by the real part's length (identity below 1e-10).
+    # joint_real / joint_dual: wp.quatd (as pose_dual_quaternion_kernel writes them) or wp.quat, widened.
     i = first_vertex + wp.tid()
     rest = vertex_rest[i]
     influence_count = influence_joint.shape[1]
@@ -62,12 +65,13 @@ def skin_dqs_kernel(
         if pivot < 0 or pivot_weight < w:
             pivot_weight = w
             pivot = influence_joint[i, k]
-    pivot_real = wp.quat(0.0, 0.0, 0.0, 0.0)
+    zero = wp.float64(0.0)
+    pivot_real = wp.quatd(zero, zero, zero, zero)
     if pivot >= 0:
-        pivot_real = joint_real[pivot]
+        pivot_real = wp.quatd(joint_real[pivot])
 
-    real_sum = wp.quat(0.0, 0.0, 0.0, 0.0)
-    dual_sum = wp.quat(0.0, 0.0, 0.0, 0.0)
+    real_sum = wp.quatd(zero, zero, zero, zero)
+    dual_sum = wp.quatd(zero, zero, zero, zero)
     stretched = wp.vec3(0.0, 0.0, 0.0)
     for k in range(influence_count):
         w = influence_weight[i, k]
@@ -75,18 +79,18 @@ def skin_dqs_kernel(
             j = influence_joint[i, k]
             if any_stretch[0] != 0:
                 stretched += w * (joint_stretch[j] * rest)
-            real = joint_real[j]
-            if wp.dot(real, pivot_real) < 0.0:
+            real = wp.quatd(joint_real[j])
+            if wp.dot(real, pivot_real) < zero:
                 w = -w
-            real_sum += w * real
-            dual_sum += w * joint_dual[j]
+            real_sum += wp.float64(w) * real
+            dual_sum += wp.float64(w) * wp.quatd(joint_dual[j])
     if any_stretch[0] == 0:
         stretched = rest
 
     real_length = wp.length(real_sum)
     posed = stretched
-    if real_length >= 1.0e-10:
+    if real_length >= wp.float64(1.0e-10):
         real = real_sum / real_length
         dual = dual_sum / real_length
-        posed = wp.quat_rotate(real, stretched) + dual_quat_translation(real, dual)
+        posed = wp.vec3(wp.quat_rotate(real, wp.vec3d(stretched)) + dual_quat_translation(real, dual))
     vertex_out[i] = wp.transform_point(output_transform, posed)

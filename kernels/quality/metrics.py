@@ -9,7 +9,7 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
-def distance_to_segments_kernel(
+def measure_segment_distance_kernel(
     points: wp.array[wp.vec3],
     segment_head: wp.array[wp.vec3],
     segment_tail: wp.array[wp.vec3],
@@ -26,7 +26,7 @@ def distance_to_segments_kernel(
 
 
 @wp.kernel
-def distance_to_bone_axis_kernel(
+def measure_bone_axis_distance_kernel(
     points: wp.array[wp.vec3],
     vertex_bone: wp.array[wp.int32],
     bone_head: wp.array[wp.vec3],
@@ -48,7 +48,7 @@ def distance_to_bone_axis_kernel(
 
 
 @wp.kernel
-def triangle_signed_volume_kernel(
+def compute_triangle_volume_kernel(
     points: wp.array[wp.vec3],
     triangles: wp.array[wp.vec3i],
     reference: wp.array[wp.vec3],
@@ -148,7 +148,7 @@ def cast_rays_kernel(
 
 
 @wp.kernel
-def dihedral_angle_kernel(
+def compute_dihedral_angle_kernel(
     points: wp.array[wp.vec3],
     triangles: wp.array[wp.vec3i],
     edge_faces: wp.array[wp.vec2i],

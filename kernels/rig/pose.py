@@ -9,41 +9,65 @@ Host references: ``warpdeform.rig.pose_bones``, ``warpdeform.rig.pose_joint_rota
 
 import warp as wp
 
-from warpdeform.kernels.math import align_sign, axis_half_angle, polar_rotation, translation_of, upper_left
+from warpdeform.kernels.math import (
+    FloatMat44,
+    FloatQuat,
+    align_sign,
+    axis_half_angle,
+    polar_rotation,
+    polar_rotation64,
+    translation_of,
+    upper_left,
+    upper_left64,
+)
 
 wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
 def pose_dual_quaternion_kernel(
-    joint_skel: wp.array[wp.mat44],
-    joint_bind_inverse: wp.array[wp.mat44],
+    joint_skel: wp.array(dtype=FloatMat44),
+    joint_bind_inverse: wp.array(dtype=FloatMat44),
     stretch_tolerance: float,
     # outputs
-    joint_real_out: wp.array[wp.quat],
-    joint_dual_out: wp.array[wp.quat],
+    joint_real_out: wp.array(dtype=FloatQuat),
+    joint_dual_out: wp.array(dtype=FloatQuat),
     joint_stretch_out: wp.array[wp.mat33],
     any_stretch_out: wp.array[wp.int32],
 ):
-    # As UsdSkel's dualQuaternion skinning: M3 = U P (rotation U, stretch P); (U, T) -> unit dual quaternion.
+    # As UsdSkel's _ConvertToDualQuaternions (usdSkel/utils.cpp): GfMatrix4d::Factor splits the skinning
+    # transform's 3x3 as M3 = U P (column vectors): U the orthogonal polar factor, P = U^T M3 = sqrt(M3^T M3)
+    # the scale/shear (a reflection's sign stays in P). (U, T) becomes a unit dual quaternion; P is blended
+    # linearly per point before it (skin_dqs_kernel). Computed in float64 like UsdSkel (joint inputs
+    # wp.mat44d, or wp.mat44 widened); real/dual are written in their arrays' precision (wp.quatd for the
+    # deformer), P in float32 as UsdSkel's GfMatrix3f. A singular M3 (|det| < 1e-10, where Factor fails)
+    # gets UsdSkel's zero dual quaternion and identity scale.
     j = wp.tid()
-    skinning = joint_skel[j] * joint_bind_inverse[j]
-    linear = upper_left(skinning)
-    rotation = polar_rotation(linear)
-    stretch = wp.transpose(rotation) * linear
+    skinning = wp.mat44d(joint_skel[j]) * wp.mat44d(joint_bind_inverse[j])
+    linear = upper_left64(skinning)
+    zero = wp.float64(0.0)
+    if wp.abs(wp.determinant(linear)) < wp.float64(1.0e-10):
+        joint_real_out[j] = joint_real_out.dtype(wp.quatd(zero, zero, zero, zero))
+        joint_dual_out[j] = joint_dual_out.dtype(wp.quatd(zero, zero, zero, zero))
+        joint_stretch_out[j] = wp.identity(n=3, dtype=float)
+        return
+    rotation = polar_rotation64(linear)
+    stretch = wp.mat33(wp.transpose(rotation) * linear)
     real = wp.quat_from_matrix(rotation)
-    translation = translation_of(skinning)
-    joint_real_out[j] = real
-    joint_dual_out[j] = 0.5 * (wp.quat(translation[0], translation[1], translation[2], 0.0) * real)
+    translation = wp.quatd(skinning[0, 3], skinning[1, 3], skinning[2, 3], zero)
+    joint_real_out[j] = joint_real_out.dtype(real)
+    joint_dual_out[j] = joint_dual_out.dtype(wp.float64(0.5) * (translation * real))
     joint_stretch_out[j] = stretch
-    deviation = float(0.0)
+    # UsdSkel's !GfIsClose(jointScale, identity, 1e-6) on the float32 scale matrix, compared in float64:
+    # some |P - I| >= the tolerance.
+    deviation = wp.float64(0.0)
     for r in range(3):
         for c in range(3):
             target = float(0.0)
             if r == c:
                 target = 1.0
-            deviation = wp.max(deviation, wp.abs(stretch[r, c] - target))
-    if deviation > stretch_tolerance:
+            deviation = wp.max(deviation, wp.abs(wp.float64(stretch[r, c]) - wp.float64(target)))
+    if deviation >= wp.float64(stretch_tolerance):
         wp.atomic_max(any_stretch_out, 0, 1)
 
 

@@ -26,7 +26,7 @@ def evaluate_capsule_union_kernel(
     distance: wp.array[float],
 ):
     # Signed distance of capsule 0 smooth-unioned with each further capsule in order (the same fold as
-    # the NumPy builders in warpdeform.sdf_rigs).
+    # the NumPy builders in warpdeform.rigs.sdf).
     i = first_point + wp.tid()
     p = point[i]
     value = float(0.0)

@@ -1,46 +1,49 @@
 """Binding: which bone each vertex hangs from, where along it (t) and with which scale vector (s).
 
-Owns: closest projection, the bones vertices may bind to, mesh topology, visibility, envelopes,
-adjacency repair, Laplacian smoothing (B1, B2), mesh contraction, influence lengths, the binding report
-and the mode dispatch. Imports ``rig``, ``device``, ``types``, ``errors`` and ``warpdeform.kernels.binding``.
+The facade of the binding stage; every name below is importable as ``from warpdeform.binding import X``.
+Its rooms, each a module of one job:
+
+- :mod:`~warpdeform.binding.projection`: closest projection, the bones vertices may bind to, ``closest``;
+- :mod:`~warpdeform.binding.influence`: per-joint influence lengths, twist split, distal partners;
+- :mod:`~warpdeform.binding.topology`: mesh connectivity (CSR, built on the device) and bone adjacency;
+- :mod:`~warpdeform.binding.visibility`: the visibility BVHs and ray test;
+- :mod:`~warpdeform.binding.envelope`: limb radius profiles along the bones;
+- :mod:`~warpdeform.binding.state`: the binding being refined on the device and the steps of the modes;
+- :mod:`~warpdeform.binding.contraction`: mesh contraction (``contract``);
+- :mod:`~warpdeform.binding.report`: the binding-quality metrics (METHOD.md 5.5);
+- :mod:`~warpdeform.binding.modes`: the mode dispatch (``bind``, ``bind_mesh``, ...).
+
+Imports ``rig``, ``device``, ``device_model``, ``types``, ``errors`` and ``warpdeform.kernels.binding``.
 """
 
-from .projection import (
+from warpdeform.binding.contraction import contract_mesh
+from warpdeform.binding.envelope import RADIUS_QUANTILE, bone_open_ends, bone_radius_profile
+from warpdeform.binding.influence import (
     INFLUENCE_PER_RADIUS,
     TWIST_SPLIT_MAX_ANGLE,
-    bind_closest,
-    build_bones,
     default_influence,
     distal_partners,
-    driving_joints,
-    finish_binding,
     joint_parent_bones,
     joint_radius,
-    project_closest,
     twist_split_joints,
 )
-from .refine import (
-    BIND_MODES,
-    DEFAULT_BIND_MODE,
-    GAP_RATIO,
-    RADIUS_QUANTILE,
-    VISIBILITY_EPSILON,
-    BindingReport,
-    MeshTopology,
-    bind,
-    bind_mesh,
-    bind_mesh_with_report,
-    binding_report,
-    bone_adjacency,
-    bone_hops,
-    bone_open_ends,
-    bone_radius_profile,
-    check_mode,
-    contract_mesh,
+from warpdeform.binding.modes import BIND_PHASES, bind, bind_mesh, bind_mesh_with_report, check_mode
+from warpdeform.binding.projection import (
+    bind_closest,
+    build_bones,
+    driving_joints,
+    finish_binding,
+    project_closest,
 )
+from warpdeform.binding.report import GAP_RATIO, BindingReport, binding_report
+from warpdeform.binding.state import BindingState
+from warpdeform.binding.topology import MeshTopology, bone_adjacency, bone_hops
+from warpdeform.binding.visibility import VISIBILITY_EPSILON, Visibility
+from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE
 
 __all__ = [
     "BIND_MODES",
+    "BIND_PHASES",
     "DEFAULT_BIND_MODE",
     "GAP_RATIO",
     "INFLUENCE_PER_RADIUS",
@@ -48,7 +51,9 @@ __all__ = [
     "TWIST_SPLIT_MAX_ANGLE",
     "VISIBILITY_EPSILON",
     "BindingReport",
+    "BindingState",
     "MeshTopology",
+    "Visibility",
     "bind",
     "bind_closest",
     "bind_mesh",

@@ -9,9 +9,9 @@ import warp as wp
 from warpdeform.binding import default_influence, distal_partners, joint_parent_bones, twist_split_joints
 from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
 from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
+from warpdeform.device_model import put_binding, put_bones
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.attach import (
-    AttachmentBones,
     AttachmentJoints,
     AttachmentOptions,
     make_deform_attachment_kernel,
@@ -93,11 +93,8 @@ class AttachmentDeformer(Deformer):
             device=device,
             record_cmd=True,
         )
-        bone_head = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-        bone_tail = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-        bone_axis = wp.empty(bones.bone_count, dtype=wp.vec3, device=device)
-        bone_joint = to_device(bones.bone_joint, wp.int32, device)
-        bone_child = to_device(bones.bone_child, wp.int32, device)
+        # The bones with fresh buffers for their posed ends, which the bone kernel writes every frame.
+        bone_data = put_bones(bones, device, influence_fractions=(rho_plus, rho_minus), posed=True)
         self._pose_bones = wp.launch(
             pose_bone_ends_kernel,
             dim=bones.bone_count,
@@ -106,28 +103,15 @@ class AttachmentDeformer(Deformer):
                 self._joints_in.joint_bind_inverse,
                 joint_parent,
                 joint_relative,
-                bone_joint,
-                bone_child,
-                to_device(bones.bone_tail, wp.vec3, device),
+                bone_data.bone_joint,
+                bone_data.bone_child,
+                bone_data.bone_rest_tail,
             ],
-            outputs=[bone_head, bone_tail, bone_axis],
+            outputs=[bone_data.bone_head, bone_data.bone_tail, bone_data.bone_axis],
             device=device,
             record_cmd=True,
         )
 
-        bone_data = AttachmentBones()
-        bone_data.bone_joint = bone_joint
-        bone_data.bone_child = bone_child
-        bone_data.bone_rest_length = to_device(bones.bone_length, float, device)
-        bone_data.bone_rho_plus = to_device(rho_plus, float, device)
-        bone_data.bone_rho_minus = to_device(rho_minus, float, device)
-        bone_data.bone_head = bone_head
-        bone_data.bone_tail = bone_tail
-        bone_data.bone_axis = bone_axis
-        rest_axis = bones.bone_tail - bones.bone_head
-        rest_length = np.linalg.norm(rest_axis, axis=1, keepdims=True)
-        rest_axis = np.where(rest_length > 0, rest_axis / np.maximum(rest_length, 1e-300), [1.0, 0.0, 0.0])
-        bone_data.bone_rest_axis = to_device(rest_axis, wp.vec3, device)
         self._controls = {
             name: Staging(joint_count, float, device) for name in ("thickness", "bulge", "bulge_center", "bulge_width")
         }
@@ -155,14 +139,9 @@ class AttachmentDeformer(Deformer):
         options.scaled = int(settings.squash)
         options.bulged = 0
         self._options = options
-        self._vertex_inputs = [
-            to_device(binding.vertex_bone, wp.int32, device),
-            to_device(binding.vertex_t, float, device),
-            to_device(binding.vertex_offset, wp.vec3, device),
-            to_device(distal_partners(binding, skeleton), wp.int32, device),
-            bone_data,
-            joint_data,
-        ]
+        vertex_data = put_binding(bones, binding.vertex_bone, binding.vertex_t, device, vertex_offset=binding.vertex_offset,
+                                  vertex_partner=distal_partners(binding, skeleton), attach=False)
+        self._vertex_inputs = [vertex_data, bone_data, joint_data]
         self._threads = threads
         self._commands: dict[tuple[bool, bool], RangeLaunch] = {}
         self._select_command()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
+from warpdeform.deform.base import IDENTITY, Deformer
 from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.skinning import skin_dqs_kernel, skin_lbs_kernel
@@ -15,7 +15,8 @@ from warpdeform.types import Skeleton, SkinnedMesh
 
 __all__ = ["DualQuaternionDeformer", "LinearBlendDeformer"]
 
-# UsdSkel's threshold (GfIsClose) for treating a joint's scale/shear part as the identity.
+# UsdSkel's threshold (GfIsClose in _ConvertToDualQuaternions) for treating a joint's scale/shear part as
+# the identity: any entry of P - I at least this large turns the per-point scale blend on.
 _STRETCH_TOLERANCE = 1e-6
 
 
@@ -58,7 +59,12 @@ class LinearBlendDeformer(_WeightedDeformer):
 
 
 class DualQuaternionDeformer(_WeightedDeformer):
-    """Dual quaternion skinning from the asset's joint weights, matching UsdSkel's dualQuaternion method."""
+    """Dual quaternion skinning from the asset's joint weights, matching UsdSkel's dualQuaternion method.
+
+    Per frame the joints' transforms go to the device in float64 (as UsdSkel factors them in double) and
+    ``pose_dual_quaternion_kernel`` splits each skinning transform into a dual quaternion and a scale/shear
+    matrix; ``skin_dqs_kernel`` blends them per vertex.
+    """
 
     method = "dqs"
 
@@ -66,16 +72,23 @@ class DualQuaternionDeformer(_WeightedDeformer):
         super().__init__(skeleton, mesh, device=device)
         device = self.device
         slots = self._slot_count
-        self._joints = JointPoseInputs(skeleton, device, slots=slots)
-        identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (slots, 1))
-        self._joint_real = to_device(identity_real, wp.quat, device)
-        self._joint_dual = wp.zeros(slots, dtype=wp.quat, device=device)
+        # float64 joint transforms: a float32 skinning transform, or a float32 polar factor, is off by ~1e-7
+        # to 1e-6 of its size, which DQS carries to every point times its distance from the origin.
+        self._joint_skel = Staging(slots, wp.mat44d, device)
+        self._joint_skel.host_view[...] = np.eye(4)  # extra slots stay the identity
+        inverse = np.repeat(np.eye(4)[None], slots, axis=0)
+        inverse[: skeleton.joint_count] = skeleton.joint_bind_inverse
+        self._joint_bind_inverse = wp.array(np.ascontiguousarray(np.swapaxes(inverse, -1, -2)), dtype=wp.mat44d,
+                                            device=device)
+        identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]]), (slots, 1))
+        self._joint_real = wp.array(identity_real, dtype=wp.quatd, device=device)
+        self._joint_dual = wp.zeros(slots, dtype=wp.quatd, device=device)
         self._joint_stretch = to_device(np.repeat(np.eye(3, dtype=np.float32)[None], slots, axis=0), wp.mat33, device)
         self._any_stretch = wp.zeros(1, dtype=wp.int32, device=device)
         self._pose = wp.launch(
             pose_dual_quaternion_kernel,
             dim=skeleton.joint_count,
-            inputs=[self._joints.joint_skel.array, self._joints.joint_bind_inverse, _STRETCH_TOLERANCE],
+            inputs=[self._joint_skel.array, self._joint_bind_inverse, _STRETCH_TOLERANCE],
             outputs=[self._joint_real, self._joint_dual, self._joint_stretch, self._any_stretch],
             device=device,
             record_cmd=True,
@@ -99,6 +112,6 @@ class DualQuaternionDeformer(_WeightedDeformer):
         )
 
     def _stage(self, joint_skel, controls=None):
-        self._joints.upload(joint_skel)
+        self._joint_skel.upload(np.swapaxes(joint_skel, -1, -2), count=self.skeleton.joint_count)  # column vectors
         self._any_stretch.zero_()
         self._pose.launch()

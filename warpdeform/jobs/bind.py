@@ -32,7 +32,7 @@ class BindReport:
     device: str
     meshes: list[dict] = field(default_factory=list)
     """Per mesh: ``path``, ``points``, ``seconds`` and ``quality`` (METHOD.md 5.5, see
-    :class:`~warpdeform.refine.BindingReport`, with ``vertices_per_bone``)."""
+    :class:`~warpdeform.binding.BindingReport`, with ``vertices_per_bone``)."""
     point_count: int = 0
     seconds: float = 0.0
     warnings: list[str] = field(default_factory=list)

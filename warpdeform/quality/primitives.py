@@ -14,11 +14,11 @@ import warp as wp
 from warpdeform.device import as_device, resolve_device, to_host
 from warpdeform.kernels.quality.metrics import (
     cast_rays_kernel,
-    dihedral_angle_kernel,
-    distance_to_bone_axis_kernel,
-    distance_to_segments_kernel,
+    compute_dihedral_angle_kernel,
+    compute_triangle_volume_kernel,
     find_intersecting_triangles_kernel,
-    triangle_signed_volume_kernel,
+    measure_bone_axis_distance_kernel,
+    measure_segment_distance_kernel,
 )
 
 __all__ = [
@@ -39,7 +39,7 @@ def distance_to_segments(points, heads, tails, *, device=None) -> np.ndarray:
     """Distance of each point (n, 3) to the union of segments heads[k] -> tails[k]; (n,) float64."""
     device = resolve_device(device)
     out = wp.empty(len(points), dtype=float, device=device)
-    wp.launch(distance_to_segments_kernel, dim=len(points),
+    wp.launch(measure_segment_distance_kernel, dim=len(points),
               inputs=[as_device(points, wp.vec3, device), as_device(heads, wp.vec3, device), as_device(tails, wp.vec3, device)],
               outputs=[out], device=device)
     return to_host(out, np.float64)
@@ -49,7 +49,7 @@ def distance_to_bone_axis(points, vertex_bone, heads, tails, *, device=None) -> 
     """Distance of each point to the infinite line of its own bone; (n,) float64."""
     device = resolve_device(device)
     out = wp.empty(len(points), dtype=float, device=device)
-    wp.launch(distance_to_bone_axis_kernel, dim=len(points),
+    wp.launch(measure_bone_axis_distance_kernel, dim=len(points),
               inputs=[as_device(points, wp.vec3, device), as_device(vertex_bone, wp.int32, device),
                       as_device(heads, wp.vec3, device), as_device(tails, wp.vec3, device)],
               outputs=[out], device=device)
@@ -64,7 +64,7 @@ def triangle_volumes(points, triangles, reference=None, *, device=None) -> np.nd
         reference = np.zeros((len(triangles), 3))
     out = wp.empty(len(triangles), dtype=float, device=device)
     tris = triangles if isinstance(triangles, wp.array) else np.asarray(triangles, np.int32)
-    wp.launch(triangle_signed_volume_kernel, dim=len(triangles),
+    wp.launch(compute_triangle_volume_kernel, dim=len(triangles),
               inputs=[as_device(points, wp.vec3, device), as_device(tris, wp.vec3i, device),
                       as_device(reference, wp.vec3, device)],
               outputs=[out], device=device)
@@ -152,7 +152,7 @@ def dihedral_angles(points, triangles, edge_faces, *, device=None) -> np.ndarray
     out = wp.empty(len(edge_faces), dtype=float, device=device)
     tris = triangles if isinstance(triangles, wp.array) else np.asarray(triangles, np.int32)
     faces = edge_faces if isinstance(edge_faces, wp.array) else np.asarray(edge_faces, np.int32)
-    wp.launch(dihedral_angle_kernel, dim=len(edge_faces),
+    wp.launch(compute_dihedral_angle_kernel, dim=len(edge_faces),
               inputs=[as_device(points, wp.vec3, device), as_device(tris, wp.vec3i, device),
                       as_device(faces, wp.vec2i, device)],
               outputs=[out], device=device)

@@ -112,21 +112,45 @@ def pose_bones(bones: Bones, skeleton: Skeleton, joint_skel: np.ndarray) -> Bone
     return BonePose(bone_head=head, bone_tail=tail, bone_rotation=quat_from_rotation(rotation))
 
 
-def dual_quaternion_pose(skinning: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Per-joint dual quaternions as UsdSkel's dualQuaternion skinning builds them.
+def dual_quaternion_pose(
+    skinning: np.ndarray, *, stretch_tolerance: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Per-joint dual quaternions and scale/shear matrices as UsdSkel's dualQuaternion skinning builds them
+    (``_ConvertToDualQuaternions`` in OpenUSD ``pxr/usd/usdSkel/utils.cpp``); host reference of
+    ``pose_dual_quaternion_kernel``.
 
-    Each skinning transform M (row-vector) is factored as M3 = P U (stretch P, rotation U) plus a
-    translation T; the rigid part U, T becomes a unit dual quaternion (real q, dual 0.5 (0, T) q) and P
-    is blended linearly before it.
+    Each skinning transform (row-vector) is factored as GfMatrix4d::Factor does: its 3x3 M3 = P U, with U
+    the orthogonal polar factor (exact, float64; a reflection is negated into a rotation, its sign left
+    in P) and P = M3 U^T = sign(det) sqrt(M3 M3^T), so a point is stretched by P before it is rotated.
+    The rigid part U, T becomes a unit dual quaternion (real q, dual 0.5 (0, T) q); P is blended linearly
+    per point before it. A singular M3 (|det| < 1e-10, where Factor fails) gives a zero dual quaternion
+    and an identity P, as in UsdSkel.
+
+    Args:
+        skinning: (n, 4, 4) float64 row-vector skinning transforms.
+        stretch_tolerance: UsdSkel's GfIsClose tolerance: P counts as the identity when every entry of
+            its float32 value is within less than this of the identity's.
 
     Returns:
-        real (n, 4), dual (n, 4) quaternions (x, y, z, w); stretch as column-vector (n, 3, 3) matrices;
-        and whether any stretch differs from identity by more than 1e-6.
+        real (n, 4), dual (n, 4) quaternions (x, y, z, w), float64; stretch as column-vector (n, 3, 3)
+        float64 matrices; and whether any stretch is not the identity (UsdSkel's hasJointScale).
     """
-    rotation, stretch = polar_decompose(skinning[:, :3, :3])
-    real = quat_from_rotation(rotation)
-    translation = skinning[:, 3, :3]
-    pure = np.concatenate([0.5 * translation, np.zeros((len(translation), 1))], axis=1)
-    dual = quat_multiply(pure, real)
-    has_stretch = bool(np.any(np.abs(stretch - np.eye(3)) > 1e-6))
+    skinning = np.asarray(skinning, dtype=np.float64)
+    n = len(skinning)
+    linear = skinning[:, :3, :3]
+    real = np.zeros((n, 4))
+    dual = np.zeros((n, 4))
+    stretch = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    regular = np.abs(np.linalg.det(linear)) >= 1e-10
+    if np.any(regular):
+        w, _, vt = np.linalg.svd(linear[regular])
+        rotation = w @ vt  # the orthogonal polar factor of M3 = P U
+        rotation[np.linalg.det(rotation) < 0] *= -1.0
+        stretch[regular] = linear[regular] @ np.swapaxes(rotation, -1, -2)
+        real[regular] = quat_from_rotation(rotation)
+        translation = skinning[regular, 3, :3]
+        pure = np.concatenate([0.5 * translation, np.zeros((len(translation), 1))], axis=1)
+        dual[regular] = quat_multiply(pure, real[regular])
+    deviation = np.abs(stretch.astype(np.float32).astype(np.float64) - np.eye(3))
+    has_stretch = bool(np.any(deviation >= stretch_tolerance))
     return real, dual, np.swapaxes(stretch, -1, -2), has_stretch

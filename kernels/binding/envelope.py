@@ -1,0 +1,129 @@
+"""Envelopes (METHOD.md 5.2): a limb radius per bone and bin of t, fitted from a binding and read by
+the envelope score of visible projection and adjacency repair.
+
+Fit (``warpdeform.binding.envelope.bone_radius_profile``): per (bone, t bin) and per bone, a quantile of
+the vertices' distances from their attachments. Sorting by distance, then stably by group, leaves every
+group's distances contiguous and ascending, so each quantile is one lookup.
+"""
+
+import warp as wp
+
+from warpdeform.kernels.records import RADIUS_BINS
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def envelope_radius(bone_radius: wp.array2d[float], bone_open_end: wp.array[wp.int32], b: int, t: float) -> float:
+    """Limb radius of bone ``b`` at ``t``: linear between the centres of its RADIUS_BINS bins. Beyond an
+    end that another bone continues (t clamped to 0 below a parent bone, to 1 above a child) it is 0:
+    the region past a joint belongs to the bones on the far side, not to this bone's envelope."""
+    if t <= 0.0 and (bone_open_end[b] & 1) == 0:
+        return 0.0
+    if t >= 1.0 and (bone_open_end[b] & 2) == 0:
+        return 0.0
+    x = wp.clamp(t * float(RADIUS_BINS) - 0.5, 0.0, float(RADIUS_BINS - 1))
+    k = wp.min(int(x), RADIUS_BINS - 2)
+    f = x - float(k)
+    return bone_radius[b, k] * (1.0 - f) + bone_radius[b, k + 1] * f
+
+
+@wp.func
+def group_bone(b: int, unused_bone: int) -> int:
+    """The envelope-fit group of a vertex on bone ``b``: ``unused_bone`` when it is on none (-1)."""
+    if b < 0:
+        return unused_bone
+    return b
+
+
+@wp.func
+def radius_bin(t: float) -> int:
+    """The RADIUS_BINS bin of t in [0, 1]."""
+    return wp.min(int(t * float(RADIUS_BINS)), RADIUS_BINS - 1)
+
+
+@wp.kernel
+def measure_envelope_samples_kernel(
+    vertex_position: wp.array[wp.vec3],
+    attach: wp.array[wp.vec3],
+    vertex_bone: wp.array[wp.int32],
+    plain_bone: wp.array[wp.int32],
+    # outputs
+    vertex_distance: wp.array[float],
+    sample_bone: wp.array[wp.int32],
+):
+    # What an envelope fit samples: |v - a| of the vertices still on the bone the plain visible projection
+    # gave them (-1 for the others: a vertex an envelope moved must not inflate its new bone's radius).
+    i = wp.tid()
+    vertex_distance[i] = wp.length(vertex_position[i] - attach[i])
+    b = vertex_bone[i]
+    if b != plain_bone[i]:
+        b = -1
+    sample_bone[i] = b
+
+
+@wp.kernel
+def emit_radius_keys_kernel(
+    vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
+    vertex_distance: wp.array[float],
+    unused_bone: int,
+    # outputs
+    distance_key: wp.array[float],
+    distance_vertex: wp.array[wp.int32],
+    bin_count: wp.array[wp.int32],
+    bone_count: wp.array[wp.int32],
+):
+    # Sort keys (distance, vertex) and the group sizes: bin b * RADIUS_BINS + k, bone b; vertices on no
+    # bone (-1) go to the last group, ``unused_bone``, which sorts last and is not read.
+    i = wp.tid()
+    b = group_bone(vertex_bone[i], unused_bone)
+    distance_key[i] = vertex_distance[i]
+    distance_vertex[i] = i
+    wp.atomic_add(bin_count, b * RADIUS_BINS + radius_bin(vertex_t[i]), 1)
+    wp.atomic_add(bone_count, b, 1)
+
+
+@wp.kernel
+def emit_radius_groups_kernel(
+    distance_key: wp.array[float],
+    distance_vertex: wp.array[wp.int32],
+    vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
+    unused_bone: int,
+    # outputs
+    bin_key: wp.array[wp.int32],
+    bin_value: wp.array[float],
+    bone_key: wp.array[wp.int32],
+    bone_value: wp.array[float],
+):
+    # In ascending distance order: each distance keyed by its bin and by its bone, for the stable group sorts.
+    k = wp.tid()
+    i = distance_vertex[k]
+    b = group_bone(vertex_bone[i], unused_bone)
+    bin_key[k] = b * RADIUS_BINS + radius_bin(vertex_t[i])
+    bin_value[k] = distance_key[k]
+    bone_key[k] = b
+    bone_value[k] = distance_key[k]
+
+
+@wp.kernel
+def pick_group_quantile_kernel(
+    group_start: wp.array[wp.int32],
+    group_count: wp.array[wp.int32],
+    sorted_value: wp.array[float],
+    quantile: float,
+    # outputs
+    group_value: wp.array[float],
+):
+    # Linear-interpolated quantile of each group's ascending values (numpy's default method); 0 when empty.
+    g = wp.tid()
+    count = group_count[g]
+    group_value[g] = 0.0
+    if count > 0:
+        position = quantile * float(count - 1)
+        low = wp.min(int(position), count - 1)
+        high = wp.min(low + 1, count - 1)
+        f = position - float(low)
+        start = group_start[g]
+        group_value[g] = sorted_value[start + low] * (1.0 - f) + sorted_value[start + high] * f

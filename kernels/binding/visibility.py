@@ -1,0 +1,47 @@
+"""Visibility of a vertex from a point (METHOD.md 5.2, 5.5): rays against the bind mesh's own
+connected component (``SurfaceQuery``, one BVH per component)."""
+
+import warp as wp
+
+from warpdeform.kernels.records import SurfaceQuery
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def sees_vertex(surface: SurfaceQuery, origin: wp.vec3, target: wp.vec3, target_vertex: int, epsilon: float) -> int:
+    """1 if the open segment origin -> target crosses no face of the target's own component except faces
+    incident to ``target_vertex`` (libigl's bone_visible semantics: both face sides count, hits within
+    ``epsilon`` of the target are ignored). Other components (a sleeve, an eyeball) neither hide nor are
+    hidden by it."""
+    offset = target - origin
+    distance = wp.length(offset)
+    if distance <= 0.0:
+        return 1
+    component = surface.vertex_component[target_vertex]
+    if component < 0:
+        return 1  # a vertex on no face: nothing can hide it
+    query = wp.mesh_query_ray(surface.component_mesh[component], origin, offset / distance, distance * (1.0 - epsilon))
+    if not query.result:
+        return 1
+    face = surface.component_face_start[component] + query.face
+    for k in range(surface.vertex_face_start[target_vertex], surface.vertex_face_start[target_vertex + 1]):
+        if surface.vertex_face[k] == face:
+            return 1
+    return 0
+
+
+@wp.kernel
+def check_visibility_kernel(
+    surface: SurfaceQuery,
+    vertex_position: wp.array[wp.vec3],
+    query_vertex: wp.array[wp.int32],
+    query_origin: wp.array[wp.vec3],
+    epsilon: float,
+    # outputs
+    query_visible: wp.array[wp.int32],
+):
+    # Whether each origin sees its vertex (METHOD.md 5.5's invisible attachments; leaf extents).
+    k = wp.tid()
+    i = query_vertex[k]
+    query_visible[k] = sees_vertex(surface, query_origin[k], vertex_position[i], i, epsilon)
