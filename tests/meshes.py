@@ -153,3 +153,27 @@ def pose_local_rotations(skeleton: Skeleton, rotations: dict) -> np.ndarray:
             rest_local = rot @ rest_local
         local[j] = rest_local
     return local_to_skel(parents, local)
+
+
+def write_two_rig_stage(folder) -> str:
+    """A stage whose root layer sublayers two chain stages, SkelRoots /A (3 joints) and /B (4 joints)."""
+    from pxr import Sdf
+
+    write_chain_stage(folder / "a.usda", root_name="A")
+    write_chain_stage(folder / "b.usda", root_name="B", joint_x=(0.0, 1.0, 2.0, 3.0), bend=1.0)
+    layer = Sdf.Layer.CreateNew(str(folder / "both.usda"))
+    layer.subLayerPaths.append("a.usda")
+    layer.subLayerPaths.append("b.usda")
+    layer.Save()
+    return str(folder / "both.usda")
+
+
+def usdskel_queries(stage, root="/Rig", mesh="/Rig/Tube", skeleton="/Rig/Skeleton"):
+    """UsdSkel's own (SkinningQuery, SkelQuery) of a mesh and its skeleton, through a populated UsdSkel.Cache."""
+    from pxr import Usd, UsdSkel
+
+    cache = UsdSkel.Cache()
+    cache.Populate(UsdSkel.Root(stage.GetPrimAtPath(root)), Usd.PrimDefaultPredicate)
+    query = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh))
+    return query, cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skeleton)))
+

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from meshes import write_chain_stage
-from pxr import Sdf, Usd, UsdGeom, UsdSkel, Vt
+from meshes import usdskel_queries, write_chain_stage, write_two_rig_stage
+from pxr import Usd, UsdGeom, UsdSkel, Vt
 from tolerances import EXACT, HOST_ATOL, USDSKEL_POINTS_ATOL, USDSKEL_POINTS_IN_MESH_SPACE_ATOL
 
 from warpdeform import InputError, SkelStage, make_deformer
@@ -79,13 +79,7 @@ def test_skel_to_mesh_goes_through_world(example_usda):
 
 def test_several_skeletons_per_stage(tmp_path):
     """Verify every SkelRoot of a stage becomes a rig with its own meshes."""
-    write_chain_stage(tmp_path / "a.usda", root_name="A")
-    write_chain_stage(tmp_path / "b.usda", root_name="B", joint_x=(0.0, 1.0, 2.0, 3.0), bend=1.0)
-    layer = Sdf.Layer.CreateNew(str(tmp_path / "both.usda"))
-    layer.subLayerPaths.append("a.usda")
-    layer.subLayerPaths.append("b.usda")
-    layer.Save()
-    source = SkelStage(str(tmp_path / "both.usda"))
+    source = SkelStage(write_two_rig_stage(tmp_path))
     assert sorted(r.skel_root_path for r in source.rigs) == ["/A", "/B"]
     assert sorted(r.skeleton.joint_count for r in source.rigs) == [3, 4]
 
@@ -109,11 +103,7 @@ def test_mesh_joint_order_is_mapped_to_the_skeleton(tmp_path):
     time = 3.0
     deformer.deform(source.joint_transforms(0, time), source.skel_to_mesh(0, 0, time))
     check = Usd.Stage.Open(path)
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(check.GetPrimAtPath("/Rig"))
-    cache.Populate(root, Usd.PrimDefaultPredicate)
-    query = cache.GetSkinningQuery(check.GetPrimAtPath("/Rig/Tube"))
-    skel_query = cache.GetSkelQuery(UsdSkel.Skeleton(check.GetPrimAtPath("/Rig/Skeleton")))
+    query, skel_query = usdskel_queries(check)
     assert len(query.GetJointOrder()) == 3
     expected = Vt.Vec3fArray.FromNumpy(mesh.points)
     assert query.ComputeSkinnedPoints(skel_query.ComputeSkinningTransforms(time), expected, time)
@@ -146,11 +136,7 @@ def test_mesh_transform_differs_from_skeleton(tmp_path):
     mesh = source.rigs[0].meshes[0]
     deformer = make_deformer("lbs", source.rigs[0].skeleton, mesh, device="cpu")
     stage = Usd.Stage.Open(path)
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(stage.GetPrimAtPath("/Rig"))
-    cache.Populate(root, Usd.PrimDefaultPredicate)
-    query = cache.GetSkinningQuery(stage.GetPrimAtPath("/Rig/Tube"))
-    skel_query = cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath("/Rig/Skeleton")))
+    query, skel_query = usdskel_queries(stage)
     for time in (1.0, 2.0, 3.0):
         deformer.deform(source.joint_transforms(0, time), source.skel_to_mesh(0, 0, time))
         skinned = Vt.Vec3fArray.FromNumpy(mesh.points)

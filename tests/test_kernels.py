@@ -67,6 +67,21 @@ def test_segment_funcs_from_python():
     assert segment_overshoot(wp.vec3(1.0, 1.0, 0.0), head, tail) == 0.0
 
 
+def _project_closest(points, head, tail, candidate, device, tie_tolerance=1e-6):
+    """One launch of project_closest_bone_kernel; its (bone, t, s) output arrays."""
+    bone_out = wp.empty(len(points), dtype=wp.int32, device=device)
+    t_out = wp.empty(len(points), dtype=float, device=device)
+    s_out = wp.empty(len(points), dtype=wp.vec3, device=device)
+    wp.launch(
+        project_closest_bone_kernel, dim=len(points),
+        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
+                wp.array(tail, dtype=wp.vec3, device=device), wp.array(candidate, dtype=wp.int32, device=device),
+                tie_tolerance],
+        outputs=[bone_out, t_out, s_out], device=device,
+    )
+    return bone_out, t_out, s_out
+
+
 def test_project_closest_bone_kernel(device):
     """Verify closest projection (bone, t, s) against the brute-force reference, ties included."""
     rng = np.random.default_rng(0)
@@ -75,15 +90,7 @@ def test_project_closest_bone_kernel(device):
     tail[3] = head[3]  # a point bone
     candidate = np.array([1, 1, 0, 1, 1, 1, 1], np.int32)
     points = rng.normal(size=(300, 3)) * 2.0
-    bone_out = wp.empty(len(points), dtype=wp.int32, device=device)
-    t_out = wp.empty(len(points), dtype=float, device=device)
-    s_out = wp.empty(len(points), dtype=wp.vec3, device=device)
-    wp.launch(
-        project_closest_bone_kernel, dim=len(points),
-        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
-                wp.array(tail, dtype=wp.vec3, device=device), wp.array(candidate, dtype=wp.int32, device=device), 1e-6],
-        outputs=[bone_out, t_out, s_out], device=device,
-    )
+    bone_out, t_out, s_out = _project_closest(points, head, tail, candidate, device)
     ref_bone, ref_t, ref_s = closest_projection(points, head, tail, candidate)
     np.testing.assert_array_equal(bone_out.numpy(), ref_bone)
     np.testing.assert_allclose(t_out.numpy(), ref_t, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
@@ -97,16 +104,7 @@ def test_project_closest_bone_kernel_ties(device):
     tail = np.array([[1.0, 0, 0], [1.0, 1, 0]])
     # All four are exactly as far from both bones (their closest point is the joint at (1, 0, 0)).
     points = np.array([[1.3, -0.1, 0.0], [1.1, -0.3, 0.0], [1.2, -0.2, 0.0], [1.2, -0.2, 0.5]])
-    bone_out = wp.empty(len(points), dtype=wp.int32, device=device)
-    t_out = wp.empty(len(points), dtype=float, device=device)
-    s_out = wp.empty(len(points), dtype=wp.vec3, device=device)
-    wp.launch(
-        project_closest_bone_kernel, dim=len(points),
-        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(head, dtype=wp.vec3, device=device),
-                wp.array(tail, dtype=wp.vec3, device=device), wp.array(np.ones(2, np.int32), dtype=wp.int32, device=device),
-                1e-6],
-        outputs=[bone_out, t_out, s_out], device=device,
-    )
+    bone_out, t_out, _ = _project_closest(points, head, tail, np.ones(2, np.int32), device)
     np.testing.assert_array_equal(bone_out.numpy(), [1, 0, 0, 0])
     np.testing.assert_array_equal(closest_projection(points, head, tail, np.ones(2))[0], [1, 0, 0, 0])
     np.testing.assert_array_equal(t_out.numpy(), [0.0, 1.0, 1.0, 1.0])

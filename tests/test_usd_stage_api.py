@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 import pytest
-from meshes import write_chain_stage
+from meshes import write_chain_stage, write_two_rig_stage
 from pxr import Sdf, Usd, UsdGeom, UsdSkel
 
 from warpdeform import InputError, SkelStage
@@ -95,13 +95,7 @@ def test_in_memory_stage_without_skel_root_names_it():
 
 def test_rig_index_by_skel_root_and_skeleton_path(tmp_path):
     """Verify rigs resolve by SkelRoot path, Skeleton path, Sdf.Path and (negative, NumPy) index."""
-    write_chain_stage(tmp_path / "a.usda", root_name="A")
-    write_chain_stage(tmp_path / "b.usda", root_name="B", joint_x=(0.0, 1.0, 2.0, 3.0), bend=1.0)
-    layer = Sdf.Layer.CreateNew(str(tmp_path / "both.usda"))
-    layer.subLayerPaths.append("a.usda")
-    layer.subLayerPaths.append("b.usda")
-    layer.Save()
-    source = SkelStage(str(tmp_path / "both.usda"))
+    source = SkelStage(write_two_rig_stage(tmp_path))
     b = [r.skel_root_path for r in source.rigs].index("/B")
     assert source.rig_index("/B") == b
     assert source.rig_index("/B/Skeleton") == b

@@ -18,6 +18,7 @@ import warp as wp
 
 from warpdeform.binding import distal_partners
 from warpdeform.device import resolve_device, to_device
+from warpdeform.device_model import put_binding
 from warpdeform.quality.primitives import (
     SurfaceMesh,
     dihedral_angles,
@@ -101,11 +102,11 @@ class PoseMeasure:
         bones = binding.bones
         self.segment = segment = bones.bone_length > 0
         self.triangles = to_device(tris.astype(np.int32), wp.vec3i, device)
-        self.vertex_bone = to_device(binding.vertex_bone, wp.int32, device)
+        self.binding_device = put_binding(bones, binding.vertex_bone, binding.vertex_t, device, attach=False)
         self.surface = SurfaceMesh(rest, tris, device=device)
         rest_device = self.surface.points
         self.d_rest = distance_to_segments(rest_device, bones.bone_head[segment], bones.bone_tail[segment], device=device)
-        self.axis_rest = distance_to_bone_axis(rest_device, self.vertex_bone, bones.bone_head, bones.bone_tail,
+        self.axis_rest = distance_to_bone_axis(rest_device, self.binding_device.vertex_bone, bones.bone_head, bones.bone_tail,
                                                device=device)
         self.known_pairs = {(int(a), int(b)) for a, b in rest_pairs} if rest_pairs is not None else set()
         tri_bone = binding.vertex_bone[tris]
@@ -141,7 +142,7 @@ class PoseMeasure:
         d_posed = distance_to_segments(posed_device, pose.bone_head[segment], pose.bone_tail[segment], device=device)
         ratio = d_posed / np.maximum(self.d_rest, 1e-12)
         axis_rest = self.axis_rest
-        axis_posed = distance_to_bone_axis(posed_device, self.vertex_bone, pose.bone_head, pose.bone_tail, device=device)
+        axis_posed = distance_to_bone_axis(posed_device, self.binding_device.vertex_bone, pose.bone_head, pose.bone_tail, device=device)
         pairs = self.surface.intersecting_pairs()
         if self.known_pairs and len(pairs):
             known = self.known_pairs
