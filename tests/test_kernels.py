@@ -367,7 +367,8 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     wp.launch(pose_joint_rotations_kernel, dim=n,
               inputs=[joint_skel, inverse, parents, wp.array(splits.astype(np.int32), dtype=wp.int32, device=device),
                       int(split_twist), 0, history[0], history[1], twist_history],
-              outputs=[rotation, relative, swing, twist, relative_power, swing_power], device=device)
+              outputs=[rotation, relative, swing, twist, relative_power, swing_power, history[0], history[1], twist_history],
+              device=device)
     expected = joint_frames(skel, pose, splits, split_twist)
     sign = np.where(np.sum(rotation.numpy() * expected["rotation"], axis=1) < 0, -1.0, 1.0)[:, None]
     np.testing.assert_allclose(rotation.numpy() * sign, expected["rotation"], rtol=EXACT, atol=KERNEL_ATOL)

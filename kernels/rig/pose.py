@@ -96,10 +96,10 @@ def pose_joint_rotations_kernel(
     joint_splits_twist: wp.array[wp.int32],
     split_twist: int,
     coherent: int,
-    # state: last frame's values (read for continuity, then overwritten)
-    joint_relative_prev: wp.array[wp.quat],
-    joint_swing_prev: wp.array[wp.quat],
-    joint_twist_angle_prev: wp.array[float],
+    # state in: last frame's values, read for continuity (the same arrays as the history outputs)
+    joint_relative_history_in: wp.array[wp.quat],
+    joint_swing_history_in: wp.array[wp.quat],
+    joint_twist_angle_history_in: wp.array[float],
     # outputs
     joint_rotation_out: wp.array[wp.quat],
     joint_relative_out: wp.array[wp.quat],
@@ -107,6 +107,10 @@ def pose_joint_rotations_kernel(
     joint_twist_angle_out: wp.array[float],
     joint_relative_power_out: wp.array[wp.vec4],
     joint_swing_power_out: wp.array[wp.vec4],
+    # state out: this frame's values for the next (each thread reads and writes only its own joint)
+    joint_relative_history_out: wp.array[wp.quat],
+    joint_swing_history_out: wp.array[wp.quat],
+    joint_twist_angle_history_out: wp.array[float],
 ):
     # Q_j: the rotation part of joint j's skinning transform (its rest-to-posed frame delta).
     # D_j = Q_j Q_parent^-1 (world frame); split as D_j = Sw_j Tw_j with Tw_j the twist about the posed
@@ -122,7 +126,7 @@ def pose_joint_rotations_kernel(
     if parent >= 0:
         relative = rotation * wp.quat_inverse(joint_rotation(joint_skel, joint_bind_inverse, parent))
     if coherent != 0:
-        relative = keep_turning(align_sign(relative, joint_relative_prev[j]), joint_relative_prev[j])
+        relative = keep_turning(align_sign(relative, joint_relative_history_in[j]), joint_relative_history_in[j])
     elif relative[3] < 0.0:
         relative = -relative
     swing = relative
@@ -137,12 +141,12 @@ def pose_joint_rotations_kernel(
                 angle = 2.0 * wp.atan2(along, relative[3])
                 if coherent != 0:
                     # Unwrap by the quaternion's 4 pi period towards last frame's angle.
-                    previous = joint_twist_angle_prev[j]
+                    previous = joint_twist_angle_history_in[j]
                     turns = wp.round((previous - angle) / (4.0 * wp.pi))
                     angle = angle + 4.0 * wp.pi * turns
                 swing = relative * wp.quat_inverse(wp.quat_from_axis_angle(axis, angle))
     if coherent != 0:
-        swing = keep_turning(align_sign(swing, joint_swing_prev[j]), joint_swing_prev[j])
+        swing = keep_turning(align_sign(swing, joint_swing_history_in[j]), joint_swing_history_in[j])
     elif swing[3] < 0.0:
         swing = -swing
     joint_relative_out[j] = relative
@@ -151,9 +155,9 @@ def pose_joint_rotations_kernel(
     # Axis and half angle, so a vertex raises these to a power with one sine and one cosine.
     joint_relative_power_out[j] = axis_half_angle(relative)
     joint_swing_power_out[j] = axis_half_angle(swing)
-    joint_relative_prev[j] = relative
-    joint_swing_prev[j] = swing
-    joint_twist_angle_prev[j] = angle
+    joint_relative_history_out[j] = relative
+    joint_swing_history_out[j] = swing
+    joint_twist_angle_history_out[j] = angle
 
 
 @wp.kernel

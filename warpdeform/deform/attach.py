@@ -89,7 +89,8 @@ class AttachmentDeformer(Deformer):
                 self._swing_history,
                 self._twist_history,
             ],
-            outputs=[joint_rotation, joint_relative, joint_swing, joint_twist_angle, joint_relative_power, joint_swing_power],
+            outputs=[joint_rotation, joint_relative, joint_swing, joint_twist_angle, joint_relative_power, joint_swing_power,
+                     self._relative_history, self._swing_history, self._twist_history],
             device=device,
             record_cmd=True,
         )

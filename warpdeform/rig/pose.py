@@ -4,6 +4,7 @@ posed bone ends and the joints' dual quaternions."""
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from warpdeform.types import BonePose, Bones, Skeleton
 
@@ -16,6 +17,7 @@ __all__ = [
     "skinning_transforms",
 ]
 
+
 def skinning_transforms(joint_bind: np.ndarray, joint_skel: np.ndarray) -> np.ndarray:
     """UsdSkel skinning transforms inv(bind_j) * skel_j(t), (joint_count, 4, 4) float64, row-vector."""
     return np.linalg.inv(joint_bind) @ joint_skel
@@ -24,61 +26,28 @@ def skinning_transforms(joint_bind: np.ndarray, joint_skel: np.ndarray) -> np.nd
 def polar_decompose(linear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Split row-vector 3x3 matrices M = P U into a rotation U and a symmetric stretch P.
 
-    This is the factorisation GfMatrix4d::Factor performs (U is the orthogonal polar factor, which is
-    unique); a reflection is turned into a rotation by negating it, leaving the sign in P.
+    This is the factorisation GfMatrix4d::Factor performs: U is the orthogonal polar factor (unique;
+    from NumPy's batched SVD, M = W S V^T gives U = W V^T), a reflection is turned into a rotation by
+    negating it, leaving the sign in P = M U^T.
 
     Args:
-        linear: shape (n, 3, 3), float64, row-vector convention.
+        linear: shape (n, 3, 3), float64, row-vector convention, non-singular.
 
     Returns:
         (rotation, stretch), each (n, 3, 3) row-vector, with linear = stretch @ rotation.
     """
     linear = np.asarray(linear, dtype=np.float64)
-    gram = linear @ np.swapaxes(linear, -1, -2)
-    if np.all(np.abs(gram - np.eye(3)) <= 1e-5) and np.all(np.linalg.det(linear) > 0):
-        # Rotations up to float32 animation noise (the common case: no joint scale): skip the SVD.
-        return linear.copy(), np.broadcast_to(np.eye(3), linear.shape).copy()
     w, _, vt = np.linalg.svd(linear)
     rotation = w @ vt
-    flip = np.linalg.det(rotation) < 0
-    rotation[flip] *= -1.0
-    stretch = linear @ np.swapaxes(rotation, -1, -2)
-    return rotation, stretch
+    rotation[np.linalg.det(rotation) < 0] *= -1.0
+    return rotation, linear @ np.swapaxes(rotation, -1, -2)
 
 
 def quat_from_rotation(rotation_row: np.ndarray) -> np.ndarray:
-    """Unit quaternions (x, y, z, w), w >= 0, of row-vector rotation matrices (n, 3, 3)."""
-    r = np.swapaxes(np.asarray(rotation_row, dtype=np.float64), -1, -2)  # column-vector form
-    n = r.shape[0]
-    q = np.empty((n, 4), dtype=np.float64)
-    trace = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
-    # Shepperd's method: pick the largest of w, x, y, z to divide by.
-    candidates = np.stack([trace, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
-    case = np.argmax(candidates, axis=1)
-    for k in range(4):
-        m = case == k
-        if not np.any(m):
-            continue
-        rm = r[m]
-        if k == 0:
-            s = np.sqrt(1.0 + trace[m]) * 2.0
-            q[m] = np.stack([(rm[:, 2, 1] - rm[:, 1, 2]) / s, (rm[:, 0, 2] - rm[:, 2, 0]) / s,
-                             (rm[:, 1, 0] - rm[:, 0, 1]) / s, 0.25 * s], axis=1)
-        elif k == 1:
-            s = np.sqrt(1.0 + rm[:, 0, 0] - rm[:, 1, 1] - rm[:, 2, 2]) * 2.0
-            q[m] = np.stack([0.25 * s, (rm[:, 0, 1] + rm[:, 1, 0]) / s, (rm[:, 0, 2] + rm[:, 2, 0]) / s,
-                             (rm[:, 2, 1] - rm[:, 1, 2]) / s], axis=1)
-        elif k == 2:
-            s = np.sqrt(1.0 + rm[:, 1, 1] - rm[:, 0, 0] - rm[:, 2, 2]) * 2.0
-            q[m] = np.stack([(rm[:, 0, 1] + rm[:, 1, 0]) / s, 0.25 * s, (rm[:, 1, 2] + rm[:, 2, 1]) / s,
-                             (rm[:, 0, 2] - rm[:, 2, 0]) / s], axis=1)
-        else:
-            s = np.sqrt(1.0 + rm[:, 2, 2] - rm[:, 0, 0] - rm[:, 1, 1]) * 2.0
-            q[m] = np.stack([(rm[:, 0, 2] + rm[:, 2, 0]) / s, (rm[:, 1, 2] + rm[:, 2, 1]) / s, 0.25 * s,
-                             (rm[:, 1, 0] - rm[:, 0, 1]) / s], axis=1)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    q[q[:, 3] < 0] *= -1.0
-    return q
+    """Unit quaternions (x, y, z, w), w >= 0, of row-vector rotation matrices (n, 3, 3) (SciPy's
+    ``Rotation.from_matrix``, canonical sign)."""
+    column = np.swapaxes(np.asarray(rotation_row, dtype=np.float64), -1, -2)
+    return Rotation.from_matrix(column).as_quat(canonical=True).reshape(-1, 4)
 
 
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -143,10 +112,7 @@ def dual_quaternion_pose(
     stretch = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     regular = np.abs(np.linalg.det(linear)) >= 1e-10
     if np.any(regular):
-        w, _, vt = np.linalg.svd(linear[regular])
-        rotation = w @ vt  # the orthogonal polar factor of M3 = P U
-        rotation[np.linalg.det(rotation) < 0] *= -1.0
-        stretch[regular] = linear[regular] @ np.swapaxes(rotation, -1, -2)
+        rotation, stretch[regular] = polar_decompose(linear[regular])
         real[regular] = quat_from_rotation(rotation)
         translation = skinning[regular, 3, :3]
         pure = np.concatenate([0.5 * translation, np.zeros((len(translation), 1))], axis=1)
