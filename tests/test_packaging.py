@@ -123,3 +123,13 @@ def test_ci_runs_the_readme_test_command():
     assert "pytest" in command
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert command in ci
+
+
+def test_import_does_not_load_scipy(tmp_path):
+    """Verify `import warpdeform` (and the CLI's modules) leave SciPy unloaded: it costs ~0.2 s of every
+    command's start, so modules import it inside the functions that need it."""
+    code = "import sys, warpdeform, warpdeform.cli, warpdeform.jobs\nprint('scipy' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=False,
+                            env=dict(os.environ, PYTHONSAFEPATH="1"))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"

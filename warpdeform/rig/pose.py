@@ -4,7 +4,6 @@ posed bone ends and the joints' dual quaternions."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from warpdeform.types import BonePose, Bones, Skeleton
 
@@ -46,6 +45,8 @@ def polar_decompose(linear: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def quat_from_rotation(rotation_row: np.ndarray) -> np.ndarray:
     """Unit quaternions (x, y, z, w), w >= 0, of row-vector rotation matrices (n, 3, 3) (SciPy's
     ``Rotation.from_matrix``, canonical sign)."""
+    from scipy.spatial.transform import Rotation  # SciPy costs 0.2 s to import: only when asked
+
     column = np.swapaxes(np.asarray(rotation_row, dtype=np.float64), -1, -2)
     return Rotation.from_matrix(column).as_quat(canonical=True).reshape(-1, 4)
 
