@@ -1,6 +1,7 @@
-"""Rigs the project generates itself: the packaged example and METHOD.md's test rigs (``synthetic``), and the
-binding failure rigs with each vertex's limb known by construction (``sdf``). Imports ``usd`` (to author
-stages), ``device``, ``types`` and ``warpdeform.kernels.rigs``.
+"""Rigs the project generates itself: the packaged example and METHOD.md's test rigs (``synthetic``,
+built from the transforms and tube meshes of ``shapes``), and the binding failure rigs with each vertex's
+limb known by construction (``sdf``). Imports ``usd`` (to author stages), ``device``, ``types`` and
+``warpdeform.kernels.rigs``.
 """
 
 from .sdf import (
@@ -11,6 +12,14 @@ from .sdf import (
     crotch,
     multi_component,
     touching_fingers,
+)
+from .shapes import (
+    quat_axis_angle,
+    quat_multiply,
+    rotation_matrix,
+    smoothstep,
+    translation_matrix,
+    tube_mesh,
 )
 from .synthetic import (
     CYLINDER_POSES,
@@ -24,12 +33,8 @@ from .synthetic import (
     limb_rig,
     limb_stage,
     limb_weights,
-    quat_axis_angle,
-    rotation_matrix,
     tapered_arm,
     tapered_elliptic_arm,
-    translation_matrix,
-    tube_mesh,
     twisting_arm,
     write_examples,
 )
@@ -53,7 +58,9 @@ __all__ = [
     "limb_weights",
     "multi_component",
     "quat_axis_angle",
+    "quat_multiply",
     "rotation_matrix",
+    "smoothstep",
     "tapered_arm",
     "tapered_elliptic_arm",
     "touching_fingers",

@@ -12,9 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdeform.rigs.shapes import translation_matrix
 from warpdeform.types import Skeleton
-
-from .synthetic import translation_matrix
 
 __all__ = ["LabelledRig", "armpit", "capsule_union_field", "creature", "crotch", "multi_component", "touching_fingers"]
 
@@ -247,7 +246,7 @@ def touching_fingers(spacing: float = 0.02) -> LabelledRig:
 def multi_component() -> LabelledRig:
     """R6: METHOD.md R1's two-bone cylinder plus an open sleeve shell 0.05 outside it, a disconnected
     sphere inside the upper arm, and duplicated vertices along one seam (a non-manifold mesh)."""
-    from .synthetic import tube_mesh
+    from warpdeform.rigs.shapes import tube_mesh
 
     def tube(x, r, caps, segments=48):
         pts, counts, idx, _ = tube_mesh(x, np.full(len(x), r), np.full(len(x), r), segments, caps=caps)

@@ -18,6 +18,15 @@ import os
 
 import numpy as np
 
+from warpdeform.rigs.shapes import (
+    quat_axis_angle,
+    quat_multiply,
+    rotation_matrix,
+    smoothstep,
+    translation_matrix,
+    tube_mesh,
+)
+
 __all__ = [
     "CYLINDER_POSES",
     "EXAMPLES",
@@ -30,98 +39,11 @@ __all__ = [
     "limb_rig",
     "limb_stage",
     "limb_weights",
-    "quat_axis_angle",
-    "rotation_matrix",
     "tapered_arm",
     "tapered_elliptic_arm",
-    "translation_matrix",
-    "tube_mesh",
     "twisting_arm",
     "write_examples",
 ]
-
-
-def translation_matrix(offset) -> np.ndarray:
-    """Row-vector 4x4 translation."""
-    m = np.eye(4)
-    m[3, :3] = offset
-    return m
-
-
-def rotation_matrix(axis, angle: float) -> np.ndarray:
-    """Row-vector 4x4 rotation by ``angle`` radians about ``axis`` (right-handed)."""
-    axis = np.asarray(axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis)
-    x, y, z = axis
-    c, s = np.cos(angle), np.sin(angle)
-    column = np.array([
-        [c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
-        [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
-        [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)],
-    ])
-    m = np.eye(4)
-    m[:3, :3] = column.T
-    return m
-
-
-def quat_axis_angle(axis, angle: float) -> np.ndarray:
-    """Quaternion (x, y, z, w) of a rotation by ``angle`` radians about ``axis``."""
-    axis = np.asarray(axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis)
-    return np.concatenate([np.sin(angle / 2) * axis, [np.cos(angle / 2)]])
-
-
-def _quat_mul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
-
-
-def tube_mesh(x_positions: np.ndarray, radius_y: np.ndarray, radius_z: np.ndarray, segments: int, *, caps: bool = True):
-    """A tube along +x with elliptic rings, as quads plus one n-gon cap per end.
-
-    Returns:
-        points (rings * segments, 3) float64, face_vertex_counts, face_vertex_indices (int32),
-        and the outward radial direction of every point (its smooth normal ignoring taper).
-    """
-    rings = len(x_positions)
-    angle = 2.0 * np.pi * np.arange(segments) / segments
-    cy, sz = np.cos(angle), np.sin(angle)
-    points = np.zeros((rings, segments, 3))
-    points[..., 0] = x_positions[:, None]
-    points[..., 1] = radius_y[:, None] * cy[None]
-    points[..., 2] = radius_z[:, None] * sz[None]
-    radial = np.zeros((rings, segments, 3))
-    radial[..., 1] = cy[None] / radius_y[:, None]
-    radial[..., 2] = sz[None] / radius_z[:, None]
-    radial /= np.linalg.norm(radial, axis=2, keepdims=True)
-    ring = np.arange(rings - 1)[:, None]
-    seg = np.arange(segments)[None, :]
-    a = ring * segments + seg
-    b = ring * segments + (seg + 1) % segments
-    quads = np.stack([a, b, b + segments, a + segments], axis=-1).reshape(-1, 4)
-    counts = [np.full(len(quads), 4)]
-    indices = [quads.ravel()]
-    if caps:
-        # Caps face outwards: the start cap winds backwards, the end cap forwards (right-handed).
-        counts += [np.array([segments]), np.array([segments])]
-        indices += [np.arange(segments)[::-1], (rings - 1) * segments + np.arange(segments)]
-    return (
-        points.reshape(-1, 3),
-        np.concatenate(counts).astype(np.int32),
-        np.concatenate(indices).astype(np.int32),
-        radial.reshape(-1, 3),
-    )
-
-
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
 
 
 def twisting_arm() -> dict:
@@ -142,8 +64,8 @@ def twisting_arm() -> dict:
     radius_z = np.interp(x, [-0.6, 2.6, 3.4, 5.6, 6.1, 7.2], [0.55, 0.5, 0.45, 0.36, 0.2, 0.16])
     segments = 24
     arm_skel, counts, indices, radial = tube_mesh(x, radius_y, radius_z, segments)
-    elbow_w = _smoothstep((arm_skel[:, 0] - (elbow_x - 0.6)) / 1.2)
-    wrist_w = _smoothstep((arm_skel[:, 0] - (wrist_x - 0.4)) / 0.8)
+    elbow_w = smoothstep((arm_skel[:, 0] - (elbow_x - 0.6)) / 1.2)
+    wrist_w = smoothstep((arm_skel[:, 0] - (wrist_x - 0.4)) / 0.8)
     arm_weights = np.stack([1.0 - elbow_w, elbow_w * (1.0 - wrist_w), elbow_w * wrist_w], axis=1)
     order = np.argsort(-arm_weights, axis=1, kind="stable")[:, :2]  # two influences per point
     arm_indices = order.astype(np.int32)
@@ -213,10 +135,10 @@ def twisting_arm() -> dict:
     translations, rotations, scales = [], [], []
     for p in phase:
         wave = 0.5 - 0.5 * np.cos(2.0 * np.pi * p)  # 0 -> 1 -> 0
-        shoulder = _quat_mul(quat_axis_angle([0, 0, 1], np.radians(15.0) * wave),
+        shoulder = quat_multiply(quat_axis_angle([0, 0, 1], np.radians(15.0) * wave),
                              quat_axis_angle([0, 1, 0], np.radians(20.0) * np.sin(2.0 * np.pi * p)))
         elbow = quat_axis_angle([0, 0, 1], np.radians(110.0) * wave)
-        wrist = _quat_mul(quat_axis_angle([1, 0, 0], np.radians(150.0) * wave),
+        wrist = quat_multiply(quat_axis_angle([1, 0, 0], np.radians(150.0) * wave),
                           quat_axis_angle([0, 0, 1], np.radians(-20.0) * np.sin(2.0 * np.pi * p)))
         translations.append(joint_rest_local[:, 3, :3])
         rotations.append(np.stack([shoulder, elbow, wrist]))
@@ -316,7 +238,7 @@ def limb_weights(points_x: np.ndarray, joint_x: np.ndarray, half_width: np.ndarr
     weights = np.zeros((n, count))
     weights[:, 0] = 1.0
     for j in range(1, count - 1):
-        blend = _smoothstep((points_x - (joint_x[j] - half_width[j])) / (2.0 * half_width[j]))
+        blend = smoothstep((points_x - (joint_x[j] - half_width[j])) / (2.0 * half_width[j]))
         moved = weights[:, j - 1] * blend
         weights[:, j - 1] -= moved
         weights[:, j] += moved

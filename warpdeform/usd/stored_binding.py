@@ -127,8 +127,7 @@ def read_stored_binding(
     for name, value in zip(get("joints"), get("joint_influence"), strict=False):
         influence[joint(str(name))] = float(value)
     binding = AttachmentBinding(bones, vertex_bone, vertex_t, vertex_offset, joint_influence=influence)
-    attach = bone_head[vertex_bone] + vertex_t[:, None].astype(np.float64) * (bone_tail[vertex_bone] - bone_head[vertex_bone])
-    drift = np.abs(attach + vertex_offset - mesh.points_skel).max()
+    drift = np.abs(binding.rest_points() - mesh.points_skel).max()
     diagonal = max(float(np.linalg.norm(np.ptp(mesh.points_skel, axis=0))), 1e-12)
     if drift > 1e-4 * diagonal:
         warnings.append(f"{mesh.path}: points moved by up to {drift:.3g} since the binding was made; "
