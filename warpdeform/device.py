@@ -102,9 +102,10 @@ def cpu_thread_count() -> int:
 
 
 def to_device(values: np.ndarray, dtype, device) -> wp.array:
-    """Copy host ``values`` into a new device array of Warp ``dtype`` (float data is cast to float32)."""
+    """Copy host ``values`` into a new device array of Warp ``dtype`` (float64 data is cast to float32
+    unless ``dtype`` is a double-precision type such as ``wp.mat44d``)."""
     values = np.asarray(values)
-    if values.dtype == np.float64:
+    if values.dtype == np.float64 and getattr(dtype, "_wp_scalar_type_", dtype) is not wp.float64:
         values = values.astype(np.float32)
     return wp.array(np.ascontiguousarray(values), dtype=dtype, device=device, copy=True)
 

@@ -78,10 +78,9 @@ class DualQuaternionDeformer(_WeightedDeformer):
         self._joint_skel.host_view[...] = np.eye(4)  # extra slots stay the identity
         inverse = np.repeat(np.eye(4)[None], slots, axis=0)
         inverse[: skeleton.joint_count] = skeleton.joint_bind_inverse
-        self._joint_bind_inverse = wp.array(np.ascontiguousarray(np.swapaxes(inverse, -1, -2)), dtype=wp.mat44d,
-                                            device=device)
+        self._joint_bind_inverse = to_device(np.swapaxes(inverse, -1, -2), wp.mat44d, device)
         identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]]), (slots, 1))
-        self._joint_real = wp.array(identity_real, dtype=wp.quatd, device=device)
+        self._joint_real = to_device(identity_real, wp.quatd, device)
         self._joint_dual = wp.zeros(slots, dtype=wp.quatd, device=device)
         self._joint_stretch = to_device(np.repeat(np.eye(3, dtype=np.float32)[None], slots, axis=0), wp.mat33, device)
         self._any_stretch = wp.zeros(1, dtype=wp.int32, device=device)
