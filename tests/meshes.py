@@ -177,3 +177,23 @@ def usdskel_queries(stage, root="/Rig", mesh="/Rig/Tube", skeleton="/Rig/Skeleto
     query = cache.GetSkinningQuery(stage.GetPrimAtPath(mesh))
     return query, cache.GetSkelQuery(UsdSkel.Skeleton(stage.GetPrimAtPath(skeleton)))
 
+
+
+def sphere_mesh(center=(0.0, 0.0, 0.0), radius=1.0, rings=24, segments=32):
+    """A closed UV sphere: (points (n, 3) float64, triangles (m, 3) int32, outward facing)."""
+    polar = np.linspace(0.0, np.pi, rings + 1)[1:-1]
+    azimuth = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([np.sin(polar)[:, None] * np.cos(azimuth), np.repeat(np.cos(polar)[:, None], segments, 1),
+                     np.sin(polar)[:, None] * np.sin(azimuth)], axis=-1).reshape(-1, 3)
+    points = np.concatenate([[[0.0, 1.0, 0.0]], ring, [[0.0, -1.0, 0.0]]]) * radius + np.asarray(center, float)
+    last = len(points) - 1
+    triangles = []
+    for b in range(segments):
+        triangles.append([0, 1 + (b + 1) % segments, 1 + b])
+        base = 1 + (rings - 2) * segments
+        triangles.append([last, base + b, base + (b + 1) % segments])
+    for r in range(rings - 2):
+        for b in range(segments):
+            a0, a1 = 1 + r * segments + b, 1 + r * segments + (b + 1) % segments
+            triangles += [[a0, a1, a1 + segments], [a0, a1 + segments, a0 + segments]]
+    return points, np.asarray(triangles, np.int32)

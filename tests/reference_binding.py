@@ -369,3 +369,30 @@ def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
             splits[j] = True
     return splits
 
+
+
+def doubtful_flags(points, attach, vertex_bone, vertex_t, rings, adjacent, head, tail, candidate, inner_end, radius,
+                   open_end, clamp_overshoot, runner_up_margin):
+    """Per vertex the doubtful bits of flag_doubtful_vertices_kernel, one vertex and one bone at a time:
+    1 t clamped at an inner end (inner_end bit 1 at t = 0, bit 2 at t = 1) and the vertex past it by more
+    than clamp_overshoot |v - a|; 2 a candidate bone not adjacent to the vertex's own with envelope score
+    d - r(t) within runner_up_margin |v - a| of its own, or better; 4 a neighbour on a non-adjacent bone."""
+    flags = np.zeros(len(points), np.int32)
+    for i, v in enumerate(points):
+        b = int(vertex_bone[i])
+        if b < 0:
+            continue
+        bound = np.linalg.norm(v - attach[i])
+        t = float(vertex_t[i])
+        at_inner = (t <= 0 and inner_end[b] & 1) or (t >= 1 and inner_end[b] & 2)
+        if at_inner and _overshoot(v, head[b], tail[b]) > clamp_overshoot * bound:
+            flags[i] |= 1
+        reach = bound - envelope_radius(radius, open_end, b, t) + runner_up_margin * bound
+        for c in range(len(head)):
+            if candidate[c] and not adjacent[b, c]:
+                a, tc = closest_point_on_segment(v, head[c], tail[c])
+                if np.linalg.norm(v - a) - envelope_radius(radius, open_end, c, tc) <= reach:
+                    flags[i] |= 2
+        if any(vertex_bone[j] >= 0 and not adjacent[b, vertex_bone[j]] for j in rings[i]):
+            flags[i] |= 4
+    return flags

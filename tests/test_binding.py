@@ -91,3 +91,39 @@ def test_joint_weight_matrix_sums_each_points_influences(example_usda):
             expected[i, j] += w
     np.testing.assert_array_equal(mesh.joint_weight_matrix(rig.skeleton.joint_count), expected)
     assert expected[0, mesh.joint_indices[0, 0]] == pytest.approx(float(mesh.joint_weights[0].sum()))
+
+
+def _chain_with_head():
+    """pelvis -> neck -> head -> top along y (a neck bone ending at the head joint, the head's own bone)."""
+    return chain_skeleton([[0, 0, 0], [0, 2, 0], [0, 3, 0], [0, 3.8, 0]],
+                          names=["pelvis", "pelvis/neck", "pelvis/neck/head", "pelvis/neck/head/top"])
+
+
+def test_driven_bones_keep_the_bone_ending_at_a_weighted_joint():
+    """Verify the candidate rule (issue 9 item 3): with several joints weighted, a bone qualifies when either
+    end is weighted (the neck -> head bone with only the pelvis and head weighted); with one joint weighted
+    (a prop), only that joint's own bones do."""
+    from warpdeform.binding import build_bones, driven_bones
+
+    skeleton = _chain_with_head()
+    bones, _ = build_bones(skeleton.joint_position, skeleton)
+    ends = [(skeleton.joint_names[j].split("/")[-1], skeleton.joint_names[c].split("/")[-1] if c >= 0 else None)
+            for j, c in zip(bones.bone_joint, bones.bone_child, strict=True)]
+    several = {end for end, ok in zip(ends, driven_bones(bones, np.array([0, 2]), skeleton.joint_count), strict=True) if ok}
+    assert several == {("pelvis", "neck"), ("neck", "head"), ("head", "top")}
+    single = {end for end, ok in zip(ends, driven_bones(bones, np.array([2]), skeleton.joint_count), strict=True) if ok}
+    assert single == {("head", "top")}
+
+
+def test_a_prop_weighted_to_the_head_binds_only_to_the_heads_bones():
+    """Verify a sphere straddling the head joint, weighted only to the head, binds only to bones the head
+    drives (none of it to the neck bone ending at the head), in the default mode and closest projection."""
+    from meshes import sphere_mesh
+
+    from warpdeform.binding import bind
+
+    skeleton = _chain_with_head()
+    points, triangles = sphere_mesh(center=(0, 3.1, 0), radius=0.7)
+    for mode in ("closest", "repair"):
+        binding = bind(points, triangles, skeleton, mode=mode, driving_joints=np.array([2]), device="cpu")
+        assert set(binding.bones.bone_joint[binding.vertex_bone].tolist()) == {2}, mode

@@ -11,6 +11,7 @@ import pytest
 import reference_binding as ref
 import warp as wp
 from tolerances import (
+    DOUBTFUL_CUT_VERTICES,
     EXACT,
     GAP_CUT_EDGES,
     GAP_RATIO_RTOL,
@@ -390,3 +391,45 @@ def test_laplacian_steps_replay_equals_launching_each_step(device):
         reference = scratch if count % 2 else expected
         result = state.relax(steps, count, to_device(field, wp.vec3, state.device))
         np.testing.assert_array_equal(result.numpy(), reference.numpy())
+
+
+def test_doubtful_flags_match_reference(device):
+    """Verify flag_doubtful_vertices_kernel (clamped t at an inner end, runner-up of another limb by the
+    envelope score, neighbour on a non-adjacent bone) equals the reference on a scrambled closest binding,
+    each flag within DOUBTFUL_CUT_VERTICES vertices (float32 scores at the cuts)."""
+    from warpdeform.binding.report import (
+        CLAMP_OVERSHOOT,
+        DOUBTFUL_KINDS,
+        RUNNER_UP_MARGIN,
+        bone_inner_ends,
+        doubtful_flags,
+        report_envelopes,
+    )
+
+    rig = _coarse_armpit()
+    skeleton = rig.skeleton()
+    binding = bind(rig.points, rig.triangles, skeleton, mode="closest", device=device)
+    rng = np.random.default_rng(10)
+    moved = rng.uniform(size=binding.vertex_count) < 0.05
+    binding.vertex_bone[moved] = rng.choice(np.nonzero(binding.bones.bone_candidate)[0], moved.sum())
+    binding.vertex_t[moved] = rng.uniform(size=moved.sum())
+    bones = binding.bones
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    device = resolve_device(device)
+    flags = doubtful_flags(binding, to_device(rig.points, wp.vec3, device), topology, device)
+    attach = binding.attachment_points()
+    inner = np.zeros(bones.bone_count, np.int32)  # by hand: another candidate bone ends at the head / starts at the tail
+    for b in range(bones.bone_count):
+        for k in range(bones.bone_count):
+            if bones.bone_candidate[k] and k != b:
+                inner[b] |= int(bones.bone_child[k] == bones.bone_joint[b]) | (int(bones.bone_joint[k] == bones.bone_child[b]) << 1)
+    np.testing.assert_array_equal(bone_inner_ends(bones), inner)
+    radius, open_end = report_envelopes(bones, binding.vertex_bone, binding.vertex_t,
+                                        np.linalg.norm(rig.points - attach, axis=1), device)
+    expected = ref.doubtful_flags(rig.points, attach, binding.vertex_bone, binding.vertex_t,
+                                  _rings(topology, len(rig.points)), ref.bone_adjacency(bones.bone_joint, bones.bone_child),
+                                  bones.bone_head, bones.bone_tail, bones.bone_candidate, inner, radius, open_end,
+                                  CLAMP_OVERSHOOT, RUNNER_UP_MARGIN)
+    for name, bit in DOUBTFUL_KINDS.items():
+        assert (expected & bit).any(), name
+        assert ((flags & bit) != (expected & bit)).sum() <= DOUBTFUL_CUT_VERTICES, name

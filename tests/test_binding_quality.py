@@ -171,3 +171,77 @@ def test_envelopes_do_not_feed_back_on_cesium_man():
     on_clavicle = np.isin([names[c] if c >= 0 else "" for c in child], ["Skeleton_arm_joint_R", "Skeleton_arm_joint_L__4_"])
     neck = np.char.startswith(top.astype(str), "Skeleton_neck_joint")
     assert (neck & on_clavicle).sum() < 10
+
+
+BODY_RELATIVE = 1e-3
+"""Issue 9: in a test pose, vertices of unmoved limbs move, and a moved limb's vertices away from its
+joint leave its bone's rigid motion, by at most 1e-3 of the body's height."""
+
+
+def test_a_leg_weighted_only_to_its_knee_keeps_its_thigh(rigs):
+    """Verify item 3 of issue 9 on R3 weighted one joint per limb (torso to the pelvis, each whole leg to
+    its knee): the thigh bones stay candidates, the default mode misbinds nothing, and flexing the left hip
+    60 degrees moves the left leg below the hip rigidly with it and leaves the right leg still."""
+    rig = rigs["crotch"]
+    skeleton = rig.skeleton()
+    names = rig.joint_names
+    weighted = np.array([names.index("pelvis"), names.index("pelvis/hipL/kneeL"), names.index("pelvis/hipR/kneeR")])
+    binding = bind(rig.points, rig.triangles, skeleton, driving_joints=weighted, device="cpu")
+    bones = binding.bones
+    for hip in ("pelvis/hipL", "pelvis/hipR"):
+        thigh = [b for b in range(bones.bone_count) if names[bones.bone_joint[b]] == hip and bones.bone_child[b] >= 0]
+        assert len(thigh) == 1 and bones.bone_candidate[thigh[0]] == 1, hip
+    assert _misbound(rig, binding) == 0.0
+    hip = names.index("pelvis/hipL")
+    posed = pose_local_rotations(skeleton, {hip: ((1, 0, 0), -np.pi / 3)})
+    deformer = AttachmentDeformer(skeleton, binding, device="cpu")
+    deformer.deform(posed)
+    moved = deformer.download().astype(np.float64)
+    rigid = np.linalg.inv(skeleton.joint_bind[hip]) @ posed[hip]
+    height = np.ptp(rig.points[:, 1])
+    below_hip = (rig.vertex_limb == 1) & (rig.points[:, 1] < -0.7)
+    left = np.linalg.norm(moved - (rig.points @ rigid[:3, :3] + rigid[3, :3]), axis=1)[below_hip]
+    assert left.max() < BODY_RELATIVE * height
+    assert np.linalg.norm(moved - rig.points, axis=1)[rig.vertex_limb == 2].max() < BODY_RELATIVE * height
+
+
+def _flagged(report) -> np.ndarray:
+    """Indices of the vertices any doubtful flag names."""
+    return np.unique(np.concatenate([np.asarray(v, np.int64) for v in report.doubtful_vertices.values()]))
+
+
+def test_report_flags_the_doubtful_vertices_of_the_crotch(rigs):
+    """Verify item 4 of issue 9 on R3: closest projection's report flags thousands of vertices, every
+    misbound one among them, with all three flags present; the default mode's flags all lie between the
+    hips and the bottom of the torso (y in [-1.5, 0.1]: the torso cap reaches y = -1.3)."""
+    rig = rigs["crotch"]
+    skeleton = rig.skeleton()
+    closest = bind(rig.points, rig.triangles, skeleton, mode="closest", device="cpu")
+    report = binding_report(closest, rig.points, rig.triangles, device="cpu")
+    assert report.doubtful > 4000
+    assert min(report.doubtful_clamped, report.doubtful_runner_up, report.doubtful_neighbour) > 100
+    flagged = np.zeros(len(rig.points), bool)
+    flagged[_flagged(report)] = True
+    assert flagged.sum() == report.doubtful
+    limb = rig.joint_limb[closest.bones.bone_joint[closest.vertex_bone]]
+    misbound = (limb != rig.vertex_limb) & (rig.vertex_limb >= 0)
+    assert misbound.sum() > 1000 and flagged[misbound].all()
+    assert sum(report.doubtful_per_bone.values()) == report.doubtful
+    default = bind(rig.points, rig.triangles, skeleton, device="cpu")
+    report = binding_report(default, rig.points, rig.triangles, device="cpu")
+    y = rig.points[_flagged(report), 1]
+    assert report.doubtful > 1000 and y.min() > -1.5 and y.max() < 0.1
+
+
+@pytest.mark.parametrize("mode", ["closest", DEFAULT_BIND_MODE])
+@pytest.mark.parametrize("joints", [[[0, 0, 0], [2, 0, 0], [4, 0, 0]], [[0, 0, 0], [2, 0, 0], [3.5, 0.5, 0], [5, 0, 0]]])
+def test_report_flags_nothing_on_a_clean_tube(mode, joints):
+    """Verify a tube around a straight or bent chain has no doubtful vertex."""
+    from meshes import chain_mesh, chain_skeleton
+
+    skeleton = chain_skeleton(joints)
+    mesh = chain_mesh(skeleton)
+    binding = bind(mesh.points_skel, mesh.triangles(), skeleton, mode=mode, device="cpu")
+    report = binding_report(binding, mesh.points_skel, mesh.triangles(), device="cpu")
+    assert report.doubtful == 0 and report.doubtful_per_bone == {}
+    assert report.doubtful_vertices == {"clamped": [], "runner_up": [], "neighbour": []}

@@ -136,7 +136,7 @@ def test_bind_report_and_json(tmp_path, capsys):
     assert main(["bind", source, "-o", str(tmp_path / "a.usda"), "--report", "--mode", "closest"]) == 0
     out = capsys.readouterr().out
     for needle in ("/Rig/Tube", "gap edges", "adjacency violations", "t-ordering flips", "invisible attachments",
-                   "vertices per bone", "j0 -> j0/j1", "bound 1 mesh, 544 points with closest"):
+                   "vertices per bone", "j0 -> j0/j1", "bound 1 mesh, 544 points with closest", "doubtful vertices     0"):
         assert needle in out, needle
     assert main(["bind", source, "-o", str(tmp_path / "b.usda"), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
@@ -145,6 +145,49 @@ def test_bind_report_and_json(tmp_path, capsys):
     assert sum(quality["vertices_per_bone"].values()) == 544 == report["point_count"]
     assert quality["adjacency_violations"] == 0 and quality["edge_count"] > 544
     assert {"gap_fraction", "gap_max", "t_flips", "invisible"} <= set(quality)
+    assert quality["doubtful"] == 0 and quality["doubtful_vertices"] == {"clamped": [], "runner_up": [], "neighbour": []}
+
+
+def _write_crotch_stage(path) -> tuple[str, object]:
+    """R3 (coarse) as a UsdSkel stage, every vertex weighted fully to the joint of its closest bone."""
+    from warpdeform.binding import bind_closest
+    from warpdeform.rigs import crotch, translation_matrix
+    from warpdeform.usd import author_skinned_stage
+
+    rig = crotch(spacing=0.1)
+    skeleton = rig.skeleton()
+    joint = bind_closest(rig.points, skeleton, device="cpu")
+    joint = joint.bones.bone_joint[joint.vertex_bone].astype(np.int32)
+    parents = rig.joint_parent
+    rest_local = np.stack([translation_matrix(rig.joint_position[j] - (rig.joint_position[p] if p >= 0 else 0.0))
+                           for j, p in enumerate(parents)])
+    author_skinned_stage(str(path), root_name="Body", joint_names=rig.joint_names, joint_bind=skeleton.joint_bind,
+                         joint_rest_local=rest_local, animation=None,
+                         meshes=[{"name": "Skin", "points": rig.points, "face_vertex_counts": np.full(len(rig.triangles), 3),
+                                  "face_vertex_indices": rig.triangles.ravel(), "joint_indices": joint[:, None],
+                                  "joint_weights": np.ones((len(joint), 1))}])
+    return str(path), rig
+
+
+def test_bind_report_flags_doubtful_vertices(tmp_path, capsys):
+    """Verify --report prints the doubtful-vertex counts and per-bone counts of R3 bound by closest
+    projection, and --json their vertex indices, which point at the crotch (below the torso's middle)."""
+    source, rig = _write_crotch_stage(tmp_path / "crotch.usda")
+    assert main(["bind", source, "-o", str(tmp_path / "a.usda"), "--report", "--mode", "closest", "--device", "cpu"]) == 0
+    out = capsys.readouterr().out
+    line = next(text for text in out.splitlines() if "doubtful vertices" in text)
+    assert int(line.split()[2]) > 100
+    for needle in ("clamped t at an inner joint", "runner-up of another limb", "neighbour on another limb",
+                   "vertices per bone (doubtful)", "pelvis/hipL -> pelvis/hipL/kneeL"):
+        assert needle in out, needle
+    assert main(["bind", source, "-o", str(tmp_path / "b.usda"), "--json", "--mode", "closest", "--device", "cpu"]) == 0
+    quality = json.loads(capsys.readouterr().out)["meshes"][0]["quality"]
+    assert quality["doubtful"] == int(line.split()[2])
+    flagged = sorted(set().union(*map(set, quality["doubtful_vertices"].values())))
+    assert len(flagged) == quality["doubtful"] == sum(quality["doubtful_per_bone"].values())
+    assert {name: len(index) for name, index in quality["doubtful_vertices"].items()} == {
+        "clamped": quality["doubtful_clamped"], "runner_up": quality["doubtful_runner_up"], "neighbour": quality["doubtful_neighbour"]}
+    assert np.median(rig.points[flagged, 1]) < 1.5
 
 
 @pytest.mark.parametrize("case", ["missing", "same", "exists", "mode"])

@@ -37,6 +37,10 @@ GAP_RATIO_RTOL = 1e-4
 # Edges whose gap ratio may fall either side of the report's cut (3.0) in float32 against float64.
 GAP_CUT_EDGES = 2
 
+# Vertices whose doubtful flags (binding report) may fall either side of a cut (the clamp overshoot, the
+# runner-up margin) in float32 against float64, per flag.
+DOUBTFUL_CUT_VERTICES = 2
+
 # Float32 sums of a few order-1 terms against exact values: the unit cube's volume from its 12
 # triangles (FLOAT32_SUM_ATOL), one triangle's volume term (FLOAT32_ROUNDING_ATOL).
 FLOAT32_SUM_ATOL = 1e-6
@@ -92,3 +96,8 @@ SAME_NORMAL_ATOL = 1e-4
 
 # Contraction keeps a tube within its length: float64 sparse solves, a few ulps of slack.
 CONTRACTION_SLACK = 1e-6
+
+# A marching-cubes vertex of a capsule body against the capsule surface it lies on, in grid cells (the
+# linear interpolation along a cell edge cuts the corner of surfaces curved on the scale of a cell:
+# fingers of 1-2 cells' radius reach 0.46 cells on the randomised family).
+MARCHING_CUBES_SURFACE_CELLS = 0.5

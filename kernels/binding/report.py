@@ -1,10 +1,24 @@
-"""Binding-quality metrics per mesh edge (METHOD.md 5.5): gap ratio, adjacency violation, t flip."""
+"""Binding-quality metrics (METHOD.md 5.5): per mesh edge, gap ratio, adjacency violation and t flip;
+per vertex, the flags of a doubtful binding (issue 9 item 4)."""
 
 import warp as wp
 
-from warpdeform.kernels.records import DeviceBones, VertexBinding
+from warpdeform.kernels.binding.envelope import envelope_radius
+from warpdeform.kernels.math import closest_t_on_segment, distance_to_segment, segment_overshoot
+from warpdeform.kernels.records import DeviceBones, MeshAdjacency, VertexBinding
 
 wp.set_module_options({"enable_backward": False})
+
+DOUBTFUL_CLAMPED = wp.constant(1)
+"""Flag bit: t clamped at an inner end of the bone (a joint that another candidate bone continues)."""
+DOUBTFUL_RUNNER_UP = wp.constant(2)
+"""Flag bit: a candidate bone not adjacent to the bound one scores nearly as well (envelope score)."""
+DOUBTFUL_NEIGHBOUR = wp.constant(4)
+"""Flag bit: a mesh neighbour is bound to a bone neither equal nor adjacent (a violation endpoint)."""
+INNER_HEAD = wp.constant(1)
+"""``bone_inner_end`` bit: another candidate bone ends at the bone's head joint."""
+INNER_TAIL = wp.constant(2)
+"""``bone_inner_end`` bit: another candidate bone starts at the bone's tail joint."""
 
 
 @wp.kernel
@@ -40,3 +54,49 @@ def measure_binding_edges_kernel(
             dt = binding.vertex_t[j] - binding.vertex_t[i]
             if wp.abs(along) > 0.5 * length and dt * along < 0.0:
                 edge_flip[e] = 1
+
+
+@wp.kernel
+def flag_doubtful_vertices_kernel(
+    vertex_position: wp.array[wp.vec3],
+    mesh: MeshAdjacency,
+    binding: VertexBinding,
+    bones: DeviceBones,
+    bone_inner_end: wp.array[wp.int32],
+    clamp_overshoot: float,
+    runner_up_margin: float,
+    # outputs
+    vertex_flags: wp.array[wp.int32],
+):
+    # Per vertex, the bits of a doubtful binding: (1) t clamped at an inner end of its bone and the vertex
+    # past that end by more than clamp_overshoot |v - a| along the axis; (2) a candidate bone not adjacent
+    # to the bound one whose envelope score d - r(t) (bones.bone_radius, 0: plain distance) is within
+    # runner_up_margin |v - a| of the bound bone's, or better; (3) a neighbour on a non-adjacent bone.
+    i = wp.tid()
+    b = binding.vertex_bone[i]
+    flags = int(0)
+    if b >= 0:
+        v = vertex_position[i]
+        head = bones.bone_rest_head[b]
+        tail = bones.bone_rest_tail[b]
+        bound = wp.length(v - binding.vertex_attach[i])
+        t = binding.vertex_t[i]
+        inner = bone_inner_end[b]
+        at_inner_head = t <= 0.0 and (inner & INNER_HEAD) != 0
+        at_inner_tail = t >= 1.0 and (inner & INNER_TAIL) != 0
+        if (at_inner_head or at_inner_tail) and segment_overshoot(v, head, tail) > clamp_overshoot * bound:
+            flags = flags | DOUBTFUL_CLAMPED
+        reach = bound - envelope_radius(bones.bone_radius, bones.bone_open_end, b, t) + runner_up_margin * bound
+        for c in range(bones.bone_candidate.shape[0]):
+            if bones.bone_candidate[c] != 0 and bones.bone_adjacent[b, c] == 0:
+                c_head = bones.bone_rest_head[c]
+                c_tail = bones.bone_rest_tail[c]
+                c_t = closest_t_on_segment(v, c_head, c_tail)
+                score = distance_to_segment(v, c_head, c_tail) - envelope_radius(bones.bone_radius, bones.bone_open_end, c, c_t)
+                if score <= reach:
+                    flags = flags | DOUBTFUL_RUNNER_UP
+        for k in range(mesh.neighbour_start[i], mesh.neighbour_start[i + 1]):
+            other = binding.vertex_bone[mesh.neighbour[k]]
+            if other >= 0 and bones.bone_adjacent[b, other] == 0:
+                flags = flags | DOUBTFUL_NEIGHBOUR
+    vertex_flags[i] = flags

@@ -31,6 +31,7 @@ from warpdeform.binding.modes import BIND_PHASES, bind, bind_mesh, bind_mesh_wit
 from warpdeform.binding.projection import (
     bind_closest,
     build_bones,
+    driven_bones,
     driving_joints,
     finish_binding,
     project_closest,
@@ -68,6 +69,7 @@ __all__ = [
     "contract_mesh",
     "default_influence",
     "distal_partners",
+    "driven_bones",
     "driving_joints",
     "finish_binding",
     "joint_parent_bones",

@@ -2,7 +2,8 @@
 
 Owns: :func:`project_closest` (one kernel launch, ``kernels/binding/projection.py``), :func:`build_bones`
 (joint pairs plus leaf extensions, rules in :mod:`warpdeform.rig`), :func:`bind_closest` (the ``closest``
-mode), :func:`finish_binding` (the record with its default influences) and :func:`driving_joints`.
+mode), :func:`finish_binding` (the record with its default influences), :func:`driving_joints` and
+:func:`driven_bones` (the candidate rule for partially weighted meshes).
 Imports ``rig``, ``device``, ``types``, ``errors``, :mod:`warpdeform.binding.influence` and the kernels.
 """
 
@@ -21,6 +22,7 @@ from warpdeform.types import AttachmentBinding, Bones, Skeleton, SkinnedMesh
 __all__ = [
     "bind_closest",
     "build_bones",
+    "driven_bones",
     "driving_joints",
     "finish_binding",
     "project_closest",
@@ -69,12 +71,33 @@ def project_closest(
 
 
 def driving_joints(mesh: SkinnedMesh, joint_count: int) -> np.ndarray | None:
-    """Skeleton joints with a non-zero skin weight on ``mesh`` (None when the mesh has no influences)."""
+    """Skeleton joints with a non-zero skin weight on ``mesh`` (None when the mesh has no influences); the
+    bones at either end of one of them are the mesh's candidates (:func:`driven_bones`)."""
     if mesh.joint_indices.size == 0:
         return None
     used = mesh.joint_indices[mesh.joint_weights != 0.0]
     used = np.unique(used[(used >= 0) & (used < joint_count)])
     return used if len(used) else None
+
+
+def driven_bones(bones: Bones, driving_joints: np.ndarray, joint_count: int) -> np.ndarray:
+    """(bone_count,) bool: the bones the joints ``driving_joints`` (indices) let vertices bind to.
+
+    A bone qualifies when either of its end joints carries skin weight (its driving joint p, or its distal
+    joint c), so partial weight painting (a leg weighted only to its knee) keeps the bone that ends at the
+    painted joint (the thigh). A mesh weighted to a single joint is a rigid prop: it binds only to that
+    joint's own bones (those it drives, its leaf extension included), which move rigidly with it, and not
+    to the bone ending at it (the neck, for a prop weighted to the head), whose vertices would follow the
+    parent joint's rotation and blend across the joint. Either way a vertex binds only near the weighted
+    joints: to a bone with a weighted joint at one of its ends.
+    """
+    joints = np.unique(np.asarray(driving_joints, dtype=np.int64))
+    allowed = np.zeros(joint_count + 1, dtype=bool)  # index -1 (a leaf extension's missing child) reads the extra False
+    allowed[joints] = True
+    driven = allowed[bones.bone_joint]
+    if len(joints) > 1:
+        driven = driven | allowed[bones.bone_child]
+    return driven
 
 
 def build_bones(
@@ -91,9 +114,10 @@ def build_bones(
         points_skel: bind-pose vertex positions in skeleton space, shape (vertex_count, 3); they size the
             leaf extensions.
         skeleton: the skeleton.
-        driving_joints: indices of the joints allowed to drive these vertices (the bake passes the
-            joints with a non-zero skin weight on the mesh, so a prop weighted to the head binds only to
-            the head's bones); None allows every joint.
+        driving_joints: indices of the joints that carry skin weight on these vertices (the bake passes
+            :func:`driving_joints`): only bones with one of them at either end are candidates, and a mesh
+            weighted to one joint binds only to that joint's own bones (:func:`driven_bones`); None allows
+            every bone.
         sees: optional visibility test ``sees(origins (k, 3), vertices (k,)) -> (k,) bool``
             (:meth:`warpdeform.binding.Visibility.sees`); when given, only vertices that a leaf joint sees size its extension,
             so a hand hanging beside the hip does not aim its extension at the torso.
@@ -145,11 +169,9 @@ def build_bones(
         bone_name=pairs.bone_name + [f"{skeleton.joint_names[j]} (leaf)" for j in leaves],
     )
     if driving_joints is not None:
-        allowed = np.zeros(skeleton.joint_count, dtype=bool)
-        allowed[np.asarray(driving_joints, dtype=np.int64)] = True
-        bones.bone_candidate = bones.bone_candidate * allowed[bones.bone_joint].astype(np.int32)
+        bones.bone_candidate = bones.bone_candidate * driven_bones(bones, driving_joints, skeleton.joint_count).astype(np.int32)
     if not bones.bone_candidate.any():
-        raise InputError(f"skeleton {skeleton.path}: no bone of positive length is driven by the mesh's joints")
+        raise InputError(f"skeleton {skeleton.path}: no bone of positive length ends at a joint weighted on the mesh")
     return bones, tolerance
 
 

@@ -32,7 +32,8 @@ class BindReport:
     device: str
     meshes: list[dict] = field(default_factory=list)
     """Per mesh: ``path``, ``points``, ``seconds`` and ``quality`` (METHOD.md 5.5, see
-    :class:`~warpdeform.binding.BindingReport`, with ``vertices_per_bone``)."""
+    :class:`~warpdeform.binding.BindingReport`, with ``vertices_per_bone``, the doubtful-vertex counts,
+    ``doubtful_per_bone`` and ``doubtful_vertices``: vertex indices per flag)."""
     point_count: int = 0
     seconds: float = 0.0
     warnings: list[str] = field(default_factory=list)
@@ -52,10 +53,13 @@ class BindReport:
             lines.append(f"  adjacency violations  {q['adjacency_violations']}")
             lines.append(f"  t-ordering flips      {q['t_flips']}")
             lines.append(f"  invisible attachments {q['invisible']}")
-            lines.append("  vertices per bone:")
+            lines.append(f"  doubtful vertices     {q['doubtful']}   (clamped t at an inner joint {q['doubtful_clamped']}, "
+                         f"runner-up of another limb {q['doubtful_runner_up']}, neighbour on another limb {q['doubtful_neighbour']})")
+            lines.append("  vertices per bone (doubtful):")
             width = max((len(name) for name in q["vertices_per_bone"]), default=0)
             for name, count in q["vertices_per_bone"].items():
-                lines.append(f"    {name:<{width}}  {count}")
+                doubtful = q["doubtful_per_bone"].get(name, 0)
+                lines.append(f"    {name:<{width}}  {count}" + (f"  ({doubtful})" if doubtful else ""))
         return "\n".join(lines)
 
 
