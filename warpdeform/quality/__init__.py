@@ -1,6 +1,7 @@
 """Quality: deformation metrics (METHOD.md section 7: joint zones, volumes, bulges, creases, candy
-wrapper, self-intersections). Imports ``binding``, ``rig``, ``device``, ``types`` and
-``warpdeform.kernels.quality``.
+wrapper, self-intersections) and limb-level binding robustness under pose (``limbs``, issue 9). Imports
+``binding``, ``rig``, ``device``, ``types`` and ``warpdeform.kernels.quality``; ``limb_motion`` also
+imports ``deform`` (at call time) to pose the mesh.
 """
 
 from .compare import (
@@ -8,6 +9,13 @@ from .compare import (
     MethodSummary,
     format_table,
     summarise,
+)
+from .limbs import (
+    LimbMotion,
+    limb_bones,
+    limb_motion,
+    limb_pose,
+    limb_roots,
 )
 from .pose import (
     PoseMeasure,
@@ -32,6 +40,7 @@ from .zones import JointZone, joint_zones, smoothing_zone_mask
 __all__ = [
     "SUMMARY_ROWS",
     "JointZone",
+    "LimbMotion",
     "MethodSummary",
     "PoseMeasure",
     "PoseMetrics",
@@ -44,6 +53,10 @@ __all__ = [
     "format_table",
     "interior_edges",
     "joint_zones",
+    "limb_bones",
+    "limb_motion",
+    "limb_pose",
+    "limb_roots",
     "measure_pose",
     "self_intersections",
     "signed_volume",

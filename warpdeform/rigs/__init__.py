@@ -1,16 +1,33 @@
 """Rigs the project generates itself: the packaged example and METHOD.md's test rigs (``synthetic``,
 built from the transforms and tube meshes of ``shapes``), and the binding failure rigs with each vertex's
-limb known by construction (``sdf``). Imports ``usd`` (to author stages), ``device``, ``types`` and
+limb known by construction (``sdf``) and issue 9's parametric capsule bodies (``bodies``). Imports ``usd`` (to author stages), ``device``, ``types`` and
 ``warpdeform.kernels.rigs``.
 """
+
+from warpdeform.rigs.bodies import (
+    BODY_LIMBS,
+    ISSUE9,
+    PAINTINGS,
+    Body,
+    BodyParameters,
+    body,
+    issue9_body,
+    random_body,
+    random_parameters,
+)
 
 from .sdf import (
     LabelledRig,
     armpit,
+    capsule_distance,
     capsule_union_field,
     creature,
     crotch,
+    fillet_bands,
+    joint_paths,
+    limb_labels,
     multi_component,
+    polygonise,
     touching_fingers,
 )
 from .shapes import (
@@ -40,25 +57,39 @@ from .synthetic import (
 )
 
 __all__ = [
+    "BODY_LIMBS",
     "CYLINDER_POSES",
     "EXAMPLES",
     "FINGER_POSES",
+    "ISSUE9",
+    "PAINTINGS",
     "TAPERED_POSES",
+    "Body",
+    "BodyParameters",
     "LabelledRig",
     "armpit",
+    "body",
     "capped_cylinder",
+    "capsule_distance",
     "capsule_union_field",
     "creature",
     "crotch",
     "cylinder_elbow",
+    "fillet_bands",
     "finger",
     "finger_rig",
+    "issue9_body",
+    "joint_paths",
+    "limb_labels",
     "limb_rig",
     "limb_stage",
     "limb_weights",
     "multi_component",
+    "polygonise",
     "quat_axis_angle",
     "quat_multiply",
+    "random_body",
+    "random_parameters",
     "rotation_matrix",
     "smoothstep",
     "tapered_arm",

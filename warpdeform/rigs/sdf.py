@@ -15,7 +15,8 @@ import numpy as np
 from warpdeform.rigs.shapes import translation_matrix
 from warpdeform.types import Skeleton
 
-__all__ = ["LabelledRig", "armpit", "capsule_union_field", "creature", "crotch", "multi_component", "touching_fingers"]
+__all__ = ["LabelledRig", "armpit", "capsule_distance", "capsule_union_field", "creature", "crotch", "fillet_bands",
+           "joint_paths", "limb_labels", "multi_component", "polygonise", "touching_fingers"]
 
 
 @dataclass
@@ -45,7 +46,8 @@ class LabelledRig:
                         np.stack([translation_matrix(p) for p in self.joint_position]))
 
 
-def _capsule(points, a, b, radius):
+def capsule_distance(points, a, b, radius):
+    """Signed distance of ``points`` (k, 3) to the capsule of axis ``a`` -> ``b`` and ``radius``, (k,) float64."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     axis = b - a
     t = np.clip((points - a) @ axis / (axis @ axis), 0.0, 1.0)
@@ -112,9 +114,19 @@ def capsule_union_field(capsules, blend):
     return evaluate
 
 
-def _polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
-    """Marching cubes of the zero level of ``field_fn`` (points (k, 3) -> (k,)) on a regular grid, or of
-    ``grid_field(lower, counts, spacing)`` (the whole grid at once)."""
+def polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
+    """Marching cubes of the zero level of a signed distance on a regular grid.
+
+    Args:
+        field_fn: signed distance of points (k, 3) -> (k,), negative inside; None when ``grid_field`` is given.
+        lower, upper: corners of the grid's box (upper is rounded up to a whole number of cells).
+        spacing: node spacing.
+        grid_field: optional ``grid_field(lower, counts, spacing)`` evaluating the whole grid at once
+            (:func:`capsule_union_field`).
+
+    Returns:
+        ``(points (n, 3) float64, triangles (m, 3) int32)``, outward facing.
+    """
     import warp as wp
     from warp.geometry import IsoSurfaceMarchingCubes
 
@@ -147,9 +159,17 @@ def _polygonise(field_fn, lower, upper, spacing, *, grid_field=None):
     return points, triangles
 
 
-def _labels(distances, band):
+def limb_labels(distances, band):
     """Nearest component per point; -1 where some other component is nearer than ``band[nearest, other]``
-    (inside the fillet of two smoothly joined components; plainly joined ones have band 0)."""
+    (inside the fillet of two smoothly joined components; plainly joined ones have band 0).
+
+    Args:
+        distances: one (k,) signed distance per component.
+        band: (components, components) band widths (:func:`fillet_bands`).
+
+    Returns:
+        (k,) int64 component index or -1.
+    """
     stacked = np.stack(distances, axis=1)
     rows = np.arange(len(stacked))
     nearest = np.argmin(stacked, axis=1)
@@ -159,7 +179,7 @@ def _labels(distances, band):
     return np.where(within.any(axis=1), -1, nearest)
 
 
-def _fillet_bands(count: int, pairs, width: float) -> np.ndarray:
+def fillet_bands(count: int, pairs, width: float) -> np.ndarray:
     """(count, count) band widths: ``width`` for each smoothly joined pair of components, else 0."""
     band = np.zeros((count, count))
     for a, b in pairs:
@@ -167,7 +187,8 @@ def _fillet_bands(count: int, pairs, width: float) -> np.ndarray:
     return band
 
 
-def _names(parents, leaves):
+def joint_paths(parents, leaves):
+    """UsdSkel joint paths ("pelvis/hipL/kneeL") from parent indices (parents first) and leaf names."""
     names = []
     for j, p in enumerate(parents):
         names.append(leaves[j] if p < 0 else f"{names[p]}/{leaves[j]}")
@@ -182,18 +203,18 @@ def crotch(spacing: float = 0.04) -> LabelledRig:
     k = 0.15
 
     def field(p):
-        leg = np.minimum(_capsule(p, *legs[0]), _capsule(p, *legs[1]))
-        return _smooth_min(_capsule(p, *torso), leg, k)
+        leg = np.minimum(capsule_distance(p, *legs[0]), capsule_distance(p, *legs[1]))
+        return _smooth_min(capsule_distance(p, *torso), leg, k)
 
-    points, triangles = _polygonise(field, (-1.8, -4.8, -1.8), (1.8, 4.6, 1.8), spacing)
+    points, triangles = polygonise(field, (-1.8, -4.8, -1.8), (1.8, 4.6, 1.8), spacing)
     # The legs meet each other plainly (min), the torso with a fillet; the band is twice the blend width.
-    labels = _labels([_capsule(points, *torso), _capsule(points, *legs[0]), _capsule(points, *legs[1])],
-                     _fillet_bands(3, [(0, 1), (0, 2)], 2 * k))
+    labels = limb_labels([capsule_distance(points, *torso), capsule_distance(points, *legs[0]), capsule_distance(points, *legs[1])],
+                     fillet_bands(3, [(0, 1), (0, 2)], 2 * k))
     parents = np.array([-1, 0, 0, 2, 3, 0, 5, 6], np.int32)
     position = np.array([[0, 0, 0], [0, 3, 0], [-0.6, 0, 0], [-0.6, -2, 0], [-0.6, -4, 0],
                          [0.6, 0, 0], [0.6, -2, 0], [0.6, -4, 0]], float)
     return LabelledRig("crotch", points, triangles,
-                       _names(parents, ["pelvis", "spine", "hipL", "kneeL", "ankleL", "hipR", "kneeR", "ankleR"]),
+                       joint_paths(parents, ["pelvis", "spine", "hipL", "kneeL", "ankleL", "hipR", "kneeR", "ankleR"]),
                        parents, position, np.array([0, 0, 1, 1, 1, 2, 2, 2]), labels, ["torso", "left leg", "right leg"], 0.55)
 
 
@@ -208,13 +229,13 @@ def armpit(spacing: float = 0.04) -> LabelledRig:
     k = 0.2
 
     def field(p):
-        return _smooth_min(_capsule(p, *torso), _capsule(p, *arm), k)
+        return _smooth_min(capsule_distance(p, *torso), capsule_distance(p, *arm), k)
 
-    points, triangles = _polygonise(field, (-1.8, -1.8, -1.8), (3.2, 5.8, 1.8), spacing)
-    labels = _labels([_capsule(points, *torso), _capsule(points, *arm)], _fillet_bands(2, [(0, 1)], 2 * k))
+    points, triangles = polygonise(field, (-1.8, -1.8, -1.8), (3.2, 5.8, 1.8), spacing)
+    labels = limb_labels([capsule_distance(points, *torso), capsule_distance(points, *arm)], fillet_bands(2, [(0, 1)], 2 * k))
     parents = np.array([-1, 0, 1, 2, 3], np.int32)
     position = np.array([[0, 0, 0], [0, 3.3, 0], shoulder, elbow, wrist])
-    return LabelledRig("armpit", points, triangles, _names(parents, ["spine", "chest", "shoulder", "elbow", "wrist"]),
+    return LabelledRig("armpit", points, triangles, joint_paths(parents, ["spine", "chest", "shoulder", "elbow", "wrist"]),
                        parents, position, np.array([0, 0, 1, 1, 1]), labels, ["torso", "arm"], 0.45)
 
 
@@ -227,19 +248,19 @@ def touching_fingers(spacing: float = 0.02) -> LabelledRig:
     k = 0.2
 
     def field(p):
-        finger = np.minimum(_capsule(p, *fingers[0]), _capsule(p, *fingers[1]))
-        return _smooth_min(_smooth_min(_capsule(p, *palm), _capsule(p, *web), k), finger, k)
+        finger = np.minimum(capsule_distance(p, *fingers[0]), capsule_distance(p, *fingers[1]))
+        return _smooth_min(_smooth_min(capsule_distance(p, *palm), capsule_distance(p, *web), k), finger, k)
 
-    points, triangles = _polygonise(field, (-1.7, -0.7, -1.0), (6.0, 0.7, 1.0), spacing)
-    base = _smooth_min(_capsule(points, *palm), _capsule(points, *web), k)
+    points, triangles = polygonise(field, (-1.7, -0.7, -1.0), (6.0, 0.7, 1.0), spacing)
+    base = _smooth_min(capsule_distance(points, *palm), capsule_distance(points, *web), k)
     # The fingers touch each other plainly (min); each joins the palm and web with a fillet.
-    labels = _labels([base, _capsule(points, *fingers[0]), _capsule(points, *fingers[1])],
-                     _fillet_bands(3, [(0, 1), (0, 2)], 2 * k))
+    labels = limb_labels([base, capsule_distance(points, *fingers[0]), capsule_distance(points, *fingers[1])],
+                     fillet_bands(3, [(0, 1), (0, 2)], 2 * k))
     xs = [0.8, 2.8, 4.3, 5.5]
     position = [[0.0, 0, 0]] + [[x, 0, -0.42] for x in xs] + [[x, 0, 0.42] for x in xs]
     parents = np.array([-1, 0, 1, 2, 3, 0, 5, 6, 7], np.int32)
     leaves = ["palm", "a1", "a2", "a3", "a4", "b1", "b2", "b3", "b4"]
-    return LabelledRig("fingers", points, triangles, _names(parents, leaves), parents, np.array(position, float),
+    return LabelledRig("fingers", points, triangles, joint_paths(parents, leaves), parents, np.array(position, float),
                        np.array([0, 1, 1, 1, 1, 2, 2, 2, 2]), labels, ["palm", "finger a", "finger b"], 0.4)
 
 
@@ -273,7 +294,7 @@ def multi_component() -> LabelledRig:
     labels = np.where(points[:, 0] < 0, 0, 1)
     labels[np.abs(points[:, 0]) < 0.3] = -1
     parents = np.array([-1, 0, 1], np.int32)
-    return LabelledRig("multi-component", points, triangles, _names(parents, ["shoulder", "elbow", "wrist"]), parents,
+    return LabelledRig("multi-component", points, triangles, joint_paths(parents, ["shoulder", "elbow", "wrist"]), parents,
                        np.array([[-4.0, 0, 0], [0, 0, 0], [4.0, 0, 0]]), np.array([0, 1, 1]), labels,
                        ["upper arm", "forearm"], 1.0)
 
@@ -357,12 +378,12 @@ def creature(spacing: float = 0.03) -> LabelledRig:
         capsules.append((position[p], position[j], radius))
         capsule_limb.append(joint_limb[p])  # the flesh of a bone moves with the joint that drives it
     k = 0.05
-    points, triangles = _polygonise(None, (-3.8, -3.5, -2.9), (3.8, 4.1, 0.8), spacing,
+    points, triangles = polygonise(None, (-3.8, -3.5, -2.9), (3.8, 4.1, 0.8), spacing,
                                     grid_field=capsule_union_field(capsules, k))
     limbs = sorted(set(capsule_limb))
-    per_limb = [np.min([_capsule(points, *c) for c, owner in zip(capsules, capsule_limb, strict=True) if owner == limb], axis=0)
+    per_limb = [np.min([capsule_distance(points, *c) for c, owner in zip(capsules, capsule_limb, strict=True) if owner == limb], axis=0)
                 for limb in limbs]
     # Every limb meets the torso with the fillet; limbs meet each other only through it.
-    labels = _labels(per_limb, _fillet_bands(len(limbs), [(0, limb) for limb in limbs[1:]], 2 * k))
-    return LabelledRig("creature", points, triangles, _names(parents, [j[0] for j in joints]), parents, position,
+    labels = limb_labels(per_limb, fillet_bands(len(limbs), [(0, limb) for limb in limbs[1:]], 2 * k))
+    return LabelledRig("creature", points, triangles, joint_paths(parents, [j[0] for j in joints]), parents, position,
                        joint_limb, labels, ["torso", "left arm", "right arm", "left leg", "right leg", "tail"], 0.3)

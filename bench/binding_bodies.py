@@ -1,0 +1,101 @@
+"""Binding robustness on issue 9's capsule bodies: for every bind mode, what a 60-degree hip flexion and a
+60-degree arm raise do to the limbs (warpdeform.quality.limb_motion).
+
+Columns, as in the issue: vertices of other limbs that move (outside the moved joints' blend margins:
+max displacement, count above 1e-3 of the height), the moved limb's vertices left behind (outside the
+margins: max distance from the rigid motion of the limb's root joint, count), worst edge stretch (posed /
+rest length), misbound (labelled vertices outside every limb root's margin bound to another limb's
+bones). The issue's body (``issue9_body``, 3.9 tall) is bound with its two skin-weight paintings' driving
+joints (one joint per bone, one joint per limb); the randomised family (``random_body``) with one joint
+per bone, aggregated over seeds as worst / median, lengths relative to each body's height.
+
+    python bench/binding_bodies.py [--spacing 0.032] [--seeds 50] [--family-spacing 0.05] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import machine
+
+from warpdeform.binding import bind
+from warpdeform.device import init_warp
+from warpdeform.quality import limb_motion, limb_pose
+from warpdeform.rigs import issue9_body, random_body
+from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE
+
+POSES = {"hip flexed 60": ("hipL", (1, 0, 0), np.radians(-60)), "arm raised 60": ("shoulderL", (0, 0, 1), np.radians(60))}
+
+
+def measure(rig, mode, painting, device):
+    skeleton = rig.skeleton()
+    started = time.perf_counter()
+    binding = bind(rig.points, rig.triangles, skeleton, mode=mode, driving_joints=rig.driving_joints(painting), device=device)
+    seconds = time.perf_counter() - started
+    out = {}
+    for name, (leaf, axis, angle) in POSES.items():
+        out[name] = limb_motion(rig, binding, limb_pose(skeleton, {rig.joint(leaf): (axis, angle)}), device=device)
+    return out, seconds
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--spacing", type=float, default=0.032, help="the issue body's grid spacing (0.032: ~26 k vertices)")
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--family-spacing", type=float, default=0.05)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args(argv)
+    init_warp()
+    print(f"# binding_bodies: {machine()}; default mode {DEFAULT_BIND_MODE}\n")
+
+    rig = issue9_body(args.spacing)
+    print(f"## Issue 9's body: {len(rig.points)} vertices, height {rig.height:.2f}, spacing {args.spacing}\n")
+    print("| painting | mode | pose | other limbs' vertices that move (units, count) | moved limb's vertices left behind "
+          "(units, count) | worst edge stretch | misbound | bind s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for painting, label in (("bone", "one joint per bone"), ("limb", "one joint per limb")):
+        for mode in BIND_MODES:
+            results, seconds = measure(rig, mode, painting, args.device)
+            for pose, m in results.items():
+                print(f"| {label} | {mode} | {pose} | {m.other_moved_max * m.height:.3f} ({m.other_moved_count}) | "
+                      f"{m.left_behind_max * m.height:.3f} ({m.left_behind_count}) | {m.worst_stretch:.1f}x | "
+                      f"{100 * m.misbound:.2f} % | {seconds:.2f} |")
+    sys.stdout.flush()
+
+    if args.seeds <= 0:
+        return
+    started = time.perf_counter()
+    bodies = [random_body(seed, args.family_spacing) for seed in range(args.seeds)]
+    sizes = [len(b.points) for b in bodies]
+    print(f"\n## Randomised family: {args.seeds} bodies (seeds 0-{args.seeds - 1}), spacing {args.family_spacing}, "
+          f"{min(sizes)}-{max(sizes)} vertices, one joint per bone; worst / median over seeds; lengths / height; "
+          f"failing = bodies with any count > 0 or stretch > 3x\n")
+    print("| mode | pose | other limbs move (max / height) | count | left behind (max / height) | count | "
+          "worst edge stretch | misbound | failing bodies |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for mode in BIND_MODES:
+        rows = {pose: [] for pose in POSES}
+        for b in bodies:
+            results, _ = measure(b, mode, "bone", args.device)
+            for pose, m in results.items():
+                rows[pose].append((m.other_moved_max, m.other_moved_count, m.left_behind_max, m.left_behind_count,
+                                   m.worst_stretch, m.misbound))
+        for pose, values in rows.items():
+            v = np.array(values)
+            failing = int(((v[:, 1] > 0) | (v[:, 3] > 0) | (v[:, 4] > 3.0)).sum())
+            cells = [f"{v[:, k].max():.3g} / {np.median(v[:, k]):.3g}" for k in range(4)]
+            print(f"| {mode} | {pose} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} | "
+                  f"{v[:, 4].max():.1f}x / {np.median(v[:, 4]):.1f}x | {100 * v[:, 5].max():.2f} % / {100 * np.median(v[:, 5]):.2f} % | "
+                  f"{failing} / {len(bodies)} |")
+        sys.stdout.flush()
+    print(f"\nfamily: {time.perf_counter() - started:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
