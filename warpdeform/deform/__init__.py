@@ -5,13 +5,12 @@ extents of deformed frames. Imports ``binding`` (to bind a mesh that has no bind
 
 from .attach import AttachmentDeformer, bone_influence_fractions, resolve_influence
 from .base import IDENTITY, Deformer, JointPoseInputs
-from .factory import METHODS, make_deformer, mesh_binding
+from .factory import make_deformer, mesh_binding
 from .geometry import MeshGeometry, normal_groups
 from .skinning import DualQuaternionDeformer, LinearBlendDeformer
 
 __all__ = [
     "IDENTITY",
-    "METHODS",
     "AttachmentDeformer",
     "Deformer",
     "DualQuaternionDeformer",

@@ -8,11 +8,16 @@ from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import Deformer
 from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeformer
 from warpdeform.errors import InputError
-from warpdeform.types import DEFAULT_BIND_MODE, AttachmentBinding, AttachmentSettings, Skeleton, SkinnedMesh
+from warpdeform.types import (
+    DEFAULT_BIND_MODE,
+    AttachmentBinding,
+    AttachmentSettings,
+    Method,
+    Skeleton,
+    SkinnedMesh,
+)
 
-__all__ = ["METHODS", "make_deformer", "mesh_binding"]
-
-METHODS = ("attach", "lbs", "dqs")
+__all__ = ["make_deformer", "mesh_binding"]
 
 
 def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = None, *,
@@ -35,7 +40,7 @@ def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = 
 
 
 def make_deformer(
-    method: str,
+    method: Method | str,
     skeleton: Skeleton,
     mesh: SkinnedMesh,
     *,
@@ -44,16 +49,19 @@ def make_deformer(
     device=None,
     threads: int | None = None,
 ) -> Deformer:
-    """Build the deformer of ``method`` (``attach``, ``lbs`` or ``dqs``) for one mesh.
+    """Build the deformer of ``method`` (a :class:`~warpdeform.types.Method`: ``attach``, ``lbs`` or ``dqs``)
+    for one mesh.
 
     For ``attach`` without a ``binding``, :func:`mesh_binding` chooses it (the stored one, else a default bind).
+
+    Raises:
+        InputError: unknown method, or the mesh cannot be deformed with it.
     """
-    if method == "attach":
+    method = Method.parse(method, "method")
+    if method is Method.ATTACH:
         if binding is None:
             binding, _ = mesh_binding(mesh, skeleton, device=device)
         return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)
-    if method == "lbs":
+    if method is Method.LBS:
         return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads)
-    if method == "dqs":
-        return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads)
-    raise InputError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads)

@@ -2,8 +2,9 @@
 
 The data's path: USD stage -> rigs (``warpdeform.usd``) -> per-mesh deformer and its binding
 (``warpdeform.deform``) -> per-frame points, normals, extent -> a layer of ``over``s beside the output
-(``warpdeform.usd``), renamed into place only when complete. Bad input raises :class:`~warpdeform.errors.InputError` before anything is
-written; the input file is only ever opened for reading.
+(``warpdeform.usd``), renamed into place only when complete. Bad input raises
+:class:`~warpdeform.errors.InputError` before anything is written; the input file is only ever opened
+for reading.
 """
 
 from __future__ import annotations
