@@ -29,10 +29,18 @@ the previous round put on it inflate the upper quantiles)."""
 
 
 def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
-    """Per bone, bit 1: its head is a root joint (nothing continues below it); bit 2: it is a leaf
-    extension (nothing continues past its tail). Envelopes extend past open ends only."""
-    head_open = skeleton.joint_parent[bones.bone_joint] < 0
-    tail_open = bones.bone_child < 0
+    """Per bone, bit 1: its head is open (no candidate bone ends at its head joint: a root, or a parent
+    bone vertices may not bind to); bit 2: its tail is open (no candidate bone leaves its tail joint: a
+    leaf extension, or a joint whose own bones take no vertices). Envelopes extend past open ends only,
+    so the cap beyond an unweighted neck or ankle leaf stays with the bone below it instead of scoring
+    as if another bone continued there (issue 9's bodies: 312 -> 182 chest vertices off the clavicle)."""
+    candidate = bones.bone_candidate != 0
+    ends_at = np.zeros(skeleton.joint_count + 1, bool)  # index -1 (a leaf's missing child) reads False
+    ends_at[bones.bone_child[candidate & (bones.bone_child >= 0)]] = True
+    leaves = np.zeros(skeleton.joint_count + 1, bool)
+    leaves[bones.bone_joint[candidate]] = True
+    head_open = ~ends_at[bones.bone_joint]
+    tail_open = ~leaves[bones.bone_child]
     return (head_open.astype(np.int32) | (tail_open.astype(np.int32) << 1)).astype(np.int32)
 
 
