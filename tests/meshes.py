@@ -142,17 +142,9 @@ def triangulated(rig: dict) -> np.ndarray:
 
 def pose_local_rotations(skeleton: Skeleton, rotations: dict) -> np.ndarray:
     """Joint-to-skeleton transforms with ``rotations`` {joint: (axis, radians)} applied to joint-local frames."""
-    bind, parents = skeleton.joint_bind, skeleton.joint_parent
-    local = np.empty_like(bind)
-    for j, p in enumerate(parents):
-        rest_local = bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p])
-        if j in rotations:
-            axis, angle = rotations[j]
-            rot = rotation_matrix(axis, angle)
-            rot[3, :3] = 0.0
-            rest_local = rot @ rest_local
-        local[j] = rest_local
-    return local_to_skel(parents, local)
+    from warpdeform.quality import limb_pose
+
+    return limb_pose(skeleton, rotations)
 
 
 def write_two_rig_stage(folder) -> str:

@@ -1,6 +1,6 @@
 """Quality: deformation metrics (METHOD.md section 7: joint zones, volumes, bulges, creases, candy
 wrapper, self-intersections) and limb-level binding robustness under pose (``limbs``, issue 9). Imports
-``binding``, ``rig``, ``device``, ``types`` and ``warpdeform.kernels.quality``; ``limb_motion`` also
+``binding``, ``rig``, ``rigs.shapes`` (rotations), ``device``, ``types`` and ``warpdeform.kernels.quality``; ``limb_motion`` also
 imports ``deform`` (at call time) to pose the mesh.
 """
 

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from warpdeform.quality.zones import smoothing_zone_mask
+from warpdeform.rigs.shapes import rotation_matrix
 from warpdeform.types import AttachmentBinding, Skeleton
 
 __all__ = ["LimbMotion", "limb_bones", "limb_motion", "limb_pose", "limb_roots"]
@@ -91,15 +92,7 @@ def limb_pose(skeleton: Skeleton, rotations: dict) -> np.ndarray:
     for j, p in enumerate(parents):
         local = bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p])
         if j in rotations:
-            axis, angle = rotations[j]
-            x, y, z = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-            c, s = np.cos(angle), np.sin(angle)
-            rotation = np.eye(4)
-            rotation[:3, :3] = np.array([
-                [c + x * x * (1 - c), x * y * (1 - c) - z * s, x * z * (1 - c) + y * s],
-                [y * x * (1 - c) + z * s, c + y * y * (1 - c), y * z * (1 - c) - x * s],
-                [z * x * (1 - c) - y * s, z * y * (1 - c) + x * s, c + z * z * (1 - c)],
-            ]).T
+            rotation = rotation_matrix(*rotations[j])
             local = rotation @ local
         posed[j] = local if p < 0 else local @ posed[p]
     return posed
