@@ -10,6 +10,7 @@ joints (one joint per bone, one joint per limb); the randomised family (``random
 per bone, aggregated over seeds as worst / median, lengths relative to each body's height.
 
     python bench/binding_bodies.py [--spacing 0.032] [--seeds 50] [--family-spacing 0.05] [--device cpu]
+                                   [--modes closest,repair]
 """
 
 from __future__ import annotations
@@ -50,7 +51,13 @@ def main(argv=None) -> None:
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--family-spacing", type=float, default=0.05)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--modes", default=",".join(BIND_MODES),
+                        help="comma-separated bind modes to measure (default: every mode)")
     args = parser.parse_args(argv)
+    modes = [mode.strip() for mode in args.modes.split(",") if mode.strip()]
+    unknown = sorted(set(modes) - set(BIND_MODES))
+    if not modes or unknown:
+        parser.error(f"--modes: unknown or empty {unknown or args.modes!r}; choose from {', '.join(BIND_MODES)}")
     init_warp()
     print(f"# binding_bodies: {machine()}; default mode {DEFAULT_BIND_MODE}\n")
 
@@ -60,7 +67,7 @@ def main(argv=None) -> None:
           "(units, count) | worst edge stretch | misbound | bind s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for painting, label in (("bone", "one joint per bone"), ("limb", "one joint per limb")):
-        for mode in BIND_MODES:
+        for mode in modes:
             results, seconds = measure(rig, mode, painting, args.device)
             for pose, m in results.items():
                 print(f"| {label} | {mode} | {pose} | {m.other_moved_max * m.height:.3f} ({m.other_moved_count}) | "
@@ -79,7 +86,7 @@ def main(argv=None) -> None:
     print("| mode | pose | other limbs move (max / height) | count | left behind (max / height) | count | "
           "worst edge stretch | misbound | failing bodies |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for mode in BIND_MODES:
+    for mode in modes:
         rows = {pose: [] for pose in POSES}
         for b in bodies:
             results, _ = measure(b, mode, "bone", args.device)

@@ -51,6 +51,9 @@ class DeviceBones:
     """Fraction of the bone the distal joint's zone covers (deformation)."""
     bone_radius: wp.array2d[float]
     """Envelope: limb radius per bin of t, (bone_count, RADIUS_BINS) (binding; 0 = plain distance)."""
+    bone_centre: wp.array2d[wp.vec3]
+    """Envelope: the limb's cross-section centre per bin of t relative to the bone's axis, perpendicular
+    to it, (bone_count, RADIUS_BINS) (binding; 0 = the axis itself, as for a bone on the limb's centre)."""
     bone_open_end: wp.array[wp.int32]
     """Bit 1: head is a root joint; bit 2: leaf extension (binding; envelopes extend past open ends only)."""
     bone_adjacent: wp.array2d[wp.int32]

@@ -130,8 +130,62 @@ def envelope_radius(radius, open_end, b, t):
     return float(np.interp(t, (np.arange(bins) + 0.5) / bins, radius[b]))
 
 
+def envelope_centre(centre, b, t):
+    """Linear between bin centres, the end bins' values past the ends (per coordinate)."""
+    bins = centre.shape[1]
+    return np.array([np.interp(t, (np.arange(bins) + 0.5) / bins, centre[b, :, k]) for k in range(3)])
+
+
+def envelope_score(radius, centre, open_end, b, v, a, t):
+    """|v - a - c_b(t)| - r_b(t); past an end another bone continues the plain |v - a|."""
+    if (t <= 0 and not open_end[b] & 1) or (t >= 1 and not open_end[b] & 2):
+        return float(np.linalg.norm(v - a))
+    offset = envelope_centre(centre, b, t) if centre is not None else 0.0
+    return float(np.linalg.norm(v - a - offset)) - envelope_radius(radius, open_end, b, t)
+
+
+def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, vertex_t, attach, bins,
+                   min_samples, min_octants, roundness, min_offset, sibling_angle):
+    """Per (bone, bin of t), the cross-section centre relative to the axis: a least-squares circle
+    (x^2 + y^2 + D x + E y + F = 0, np.linalg.lstsq) through the offsets v - a of the bone's samples with
+    0 < t < 1, in any orthonormal frame across the bone; zero unless no other candidate bone leaves the
+    bone's head joint within ``sibling_angle`` degrees of it, there are ``min_samples`` samples in ``min_octants`` of the eight sectors around the
+    centre, their RMS deviation from the circle is within ``roundness`` of its radius and the centre is
+    ``min_offset`` radii or more off the axis."""
+    out = np.zeros((len(head), bins, 3))
+    for b in range(len(head)):
+        if not candidate[b] or np.linalg.norm(tail[b] - head[b]) == 0:
+            continue
+        u = (tail[b] - head[b]) / np.linalg.norm(tail[b] - head[b])
+        siblings = [k for k in range(len(head)) if k != b and candidate[k] and bone_joint[k] == bone_joint[b]]
+        if any(np.degrees(np.arccos(np.clip(u @ (tail[k] - head[k]) / np.linalg.norm(tail[k] - head[k]), -1, 1)))
+               <= sibling_angle for k in siblings if np.linalg.norm(tail[k] - head[k]) > 0):
+            continue
+        e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(u, e1)
+        for k in range(bins):
+            rows = [i for i in range(len(points)) if vertex_bone[i] == b and 0 < vertex_t[i] < 1
+                    and min(int(vertex_t[i] * bins), bins - 1) == k]
+            if len(rows) < min_samples:
+                continue
+            offset = np.asarray(points, float)[rows] - np.asarray(attach, float)[rows]
+            x, y = offset @ e1, offset @ e2
+            (d, e, f), *_ = np.linalg.lstsq(np.c_[x, y, np.ones_like(x)], -(x * x + y * y), rcond=None)
+            cx, cy = -d / 2, -e / 2
+            r = np.sqrt(max(cx * cx + cy * cy - f, 0.0))
+            if r <= 0:
+                continue
+            deviation = np.hypot(x - cx, y - cy) - r
+            sectors = {min(int((np.arctan2(yy - cy, xx - cx) + np.pi) / (np.pi / 4)), 7) for xx, yy in zip(x, y, strict=True)}
+            if np.sqrt(np.mean(deviation ** 2)) <= roundness * r and len(sectors) >= min_octants \
+                    and np.hypot(cx, cy) >= min_offset * r:
+                out[b, k] = cx * e1 + cy * e2
+    return out
+
+
 def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
-                    adjacent=None):
+                    adjacent=None, centre=None):
     """Per vertex (bone, t, attachment, visible, margin, ambiguous): the best-scoring visible bone among the
     ``candidate_count`` best by envelope score (ties: within the tolerance, least overshoot); none
     visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k.
@@ -149,7 +203,7 @@ def project_visible(points, head, tail, radius, open_end, candidate, candidate_c
         for b in range(len(head)):
             if candidate[b]:
                 a, t = closest_point_on_segment(v, head[b], tail[b])
-                ranked.append((np.linalg.norm(v - a) - envelope_radius(radius, open_end, b, t), b, a, t))
+                ranked.append((envelope_score(radius, centre, open_end, b, v, a, t), b, a, t))
         ranked.sort(key=lambda item: (item[0], item[1]))
         # Scores this close at the edge of the candidate set may fall either side of it in float32.
         if len(ranked) > candidate_count:
@@ -270,7 +324,7 @@ def _excess_hops(bone, i, vertex_bone, neighbours, hops):
 
 
 def repair_adjacency(points, triangles, face_component, vertex_component, neighbours, adjacent, head, tail, radius,
-                     open_end, candidate, epsilon, vertex_bone, vertex_t, attach):
+                     open_end, candidate, epsilon, vertex_bone, vertex_t, attach, centre=None):
     """One repair round. Proposal: a vertex on a violation picks the bone of C leaving the fewest excess
     skeleton hops to its neighbours' bones (best envelope score, then lowest index, among equals) if fewer
     than now and visible; its gain is the hops removed. A proposal is taken when no neighbour has a larger gain, or an equal
@@ -291,7 +345,7 @@ def repair_adjacency(points, triangles, face_component, vertex_component, neighb
                 continue
             count = _excess_hops(c, i, vertex_bone, neighbours, hops)
             a, t = closest_point_on_segment(v, head[c], tail[c])
-            score = np.linalg.norm(v - a) - envelope_radius(radius, open_end, c, t)
+            score = envelope_score(radius, centre, open_end, c, v, a, t)
             key = (count, score, c)
             if count < current and (pick is None or key < pick[0]) and sees_vertex(
                     points, triangles, face_component, vertex_component, a, i, epsilon)[0]:

@@ -31,15 +31,23 @@ from warpdeform.binding import (
     bind,
     binding_report,
     bone_adjacency,
+    bone_centre_profile,
     bone_hops,
     bone_open_ends,
     bone_radius_profile,
     build_bones,
 )
+from warpdeform.binding.envelope import (
+    CENTRE_MIN_OCTANTS,
+    CENTRE_MIN_OFFSET,
+    CENTRE_MIN_SAMPLES,
+    CENTRE_ROUNDNESS,
+    CENTRE_SIBLING_ANGLE,
+)
 from warpdeform.device import launch_range, resolve_device, to_device
 from warpdeform.kernels.binding.refine import smooth_attachments_kernel
 from warpdeform.kernels.records import RADIUS_BINS
-from warpdeform.rigs import armpit, creature, multi_component
+from warpdeform.rigs import armpit, creature, issue9_body, multi_component
 from warpdeform.types import Bones
 
 AMBIGUOUS_FRACTION = 0.05
@@ -130,9 +138,12 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     count = bones.bone_count if candidates == "all" else candidates
     state.candidate_bones = count
     radius = np.zeros((bones.bone_count, int(RADIUS_BINS)))
+    centre = np.zeros((bones.bone_count, int(RADIUS_BINS), 3))
     if envelopes:
         radius = np.random.default_rng(3).uniform(0.2, 1.2, radius.shape)
         state.set_radius(radius)
+        centre = np.random.default_rng(13).uniform(-0.3, 0.3, centre.shape)
+        state.set_centre(centre)
     state.project(keep_across_joint=keep_across_joint)
     open_end = state.open_end_host
     if not envelopes:
@@ -142,7 +153,8 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
                                    bones.bone_candidate, count, tolerance,
                                    lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component,
                                                                 vertex_component, a, vertices[k], VISIBILITY_EPSILON),
-                                   ref.bone_adjacency(bones.bone_joint, bones.bone_child) if keep_across_joint else None)
+                                   ref.bone_adjacency(bones.bone_joint, bones.bone_child) if keep_across_joint else None,
+                                   centre)
     bone, t, attach, visible, margin, ambiguous = expected
     clear = ~ambiguous
     assert clear.mean() >= 1 - AMBIGUOUS_FRACTION
@@ -226,6 +238,8 @@ def test_adjacency_repair_matches_reference(device):
     state, bones, _ = _state(rig, skeleton, topology, device)
     radius = np.random.default_rng(7).uniform(0.2, 1.0, (bones.bone_count, int(RADIUS_BINS)))
     state.set_radius(radius)
+    centre = np.random.default_rng(17).uniform(-0.2, 0.2, (bones.bone_count, int(RADIUS_BINS), 3))
+    state.set_centre(centre)
     vertex_bone, t = _scrambled(state, bones, rig, 8)
     attach = state.attach.numpy().astype(np.float64).copy()
     state.repair_adjacency(max_rounds=1)
@@ -234,7 +248,7 @@ def test_adjacency_repair_matches_reference(device):
     bone, _, attach_ref, changed = ref.repair_adjacency(
         rig.points, rig.triangles, face_component, vertex_component, _rings(topology, len(rig.points)), adjacent,
         bones.bone_head, bones.bone_tail, radius, bone_open_ends(bones, skeleton), bones.bone_candidate, VISIBILITY_EPSILON,
-        vertex_bone, t, attach)
+        vertex_bone, t, attach, centre)
     assert changed.sum() > 10
     np.testing.assert_array_equal(state.vertex_bone.numpy(), bone)
     np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=KERNEL_CHAIN_ATOL)
@@ -342,17 +356,95 @@ def test_bone_radius_profile_matches_numpy_quantiles(device):
                                rtol=KERNEL_RTOL, atol=EXACT)
 
 
+def _offset_limb(offset, radius=0.3, length=2.0, count=4000, seed=5):
+    """A two-bone chain along x inside a limb (a cylinder of ``radius``) whose axis is ``offset`` (y, z)
+    off the bones, with jittered samples on its surface bound to the bone they lie along."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0.02, length - 0.02, count)
+    angle = rng.uniform(0, 2 * np.pi, count)
+    points = np.c_[x, offset[0] + radius * np.cos(angle), offset[1] + radius * np.sin(angle)]
+    bones = Bones(bone_joint=np.array([0, 1], np.int32), bone_child=np.array([1, 2], np.int32),
+                  bone_head=np.array([[0.0, 0, 0], [1.0, 0, 0]]), bone_tail=np.array([[1.0, 0, 0], [2.0, 0, 0]]),
+                  bone_candidate=np.array([1, 1], np.int32), bone_name=["a", "b"])
+    vertex_bone = (x >= 1.0).astype(np.int32)
+    vertex_t = x - vertex_bone
+    attach = np.c_[x, np.zeros(count), np.zeros(count)]
+    return points, bones, vertex_bone, vertex_t, attach
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (0.05, 0.0), (0.15, -0.1), (0.0, 0.2)])
+def test_bone_centre_profile_finds_the_limb_axis(offset):
+    """Verify the cross-section fit finds a limb's axis offset from its bones (the bones sit towards one
+    side of the limb, as riggers place femurs), and leaves centres below CENTRE_MIN_OFFSET radii at 0."""
+    points, bones, vertex_bone, vertex_t, attach = _offset_limb(offset)
+    centre = bone_centre_profile(bones, points, vertex_bone, vertex_t, attach)
+    expected = np.array([0.0, *offset]) if np.hypot(*offset) >= CENTRE_MIN_OFFSET * 0.3 else np.zeros(3)
+    np.testing.assert_allclose(centre, np.broadcast_to(expected, centre.shape), atol=KERNEL_ATOL)
+
+
+def test_bone_centre_profile_refuses_partial_and_unround_sections():
+    """Verify the gates: half a cross-section (an arc: too few sectors), a square section (not round),
+    too few samples and bones leaving one joint side by side keep the axis (centre 0)."""
+    points, bones, vertex_bone, vertex_t, attach = _offset_limb((0.15, 0.0))
+    angle = np.arctan2(points[:, 2], points[:, 1] - 0.15)
+    half = vertex_bone.copy()
+    half[angle > 0] = -1  # only one side of the limb sampled
+    assert not bone_centre_profile(bones, points, half, vertex_t, attach).any()
+    square = points.copy()
+    side = np.random.default_rng(2).integers(0, 4, len(points))
+    u = np.random.default_rng(3).uniform(-0.3, 0.3, len(points))
+    square[:, 1] = 0.15 + np.choose(side, [u, u, np.full_like(u, 0.3), np.full_like(u, -0.3)])
+    square[:, 2] = np.choose(side, [np.full_like(u, 0.3), np.full_like(u, -0.3), u, u])
+    assert not bone_centre_profile(bones, square, vertex_bone, vertex_t, attach).any()
+    few = np.full_like(vertex_bone, -1)
+    few[:CENTRE_MIN_SAMPLES - 1] = 0
+    assert not bone_centre_profile(bones, points, few, vertex_t, attach).any()
+    # Two bones leaving one joint side by side (fingers from a palm) share one cross-section.
+    branching = Bones(bone_joint=np.array([0, 0], np.int32), bone_child=np.array([1, 2], np.int32),
+                      bone_head=np.array([[0.0, 0, 0], [0.0, 0, 0]]), bone_tail=np.array([[1.0, 0, 0], [2.0, 0.1, 0]]),
+                      bone_candidate=bones.bone_candidate, bone_name=bones.bone_name)
+    assert not bone_centre_profile(branching, points, vertex_bone, vertex_t, attach).any()
+
+
+def test_bone_centre_profile_matches_reference(device):
+    """Verify the vectorised fit equals a per-bin least-squares circle reference on a real binding: the
+    plain visible projection of issue 9's body, whose femurs and humeri sit off-centre."""
+    rig = issue9_body(0.12)
+    skeleton = rig.skeleton()
+    state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
+    state.project()
+    vertex_bone, vertex_t, offset = state.host()
+    attach = rig.points - offset
+    centre = bone_centre_profile(bones, rig.points, vertex_bone, vertex_t, attach)
+    expected = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
+                                  vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
+                                  CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE)
+    assert np.abs(expected).max() > 0.05  # some bone is off-centre
+    np.testing.assert_allclose(centre, expected, atol=KERNEL_ATOL)
+
+
+def _centred_distance(centre, vertex_bone, vertex_t, offset):
+    """|v - a - c_b(t)| per vertex from the reference interpolation of the fitted centres."""
+    return np.array([np.linalg.norm(offset[i] - ref.envelope_centre(centre, vertex_bone[i], vertex_t[i]))
+                     for i in range(len(offset))])
+
+
 def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
-    """Verify the envelope fit of a binding state (measure_envelope_samples_kernel, then the profile)
-    equals the profile of the NumPy distances |v - a| of the vertices whose bone is still the one of the
-    first (plain) fit, and that a vertex moved to another bone is left out of both bones."""
-    rig = _coarse_armpit()
+    """Verify the envelope fit of a binding state (centres, measure_envelope_samples_kernel, then the
+    profile) equals the centres and the profile of the NumPy distances |v - a - c(t)| of the vertices
+    whose bone is still the one of the first (plain) fit, and that a vertex moved to another bone is left
+    out of both bones. Issue 9's body, so that some centres are off the bones."""
+    rig = issue9_body(0.12)
     skeleton = rig.skeleton()
     state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
     state.project()
     state.fit_envelopes()
     plain_bone, vertex_t, vertex_offset = state.host()
-    expected = bone_radius_profile(bones, plain_bone, vertex_t, np.linalg.norm(vertex_offset, axis=1), device=device)
+    np.testing.assert_allclose(state.centre_host, bone_centre_profile(bones, rig.points, plain_bone, vertex_t,
+                                                                      rig.points - vertex_offset), atol=KERNEL_ATOL)
+    assert np.abs(state.centre_host).max() > 0.05
+    distance = _centred_distance(state.centre_host, plain_bone, vertex_t, vertex_offset)
+    expected = bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device)
     assert state.radius_host.any()
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     # Move a third of bone 0's vertices onto bone 1 (a far-away bone inflates nothing now).
@@ -363,9 +455,10 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     state.fit_envelopes()
     _, _, offset = state.host()
     sampled = np.where(moved_bone == plain_bone, moved_bone, -1)
-    expected = bone_radius_profile(bones, sampled, vertex_t, np.linalg.norm(offset, axis=1), device=device)
+    distance = _centred_distance(state.centre_host, moved_bone, vertex_t, offset)
+    expected = bone_radius_profile(bones, sampled, vertex_t, distance, device=device)
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    every = bone_radius_profile(bones, moved_bone, vertex_t, np.linalg.norm(offset, axis=1), device=device)
+    every = bone_radius_profile(bones, moved_bone, vertex_t, distance, device=device)
     # Sampling the moved vertices too gives a profile the comparison above tells apart.
     assert np.abs(state.radius_host - every).max() > KERNEL_ATOL + KERNEL_RTOL * np.abs(every).max()
 

@@ -97,6 +97,7 @@ def put_bones(
         record.bone_rho_plus = to_device(influence_fractions[0], float, device)
         record.bone_rho_minus = to_device(influence_fractions[1], float, device)
     record.bone_radius = to_device(np.zeros((count, int(RADIUS_BINS))), float, device)
+    record.bone_centre = to_device(np.zeros((count, int(RADIUS_BINS), 3)), wp.vec3, device)
     record.bone_open_end = to_device(np.zeros(count, np.int32) if open_end is None else open_end, wp.int32, device)
     if adjacent is None:
         record.bone_adjacent = _empty(wp.int32, device, 2)

@@ -29,6 +29,30 @@ def envelope_radius(bone_radius: wp.array2d[float], bone_open_end: wp.array[wp.i
 
 
 @wp.func
+def envelope_centre(bone_centre: wp.array2d[wp.vec3], b: int, t: float) -> wp.vec3:
+    """Cross-section centre of bone ``b``'s limb at ``t``, relative to the axis: linear between the
+    centres of its RADIUS_BINS bins (the end bins' values past the ends)."""
+    x = wp.clamp(t * float(RADIUS_BINS) - 0.5, 0.0, float(RADIUS_BINS - 1))
+    k = wp.min(int(x), RADIUS_BINS - 2)
+    f = x - float(k)
+    return bone_centre[b, k] * (1.0 - f) + bone_centre[b, k + 1] * f
+
+
+@wp.func
+def envelope_score(bone_radius: wp.array2d[float], bone_centre: wp.array2d[wp.vec3],
+                   bone_open_end: wp.array[wp.int32], b: int, v: wp.vec3, attach: wp.vec3, t: float) -> float:
+    """The envelope score of vertex ``v`` on bone ``b`` at attachment ``attach`` (parameter ``t``): its
+    distance from the limb's cross-section centre there minus the limb's radius (both 0: the plain
+    distance |v - a|). Measuring from the centre rather than the axis is what keeps a thigh whose femur
+    sits towards the outside of the leg from losing its inner side to the pelvis (issue 9)."""
+    closed = (t <= 0.0 and (bone_open_end[b] & 1) == 0) or (t >= 1.0 and (bone_open_end[b] & 2) == 0)
+    if closed:
+        # Past an end another bone continues: the plain distance to the joint (radius 0, no centre).
+        return wp.length(v - attach)
+    return wp.length(v - attach - envelope_centre(bone_centre, b, t)) - envelope_radius(bone_radius, bone_open_end, b, t)
+
+
+@wp.func
 def group_bone(b: int, unused_bone: int) -> int:
     """The envelope-fit group of a vertex on bone ``b``: ``unused_bone`` when it is on none (-1)."""
     if b < 0:
@@ -47,16 +71,22 @@ def measure_envelope_samples_kernel(
     vertex_position: wp.array[wp.vec3],
     attach: wp.array[wp.vec3],
     vertex_bone: wp.array[wp.int32],
+    vertex_t: wp.array[float],
     plain_bone: wp.array[wp.int32],
+    bone_centre: wp.array2d[wp.vec3],
     # outputs
     vertex_distance: wp.array[float],
     sample_bone: wp.array[wp.int32],
 ):
-    # What an envelope fit samples: |v - a| of the vertices still on the bone the plain visible projection
-    # gave them (-1 for the others: a vertex an envelope moved must not inflate its new bone's radius).
+    # What an envelope fit samples: the distance from the cross-section centre (|v - a| while the centres
+    # are 0) of the vertices still on the bone the plain visible projection gave them (-1 for the others:
+    # a vertex an envelope moved must not inflate its new bone's radius).
     i = wp.tid()
-    vertex_distance[i] = wp.length(vertex_position[i] - attach[i])
     b = vertex_bone[i]
+    centre = wp.vec3(0.0, 0.0, 0.0)
+    if b >= 0:
+        centre = envelope_centre(bone_centre, b, vertex_t[i])
+    vertex_distance[i] = wp.length(vertex_position[i] - attach[i] - centre)
     if b != plain_bone[i]:
         b = -1
     sample_bone[i] = b

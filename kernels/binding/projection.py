@@ -13,7 +13,7 @@ bisector instead of by bone order); remaining ties go to the lowest bone index.
 
 import warp as wp
 
-from warpdeform.kernels.binding.envelope import envelope_radius
+from warpdeform.kernels.binding.envelope import envelope_score
 from warpdeform.kernels.binding.visibility import sees_vertex
 from warpdeform.kernels.math import beats, closest_t_on_segment, distance_to_segment, segment_overshoot
 from warpdeform.kernels.records import DeviceBones, SurfaceQuery, VertexBinding
@@ -124,8 +124,8 @@ def project_visible_bone_kernel(
         for b in range(bones.bone_head.shape[0]):
             if bones.bone_candidate[b] != 0:
                 found_b = attachment_on_bone(v, bones.bone_head[b], bones.bone_tail[b])
-                s = wp.length(v - wp.vec3(found_b[0], found_b[1], found_b[2])) - envelope_radius(
-                    bones.bone_radius, bones.bone_open_end, b, found_b[3])
+                s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, b, v,
+                                   wp.vec3(found_b[0], found_b[1], found_b[2]), found_b[3])
                 later = s > previous_score or (s == previous_score and b > previous_bone)
                 if later and (s < pick_score or (s == pick_score and b < pick)):
                     pick = b

@@ -4,7 +4,7 @@ then apply the proposals no neighbour beats)."""
 
 import warp as wp
 
-from warpdeform.kernels.binding.envelope import envelope_radius
+from warpdeform.kernels.binding.envelope import envelope_score
 from warpdeform.kernels.binding.projection import attachment_on_bone
 from warpdeform.kernels.binding.visibility import sees_vertex
 from warpdeform.kernels.records import DeviceBones, MeshAdjacency, SurfaceQuery, VertexBinding
@@ -187,7 +187,8 @@ def propose_adjacency_repair_kernel(
             if bones.bone_candidate[c] != 0 and c != bone:
                 n = count_excess_hops(c, i, current.vertex_bone, mesh, bones)
                 found = attachment_on_bone(v, bones.bone_head[c], bones.bone_tail[c])
-                s = wp.length(v - wp.vec3(found[0], found[1], found[2])) - envelope_radius(bones.bone_radius, bones.bone_open_end, c, found[3])
+                s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, c, v,
+                                   wp.vec3(found[0], found[1], found[2]), found[3])
                 if n < pick_violations or (n == pick_violations and pick >= 0 and (s < pick_score or (s == pick_score and c < pick))):
                     point = wp.vec3(found[0], found[1], found[2])
                     if sees_vertex(surface, point, v, i, epsilon) != 0:

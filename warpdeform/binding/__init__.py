@@ -17,7 +17,12 @@ Imports ``rig``, ``device``, ``device_model``, ``types``, ``errors`` and ``warpd
 """
 
 from warpdeform.binding.contraction import contract_mesh
-from warpdeform.binding.envelope import RADIUS_QUANTILE, bone_open_ends, bone_radius_profile
+from warpdeform.binding.envelope import (
+    RADIUS_QUANTILE,
+    bone_centre_profile,
+    bone_open_ends,
+    bone_radius_profile,
+)
 from warpdeform.binding.influence import (
     INFLUENCE_PER_RADIUS,
     TWIST_SPLIT_MAX_ANGLE,
@@ -61,6 +66,7 @@ __all__ = [
     "bind_mesh_with_report",
     "binding_report",
     "bone_adjacency",
+    "bone_centre_profile",
     "bone_hops",
     "bone_open_ends",
     "bone_radius_profile",

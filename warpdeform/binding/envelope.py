@@ -1,7 +1,8 @@
 """Envelopes (METHOD.md 5.2): a limb radius along each bone, so a vertex is scored by its distance
 minus the radius there and a thin limb whose axis is nearer does not take the side of a thick torso.
 
-Owns: :func:`bone_open_ends` (where envelopes may extend past a bone's end), :func:`bone_radius_profile`
+Owns: :func:`bone_open_ends` (where envelopes may extend past a bone's end), :func:`bone_centre_profile`
+(where the limb's cross-section centre is, when the bone is off-centre in it), :func:`bone_radius_profile`
 (the fit, sort-and-quantile kernels of ``kernels/binding/envelope.py``) and :data:`RADIUS_QUANTILE`.
 Imports ``device``, ``types``, :mod:`warpdeform.binding.topology` and the kernels.
 """
@@ -21,11 +22,107 @@ from warpdeform.kernels.binding.envelope import (
 from warpdeform.kernels.records import RADIUS_BINS
 from warpdeform.types import Bones, Skeleton
 
-__all__ = ["RADIUS_QUANTILE", "bone_open_ends", "bone_radius_profile"]
+__all__ = ["CENTRE_ROUNDNESS", "RADIUS_QUANTILE", "bone_centre_profile", "bone_open_ends", "bone_radius_profile"]
 
 RADIUS_QUANTILE = 0.25
 """Quantile of a bone's vertex distances taken as its radius (low: vertices of thicker neighbours that
 the previous round put on it inflate the upper quantiles)."""
+
+
+CENTRE_ROUNDNESS = 0.1
+"""Largest RMS deviation of a cross-section's samples from their fitted circle, relative to its radius,
+for the circle's centre to be used (a bin spanning a branching limb or a fillet is not round)."""
+
+CENTRE_MIN_OFFSET = 0.3
+"""Smallest centre offset used, relative to the fitted radius. Measured on the shared assets, whose
+bones sit near their limbs' centres: using every offset above 0.1 r lowered CesiumMan's agreement with
+its artist's weights from 98.20 % to 98.14 %, from 0.2 r it is 98.23 %, as from 0.3 r, where R3's gap
+edges rise least (0.628 % -> 0.668 %)."""
+
+CENTRE_SIBLING_ANGLE = 45.0
+"""Degrees: a bone leaving its head joint within this angle of another candidate bone leaving it (fingers
+from a palm) gets no centre, as their limbs share a cross-section near the joint."""
+
+CENTRE_MIN_SAMPLES = 12
+"""Fewest samples of a (bone, t bin) for a centre fit."""
+
+CENTRE_MIN_OCTANTS = 6
+"""Fewest of the eight 45-degree sectors around the fitted centre that must hold samples: an arc of a
+cross-section (a limb's side shared with another bone) does not fix its centre."""
+
+
+def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> np.ndarray:
+    """Cross-section centre of each bone's limb per bin of t, relative to the bone's axis, (bone_count,
+    RADIUS_BINS, 3) float64: an algebraic (Kasa) circle fit, in the plane across the bone, of the
+    sampled vertices' offsets from their attachments. 0 (the axis) where the fit is not trusted: fewer
+    than :data:`CENTRE_MIN_SAMPLES`, less than :data:`CENTRE_MIN_OCTANTS` sectors covered, not round to
+    :data:`CENTRE_ROUNDNESS`, nearer the axis than :data:`CENTRE_MIN_OFFSET` of the radius, and on bones
+    that leave their head joint within :data:`CENTRE_SIBLING_ANGLE` of another candidate bone (fingers
+    from a palm share one cross-section there, so each sees only a part of it: fitting them too, without
+    the offset floor, raised R5's gap edges from 0.63 % to 0.78 %). A spine leaving the pelvis beside two
+    hip connectors at right angles keeps its centre: the torso's lower cap then stays with it.
+    Only samples with t strictly inside (0, 1) count, whose offsets are perpendicular to the bone.
+
+    Args:
+        points: (vertex_count, 3) rest positions.
+        vertex_bone: (vertex_count,) the sampled bone per vertex (-1: not sampled).
+        vertex_t, attach: (vertex_count,) t and (vertex_count, 3) attachment points of that binding.
+    """
+    bins, count = int(RADIUS_BINS), bones.bone_count
+    centre = np.zeros((count, bins, 3))
+    vertex_bone = np.asarray(vertex_bone, np.int64)
+    vertex_t = np.asarray(vertex_t, np.float64)
+    candidate = np.asarray(bones.bone_candidate) != 0
+    axis = bones.bone_tail - bones.bone_head
+    length = np.linalg.norm(axis, axis=1, keepdims=True)
+    u = np.divide(axis, length, out=np.zeros_like(axis), where=length > 0)
+    joint = np.asarray(bones.bone_joint)
+    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(count, dtype=bool)
+    alongside = (sibling & (u @ u.T >= np.cos(np.radians(CENTRE_SIBLING_ANGLE)))).any(axis=1)
+    fits = candidate & (length[:, 0] > 0) & ~alongside
+    keep = (vertex_bone >= 0) & (vertex_t > 0.0) & (vertex_t < 1.0)
+    keep[keep] = fits[vertex_bone[keep]]
+    if not keep.any():
+        return centre
+    b = vertex_bone[keep]
+    # A frame across each bone: e1 = u x (the world axis least aligned with u), e2 = u x e1.
+    pick = np.eye(3)[np.argmin(np.abs(u), axis=1)]
+    e1 = np.cross(u, pick)
+    e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-300)
+    e2 = np.cross(u, e1)
+    offset = np.asarray(points, np.float64)[keep] - np.asarray(attach, np.float64)[keep]
+    x, y = np.einsum("ij,ij->i", offset, e1[b]), np.einsum("ij,ij->i", offset, e2[b])
+    group = b * bins + np.minimum((vertex_t[keep] * bins).astype(np.int64), bins - 1)
+    groups = count * bins
+    # Kasa fit: x^2 + y^2 + D x + E y + F = 0 in least squares, from the groups' moments.
+    z = x * x + y * y
+    m = {name: np.bincount(group, weights=w, minlength=groups) for name, w in
+         (("n", np.ones_like(x)), ("x", x), ("y", y), ("xx", x * x), ("xy", x * y), ("yy", y * y),
+          ("xz", x * z), ("yz", y * z), ("z", z))}
+    normal = np.stack([np.stack([m["xx"], m["xy"], m["x"]], -1), np.stack([m["xy"], m["yy"], m["y"]], -1),
+                       np.stack([m["x"], m["y"], m["n"]], -1)], -2)
+    rhs = -np.stack([m["xz"], m["yz"], m["z"]], -1)
+    fitted = m["n"] >= CENTRE_MIN_SAMPLES
+    fitted &= np.abs(np.linalg.det(normal)) > 1e-300
+    solution = np.zeros((groups, 3))
+    if fitted.any():
+        solution[fitted] = np.linalg.solve(normal[fitted], rhs[fitted][..., None])[..., 0]
+    cx, cy = -0.5 * solution[:, 0], -0.5 * solution[:, 1]
+    radius = np.sqrt(np.maximum(cx * cx + cy * cy - solution[:, 2], 0.0))
+    fitted &= radius > 0
+    # Roundness and coverage, per sample around its group's centre.
+    dx, dy = x - cx[group], y - cy[group]
+    residual = np.hypot(dx, dy) - radius[group]
+    rms = np.sqrt(np.bincount(group, weights=residual * residual, minlength=groups) / np.maximum(m["n"], 1))
+    fitted &= rms <= CENTRE_ROUNDNESS * np.maximum(radius, 1e-300)
+    octant = np.minimum(((np.arctan2(dy, dx) + np.pi) / (0.25 * np.pi)).astype(np.int64), 7)
+    covered = np.bincount(group * 8 + octant, minlength=groups * 8).reshape(groups, 8) > 0
+    fitted &= covered.sum(axis=1) >= CENTRE_MIN_OCTANTS
+    fitted &= np.hypot(cx, cy) >= CENTRE_MIN_OFFSET * radius
+    bone_of_group = np.repeat(np.arange(count), bins)
+    world = cx[:, None] * e1[bone_of_group] + cy[:, None] * e2[bone_of_group]
+    centre.reshape(-1, 3)[fitted] = world[fitted]
+    return centre
 
 
 def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:

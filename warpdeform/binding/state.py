@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.binding.envelope import bone_open_ends, bone_radius_profile
+from warpdeform.binding.envelope import bone_centre_profile, bone_open_ends, bone_radius_profile
 from warpdeform.binding.projection import project_closest
 from warpdeform.binding.report import EdgeMeasure
 from warpdeform.binding.topology import MeshTopology, bone_adjacency, bone_hops
@@ -122,6 +122,7 @@ class BindingState:
         self.device_bones = put_bones(bones, device, adjacent=bone_adjacency(bones), hops=bone_hops(bones),
                                       open_end=self.open_end_host)
         self.radius_host = np.zeros((bones.bone_count, int(RADIUS_BINS)))
+        self.centre_host = np.zeros((bones.bone_count, int(RADIUS_BINS), 3))
         # The current binding and a second one the kernels write into (swapped after each pass).
         self.current, self._next, self._proposal = (alloc_binding(n, device) for _ in range(3))
         self.vertex_visible = wp.zeros(n, dtype=wp.int32, device=device)
@@ -152,6 +153,12 @@ class BindingState:
         """Set the envelopes, (bone_count, RADIUS_BINS) scene units (0: plain distance)."""
         self.radius_host = np.asarray(radius, np.float64)
         self.device_bones.bone_radius = to_device(self.radius_host, float, self.device)
+
+    def set_centre(self, centre: np.ndarray) -> None:
+        """Set the envelopes' cross-section centres, (bone_count, RADIUS_BINS, 3) scene units relative to
+        each bone's axis (0: the axis)."""
+        self.centre_host = np.asarray(centre, np.float64)
+        self.device_bones.bone_centre = to_device(self.centre_host, wp.vec3, self.device)
 
     def set_binding(self, vertex_bone, vertex_t) -> None:
         """Replace the current binding by (bone, t) per vertex; the attachments follow from them."""
@@ -189,8 +196,13 @@ class BindingState:
             self._plain_bone = wp.clone(self.vertex_bone)
         distance = wp.empty(self.vertex_count, dtype=float, device=self.device)
         sample_bone = wp.empty(self.vertex_count, dtype=wp.int32, device=self.device)
+        plain = to_host(self._plain_bone)
+        sampled = np.where(to_host(self.vertex_bone) == plain, plain, -1)
+        self.set_centre(bone_centre_profile(self.bones, self.points, sampled, to_host(self.vertex_t),
+                                            to_host(self.attach, np.float64)))
         wp.launch(measure_envelope_samples_kernel, dim=self.vertex_count,
-                  inputs=[self.visibility.points, self.attach, self.vertex_bone, self._plain_bone],
+                  inputs=[self.visibility.points, self.attach, self.vertex_bone, self.vertex_t, self._plain_bone,
+                          self.device_bones.bone_centre],
                   outputs=[distance, sample_bone], device=self.device)
         self.set_radius(bone_radius_profile(self.bones, sample_bone, self.vertex_t, distance, device=self.device))
 
