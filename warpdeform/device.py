@@ -28,6 +28,7 @@ __all__ = [
     "Readback",
     "Staging",
     "as_device",
+    "check_environment",
     "column_matrices",
     "cpu_thread_count",
     "init_warp",
@@ -79,8 +80,11 @@ def resolve_device(device: str | None = None):
     """Return the Warp device for ``device`` (``"cpu"``, ``"cuda:0"``; None = Warp's default).
 
     Raises:
-        InputError: the device does not exist on this machine.
+        InputError: the device does not exist on this machine, or an environment variable
+            (:func:`check_environment`) is malformed.
     """
+    # Every job resolves its device before reading its input, so a bad variable fails before any work.
+    check_environment()
     init_warp()
     try:
         resolved = wp.get_device(device)
@@ -90,15 +94,42 @@ def resolve_device(device: str | None = None):
     return resolved
 
 
+# More CPU threads than this is a typo, not a machine (each thread takes at least 32768 elements).
+MAX_CPU_THREADS = 4096
+
+
 def cpu_thread_count() -> int:
-    """Threads used for CPU launches: ``WARPDEFORM_CPU_THREADS`` or the cores this process may use."""
-    value = os.environ.get("WARPDEFORM_CPU_THREADS")
+    """Threads used for CPU launches: ``WARPDEFORM_CPU_THREADS`` or the cores this process may use.
+
+    Raises:
+        InputError: ``WARPDEFORM_CPU_THREADS`` is set but not a whole number from 1 to
+            :data:`MAX_CPU_THREADS` (an empty value counts as unset).
+    """
+    value = os.environ.get("WARPDEFORM_CPU_THREADS", "").strip()
     if value:
-        return max(1, int(value))
+        try:
+            threads = int(value)
+        except ValueError:
+            threads = 0
+        if not 1 <= threads <= MAX_CPU_THREADS:
+            raise InputError(
+                f"environment variable WARPDEFORM_CPU_THREADS={value!r}: expected a whole number of threads "
+                f"from 1 to {MAX_CPU_THREADS} (or unset it to use every core)"
+            )
+        return threads
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+def check_environment() -> None:
+    """Validate the environment variables warpdeform reads, like options, before any work.
+
+    Raises:
+        InputError: one line naming the variable and its value.
+    """
+    cpu_thread_count()
 
 
 def to_device(values: np.ndarray, dtype, device) -> wp.array:

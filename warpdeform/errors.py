@@ -8,4 +8,15 @@ class WarpdeformError(Exception):
 
 
 class InputError(WarpdeformError):
-    """The input (file, stage, rig, option) cannot be processed; the CLI exits with status 2."""
+    """The input (file, stage, rig, option, environment variable) cannot be processed; the CLI exits with
+    status 2.
+
+    Attributes:
+        details: USD's own diagnostics (one string each, in the order USD issued them) captured while the
+            input was read. The message already folds in the first of them; a ``--verbose`` CLI prints
+            them all after the message. Empty when USD said nothing.
+    """
+
+    def __init__(self, message: str, *, details: tuple[str, ...] | list[str] = ()):
+        super().__init__(message)
+        self.details = tuple(details)

@@ -7,8 +7,9 @@ with their atomic save, and authoring the project's synthetic stages. Imports ``
 
 Modules, one job each: ``stage`` (open a stage, read its rigs, per-time transforms), ``mesh`` (one
 skinned Mesh prim), ``stored_binding`` (the binding's attributes, fingerprint, reading and authoring
-it), ``layers`` (the layer writers and their atomic save), ``author`` (synthetic stages) and
-``values`` (small helpers they share).
+it), ``layers`` (the layer writers and their atomic save), ``author`` (synthetic stages), ``validate``
+(checks of every array and setting read, before any work, and the capture of USD's own diagnostics)
+and ``values`` (small helpers they share).
 """
 
 from warpdeform.usd.author import author_skinned_stage

@@ -10,14 +10,18 @@ topology, joint influences remapped from the mesh's ``skel:joints`` order onto t
 from __future__ import annotations
 
 import numpy as np
-from pxr import Usd, UsdGeom, UsdSkel
+from pxr import UsdGeom, UsdSkel
 
 from warpdeform.errors import InputError
 from warpdeform.types import NormalsSpec, Skeleton, SkinnedMesh
 from warpdeform.usd.stored_binding import read_stored_binding
+from warpdeform.usd.validate import check_skinning, checked_array, value_type
 from warpdeform.usd.values import all_finite, as_matrix4
 
 __all__ = ["read_normals", "read_skinned_mesh"]
+
+# Value types whose normals are read (UsdGeom's normal3f[] and its other precisions).
+_VEC3_ARRAYS = ("float3[]", "double3[]", "half3[]")
 
 
 def read_skinned_mesh(
@@ -41,32 +45,43 @@ def read_skinned_mesh(
     where = f"{label}: mesh {path}"
     mesh = UsdGeom.Mesh(prim)
     points_attr = mesh.GetPointsAttr()
-    points = points_attr.Get(Usd.TimeCode.Default())
-    if points is None:
-        samples = points_attr.GetTimeSamples()
-        points = points_attr.Get(samples[0]) if samples else None
+    points = checked_array(points_attr, "vec3[]", where, width=3)
     if points is None or len(points) == 0:
         raise InputError(f"{where}: has no points")
     if points_attr.GetNumTimeSamples() > 1:
         warnings.append(f"{path}: points are time-sampled; the first sample is used as the rest shape")
-    points = np.array(points, dtype=np.float32).reshape(-1, 3)
+    points = points.astype(np.float32)
     if not all_finite(points):
         raise InputError(f"{where}: points contain NaN or inf")
-    counts = np.array(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int32)
-    indices = np.array(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int32)
+    if len(points) > 1 and not np.ptp(points, axis=0).any():
+        # Every size the deformers and metrics scale by (bounding diagonal, bone radii) would be zero.
+        raise InputError(f"{where}: all {len(points)} points coincide (the mesh has no extent)")
+    counts = checked_array(mesh.GetFaceVertexCountsAttr(), "int[]", where)
+    indices = checked_array(mesh.GetFaceVertexIndicesAttr(), "int[]", where)
+    counts = np.zeros(0, np.int32) if counts is None else counts.astype(np.int32)
+    indices = np.zeros(0, np.int32) if indices is None else indices.astype(np.int32)
     if counts.sum() != len(indices) or (len(indices) and (indices.min() < 0 or indices.max() >= len(points))):
         raise InputError(f"{where}: faceVertexCounts/faceVertexIndices do not match its {len(points)} points")
     if len(counts) and counts.min() < 3:
         raise InputError(f"{where}: has a face with fewer than 3 vertices")
     left_handed = mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
 
+    point_count = len(points)
+    mesh_joint_order = target.GetJointOrder()
+    mesh_joints = [str(j) for j in mesh_joint_order] if mesh_joint_order else skeleton.joint_names
+    owner = "its skel:joints" if mesh_joint_order else f"skeleton {skeleton.path}"
+    # The authored influences first: UsdSkel returns None (and warns) for lengths that disagree.
+    check_skinning(target, point_count, len(mesh_joints), owner, where)
+
     geom_bind = as_matrix4(target.GetGeomBindTransform())
     if not all_finite(geom_bind):
         raise InputError(f"{where}: geomBindTransform contains NaN or inf")
 
-    point_count = len(points)
     influence_count = int(target.GetNumInfluencesPerComponent())
-    joint_indices, joint_weights = target.ComputeJointInfluences()
+    influences = target.ComputeJointInfluences()
+    if influences is None:
+        raise InputError(f"{where}: UsdSkel could not read its joint influences")
+    joint_indices, joint_weights = influences
     joint_indices = np.array(joint_indices, dtype=np.int64)
     joint_weights = np.array(joint_weights, dtype=np.float32)
     rigid = target.IsRigidlyDeformed()
@@ -76,19 +91,6 @@ def read_skinned_mesh(
             f"{where}: has {len(joint_indices)} joint indices and {len(joint_weights)} weights; "
             f"{expected} expected ({influence_count} per {'prim' if rigid else 'point'})"
         )
-    mesh_joint_order = target.GetJointOrder()
-    mesh_joints = [str(j) for j in mesh_joint_order] if mesh_joint_order else skeleton.joint_names
-    bad = np.flatnonzero((joint_indices < 0) | (joint_indices >= len(mesh_joints)))
-    if len(bad):
-        first = int(bad[0])
-        point = first if rigid else first // max(influence_count, 1)
-        owner = "its skel:joints" if mesh_joint_order else f"skeleton {skeleton.path}"
-        raise InputError(
-            f"{where}: joint index {int(joint_indices[first])} (point {point}) is out of range: "
-            f"{owner} has {len(mesh_joints)} joints"
-        )
-    if not all_finite(joint_weights):
-        raise InputError(f"{where}: jointWeights contain NaN or inf")
     skel_index = {name: i for i, name in enumerate(skeleton.joint_names)}
     missing = skeleton.joint_count  # identity slot, as UsdSkel's mapper uses for unmapped joints
     remap = np.array([skel_index.get(name, missing) for name in mesh_joints], dtype=np.int32)
@@ -133,25 +135,24 @@ def read_normals(mesh: UsdGeom.Mesh, point_count: int, counts: np.ndarray, warni
     }
     primvar = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar("normals")
     if primvar and primvar.HasAuthoredValue():
-        spec = NormalsSpec(
-            attribute="primvars:normals",
-            interpolation=str(primvar.GetInterpolation()),
-            indexed=bool(primvar.IsIndexed()),
-            rest_normals=np.array(primvar.ComputeFlattened() or [], dtype=np.float32).reshape(-1, 3),
-        )
+        attribute, read = "primvars:normals", primvar.ComputeFlattened
+        interpolation, indexed = str(primvar.GetInterpolation()), bool(primvar.IsIndexed())
     elif mesh.GetNormalsAttr().HasAuthoredValue():
-        spec = NormalsSpec(
-            attribute="normals",
-            interpolation=str(mesh.GetNormalsInterpolation()),
-            indexed=False,
-            rest_normals=np.array(mesh.GetNormalsAttr().Get() or [], dtype=np.float32).reshape(-1, 3),
-        )
+        attribute, read = "normals", mesh.GetNormalsAttr().Get
+        interpolation, indexed = str(mesh.GetNormalsInterpolation()), False
     else:
         return None
-    if expected.get(spec.interpolation) != len(spec.rest_normals):
-        # Unusable as authored (constant, or the wrong count): recompute per point and say so.
+    value = read()
+    # The value's own type: USD reports a schema attribute's type even where a layer authors another.
+    usable = value is not None and value_type(value) in _VEC3_ARRAYS
+    rest_normals = np.array(value if usable else [], dtype=np.float32).reshape(-1, 3)
+    spec = NormalsSpec(attribute=attribute, interpolation=interpolation, indexed=indexed, rest_normals=rest_normals)
+    if not usable or expected.get(spec.interpolation) != len(spec.rest_normals) or not all_finite(spec.rest_normals):
+        # Unusable as authored (another type, constant, the wrong count, NaN or inf): recompute per
+        # point and say so.
         warnings.append(
-            f"{mesh.GetPath()}: {spec.attribute} ({spec.interpolation}, {len(spec.rest_normals)} values) "
+            f"{mesh.GetPath()}: {spec.attribute} ({spec.interpolation}, {len(spec.rest_normals)} values"
+            f"{'' if usable or value is None else ', ' + value_type(value)}) "
             "is rewritten as vertex normals"
         )
         spec = NormalsSpec(spec.attribute, "vertex", spec.indexed, np.zeros((0, 3), np.float32))

@@ -9,23 +9,38 @@ and skeletons with different transforms come out right. Rigs and meshes are addr
 prim path.
 
 Owns :func:`open_stage`, :func:`parse_frame_spec`, :class:`StageInfo`, :class:`SkelStage` and the
-per-joint attributes read from a Skeleton prim. Imports ``pxr``, NumPy, ``warpdeform.types``,
-``warpdeform.errors`` and ``warpdeform.usd`` modules (``values``, ``mesh``).
+per-joint attributes read from a Skeleton prim. Every authored array it reads is checked first by
+:mod:`warpdeform.usd.validate`, and everything USD reports while reading is captured there, so bad
+input is one :class:`~warpdeform.errors.InputError` line before any work. Imports ``pxr``, NumPy,
+``warpdeform.types``, ``warpdeform.errors`` and ``warpdeform.usd`` modules (``values``, ``mesh``,
+``validate``).
 """
 
 from __future__ import annotations
 
-import math
 import operator
 import os
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdUtils
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
 
 from warpdeform.errors import InputError
 from warpdeform.types import JointControls, Rig, Skeleton
+from warpdeform.usd.frames import frame_range
 from warpdeform.usd.mesh import read_skinned_mesh
+from warpdeform.usd.validate import (
+    UsdDiagnostics,
+    capture_usd_diagnostics,
+    check_animation,
+    check_binding_targets,
+    check_composition,
+    check_metadata,
+    check_skeleton,
+    check_unskinned,
+    checked_array,
+    trapped_usd_call,
+)
 from warpdeform.usd.values import all_finite, as_matrix4, tf_message
 
 __all__ = [
@@ -50,11 +65,27 @@ CONTROL_ATTRIBUTES = {
 
 
 def open_stage(path: str) -> Usd.Stage:
-    """Open ``path`` read-only as a stage.
+    """Open ``path`` read-only as a stage, with every payload loaded.
+
+    USD's own diagnostics are captured (:func:`~warpdeform.usd.validate.capture_usd_diagnostics`), never
+    printed: a refusal folds the first into its line and carries them all in ``InputError.details``.
 
     Raises:
-        InputError: missing file, a folder, or not a USD file.
+        InputError: missing file, a folder, not a USD file, or a sublayer, reference or payload that
+            could not be opened.
     """
+    usd = UsdDiagnostics()
+    try:
+        with capture_usd_diagnostics(usd):
+            stage = _open(path)
+            check_composition(stage, path)
+    except InputError as error:
+        raise usd.refusal(error) from None
+    return stage
+
+
+def _open(path: str) -> Usd.Stage:
+    """:func:`open_stage` without its diagnostics capture and composition check."""
     if not os.path.exists(path):
         raise InputError(f"{path}: no such file")
     if os.path.isdir(path):
@@ -74,13 +105,7 @@ def parse_frame_spec(spec: str) -> list[float]:
     Raises:
         InputError: the spec does not parse.
     """
-    try:
-        frame_range = UsdUtils.TimeCodeRange.CreateFromFrameSpec(spec)
-    except Tf.ErrorException as error:
-        raise InputError(f"--frames {spec!r}: {tf_message(error)}") from None
-    if not frame_range.IsValid():
-        raise InputError(f"--frames {spec!r}: not a valid frame range (use START:END or START:ENDxSTEP)")
-    return [code.GetValue() for code in frame_range]
+    return [code.GetValue() for code in frame_range(spec)]
 
 
 @dataclass
@@ -138,24 +163,41 @@ class SkelStage:
         rigs: one :class:`~warpdeform.types.Rig` per skeleton binding, over every SkelRoot.
         info: stage metadata.
         warnings: one-line notes about prims that were skipped or features that were not applied.
+        diagnostics: USD's own warnings and errors while the stage was read, one line each (the first
+            is also summarised in ``warnings``); for a ``--verbose`` CLI.
 
     Raises:
-        InputError: the file cannot be opened, or the stage holds no usable skinned mesh.
+        InputError: the file cannot be opened, a layer of it is missing, its metadata, a rig's arrays
+            or relationships are malformed (see :mod:`warpdeform.usd.validate`), or the stage holds no
+            usable skinned mesh. Its ``details`` hold USD's diagnostics.
     """
 
     def __init__(self, source: str | os.PathLike | Usd.Stage):
-        if isinstance(source, Usd.Stage):
-            self.path = source.GetRootLayer().identifier
-            self.stage = source
-        else:
-            self.path = os.fspath(source)
-            self.stage = open_stage(self.path)
         self.warnings: list[str] = []
-        self.info = self._read_info()
+        self.diagnostics: list[str] = []
         self.rigs: list[Rig] = []
         self._queries: list[_RigQueries] = []
         self._xform_cache = UsdGeom.XformCache()
-        self._read_rigs()
+        self.path = source.GetRootLayer().identifier if isinstance(source, Usd.Stage) else os.fspath(source)
+        usd = UsdDiagnostics()
+        try:
+            # Everything USD reports while the stage is opened and its rigs are read is captured, so a
+            # refusal is one line and USD's warnings never come before it.
+            with capture_usd_diagnostics(usd):
+                self.stage = source if isinstance(source, Usd.Stage) else _open(self.path)
+                check_composition(self.stage, self.path)
+                check_metadata(self.stage, self.path)
+                self.info = self._read_info()
+                self._read_rigs()
+        except InputError as error:
+            raise usd.refusal(error) from None
+        except Tf.ErrorException as error:
+            # A Tf error from a read the checks did not foresee is still about the input.
+            raise usd.refusal(InputError(f"{self.path}: USD could not read the stage ({tf_message(error)})")) from None
+        self.diagnostics = list(usd.messages)
+        if usd.messages:
+            more = f" (and {len(usd.messages) - 1} more)" if len(usd.messages) > 1 else ""
+            self.warnings.append(f"USD reported while reading the stage: {usd.messages[0]}{more}")
 
     # -- addressing -----------------------------------------------------------------------------
 
@@ -224,10 +266,13 @@ class SkelStage:
         cache = UsdSkel.Cache()
         seen_meshes: set[str] = set()
         for root_prim in roots:
+            check_binding_targets(root_prim, label, predicate)
             root = UsdSkel.Root(root_prim)
             cache.Populate(root, predicate)
             for binding in cache.ComputeSkelBindings(root, predicate):
                 skel = binding.GetSkeleton()
+                # The authored arrays first: UsdSkel would warn and fall back on a malformed skeleton.
+                joint_names = check_skeleton(skel, label)
                 skel_query = cache.GetSkelQuery(skel)
                 if not skel_query:
                     raise InputError(f"{label}: skeleton {skel.GetPath()} is not valid (check skel:joints order)")
@@ -249,6 +294,8 @@ class SkelStage:
                 if not meshes:
                     continue
                 anim_query = skel_query.GetAnimQuery()
+                if anim_query and anim_query.GetPrim().IsA(UsdSkel.Animation):
+                    check_animation(UsdSkel.Animation(anim_query.GetPrim()), skeleton.path, joint_names, label)
                 key_times = list(anim_query.GetJointTransformTimeSamples()) if anim_query else []
                 key_times += _xform_time_samples(skel.GetPrim())
                 for attribute in CONTROL_ATTRIBUTES.values():
@@ -267,6 +314,7 @@ class SkelStage:
                     )
                 )
                 self._queries.append(_RigQueries(skel_query, skel.GetPrim(), prims, root_prim))
+            check_unskinned(root_prim, seen_meshes, label, predicate)
         if not self.rigs:
             raise InputError(f"{label}: no skinned mesh under SkelRoot {', '.join(str(r.GetPath()) for r in roots)}")
 
@@ -298,8 +346,9 @@ class SkelStage:
         attr = prim.GetAttribute(name)
         if not attr or not attr.HasAuthoredValue():
             return None
-        value = attr.Get(Usd.TimeCode.Default() if time is None else Usd.TimeCode(time))
-        values = np.array(value if value is not None else [], dtype=np.float64).reshape(-1)
+        values = checked_array(attr, "real[]", f"{self.path}: skeleton {prim.GetPath()}",
+                               time="default" if time is None else time)
+        values = np.zeros(0) if values is None else values.astype(np.float64).reshape(-1)
         if len(values) != count:
             raise InputError(f"{self.path}: {attr.GetPath()} has {len(values)} values for {count} joints")
         if not all_finite(values):
@@ -321,32 +370,6 @@ class SkelStage:
 
     # -- sampling -------------------------------------------------------------------------------
 
-    def sample_times(self, frame_spec: str | None = None) -> tuple[list[float], tuple[float, float]]:
-        """Time codes to bake and the frame range they cover.
-
-        Every frame of ``frame_spec`` (default: the stage's start to end time code, step 1) plus every
-        key time of the animations and transforms inside that range, because points interpolate
-        linearly between samples while skinned motion does not.
-        """
-        info = self.info
-        if frame_spec:
-            frames = parse_frame_spec(frame_spec)
-        elif info.has_time_range:
-            count = math.floor(info.end_time_code - info.start_time_code + 1e-9) + 1
-            frames = [info.start_time_code + i for i in range(max(count, 1))]
-        else:
-            keys = sorted({t for rig in self.rigs for t in rig.key_times})
-            frames = [keys[0], keys[-1]] if keys else [0.0]
-        low, high = min(frames), max(frames)
-        times = set(frames)
-        for rig in self.rigs:
-            times.update(t for t in rig.key_times if low - 1e-9 <= t <= high + 1e-9)
-        merged: list[float] = []
-        for t in sorted(times):
-            if not merged or t - merged[-1] > 1e-9:
-                merged.append(float(t))
-        return merged, (float(low), float(high))
-
     def joint_transforms(self, rig: int | str | Sdf.Path, time: float) -> np.ndarray:
         """Joint-to-skeleton-space transforms of ``rig`` at ``time``, (joint_count, 4, 4).
 
@@ -356,7 +379,10 @@ class SkelStage:
         index = self.rig_index(rig)
         query = self._queries[index]
         rig = self.rigs[index]
-        xforms = np.array(query.skel_query.ComputeJointSkelTransforms(Usd.TimeCode(time)), dtype=np.float64)
+        # UsdSkel warns and falls back to the rest pose where it cannot pose the skeleton: refused.
+        xforms = trapped_usd_call(f"{self.path}: skeleton {rig.skeleton.path}: joint transforms at time {time:g}",
+                                  query.skel_query.ComputeJointSkelTransforms, Usd.TimeCode(time))
+        xforms = np.array(xforms, dtype=np.float64)
         xforms = xforms.reshape(-1, 4, 4)
         if xforms.shape[0] != rig.skeleton.joint_count:
             raise InputError(f"{self.path}: skeleton {rig.skeleton.path}: joint transforms unavailable at time {time:g}")

@@ -66,9 +66,19 @@ def read_stored_binding(
         InputError: the stored binding is incomplete or no longer fits the mesh (topology, point count)
             or the skeleton (joints, bind pose).
     """
-    names = BINDING_ATTRIBUTES
-    if not prim.HasAttribute(names["bone"]):
+    if not prim.HasAttribute(BINDING_ATTRIBUTES["bone"]):
         return None
+    try:
+        return _read(prim, mesh, skeleton, where, warnings)
+    except (ValueError, TypeError, IndexError) as error:
+        # A stored attribute re-authored with another type or shape: as unusable as a missing one.
+        raise InputError(f"{where}: stored binding has a value of the wrong type or shape "
+                         f"({' '.join(str(error).split())[:200]}); bind it again with warpdeform bind") from None
+
+
+def _read(prim: Usd.Prim, mesh: SkinnedMesh, skeleton: Skeleton, where: str, warnings: list[str]) -> AttachmentBinding:
+    """:func:`read_stored_binding` of a prim that has one; NumPy raises on values of the wrong type."""
+    names = BINDING_ATTRIBUTES
 
     def get(key):
         attr = prim.GetAttribute(names[key])
