@@ -1,19 +1,25 @@
 """Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``.
 
-Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim or
-joint; nothing written), 1 on an unexpected internal error.
+Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim,
+joint or option; nothing written), 128 + the signal's number when stopped by SIGINT (130), SIGHUP
+(129) or SIGTERM (143) (one line; the temporary file removed, nothing written), 1 on an unexpected
+internal error. README.md, "Exit status", lists every refusal.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import sys
 from importlib import resources
 
-from .errors import InputError
-from .types import BIND_MODES, DEFAULT_BIND_MODE
+from warpdeform.errors import InputError
+from warpdeform.jobs.signals import exit_status, terminate_as_interrupt
+from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES
+from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentSettings
 
 __all__ = ["EXAMPLE_NAME", "build_parser", "example_path", "main"]
 
@@ -32,8 +38,59 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{self.prog}: {message}")
 
 
+def _nonempty(value: str) -> str:
+    """argparse type of a string option: an empty value is refused, never taken for the default."""
+    if not value.strip():
+        raise argparse.ArgumentTypeError("empty value")
+    return value
+
+
+def _positive_int(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if number < 1:
+        raise argparse.ArgumentTypeError(f"{value!r} must be at least 1")
+    return number
+
+
+# Options whose value may start with "-" (a negative frame such as -5:-1), which argparse would take for
+# an option unless written --frames=-5:-1; see _join_negative_values.
+_NEGATIVE_VALUE_OPTIONS = ("--frames",)
+_NEGATIVE_VALUE = re.compile(r"^-[0-9.]")
+
+
+def _join_negative_values(argv: list[str]) -> list[str]:
+    """``--frames -5:-1`` as ``--frames=-5:-1``, the spelling argparse reads (its own negative-number
+    rule accepts only plain numbers such as ``-5``). Nothing after ``--`` is touched."""
+    joined: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == "--":
+            joined += argv[i:]
+            break
+        if arg in _NEGATIVE_VALUE_OPTIONS and i + 1 < len(argv) and _NEGATIVE_VALUE.match(argv[i + 1]):
+            joined.append(f"{arg}={argv[i + 1]}")
+            i += 2
+            continue
+        joined.append(arg)
+        i += 1
+    return joined
+
+
 def add_device_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0")
+    parser.add_argument("--device", default="cpu", type=_nonempty, help="Warp device: cpu or cuda:0")
+    parser.add_argument("--verbose", action="store_true",
+                        help="on a refusal, also print every diagnostic USD issued while reading the input, "
+                             "one line each after warpdeform's own (the error line folds in the first)")
+
+
+def add_limit_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--max-samples", type=_positive_int, default=DEFAULT_MAX_SAMPLES, metavar="N",
+                        help="most time samples per mesh; a longer job is refused with its estimate "
+                        "(samples x points, output size) unless N is raised")
 
 
 def add_writer_args(parser: argparse.ArgumentParser, output: str, *, quiet: str, json: str) -> None:
@@ -47,25 +104,55 @@ def add_frames_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames",
         metavar="FRAMESPEC",
-        help="frames to bake, as usdrecord spells them (1:48, 1:48x2, 10); "
-        "default: the stage's start to end time code, step 1. Animation keys inside the range are added.",
+        type=_nonempty,
+        help="time codes to sample, as usdrecord spells them (1:48, 1:48x2, 10, -5:-1); default: the stage's "
+        "startTimeCode to endTimeCode (both exactly), one frame (timeCodesPerSecond / framesPerSecond time "
+        "codes) apart as UsdSkel.BakeSkinning steps. Animation keys inside the range are added.",
     )
 
 
+_ATTACH_ONLY = {
+    "smoothing": "--smoothing",
+    "profile": "--profile",
+    "no_length_adjust": "--no-length-adjust",
+    "crease_width": "--crease-width",
+    "concave_clamp": "--concave-clamp",
+}
+"""Joint options that change only the attach deformer (compare's rigid reference and joint zones use the
+others too)."""
+_JOINT_OPTIONS = {**_ATTACH_ONLY, "no_twist_split": "--no-twist-split", "squash": "--squash", "influence": "--influence"}
+
+
 def add_joint_args(parser: argparse.ArgumentParser) -> None:
-    """Options of attachment deformation at joints (``--method attach``); defaults as AttachmentSettings."""
+    """Options of attachment deformation at joints (``--method attach``); defaults as AttachmentSettings.
+
+    Their defaults are SUPPRESSed so that :func:`given_joint_options` can tell an option given from one
+    left out (both would read the same otherwise), which is how an option that does nothing with the
+    chosen method is refused."""
+    defaults = AttachmentSettings()
+    suppress = argparse.SUPPRESS
     group = parser.add_argument_group("joints (attach)")
-    group.add_argument("--smoothing", choices=["s2", "s1", "none"], default="s2",
-                       help="joint blend: s2 symmetric half-angle, s1 one-sided, none rigid bones")
-    group.add_argument("--profile", choices=["linear", "smoothstep"], default="linear", help="blend profile across a zone")
-    group.add_argument("--no-twist-split", action="store_true", help="do not distribute twist along the parent bone")
-    group.add_argument("--no-length-adjust", action="store_true", help="keep the tip on the convex side of bends")
-    group.add_argument("--crease-width", type=float, default=0.25, metavar="W",
-                       help="concave side: smooth band next to the joint as a fraction of its zone (0 = fully smooth)")
-    group.add_argument("--concave-clamp", action="store_true", help="shorten concave scale vectors at the bisector plane")
-    group.add_argument("--squash", action="store_true", help="volume-preserving stretch (radius / sqrt(stretch))")
-    group.add_argument("--influence", action="append", default=[], metavar="JOINT=LENGTH",
+    group.add_argument("--smoothing", choices=["s2", "s1", "none"], default=suppress,
+                       help=f"joint blend: s2 symmetric half-angle, s1 one-sided, none rigid bones (default: {defaults.smoothing})")
+    group.add_argument("--profile", choices=["linear", "smoothstep"], default=suppress,
+                       help=f"blend profile across a zone (default: {defaults.profile})")
+    group.add_argument("--no-twist-split", action="store_true", default=suppress,
+                       help="do not distribute twist along the parent bone")
+    group.add_argument("--no-length-adjust", action="store_true", default=suppress,
+                       help="keep the tip on the convex side of bends")
+    group.add_argument("--crease-width", type=float, default=suppress, metavar="W",
+                       help="concave side: smooth band next to the joint as a fraction of its zone, 0 to 1 "
+                       f"(0 = fully smooth; default: {defaults.crease_width:g})")
+    group.add_argument("--concave-clamp", action="store_true", default=suppress,
+                       help="shorten concave scale vectors at the bisector plane")
+    group.add_argument("--squash", action="store_true", default=suppress, help="volume-preserving stretch (radius / sqrt(stretch))")
+    group.add_argument("--influence", action="append", default=suppress, metavar="JOINT=LENGTH",
                        help="influence length of a joint's zone in scene units (repeatable; JOINT is a joint path or name)")
+
+
+def given_joint_options(args) -> list[str]:
+    """The joint options given on the command line, by their spelling (``--smoothing``)."""
+    return [flag for dest, flag in _JOINT_OPTIONS.items() if hasattr(args, dest)]
 
 
 def add_bind_mode_arg(parser: argparse.ArgumentParser) -> None:
@@ -75,24 +162,52 @@ def add_bind_mode_arg(parser: argparse.ArgumentParser) -> None:
 
 
 def joint_settings(args):
-    """AttachmentSettings from the options of :func:`add_joint_args`."""
-    from .types import AttachmentSettings
-
+    """AttachmentSettings from the options of :func:`add_joint_args` (AttachmentSettings' defaults for
+    those left out)."""
+    defaults = AttachmentSettings()
     influence = {}
-    for item in args.influence:
+    for item in getattr(args, "influence", []):
         name, sep, value = item.partition("=")
         try:
             length = float(value)
         except ValueError:
             length = float("nan")
-        if not sep or not name or not (length > 0.0):
+        if not sep or not name or not (length > 0.0) or not math.isfinite(length):
             raise InputError(f"--influence {item!r}: expected JOINT=LENGTH with a positive length")
         influence[name] = length
     return AttachmentSettings(
-        smoothing=args.smoothing, profile=args.profile, split_twist=not args.no_twist_split,
-        length_adjust=not args.no_length_adjust, crease_width=args.crease_width, concave_clamp=args.concave_clamp,
-        squash=args.squash, influence=influence,
+        smoothing=getattr(args, "smoothing", defaults.smoothing), profile=getattr(args, "profile", defaults.profile),
+        split_twist=not getattr(args, "no_twist_split", False),
+        length_adjust=not getattr(args, "no_length_adjust", False),
+        crease_width=getattr(args, "crease_width", defaults.crease_width),
+        concave_clamp=getattr(args, "concave_clamp", False), squash=getattr(args, "squash", False),
+        influence=influence,
     )
+
+
+def _refuse_unused_options(args) -> None:
+    """Exit 2 on an option that would do nothing with the chosen method (it would be silently ignored)."""
+    if args.command == "bake" and args.method != "attach":
+        unused = given_joint_options(args) + (["--bind"] if args.bind is not None else [])
+        if unused:
+            raise InputError(f"{unused[0]} does nothing with --method {args.method} (joint options and --bind "
+                             "apply to --method attach)")
+    if args.command == "compare":
+        methods = _methods(args.methods)
+        if "attach" not in methods:
+            unused = [flag for flag in given_joint_options(args) if flag in _ATTACH_ONLY.values()]
+            if unused:
+                raise InputError(f"{unused[0]} does nothing with --methods {args.methods} (it changes only attach)")
+
+
+def _methods(spec: str) -> tuple[str, ...]:
+    """``--methods`` as a tuple; an empty item (``attach,,lbs``, ``,``) is refused."""
+    items = tuple(item.strip() for item in spec.split(","))
+    if not any(items):
+        raise InputError(f"--methods {spec!r}: names no method (choose from attach, lbs, dqs)")
+    if not all(items):
+        raise InputError(f"--methods {spec!r}: an empty method name between commas")
+    return items
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,11 +221,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     bake.add_argument(
-        "input", nargs="?", metavar="INPUT",
+        "input", nargs="?", metavar="INPUT", type=_nonempty,
         help="UsdSkel file (.usd, .usda, .usdc, .usdz); default: the packaged example " + EXAMPLE_NAME,
     )
     bake.add_argument(
-        "-o", "--output", metavar="OUTPUT",
+        "-o", "--output", metavar="OUTPUT", type=_nonempty,
         help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.baked.usdc beside INPUT "
         "(in the current folder for the packaged example)",
     )
@@ -118,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("--method", choices=["attach", "lbs", "dqs"], default="attach",
                       help="attach: attachment deformation; lbs/dqs: the asset's own weights")
     add_device_args(bake)
+    add_limit_args(bake)
     add_writer_args(bake, "OUTPUT", quiet="no progress bar, no summary line",
                     json="print a JSON report on stdout instead of the summary")
     add_bind_mode_arg(bake)
@@ -131,8 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
         "bake and compare use a stored binding. INPUT is never modified.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    bind.add_argument("input", metavar="INPUT", help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
-    bind.add_argument("-o", "--output", metavar="BINDING",
+    bind.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
+    bind.add_argument("-o", "--output", metavar="BINDING", type=_nonempty,
                       help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.binding.usda beside INPUT")
     bind.add_argument("--mode", choices=list(BIND_MODES), default=DEFAULT_BIND_MODE,
                       help="closest: closest projection; visibility: + visibility rays; envelope: + limb radii; "
@@ -140,7 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "contract: mesh contraction")
     bind.add_argument("--report", action="store_true", help="print the binding-quality report per mesh")
     add_device_args(bind)
-    add_writer_args(bind, "BINDING", quiet="no summary line", json="print a JSON report (quality included) on stdout")
+    add_writer_args(bind, "BINDING", quiet="no progress bar, no summary line", json="print a JSON report (quality included) on stdout")
 
     compare = sub.add_parser(
         "compare",
@@ -150,10 +266,11 @@ def build_parser() -> argparse.ArgumentParser:
         "rigidity outside joints). Nothing is written.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    compare.add_argument("input", metavar="INPUT", help="UsdSkel file")
+    compare.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file")
     add_frames_args(compare)
-    compare.add_argument("--methods", default="attach,lbs,dqs", help="comma-separated methods to compare")
+    compare.add_argument("--methods", default="attach,lbs,dqs", type=_nonempty, help="comma-separated methods to compare")
     add_device_args(compare)
+    add_limit_args(compare)
     compare.add_argument("--json", action="store_true", help="print the full report as JSON")
     add_bind_mode_arg(compare)
     add_joint_args(compare)
@@ -180,6 +297,7 @@ def _bake(args) -> int:
         progress=show_progress,
         settings=joint_settings(args),
         bind_mode=args.bind,
+        max_samples=args.max_samples,
     )
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2))
@@ -194,9 +312,8 @@ def _compare(args) -> int:
     from .jobs import compare
     from .quality import format_table
 
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
-    report = compare(args.input, frames=args.frames, methods=methods, device=args.device, settings=joint_settings(args),
-                     bind_mode=args.bind)
+    report = compare(args.input, frames=args.frames, methods=_methods(args.methods), device=args.device,
+                     settings=joint_settings(args), bind_mode=args.bind, max_samples=args.max_samples)
     print(json.dumps(report, indent=2, default=float) if args.json else format_table(report))
     return 0
 
@@ -206,7 +323,9 @@ def _bind(args) -> int:
 
     from .jobs import bind_layer
 
-    report = bind_layer(args.input, args.output, mode=args.mode, device=args.device, force=args.force)
+    show_progress = not (args.quiet or args.json) and sys.stderr.isatty()
+    report = bind_layer(args.input, args.output, mode=args.mode, device=args.device, force=args.force,
+                        progress=show_progress)
     if args.json:
         print(json.dumps(asdict(report), indent=2))
         return 0
@@ -220,19 +339,27 @@ def _bind(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit status."""
+    """Run the CLI; returns the exit status (module docstring). SIGTERM and SIGHUP stop it like SIGINT:
+    the temporary file is removed, one line is printed and the status is 128 + the signal's number."""
+    argv = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     try:
-        args = build_parser().parse_args(argv)
-        if args.command == "bake":
-            return _bake(args)
-        if args.command == "compare":
-            return _compare(args)
-        if args.command == "bind":
-            return _bind(args)
-        raise InputError(f"unknown command {args.command!r}")
+        with terminate_as_interrupt():
+            args = build_parser().parse_args(argv)
+            _refuse_unused_options(args)
+            if args.command == "bake":
+                return _bake(args)
+            if args.command == "compare":
+                return _compare(args)
+            if args.command == "bind":
+                return _bind(args)
+            raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)
+        if "--verbose" in argv:  # also when the refusal came before the options parsed
+            for detail in error.details:
+                print(f"warpdeform: usd: {detail}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("warpdeform: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as interrupt:
+        name = getattr(interrupt, "signum", None)
+        print("warpdeform: interrupted" + (f" ({interrupt})" if name is not None else ""), file=sys.stderr)
+        return exit_status(interrupt)

@@ -17,7 +17,8 @@ import numpy as np
 
 from warpdeform import __version__
 from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
-from warpdeform.jobs.common import default_output_path, start_job
+from warpdeform.jobs.common import default_output_path, progress_bar, start_job
+from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, job_times
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
 from warpdeform.usd import BakeLayerWriter
 
@@ -45,6 +46,9 @@ class BakeReport:
     seconds_frames: float = 0.0
     """Deforming, normals, extents and authoring the samples."""
     seconds_save: float = 0.0
+    output_bytes_estimate: int = 0
+    """Bytes of points, normals and extents the layer was estimated to hold before the bake (the limit
+    check; USD's deduplication of repeated samples makes the file smaller)."""
     settings: dict = field(default_factory=dict)
     """Attachment settings used (``attach`` only)."""
     warnings: list[str] = field(default_factory=list)
@@ -74,6 +78,7 @@ def bake(
     progress: bool = False,
     settings: AttachmentSettings | None = None,
     bind_mode: BindMode | str | None = None,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -86,31 +91,27 @@ def bake(
             or ``dqs`` (the asset's weights).
         device: Warp device (``cpu``, ``cuda:0``); None is Warp's default device.
         force: replace an existing output.
-        progress: show a progress bar on stderr.
+        progress: show progress bars on stderr (set-up: reading the animation and binding; then frames).
         settings: attachment deformation settings (default :class:`AttachmentSettings`); the skeleton's
             authored ``warpdeform:*`` controls and influences apply on top.
         bind_mode: a :class:`~warpdeform.types.BindMode` for ``attach``. None uses each
             mesh's stored binding (``warpdeform bind``) and binds meshes without one with the default
             mode; a mode binds every mesh afresh with it.
+        max_samples: most time samples per mesh (see :mod:`warpdeform.jobs.times`); a longer bake is
+            refused with its estimate (samples, points, output bytes) before any work.
 
     Raises:
-        InputError: bad input or output; nothing is written.
+        InputError: bad input or output, or over ``max_samples``; nothing is written.
+        KeyboardInterrupt: stopped (SIGINT, or SIGTERM/SIGHUP under
+            :func:`~warpdeform.jobs.signals.terminate_as_interrupt`); the temporary file is removed.
     """
     started = _time.perf_counter()
     method = Method.parse(method, "--method").value
     bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
     job = start_job(input_path, device=device, output_path=output_path or default_output_path(input_path), force=force)
     source, warp_device, output = job.source, job.device, job.output
-    times, frame_range = source.sample_times(frames)
-    # Read and check every transform before any output exists (NaN/inf animation is bad input).
-    joint_samples = [np.stack([source.joint_transforms(r, t) for t in times]) for r in range(len(source.rigs))]
-    to_mesh_samples = [
-        [np.stack([source.skel_to_mesh(r, m, t) for t in times]) for m in range(len(rig.meshes))]
-        for r, rig in enumerate(source.rigs)
-    ]
-    control_samples = [[source.joint_controls(r, t) for t in times] for r in range(len(source.rigs))]
+    times, frame_range, estimate = job_times(source, frames, max_samples, writes=True)
     settings = settings or AttachmentSettings()
-
     report = BakeReport(
         input=os.path.abspath(input_path),
         output=output,
@@ -118,24 +119,31 @@ def bake(
         device=str(warp_device),
         frame_range=frame_range,
         sample_count=len(times),
+        output_bytes_estimate=estimate.output_bytes,
         settings={f.name: _plain(getattr(settings, f.name)) for f in fields(settings)} if method == "attach" else {},
         warnings=list(source.warnings),
     )
-    jobs = []
-    for r, rig in enumerate(source.rigs):
-        for m, mesh in enumerate(rig.meshes):
-            binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
-                                       if method == "attach" else (None, None))
-            deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
-            geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
-            jobs.append((r, m, mesh, deformer, geometry))
-            report.meshes.append({
-                "path": mesh.path,
-                "points": mesh.point_count,
-                "normals": mesh.normals.attribute if mesh.normals is not None else None,
-                "binding": binding_source,
-            })
-            report.point_count += mesh.point_count
+    mesh_count = sum(len(rig.meshes) for rig in source.rigs)
+    with progress_bar(progress, len(source.rigs) * len(times) + mesh_count * (len(times) + 1), "bake set-up: animation",
+                      "step") as setup_bar:
+        joint_samples, control_samples, to_mesh_samples = _read_animation(source, times, setup_bar)
+        setup_bar.set_description("bake set-up: binding" if method == "attach" else "bake set-up: meshes")
+        jobs = []
+        for r, rig in enumerate(source.rigs):
+            for m, mesh in enumerate(rig.meshes):
+                binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
+                                           if method == "attach" else (None, None))
+                deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
+                geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
+                jobs.append((r, m, mesh, deformer, geometry))
+                report.meshes.append({
+                    "path": mesh.path,
+                    "points": mesh.point_count,
+                    "normals": mesh.normals.attribute if mesh.normals is not None else None,
+                    "binding": binding_source,
+                })
+                report.point_count += mesh.point_count
+                setup_bar.update(1)
 
     writer = BakeLayerWriter(
         output,
@@ -145,6 +153,7 @@ def bake(
         custom_data={"warpdeform": {"version": __version__, "method": method,
                                     **({"settings": _layer_safe(report.settings)} if report.settings else {})}},
     )
+    report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
         mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _) in jobs]
         root_slots = {
@@ -155,27 +164,9 @@ def bake(
         report.seconds_setup = _time.perf_counter() - started
 
         frame_started = _time.perf_counter()
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(times), unit="frame", desc="bake", leave=False, dynamic_ncols=True)
-        for ti, time_code in enumerate(times):
-            root_bounds: dict[int, list[np.ndarray]] = {}
-            for slot, (r, m, _mesh, deformer, geometry) in zip(mesh_slots, jobs, strict=True):
-                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
-                normals = geometry.normals(points_device) if geometry.with_normals else None
-                extent = geometry.extent(points_device)
-                writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
-                if r in root_slots:
-                    root_bounds.setdefault(r, []).append(_transform_box(extent, source.mesh_to_root(r, m, time_code)))
-            for r, boxes in root_bounds.items():
-                corners = np.concatenate(boxes)
-                writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
+        with progress_bar(progress, len(times), "bake", "frame") as bar:
+            _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples,
+                         control_samples, bar)
         report.seconds_frames = _time.perf_counter() - frame_started
 
         save_started = _time.perf_counter()
@@ -186,6 +177,44 @@ def bake(
         raise
     report.seconds = _time.perf_counter() - started
     return report
+
+
+def _read_animation(source, times, bar):
+    """Joint transforms, joint controls and skeleton-to-mesh transforms of every rig at every time (read
+    and checked before any output exists: NaN/inf animation is bad input)."""
+    joint_samples, control_samples, to_mesh_samples = [], [], []
+    for r, rig in enumerate(source.rigs):
+        joints, controls = [], []
+        for t in times:
+            joints.append(source.joint_transforms(r, t))
+            controls.append(source.joint_controls(r, t))
+            bar.update(1)
+        joint_samples.append(np.stack(joints))
+        control_samples.append(controls)
+        per_mesh = []
+        for m in range(len(rig.meshes)):
+            per_mesh.append(np.stack([source.skel_to_mesh(r, m, t) for t in times]))
+            bar.update(len(times))
+        to_mesh_samples.append(per_mesh)
+    return joint_samples, control_samples, to_mesh_samples
+
+
+def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples, control_samples,
+                 bar) -> None:
+    """Deform every mesh at every time and author points, normals and extents (the SkelRoot's too)."""
+    for ti, time_code in enumerate(times):
+        root_bounds: dict[int, list[np.ndarray]] = {}
+        for slot, (r, m, _mesh, deformer, geometry) in zip(mesh_slots, jobs, strict=True):
+            points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
+            normals = geometry.normals(points_device) if geometry.with_normals else None
+            extent = geometry.extent(points_device)
+            writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
+            if r in root_slots:
+                root_bounds.setdefault(r, []).append(_transform_box(extent, source.mesh_to_root(r, m, time_code)))
+        for r, boxes in root_bounds.items():
+            corners = np.concatenate(boxes)
+            writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))
+        bar.update(1)
 
 
 def _plain(value):

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 
 from warpdeform import __version__
 from warpdeform.binding import bind_mesh_with_report
-from warpdeform.jobs.common import default_binding_path, start_job
+from warpdeform.jobs.common import default_binding_path, progress_bar, start_job
 from warpdeform.types import DEFAULT_BIND_MODE, BindMode
 from warpdeform.usd import BindingLayerWriter
 
@@ -70,6 +70,7 @@ def bind_layer(
     mode: BindMode | str = DEFAULT_BIND_MODE,
     device: str | None = None,
     force: bool = False,
+    progress: bool = False,
 ) -> BindReport:
     """Bind every skinned mesh of ``input_path`` with ``mode`` and write the bindings to a new layer.
 
@@ -79,6 +80,7 @@ def bind_layer(
         mode: a :class:`~warpdeform.types.BindMode`.
         device: Warp device; None is Warp's default device.
         force: replace an existing output.
+        progress: show a progress bar over the meshes on stderr.
 
     Raises:
         InputError: bad input, mode or output; nothing is written.
@@ -90,17 +92,21 @@ def bind_layer(
     report = BindReport(input=os.path.abspath(input_path), output=output, mode=mode, device=str(warp_device),
                         warnings=list(source.warnings))
     results = []
-    for rig in source.rigs:
-        for mesh in rig.meshes:
-            mesh_started = _time.perf_counter()
-            binding, quality = bind_mesh_with_report(mesh, rig.skeleton, mode=mode, device=warp_device)
-            seconds = _time.perf_counter() - mesh_started
-            results.append((mesh, rig.skeleton, binding))
-            report.meshes.append({"path": mesh.path, "points": mesh.point_count, "seconds": seconds, "quality": asdict(quality)})
-            report.point_count += mesh.point_count
+    with progress_bar(progress, sum(len(rig.meshes) for rig in source.rigs), "bind", "mesh") as bar:
+        for rig in source.rigs:
+            for mesh in rig.meshes:
+                mesh_started = _time.perf_counter()
+                binding, quality = bind_mesh_with_report(mesh, rig.skeleton, mode=mode, device=warp_device)
+                seconds = _time.perf_counter() - mesh_started
+                results.append((mesh, rig.skeleton, binding))
+                report.meshes.append({"path": mesh.path, "points": mesh.point_count, "seconds": seconds,
+                                      "quality": asdict(quality)})
+                report.point_count += mesh.point_count
+                bar.update(1)
     info = source.info
     writer = BindingLayerWriter(output, input_path, info, (info.start_time_code, info.end_time_code) if info.has_time_range else None,
                                 custom_data={"warpdeform": {"version": __version__, "binding": mode}})
+    report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
         for mesh, skeleton, binding in results:
             writer.write_binding(mesh, skeleton, binding, mode)

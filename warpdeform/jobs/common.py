@@ -7,13 +7,30 @@ Everything here runs before any output exists, so bad input or options fail with
 from __future__ import annotations
 
 import os
+import stat
 from dataclasses import dataclass
 
 from warpdeform.device import init_warp, resolve_device
 from warpdeform.errors import InputError
 from warpdeform.usd import OUTPUT_EXTENSIONS, SkelStage
 
-__all__ = ["JobStart", "check_output_path", "default_binding_path", "default_output_path", "output_beside", "start_job"]
+__all__ = [
+    "JobStart",
+    "check_input_file",
+    "check_output_path",
+    "default_binding_path",
+    "default_output_path",
+    "output_beside",
+    "progress_bar",
+    "start_job",
+]
+
+_FILE_KINDS = (
+    (stat.S_ISFIFO, "a FIFO (named pipe)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
 
 
 def output_beside(input_path: str, suffix: str, folder: str | None = None) -> str:
@@ -31,6 +48,61 @@ def default_binding_path(input_path: str, folder: str | None = None) -> str:
     """Where ``bind`` writes by default: ``<stem>.binding.usda`` beside the input (or in ``folder``); text,
     so a TD can read it."""
     return output_beside(input_path, ".binding.usda", folder)
+
+
+def check_input_file(input_path: str) -> None:
+    """Refuse an INPUT that is not a regular file, from its ``stat`` alone: opening a FIFO would block
+    until a writer appears (a hang), and a device or socket is no USD file. A missing file is left to
+    the stage reader's own message.
+
+    Raises:
+        InputError: INPUT is empty, a folder, a FIFO, a device or a socket.
+    """
+    if not os.fspath(input_path):
+        raise InputError("INPUT: empty file name")
+    try:
+        mode = os.stat(input_path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as error:
+        raise InputError(f"{input_path}: cannot be read ({error.strerror})") from None
+    if stat.S_ISDIR(mode):
+        raise InputError(f"{input_path}: is a folder, not a USD file")
+    for test, kind in _FILE_KINDS:
+        if test(mode):
+            raise InputError(f"{input_path}: is {kind}, not a regular file; give a USD file")
+    if not stat.S_ISREG(mode):
+        raise InputError(f"{input_path}: is not a regular file; give a USD file")
+
+
+class _NoBar:
+    """Stands in for a progress bar when none is shown."""
+
+    def update(self, _count=1) -> None:
+        pass
+
+    def set_description(self, _text) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        pass
+
+
+def progress_bar(enabled: bool, total: int, description: str, unit: str):
+    """A tqdm bar on stderr (cleared when closed) when ``enabled``, else one that shows nothing; both
+    are context managers that close the bar on the way out, an error's included, so an error line
+    never shares its line with a bar."""
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=unit, desc=description, leave=False, dynamic_ncols=True)
 
 
 def check_output_path(input_path: str, output_path: str, *, force: bool) -> str:
@@ -75,8 +147,11 @@ def start_job(input_path: str, *, device=None, output_path: str | None = None, f
     """Check the output (when the job writes one), start Warp, resolve ``device`` and read the stage.
 
     Raises:
-        InputError: bad output path, unknown device or unreadable stage; nothing is written.
+        InputError: bad output path, INPUT not a regular file, unknown device or unreadable stage;
+            nothing is written.
     """
+    if isinstance(input_path, (str, os.PathLike)):
+        check_input_file(input_path)
     output = check_output_path(input_path, output_path, force=force) if output_path is not None else None
     init_warp()
     warp_device = resolve_device(device)

@@ -13,7 +13,9 @@ import math
 import numpy as np
 
 from warpdeform.deform import make_deformer, mesh_binding, resolve_influence
+from warpdeform.errors import InputError
 from warpdeform.jobs.common import start_job
+from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, job_times
 from warpdeform.quality import MethodSummary, PoseMeasure, joint_zones, self_intersections, summarise
 from warpdeform.types import METHODS, AttachmentSettings, BindMode, Method
 
@@ -28,17 +30,26 @@ def compare(
     device: str | None = None,
     settings: AttachmentSettings | None = None,
     bind_mode: BindMode | str | None = None,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
 ) -> dict:
     """Measure each method on every skinned mesh of ``input_path``; returns a JSON-ready dict.
 
     ``methods``: :class:`~warpdeform.types.Method` values; ``bind_mode`` as in
     :func:`~warpdeform.jobs.bake.bake`: None uses stored bindings, else binds afresh. ``device``: None is
-    Warp's default device."""
+    Warp's default device. ``frames`` and ``max_samples`` as in :func:`~warpdeform.jobs.bake.bake`.
+
+    Raises:
+        InputError: bad input, no or repeated methods, or over ``max_samples``."""
     methods = tuple(Method.parse(method, "--methods").value for method in methods)
+    if not methods:
+        raise InputError("--methods: names no method (choose from attach, lbs, dqs)")
+    repeated = sorted({m for m in methods if methods.count(m) > 1})
+    if repeated:
+        raise InputError(f"--methods: names {', '.join(repeated)} more than once")
     bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
     job = start_job(input_path, device=device)
     source, warp_device = job.source, job.device
-    times, frame_range = source.sample_times(frames)
+    times, frame_range, _estimate = job_times(source, frames, max_samples, writes=False)
     settings = settings or AttachmentSettings()
     rigid_settings = AttachmentSettings(smoothing="none", split_twist=settings.split_twist, crease_width=0.0,
                                         length_adjust=False, squash=settings.squash)

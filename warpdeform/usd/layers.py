@@ -1,15 +1,24 @@
 """Layer writers: a new layer of ``over``s on the input, saved atomically (a temporary file beside
-the output, renamed onto it only when complete). :class:`BakeLayerWriter` holds a bake's per-frame
+the output, renamed onto it only when complete). The temporary's name lets a later run remove one that
+a killed run left (:func:`temporary_path`, :func:`stale_temporaries`); a crate output is saved into it
+in steps and a text output written by a child interpreter, so a signal never waits long
+(:data:`FLUSH_BYTES`, :data:`TEXT_IN_PROCESS_BYTES`). :class:`BakeLayerWriter` holds a bake's per-frame
 points, extents and normals; :class:`BindingLayerWriter` holds each mesh's stored binding (its
 attributes are :mod:`warpdeform.usd.stored_binding`'s).
 
 Imports ``pxr``, NumPy, ``warpdeform.types``, ``warpdeform.errors`` and ``warpdeform.usd`` modules
-(``values``, ``stage`` for :class:`~warpdeform.usd.stage.StageInfo`, ``stored_binding``).
+(``values``, ``stage`` for :class:`~warpdeform.usd.stage.StageInfo`, ``stored_binding``); runs
+``sys.executable`` for the text export.
 """
 
 from __future__ import annotations
 
+import glob
 import os
+import re
+import socket
+import subprocess
+import sys
 import uuid
 from dataclasses import dataclass, field
 
@@ -22,10 +31,104 @@ from warpdeform.usd.stage import StageInfo
 from warpdeform.usd.stored_binding import write_stored_binding
 from warpdeform.usd.values import tf_message
 
-__all__ = ["OUTPUT_EXTENSIONS", "BakeLayerWriter", "BindingLayerWriter", "OverLayerWriter"]
+__all__ = [
+    "FLUSH_BYTES",
+    "OUTPUT_EXTENSIONS",
+    "TEXT_IN_PROCESS_BYTES",
+    "BakeLayerWriter",
+    "BindingLayerWriter",
+    "OverLayerWriter",
+    "stale_temporaries",
+    "temporary_path",
+]
 
 OUTPUT_EXTENSIONS = (".usda", ".usdc", ".usd")
 """File extensions an output layer may have (USD picks text or crate from it)."""
+
+FLUSH_BYTES = 64 * 1024 * 1024
+"""Bytes of samples a crate output holds in memory before they are saved into the temporary file. A
+crate layer saved again over the file it was created as appends only what is new (as
+``UsdSkel.BakeSkinning`` flushes its layers), so each save takes a bounded time (0.06-0.55 s per 64 MiB
+measured on a 2-core VM, against 0.5-2.2 s for one save of 547 MB), a signal is honoured within that,
+and memory stays bounded (355 MB peak instead of 817 MB for that bake). The schedule depends only on the
+bytes written, so the output stays byte-identical across runs (0.24 % larger than one saved at once)."""
+
+TEXT_IN_PROCESS_BYTES = 2 * 1024 * 1024
+"""A ``.usda`` output is built as crate in its temporary (saved in steps like any crate output) and
+written as text at the end, the one save that cannot be split: up to this many bytes of samples (about
+0.3 s of text) in this process, above it in a child process that a signal stops at once (a 349 MB text
+layer takes 7.2 s to write on a 2-core VM, too long to make a stopped job wait)."""
+
+_CRATE_MAGIC = b"PXR-USDC"
+_TEMP_MARK = ".warpdeform-"
+
+# Run by a fresh interpreter (no fork: USD's and Warp's threads would not survive one): crate in, text out.
+_EXPORT_TEXT = r"""
+import sys
+if sys.path and sys.path[0] in ("", "."):
+    del sys.path[0]  # not the current folder: only the installed pxr
+from pxr import Sdf, Tf
+try:
+    layer = Sdf.Layer.FindOrOpen(sys.argv[1])
+    ok = layer is not None and layer.Export(sys.argv[2])
+except Tf.ErrorException as error:
+    sys.stderr.write(str(error).replace("\n", " ") + "\n")
+    ok = False
+sys.exit(0 if ok else 1)
+"""
+
+
+def _host_tag() -> str:
+    """This host's name as it appears in temporary names (letters, digits, ``_`` and ``-`` only)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname()) or "host"
+
+
+def temporary_path(output_path: str, pid: int | None = None, extension: str | None = None) -> str:
+    """A fresh temporary name beside ``output_path``:
+    ``.<output name>.warpdeform-<pid>@<host>.<8 hex>.tmp<extension>`` (``extension``: the output's unless
+    given, one of :data:`OUTPUT_EXTENSIONS`). Hidden, so it is never taken for the output; the pid and
+    host let a later run for the same output tell a dead run's file (see :func:`stale_temporaries`) from
+    a live one's; the random part keeps two writers of one process apart."""
+    folder, name = os.path.split(os.path.abspath(output_path))
+    extension = os.path.splitext(name)[1] if extension is None else extension
+    pid = os.getpid() if pid is None else pid
+    return os.path.join(folder, f".{name}{_TEMP_MARK}{pid}@{_host_tag()}.{uuid.uuid4().hex[:8]}.tmp{extension}")
+
+
+def _process_alive(pid: int) -> bool:
+    if os.name == "nt":  # os.kill would terminate the process there, not probe it: keep its file
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: alive
+        return True
+    except OSError:  # pid out of range and the like: no such process
+        return False
+    return True
+
+
+def stale_temporaries(output_path: str) -> list[str]:
+    """Temporaries of ``output_path`` left by runs on this host whose process is gone (killed, e.g. by
+    SIGKILL, before they could remove it). A temporary of a live process, of another host (a shared
+    folder) or of another output is never listed. A pid reused by an unrelated live process keeps its
+    temporary until that process ends."""
+    folder, name = os.path.split(os.path.abspath(output_path))
+    # Our own extensions, or the 6-character suffix of the file USD writes a text layer through.
+    extensions = "|".join(re.escape(extension) for extension in OUTPUT_EXTENSIONS) + r"|\.[A-Za-z0-9_]{6}"
+    pattern = re.compile(re.escape(f".{name}{_TEMP_MARK}") + r"(\d+)@" + re.escape(_host_tag())
+                         + r"\.[0-9a-f]{8}\.tmp(" + extensions + r")$")
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return []
+    stale = []
+    for entry in sorted(entries):
+        match = pattern.match(entry)
+        if match and int(match.group(1)) != os.getpid() and not _process_alive(int(match.group(1))):
+            stale.append(os.path.join(folder, entry))
+    return stale
 
 
 @dataclass
@@ -39,7 +142,12 @@ class _MeshSpecs:
 class OverLayerWriter:
     """A new layer of ``over``s on the input, written to a temporary file beside the output and renamed
     onto it on :meth:`commit`. It sublayers the input (by a relative path when one exists) and copies
-    the stage metadata (up axis, meters per unit, default prim, time codes)."""
+    the stage metadata (up axis, meters per unit, default prim, time codes).
+
+    On creation it removes the output's stale temporaries (:attr:`removed_stale` lists them) and creates
+    its own (:func:`temporary_path`; crate even for a ``.usda`` output). Writers call
+    :meth:`note_written` so a crate temporary is saved every :attr:`flush_bytes`; :meth:`abort` (on any
+    error or signal) removes every temporary."""
 
     output_path: str
     input_path: str
@@ -47,19 +155,42 @@ class OverLayerWriter:
     time_range: tuple[float, float] | None
     """Start and end time codes to author; None authors none (the input's, if any, still compose)."""
     custom_data: dict = field(default_factory=dict)
+    flush_bytes: int = FLUSH_BYTES
+    """See :data:`FLUSH_BYTES`; only crate outputs are saved in steps (a text layer is rewritten whole
+    by every save)."""
 
     def __post_init__(self):
         self.output_path = os.path.abspath(self.output_path)
-        folder, name = os.path.split(self.output_path)
-        extension = os.path.splitext(name)[1]
-        self.temp_path = os.path.join(folder, f".{name}.{uuid.uuid4().hex[:12]}.tmp{extension}")
+        folder = os.path.dirname(self.output_path)
+        # Temporaries of this output that a killed run left behind (see stale_temporaries).
+        self.removed_stale: list[str] = []
+        for stale in stale_temporaries(self.output_path):
+            try:
+                os.remove(stale)
+            except OSError:
+                continue
+            self.removed_stale.append(stale)
+        # A text output is built as crate (saved in steps) and written as text on commit.
+        self._text = os.path.splitext(self.output_path)[1].lower() == ".usda"
+        self._text_path: str | None = None
+        self._written_bytes = 0
+        self.temp_path = temporary_path(self.output_path, extension=".usdc" if self._text else None)
         try:
             layer = Sdf.Layer.CreateNew(self.temp_path)
         except Tf.ErrorException as error:
+            self.abort()
             raise InputError(f"{folder}: cannot write the output there ({tf_message(error)})") from None
         if layer is None:
+            self.abort()
             raise InputError(f"{folder}: cannot write the output there")
         self.layer = layer
+        self._pending_bytes = 0
+        # CreateNew has written the empty layer: its first bytes say whether USD chose crate.
+        try:
+            with open(self.temp_path, "rb") as stream:
+                self._crate = stream.read(len(_CRATE_MAGIC)) == _CRATE_MAGIC
+        except OSError:
+            self._crate = False
         try:
             relative = os.path.relpath(os.path.abspath(self.input_path), folder)
         except ValueError:  # another drive (Windows): no relative path exists
@@ -78,12 +209,21 @@ class OverLayerWriter:
         if self.custom_data:
             layer.customLayerData = self.custom_data
 
-    def commit(self) -> None:
-        """Save the temporary file and rename it onto the output path."""
+    def note_written(self, nbytes: int) -> None:
+        """Count ``nbytes`` of samples authored since the last save; a crate output is saved into the
+        temporary file once :attr:`flush_bytes` are pending (see :data:`FLUSH_BYTES`)."""
+        self._pending_bytes += nbytes
+        self._written_bytes += nbytes
+        if self._crate and self._pending_bytes >= self.flush_bytes:
+            self._save()
+
+    def _save(self, rename: bool = False) -> None:
         try:
             if not self.layer.Save():
                 raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
-            os.replace(self.temp_path, self.output_path)
+            self._pending_bytes = 0
+            if rename:
+                os.replace(self.temp_path, self.output_path)
         except (OSError, Tf.ErrorException) as error:
             self.abort()
             message = tf_message(error) if isinstance(error, Tf.ErrorException) else error.strerror
@@ -92,12 +232,63 @@ class OverLayerWriter:
             self.abort()
             raise
 
-    def abort(self) -> None:
-        """Remove the temporary file, if any."""
+    def commit(self) -> None:
+        """Save the temporary file and rename it onto the output path (a text output: write the text
+        into a second temporary, see :data:`TEXT_IN_PROCESS_BYTES`, and rename that)."""
+        if not self._text:
+            self._save(rename=True)
+            return
+        self._save()
+        self._text_path = temporary_path(self.output_path)
         try:
-            os.remove(self.temp_path)
+            if self._written_bytes <= TEXT_IN_PROCESS_BYTES:
+                if not self.layer.Export(self._text_path):
+                    raise InputError(f"{self.output_path}: cannot write the output")
+            else:
+                self._export_in_child()
+            os.replace(self._text_path, self.output_path)
+        except (OSError, Tf.ErrorException) as error:
+            self.abort()
+            message = tf_message(error) if isinstance(error, Tf.ErrorException) else error.strerror
+            raise InputError(f"{self.output_path}: cannot write the output ({message})") from None
+        except BaseException:
+            self.abort()
+            raise
+        self._remove(self.temp_path)
+
+    def _export_in_child(self) -> None:
+        """Write the saved crate temporary as text in a fresh interpreter; a signal here kills it."""
+        child = subprocess.Popen([sys.executable, "-c", _EXPORT_TEXT, self.temp_path, self._text_path],
+                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            _, err = child.communicate()
+        except BaseException:
+            child.kill()
+            child.wait()
+            # USD writes the text through a file of its own beside ours (the name without its extension
+            # plus 6 random characters), renamed onto ours when done; a killed child leaves it.
+            stem = os.path.splitext(self._text_path)[0]
+            for leftover in glob.glob(glob.escape(stem) + ".??????"):
+                self._remove(leftover)
+            raise
+        if child.returncode != 0:
+            lines = err.strip().splitlines()
+            detail = tf_message(lines[-1]) if lines else f"exit status {child.returncode}"
+            raise InputError(f"{self.output_path}: cannot write the output ({detail})")
+
+    @staticmethod
+    def _remove(path: str | None) -> None:
+        if path is None:
+            return
+        try:
+            os.remove(path)
         except OSError:
             pass
+
+    def abort(self) -> None:
+        """Remove the temporary files, if any."""
+        self._remove(self.temp_path)
+        self._remove(self._text_path)
 
 
 class BakeLayerWriter(OverLayerWriter):
@@ -144,10 +335,15 @@ class BakeLayerWriter(OverLayerWriter):
 
     def write_mesh(self, index: int, time: float, points: np.ndarray, extent: np.ndarray, normals=None) -> None:
         specs = self._meshes[index]
-        self.layer.SetTimeSample(specs.points, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points)))
-        self.layer.SetTimeSample(specs.extent, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(extent)))
+        values = [(specs.points, points), (specs.extent, extent)]
         if specs.normals is not None and normals is not None:
-            self.layer.SetTimeSample(specs.normals, time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals)))
+            values.append((specs.normals, normals))
+        nbytes = 0
+        for path, array in values:
+            array = np.ascontiguousarray(array)
+            self.layer.SetTimeSample(path, time, Vt.Vec3fArray.FromNumpy(array))
+            nbytes += array.nbytes
+        self.note_written(nbytes)
 
     def write_root_extent(self, index: int, time: float, extent: np.ndarray) -> None:
         self.layer.SetTimeSample(self._roots[index], time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(extent, np.float32)))
