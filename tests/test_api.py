@@ -1,6 +1,7 @@
 """The public API: the facade's names, the option enums and their CLI spellings, device=None."""
 
 import importlib
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -15,8 +16,9 @@ STAGE_PACKAGES = ("usd", "rig", "binding", "deform", "quality", "jobs", "rigs")
 def test_facade_exports_exactly_its_all():
     """Verify every name of warpdeform.__all__ resolves, the facade defines no other public name, and it
     stays thin (the issue's "about 15 names")."""
-    public = {name for name in vars(wd) if not name.startswith("_")} - set(STAGE_PACKAGES) - {
-        "errors", "types", "device", "device_model", "kernels", "cli"}
+    # Submodules become attributes of the package once anything imports them (usd_examples, jobs.times):
+    # the facade's own names are the public ones that are not modules.
+    public = {name for name, value in vars(wd).items() if not name.startswith("_") and not isinstance(value, ModuleType)}
     assert set(wd.__all__) - {"__version__"} == public
     for name in wd.__all__:
         assert getattr(wd, name) is not None

@@ -7,6 +7,7 @@ from pxr import Usd, UsdGeom, UsdSkel, Vt
 from tolerances import EXACT, HOST_ATOL, USDSKEL_POINTS_ATOL, USDSKEL_POINTS_IN_MESH_SPACE_ATOL
 
 from warpdeform import InputError, SkelStage, make_deformer
+from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, job_times
 from warpdeform.rigs import rotation_matrix, translation_matrix
 from warpdeform.usd import parse_frame_spec
 
@@ -50,7 +51,7 @@ def test_triangles_fan_every_polygon(example_usda):
 )
 def test_sample_times_add_animation_keys_inside_the_range(example_usda, spec, count, has_half):
     """Verify baked times are the requested frames plus the animation keys inside them (24.5)."""
-    times, frame_range = SkelStage(example_usda).sample_times(spec)
+    times, frame_range, _ = job_times(SkelStage(example_usda), spec, DEFAULT_MAX_SAMPLES, writes=False)
     assert len(times) == count
     assert (24.5 in times) == has_half
     assert frame_range[0] == min(times) and frame_range[1] == max(times)

@@ -61,8 +61,8 @@ def summarise(method, collected, skeleton) -> MethodSummary:
     out.volume_change_per_frame = [float(m.volume_change) for _, m, _ in collected]
     zones = [z for _, m, _ in collected for z in m.zones]
     out.summary = {
-        "volume_change_min": 100.0 * min(out.volume_change_per_frame),
-        "volume_change_max": 100.0 * max(out.volume_change_per_frame),
+        "volume_change_min": 100.0 * _nanmin(out.volume_change_per_frame),
+        "volume_change_max": 100.0 * _nanmax(out.volume_change_per_frame),
         "zone_volume_worst": 100.0 * worst[1] if worst else math.nan,
         "bulge_max": _nanmax([z.bulge for z in zones]),
         "convex_bulge_max": _nanmax([z.convex_bulge for z in zones]),

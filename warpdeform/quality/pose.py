@@ -11,6 +11,7 @@ and child bone directions.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -154,7 +155,9 @@ class PoseMeasure:
         angle_posed = dihedral_angles(posed_device, self.triangles, self.edge_faces_device, device=device)
         partner = self.partner
         result = PoseMetrics(
-            volume_change=signed_volume(posed_device, self.triangles, device=device) / self.rest_volume - 1.0,
+            # A flat or open sheet (a cape, a plane) encloses no volume: its change is undefined (NaN).
+            volume_change=(signed_volume(posed_device, self.triangles, device=device) / self.rest_volume - 1.0
+                           if self.rest_volume != 0.0 else math.nan),
             same_side_pairs=int(same.sum()),
             cross_joint_pairs=int((~same).sum()),
         )
