@@ -151,8 +151,9 @@ def test_bind_transforms_mismatch_in_a_process(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     digest = file_hash(path)
+    # cwd: not the checkout, whose warpdeform/ (without kernels/) would shadow the installed package.
     result = subprocess.run([sys.executable, "-m", "warpdeform", "bake", path, "-o", str(out / "x.usdc")],
-                            capture_output=True, text=True, timeout=120, check=False)
+                            capture_output=True, text=True, timeout=120, check=False, cwd=out)
     assert result.returncode == 2, result.stderr
     assert result.stdout == ""
     lines = result.stderr.splitlines()
@@ -356,8 +357,9 @@ def test_frames_ending_in_colon_in_a_process(tmp_path):
     digest = file_hash(path)
     out = tmp_path / "out"
     out.mkdir()
+    # cwd: not the checkout, whose warpdeform/ (without kernels/) would shadow the installed package.
     result = subprocess.run([sys.executable, "-m", "warpdeform", "bake", path, "-o", str(out / "x.usdc"), "--frames=1:"],
-                            capture_output=True, text=True, timeout=120, check=False)
+                            capture_output=True, text=True, timeout=120, check=False, cwd=out)
     assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and "--frames '1:'" in lines[0], result.stderr

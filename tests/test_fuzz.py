@@ -581,8 +581,9 @@ def test_mutations_in_a_process(bases, tmp_path, case):
     hashes = {path: file_hash(path) for path in files}
     out = tmp_path / "out"
     out.mkdir()
+    # cwd: not the checkout, whose warpdeform/ (without kernels/) would shadow the installed package.
     result = subprocess.run([sys.executable, "-m", "warpdeform", "bake", files[0], "-o", str(out / "x.usdc")],
-                            capture_output=True, text=True, timeout=120, check=False)
+                            capture_output=True, text=True, timeout=120, check=False, cwd=out)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("warpdeform: error: "), result.stderr
