@@ -223,6 +223,47 @@ def test_fifo_input_is_refused_without_hanging(tmp_path):
     assert folder_listing(str(tmp_path)) == ["pipe.usda"]
 
 
+@pytest.mark.parametrize("kind", ["sublayer", "reference"])
+def test_fifo_inside_the_stage_is_refused_without_hanging(tmp_path, kind):
+    """Verify a FIFO that the stage composes (a sublayer beside a real one, or a reference two layers
+    down) is refused before USD opens it (which would block), naming the pipe and the layer asking for
+    it; under a timeout, nothing written, the inputs unchanged."""
+    write_chain_stage(tmp_path / "chain.usda")
+    os.mkfifo(tmp_path / "fx.usda")
+    if kind == "sublayer":
+        (tmp_path / "shot.usda").write_text("#usda 1.0\n(\n    subLayers = [@./fx.usda@, @./chain.usda@]\n)\n")
+        asker = tmp_path / "shot.usda"
+    else:
+        (tmp_path / "set.usda").write_text('#usda 1.0\nover "Rig" (references = @./fx.usda@</Rig>) {}\n')
+        (tmp_path / "shot.usda").write_text("#usda 1.0\n(\n    subLayers = [@./set.usda@, @./chain.usda@]\n)\n")
+        asker = tmp_path / "set.usda"
+    before = folder_listing(str(tmp_path))
+    digests = {name: file_hash(str(tmp_path / name)) for name in ("shot.usda", "chain.usda")}
+    process = subprocess.Popen([sys.executable, "-m", "warpdeform", "bake", str(tmp_path / "shot.usda"), "-o",
+                                str(tmp_path / "out.usdc")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               cwd=tmp_path)
+    try:
+        out, err = process.communicate(timeout=START_SECONDS)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        pytest.fail("hung on a FIFO inside the stage")
+    assert process.returncode == 2 and out == ""
+    lines = err.splitlines()
+    assert len(lines) == 1 and "layer @./fx.usda@" in lines[0] and f"of {asker}" in lines[0] and "is a FIFO" in lines[0], err
+    assert folder_listing(str(tmp_path)) == before
+    assert {name: file_hash(str(tmp_path / name)) for name in digests} == digests
+
+
+def test_api_refuses_a_fifo_stage_without_hanging(tmp_path):
+    """Verify SkelStage (the Python API, which has no CLI preamble) refuses a FIFO path instead of
+    blocking in USD's open."""
+    fifo = tmp_path / "pipe.usda"
+    os.mkfifo(fifo)
+    code = f"from warpdeform import SkelStage\ntry:\n    SkelStage({str(fifo)!r})\nexcept Exception as e:\n    print(type(e).__name__, e)\n"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=START_SECONDS, cwd=tmp_path, check=False)
+    assert result.stdout.startswith("InputError") and "is a FIFO" in result.stdout, result.stdout + result.stderr
+
+
 @pytest.mark.parametrize("command", ["bake", "bind", "compare"])
 def test_device_and_folder_inputs_are_refused(tmp_path, capfd, command):
     """Verify a character device and a folder as INPUT are refused, naming them."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import operator
 import os
+import stat
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,12 +92,44 @@ def _open(path: str) -> Usd.Stage:
     if os.path.isdir(path):
         raise InputError(f"{path}: is a folder, not a USD file")
     try:
+        _refuse_special_layer_files(path)
         stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
     except Tf.ErrorException as error:
         raise InputError(f"{path}: not a USD file ({tf_message(error)})") from None
     if stage is None:
         raise InputError(f"{path}: not a USD file")
     return stage
+
+
+def _refuse_special_layer_files(path: str) -> None:
+    """Refuse a stage one of whose sublayers, references or payloads (at any depth) is a FIFO, device,
+    socket or folder, before USD opens it: opening a FIFO blocks until a writer appears (a hang). Each
+    layer is read on its own (``Sdf.Layer.FindOrOpen``, no composition; the stage reuses the layers
+    from the registry) and its dependencies are checked by ``stat`` only. Missing ones are left to
+    :func:`~warpdeform.usd.validate.check_composition`, which names them.
+
+    Raises:
+        InputError: names the dependency, what it is, and the layer that asks for it.
+    """
+    seen, pending = set(), [(os.path.abspath(path), None, None)]
+    while pending:
+        layer_path, asset, parent = pending.pop()
+        if layer_path in seen:
+            continue
+        seen.add(layer_path)
+        try:
+            mode = os.stat(layer_path).st_mode
+        except OSError:
+            continue  # missing, or inside a package (name.usdz[...]): not a file of its own
+        if not stat.S_ISREG(mode):
+            kind = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
+            where = f"layer @{asset}@ of {parent}" if parent is not None else "the file"
+            raise InputError(f"{path}: {where} is {kind}, not a USD file")
+        layer = Sdf.Layer.FindOrOpen(layer_path)
+        if layer is None:
+            continue  # USD's own open reports it (not a USD file)
+        pending.extend((layer.ComputeAbsolutePath(dependency), dependency, layer.identifier)
+                       for dependency in layer.GetCompositionAssetDependencies())
 
 
 def parse_frame_spec(spec: str) -> list[float]:
