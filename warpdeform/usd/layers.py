@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -217,13 +218,12 @@ class OverLayerWriter:
         if self._crate and self._pending_bytes >= self.flush_bytes:
             self._save()
 
-    def _save(self, rename: bool = False) -> None:
+    @contextmanager
+    def _writing(self):
+        """Any failure or interruption inside aborts (temporaries removed); an OS or USD error becomes
+        one :class:`InputError` line naming the output."""
         try:
-            if not self.layer.Save():
-                raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
-            self._pending_bytes = 0
-            if rename:
-                os.replace(self.temp_path, self.output_path)
+            yield
         except (OSError, Tf.ErrorException) as error:
             self.abort()
             message = tf_message(error) if isinstance(error, Tf.ErrorException) else error.strerror
@@ -231,6 +231,14 @@ class OverLayerWriter:
         except BaseException:
             self.abort()
             raise
+
+    def _save(self, rename: bool = False) -> None:
+        with self._writing():
+            if not self.layer.Save():
+                raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
+            self._pending_bytes = 0
+            if rename:
+                os.replace(self.temp_path, self.output_path)
 
     def commit(self) -> None:
         """Save the temporary file and rename it onto the output path (a text output: write the text
@@ -240,20 +248,13 @@ class OverLayerWriter:
             return
         self._save()
         self._text_path = temporary_path(self.output_path)
-        try:
+        with self._writing():
             if self._written_bytes <= TEXT_IN_PROCESS_BYTES:
                 if not self.layer.Export(self._text_path):
                     raise InputError(f"{self.output_path}: cannot write the output")
             else:
                 self._export_in_child()
             os.replace(self._text_path, self.output_path)
-        except (OSError, Tf.ErrorException) as error:
-            self.abort()
-            message = tf_message(error) if isinstance(error, Tf.ErrorException) else error.strerror
-            raise InputError(f"{self.output_path}: cannot write the output ({message})") from None
-        except BaseException:
-            self.abort()
-            raise
         self._remove(self.temp_path)
 
     def _export_in_child(self) -> None:
