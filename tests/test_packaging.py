@@ -48,6 +48,8 @@ KERNELS = {
                "skin_lbs_kernel"},
     "rig": {"pose_bone_ends_kernel", "pose_dual_quaternion_kernel", "pose_joint_rotations_kernel"},
     "rigs": {"evaluate_capsule_union_kernel"},
+    "pictures": {"measure_edge_strain_kernel", "measure_fan_volume_change_kernel", "measure_point_distance_kernel",
+                 "measure_skeleton_bulge_kernel"},
 }
 
 
@@ -133,3 +135,15 @@ def test_import_does_not_load_scipy(tmp_path):
                             env=dict(os.environ, PYTHONSAFEPATH="1"))
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"
+
+
+def test_import_does_not_load_pyvista(tmp_path):
+    """Verify `import warpdeform` (the facade's `render` included) and the CLI's modules leave pyvista and
+    VTK unloaded: they cost ~0.3 s and an OpenGL probe, so warpdeform.pictures imports them on the first
+    picture."""
+    code = ("import sys, warpdeform, warpdeform.cli, warpdeform.jobs, warpdeform.jobs.render\n"
+            "print(sorted(m for m in ('pyvista', 'vtk', 'vtkmodules', 'imageio') if m in sys.modules))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=False,
+                            env=dict(os.environ, PYTHONSAFEPATH="1"))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

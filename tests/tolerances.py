@@ -101,3 +101,18 @@ CONTRACTION_SLACK = 1e-6
 # linear interpolation along a cell edge cuts the corner of surfaces curved on the scale of a cell:
 # fingers of 1-2 cells' radius reach 0.46 cells on the randomised family).
 MARCHING_CUBES_SURFACE_CELLS = 0.5
+
+# Pictures (tests/test_render.py). Per-vertex metric kernels (float32) against their float64 NumPy
+# references: ratios of order 1 (edge strain, bulge) and a ratio of two float32 sums of tetrahedron
+# volumes (the fan volume change, whose rest fans can be small: relative slack).
+PICTURE_METRIC_RTOL = 1e-4
+PICTURE_METRIC_ATOL = 1e-4
+# A rendered mesh's coverage against the independent rasterisation of its triangles: the smallest
+# intersection-over-union accepted (the issue's 95 %); edge pixels of MSAA may fall either side.
+COVERAGE_MIN_IOU = 0.95
+# A heat map read back at a vertex's pixel: within this many steps of the 256-entry colour map beyond the
+# values of the vertex's one-ring (the pixel lies in one of its triangles, whose values interpolate them).
+HEATMAP_LUT_STEPS = 1.5
+# Bone colours read back from a lit picture: the largest hue distance (hue in [0, 1)) of a pixel to its
+# bone's palette hue for 90 % of the coloured pixels (the light kit's warm and cool lights tint slightly).
+BONE_HUE_ATOL = 0.01

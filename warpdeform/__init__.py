@@ -14,8 +14,11 @@ Typical use::
     points = deformer.deform(source.joint_transforms(0, 12.0), source.skel_to_mesh(0, 0, 12.0))
     host_points = deformer.download()                  # (point_count, 3) float32, mesh space
 
+    image = wd.render("hero.usd", "hero.png", frames="12", color="metric:edge-strain")  # (H, W, 3) uint8
+
 This module is the public surface; each stage's package (``warpdeform.usd``, ``rig``, ``binding``,
-``deform``, ``quality``, ``jobs``, ``rigs``) exports the rest of its API. Every ``device`` argument
+``deform``, ``quality``, ``jobs``, ``rigs``, ``pictures``) exports the rest of its API; ``render`` loads
+pyvista on its first picture, not on ``import warpdeform``. Every ``device`` argument
 takes a Warp device name, and None means Warp's default device (``wp.get_device()``, which
 ``wp.set_device`` and ``wp.ScopedDevice`` set).
 """
@@ -26,6 +29,7 @@ from .binding import bind_mesh, binding_report
 from .deform import make_deformer
 from .errors import InputError, WarpdeformError
 from .jobs import bake, bind_layer, compare
+from .jobs.render import render
 from .types import (
     AttachmentBinding,
     AttachmentSettings,
@@ -59,4 +63,5 @@ __all__ = [
     "binding_report",
     "compare",
     "make_deformer",
+    "render",
 ]

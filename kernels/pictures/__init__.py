@@ -1,0 +1,1 @@
+"""Warp device code of warpdeform.pictures: per-vertex metrics for heat maps."""
