@@ -1,4 +1,4 @@
-"""Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``.
+"""Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``, ``warpdeform render``.
 
 Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim,
 joint or option; nothing written), 128 + the signal's number when stopped by SIGINT (130), SIGHUP
@@ -17,6 +17,7 @@ import sys
 from importlib import resources
 
 from warpdeform.errors import InputError
+from warpdeform.jobs.sheet import add_binding_picture_args, add_sheet_args
 from warpdeform.jobs.signals import exit_status, terminate_as_interrupt
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES
 from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE, AttachmentSettings
@@ -257,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     bind.add_argument("--report", action="store_true", help="print the binding-quality report per mesh")
     add_device_args(bind)
     add_writer_args(bind, "BINDING", quiet="no progress bar, no summary line", json="print a JSON report (quality included) on stdout")
+    add_binding_picture_args(bind)
 
     compare = sub.add_parser(
         "compare",
@@ -274,6 +276,48 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--json", action="store_true", help="print the full report as JSON")
     add_bind_mode_arg(compare)
     add_joint_args(compare)
+    add_sheet_args(compare)
+
+    render = sub.add_parser(
+        "render",
+        help="render a still, an animation or a turntable of the deformed (or baked) meshes",
+        description="Render every mesh of INPUT offscreen into a PNG (one frame), a GIF or an MP4 (a frame range, "
+        "or a turntable of one frame): deformed live with --method attach/lbs/dqs, or the stage's own points with "
+        "--method baked (any USD point cache). The camera is a USD Camera prim at each frame's time, or one "
+        "framing of the whole range's bounds. Nothing is written on a refusal.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    render.add_argument(
+        "input", nargs="?", metavar="INPUT", type=_nonempty,
+        help="USD file; default: the packaged example " + EXAMPLE_NAME,
+    )
+    render.add_argument(
+        "-o", "--output", metavar="OUTPUT", type=_nonempty,
+        help="picture to write: .png (one frame), .gif or .mp4 (a range or a turntable); default: INPUT_STEM.png "
+        "(.gif for a range or a turntable) beside INPUT (in the current folder for the packaged example)",
+    )
+    render.add_argument(
+        "--frames", metavar="FRAMESPEC", type=_nonempty,
+        help="time codes to render, as usdrecord spells them (24, 1:48, 1:48x2); default: the stage's start for "
+        ".png, its whole range for .gif/.mp4 (no animation keys added between frames)",
+    )
+    render.add_argument("--camera", metavar="PRIM", type=_nonempty,
+                        help="a UsdGeom.Camera prim path, evaluated at each frame; default: one automatic framing "
+                        "of every frame's bounds")
+    render.add_argument("--size", metavar="WxH", default="1280x720", type=_nonempty, help="image size in pixels")
+    render.add_argument("--method", choices=["attach", "lbs", "dqs", "baked"], default="attach",
+                        help="attach/lbs/dqs: deform live; baked: the stage's own points (no skinning)")
+    render.add_argument("--color", metavar="MODE", default="none", type=_nonempty,
+                        help="none (clay), bone (the binding's bone per vertex) or metric:NAME with NAME one of "
+                        "edge-strain (%%), distance-to-lbs (scene units), bulge (%%), volume (%%); README.md defines them")
+    render.add_argument("--skeleton", action="store_true", help="overlay bones and joints")
+    render.add_argument("--turntable", metavar="N", type=int, default=0,
+                        help="N views of one frame, turned about the up axis (.gif/.mp4)")
+    render.add_argument("--device", default="cpu", type=_nonempty, help="Warp device: cpu or cuda:0")
+    render.add_argument("--verbose", action="store_true",
+                        help="on a refusal, also print every diagnostic USD issued while reading the input")
+    render.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
+    render.add_argument("--quiet", action="store_true", help="no summary line")
     return parser
 
 
@@ -309,25 +353,66 @@ def _bake(args) -> int:
 
 
 def _compare(args) -> int:
-    from .jobs import compare
-    from .quality import format_table
+    from warpdeform.jobs import compare
+    from warpdeform.jobs.sheet import run_sheet, sheet_params
+    from warpdeform.quality import format_table
 
-    report = compare(args.input, frames=args.frames, methods=_methods(args.methods), device=args.device,
+    # The sheet's options are checked before any work, so a bad --sheet costs nothing.
+    sheet = sheet_params(args)
+    methods = sheet.methods if sheet is not None else _methods(args.methods)
+    report = compare(args.input, frames=args.frames, methods=methods, device=args.device,
                      settings=joint_settings(args), bind_mode=args.bind, max_samples=args.max_samples)
-    print(json.dumps(report, indent=2, default=float) if args.json else format_table(report))
+    written = run_sheet(sheet, report=report) if sheet is not None else None
+    if args.json:
+        print(json.dumps({**report, "sheet": written} if written is not None else report, indent=2, default=float))
+    else:
+        print(format_table(report))
+        if written is not None:
+            print(f"sheet of {len(written['frames'])} frames -> {written['output']}")
+    return 0
+
+
+def _render(args) -> int:
+    from warpdeform.jobs.render import default_render_path, render
+
+    input_path = args.input
+    output_path = args.output
+    if input_path is None:
+        input_path = example_path()
+    if output_path is None:
+        # A range (START:END) or a turntable is an animation; a single time code a still.
+        animated = bool(args.turntable) or (args.frames is not None and ":" in args.frames)
+        folder = os.getcwd() if args.input is None else None
+        output_path = default_render_path(input_path, animated=animated, folder=folder)
+    pictures = render(input_path, output_path, frames=args.frames, camera=args.camera, size=args.size,
+                      method=args.method, color=args.color, skeleton=args.skeleton, turntable=args.turntable,
+                      device=args.device, force=args.force)
+    if not args.quiet:
+        count = 1 if pictures.ndim == 3 else len(pictures)
+        height, width = pictures.shape[-3:-1]
+        print(f"rendered {count} frame{'s' if count != 1 else ''} ({width}x{height}) with {args.method} "
+              f"-> {os.path.abspath(output_path)}")
     return 0
 
 
 def _bind(args) -> int:
     from dataclasses import asdict
 
-    from .jobs import bind_layer
+    from warpdeform.jobs import bind_layer
+    from warpdeform.jobs.sheet import binding_picture_path, run_binding_picture
 
+    # The picture's path and size are checked before any work.
+    picture = binding_picture_path(args)
     show_progress = not (args.quiet or args.json) and sys.stderr.isatty()
     report = bind_layer(args.input, args.output, mode=args.mode, device=args.device, force=args.force,
                         progress=show_progress)
+    drawn = None
+    if picture is not None:
+        # From the layer bind just wrote, so the picture shows the stored binding.
+        drawn = run_binding_picture(report.output, picture[0], device=args.device, size=picture[1], checked=True)
     if args.json:
-        print(json.dumps(asdict(report), indent=2))
+        print(json.dumps({**asdict(report), "picture": drawn} if drawn is not None else asdict(report), indent=2,
+                         default=float))
         return 0
     if args.report:
         print(report.table())
@@ -335,6 +420,8 @@ def _bind(args) -> int:
         for warning in report.warnings:
             print(f"warning: {warning}", file=sys.stderr)
         print(report.summary())
+        if drawn is not None:
+            print(f"binding picture -> {drawn.get('output', picture[0])}")
     return 0
 
 
@@ -352,6 +439,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _compare(args)
             if args.command == "bind":
                 return _bind(args)
+            if args.command == "render":
+                return _render(args)
             raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)
