@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from warpdeform.errors import InputError
+from warpdeform.files import atomic_output
 from warpdeform.jobs.common import check_input_file, output_beside, start_job
 from warpdeform.jobs.times import time_grid
 
@@ -346,17 +347,13 @@ def _usd_camera(prim, time: float, camera_type):
 
 
 def _write_pictures(output: str, images: list[np.ndarray], fps: float) -> None:
-    """Write to a temporary beside ``output`` (the layer writers' naming, see
-    :func:`warpdeform.usd.layers.temporary_path`) and rename it onto ``output`` once complete; the
-    temporary is removed on any error or signal."""
+    """Write through :func:`warpdeform.files.atomic_output`: a temporary beside ``output``, renamed onto
+    it once complete, removed on any error or signal (stale ones of killed runs removed first)."""
     import imageio.v2 as imageio_v2
     import imageio.v3 as imageio_v3
 
-    from warpdeform.usd.layers import temporary_path
-
     extension = os.path.splitext(output)[1].lower()
-    temporary = temporary_path(output, extension=extension)
-    try:
+    with atomic_output(output, extension=extension) as temporary:
         if extension == ".png":
             imageio_v3.imwrite(temporary, images[0], extension=".png")
         elif extension == ".gif":
@@ -368,11 +365,6 @@ def _write_pictures(output: str, images: list[np.ndarray], fps: float) -> None:
                                        macro_block_size=2, pixelformat="yuv420p", quality=8) as writer:
                 for image in images:
                     writer.append_data(image)
-        os.replace(temporary, output)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.remove(temporary)
-        raise
 
 
 # -- scenes ---------------------------------------------------------------------------------------

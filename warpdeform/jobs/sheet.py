@@ -22,14 +22,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import socket
-import tempfile
 import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from warpdeform.errors import InputError
+from warpdeform.files import atomic_output
 
 __all__ = [
     "MAX_SHEET_ROWS",
@@ -241,32 +240,14 @@ def binding_picture_path(args) -> tuple[str, tuple[int, int]] | None:
 
 
 def write_png(image: np.ndarray, output: str) -> int:
-    """Write ``image`` ((H, W, 3) uint8) to ``output`` atomically: a hidden temporary in the same folder
-    (so the rename never crosses file systems), renamed over ``output`` only once complete; removed on
-    any failure or interrupt. Returns the file's size in bytes."""
+    """Write ``image`` ((H, W, 3) uint8) to ``output`` through :func:`warpdeform.files.atomic_output` (a
+    hidden temporary in the same folder, renamed over ``output`` only once complete, removed on any
+    failure or interrupt). Returns the file's size in bytes."""
     from PIL import Image
 
-    folder, name = os.path.split(os.path.abspath(output))
-    fd, temporary = tempfile.mkstemp(prefix=f".{name}.warpdeform-{os.getpid()}@{socket.gethostname()}.",
-                                     suffix=".tmp.png", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            Image.fromarray(np.ascontiguousarray(image, np.uint8)).save(stream, format="PNG", optimize=True)
-        os.chmod(temporary, 0o666 & ~_umask())
-        os.replace(temporary, output)
-    except BaseException:
-        try:
-            os.unlink(temporary)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(output, extension=".png") as temporary:
+        Image.fromarray(np.ascontiguousarray(image, np.uint8)).save(temporary, format="PNG", optimize=True)
     return os.path.getsize(output)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 # ---------------------------------------------------------------------------------------------- scene

@@ -15,11 +15,8 @@ from __future__ import annotations
 
 import glob
 import os
-import re
-import socket
 import subprocess
 import sys
-import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -27,6 +24,7 @@ import numpy as np
 from pxr import Sdf, Tf, UsdGeom, UsdSkel, Vt
 
 from warpdeform.errors import InputError
+from warpdeform.files import remove_stale_temporaries, stale_temporaries, temporary_path
 from warpdeform.types import AttachmentBinding, Skeleton, SkinnedMesh
 from warpdeform.usd.stage import StageInfo
 from warpdeform.usd.stored_binding import write_stored_binding
@@ -61,7 +59,6 @@ written as text at the end, the one save that cannot be split: up to this many b
 layer takes 7.2 s to write on a 2-core VM, too long to make a stopped job wait)."""
 
 _CRATE_MAGIC = b"PXR-USDC"
-_TEMP_MARK = ".warpdeform-"
 
 # Run by a fresh interpreter (no fork: USD's and Warp's threads would not survive one): crate in, text out.
 _EXPORT_TEXT = r"""
@@ -77,59 +74,6 @@ except Tf.ErrorException as error:
     ok = False
 sys.exit(0 if ok else 1)
 """
-
-
-def _host_tag() -> str:
-    """This host's name as it appears in temporary names (letters, digits, ``_`` and ``-`` only)."""
-    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname()) or "host"
-
-
-def temporary_path(output_path: str, pid: int | None = None, extension: str | None = None) -> str:
-    """A fresh temporary name beside ``output_path``:
-    ``.<output name>.warpdeform-<pid>@<host>.<8 hex>.tmp<extension>`` (``extension``: the output's unless
-    given, one of :data:`OUTPUT_EXTENSIONS`). Hidden, so it is never taken for the output; the pid and
-    host let a later run for the same output tell a dead run's file (see :func:`stale_temporaries`) from
-    a live one's; the random part keeps two writers of one process apart."""
-    folder, name = os.path.split(os.path.abspath(output_path))
-    extension = os.path.splitext(name)[1] if extension is None else extension
-    pid = os.getpid() if pid is None else pid
-    return os.path.join(folder, f".{name}{_TEMP_MARK}{pid}@{_host_tag()}.{uuid.uuid4().hex[:8]}.tmp{extension}")
-
-
-def _process_alive(pid: int) -> bool:
-    if os.name == "nt":  # os.kill would terminate the process there, not probe it: keep its file
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # another user's process: alive
-        return True
-    except OSError:  # pid out of range and the like: no such process
-        return False
-    return True
-
-
-def stale_temporaries(output_path: str) -> list[str]:
-    """Temporaries of ``output_path`` left by runs on this host whose process is gone (killed, e.g. by
-    SIGKILL, before they could remove it). A temporary of a live process, of another host (a shared
-    folder) or of another output is never listed. A pid reused by an unrelated live process keeps its
-    temporary until that process ends."""
-    folder, name = os.path.split(os.path.abspath(output_path))
-    # Our own extensions, or the 6-character suffix of the file USD writes a text layer through.
-    extensions = "|".join(re.escape(extension) for extension in OUTPUT_EXTENSIONS) + r"|\.[A-Za-z0-9_]{6}"
-    pattern = re.compile(re.escape(f".{name}{_TEMP_MARK}") + r"(\d+)@" + re.escape(_host_tag())
-                         + r"\.[0-9a-f]{8}\.tmp(" + extensions + r")$")
-    try:
-        entries = os.listdir(folder)
-    except OSError:
-        return []
-    stale = []
-    for entry in sorted(entries):
-        match = pattern.match(entry)
-        if match and int(match.group(1)) != os.getpid() and not _process_alive(int(match.group(1))):
-            stale.append(os.path.join(folder, entry))
-    return stale
 
 
 @dataclass
@@ -164,13 +108,7 @@ class OverLayerWriter:
         self.output_path = os.path.abspath(self.output_path)
         folder = os.path.dirname(self.output_path)
         # Temporaries of this output that a killed run left behind (see stale_temporaries).
-        self.removed_stale: list[str] = []
-        for stale in stale_temporaries(self.output_path):
-            try:
-                os.remove(stale)
-            except OSError:
-                continue
-            self.removed_stale.append(stale)
+        self.removed_stale: list[str] = remove_stale_temporaries(self.output_path)
         # A text output is built as crate (saved in steps) and written as text on commit.
         self._text = os.path.splitext(self.output_path)[1].lower() == ".usda"
         self._text_path: str | None = None
