@@ -5,6 +5,7 @@ during set-up, and a crate output saved in steps reads back as one saved at once
 Refusals: exit status 2, exactly one stderr line naming the file or option, nothing written."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -158,7 +159,9 @@ def test_a_killed_run_leaves_a_temporary_the_next_run_removes(tmp_path, capfd):
     process.kill()
     process.communicate(timeout=START_SECONDS)
     left = _hidden(tmp_path)
-    assert len(left) == 1 and left[0].startswith(f".out.usdc.warpdeform-{process.pid}@") and left[0].endswith(".tmp.usdc")
+    # The temporary itself, or (killed inside a save) the side file USD saves it through, .tmp.XXXXXX.
+    assert len(left) == 1 and left[0].startswith(f".out.usdc.warpdeform-{process.pid}@"), left
+    assert re.search(r"\.tmp(\.usdc|\.[A-Za-z0-9_]{6})$", left[0]), left
     assert stale_temporaries(str(output)) == [str(tmp_path / left[0])]
 
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
