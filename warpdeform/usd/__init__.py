@@ -8,11 +8,13 @@ with their atomic save, and authoring the project's synthetic stages. Imports ``
 Modules, one job each: ``stage`` (open a stage, read its rigs, per-time transforms), ``mesh`` (one
 skinned Mesh prim), ``stored_binding`` (the binding's attributes, fingerprint, reading and authoring
 it), ``layers`` (the layer writers and their atomic save), ``author`` (synthetic stages), ``validate``
-(checks of every array and setting read, before any work, and the capture of USD's own diagnostics)
-and ``values`` (small helpers they share).
+(checks of every array and setting read, before any work, and the capture of USD's own diagnostics),
+``values`` (small helpers they share) and ``camera`` (a Camera prim as a sketch camera, importing
+``warpdeform.sketch.camera``).
 """
 
 from warpdeform.usd.author import author_skinned_stage
+from warpdeform.usd.camera import read_camera
 from warpdeform.usd.layers import OUTPUT_EXTENSIONS, BakeLayerWriter, BindingLayerWriter
 from warpdeform.usd.stage import (
     CONTROL_ATTRIBUTES,
@@ -36,4 +38,5 @@ __all__ = [
     "author_skinned_stage",
     "open_stage",
     "parse_frame_spec",
+    "read_camera",
 ]
