@@ -101,3 +101,48 @@ CONTRACTION_SLACK = 1e-6
 # linear interpolation along a cell edge cuts the corner of surfaces curved on the scale of a cell:
 # fingers of 1-2 cells' radius reach 0.46 cells on the randomised family).
 MARCHING_CUBES_SURFACE_CELLS = 0.5
+
+# Sketch camera (SKETCH.md section 1): our float64 pixel of a USD camera against
+# Gf.Frustum.ComputeViewMatrix() * ComputeProjectionMatrix() (float64 too, pixels of order 1000).
+FRUSTUM_PIXEL_ATOL = 1e-9
+
+# G-buffer (SKETCH.md 5.2) against a float64 NumPy Moller-Trumbore cast of the same rays:
+# - face ids agree on at least this fraction of pixels (the issue's 99.9 %);
+# - a disagreement is allowed only where the reference's hit lies this close (smallest barycentric) to
+#   a shared edge, where either face is right and float32 picks one;
+# - barycentrics: float32 ray-triangle round-off over triangles ~0.3 units across, amplified on grazing
+#   hits near the outline (1.8e-5 measured on the two-sphere test mesh);
+# - view depth relative to itself (float32 of an order-5 depth), and the hit positions projected back
+#   onto their pixel centres, in pixels.
+GBUFFER_FACE_AGREEMENT = 0.999
+GBUFFER_EDGE_TIE = 1e-4
+BARYCENTRIC_ATOL = 1e-4
+GBUFFER_DEPTH_RTOL = 1e-5
+GBUFFER_REPROJECTION_PX = 1e-3
+
+# Arc-length resampling of a finely drawn polyline (400 points on a circle of radius 100 px): the chord
+# between two samples falls short of their arc-length step where it cuts a polyline corner.
+STROKE_SPACING_RTOL = 1e-3
+
+# Sketch posing (SKETCH.md 9.1, 9.3; tests/test_sketch_pose.py): strokes synthesised from a known target
+# pose, solved from the rest pose.
+# - the projected solved joints against the projected target joints, pixels (the issue's 0.5 px; the
+#   arc-length correspondence of 256-sample strokes that cut the polyline's corners leaves ~0.1 px);
+# - the in-plane angle of every projected bone against the target's, degrees (the issue's 1 degree);
+# - a reachable target with stretch on (SKETCH.md 9.1: < 0.05 px), and the stretch factor it finds
+#   against the stroke's 1.25 in view_plane mode: the strokes' arc-length correspondence (~0.1 px over
+#   bones of 75-95 px) moves each factor by up to 0.2 % (sphere mode reaches a target a little inside a
+#   bone's length by tilting it in depth instead, so its factors are not compared);
+# - a stroke rotated rigidly about the chain root (SKETCH.md 9.3.4): exact up to the solver tolerance;
+# - knot moved away and back (SKETCH.md 9.3.5): the pose agrees to this many radians.
+POSE_JOINT_PX = 0.5
+POSE_ANGLE_DEGREES = 1.0
+POSE_STRETCH_PX = 0.05
+POSE_STRETCH_RTOL = 3e-3
+POSE_EXACT_PX = 1e-3
+KNOT_IDEMPOTENCE_RAD = 1e-8
+# - SKETCH.md 9.1's curve_px_max of an exactly reachable target (its "< 1 px"), with strokes whose
+#   knots are the joints joined by straight segments (knot_type "polyline"): a Catmull-Rom curve through
+#   a polyline drawn with sharp corners bulges up to 1.9 px between its knots, which the curve metric
+#   would charge the solver for (0.09 px measured with polyline knots).
+POSE_CURVE_PX = 1.0
