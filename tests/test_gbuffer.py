@@ -203,6 +203,24 @@ def test_lookup_by_ray_returns_faces_vertices_and_bones(device, make_camera):
     assert query.lookup(samples).face_vertex_bone is None
 
 
+@pytest.mark.parametrize("make_camera", [perspective_camera, orthographic_camera], ids=["perspective", "orthographic"])
+def test_cast_without_a_render_equals_the_rendered_lookup(device, make_camera):
+    """Verify RasterQuery.cast (exact rays for the samples only, no G-buffer) gives exactly what the
+    ray lookup of a fresh render gives, also after the mesh is deformed and refit."""
+    points, faces = two_spheres()
+    bones = vertex_bones(points)
+    camera = make_camera()
+    query = RasterQuery(points, faces, device=device)
+    samples = _stroke_samples(camera)
+    for _ in range(2):
+        cast = query.cast(camera, samples, vertex_bone=bones)
+        looked = query.render(camera).lookup(samples, vertex_bone=bones)
+        assert cast.hit.any()
+        for name in ("face", "barycentric", "position", "depth", "face_vertex", "face_vertex_bone"):
+            np.testing.assert_array_equal(getattr(cast, name), getattr(looked, name))
+        query.update(_deformed(points))
+
+
 def test_lookup_by_texel_reads_the_containing_pixel(device):
     """Verify texel lookup returns the G-buffer entry at floor(sample), and misses outside the image."""
     points, faces = two_spheres()

@@ -48,6 +48,7 @@ KERNELS = {
                "skin_lbs_kernel"},
     "rig": {"pose_bone_ends_kernel", "pose_dual_quaternion_kernel", "pose_joint_rotations_kernel"},
     "rigs": {"evaluate_capsule_union_kernel"},
+    "sketch": {"render_gbuffer_kernel", "query_surface_kernel", "sample_gbuffer_kernel", "find_silhouette_kernel"},
     "pictures": {"measure_edge_strain_kernel", "measure_fan_volume_change_kernel", "measure_point_distance_kernel",
                  "measure_skeleton_bulge_kernel"},
 }

@@ -1,7 +1,7 @@
 """``warpdeform pose`` (warpdeform.jobs.pose): the stroke document solved on a stage, written as a layer.
 
-The command is run through ``warpdeform.jobs.pose.main`` (the same parser ``warpdeform.cli`` wires in as
-``warpdeform pose``), once as ``python -m warpdeform.jobs.pose``. Strokes come from a known target pose of
+The command is run in-process through ``warpdeform.cli.main(["pose", ...])``, once as a real
+``python -m warpdeform pose`` process. Strokes come from a known target pose of
 the packaged arm, as in tests/test_sketch_pose.py.
 """
 
@@ -21,9 +21,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel
 from test_sketch_pose import ARM_ANGLES, TIME, document_dict, drawn, target_pose
 from tolerances import POSE_ANGLE_DEGREES, POSE_JOINT_PX, POSE_STRETCH_RTOL
 
-from warpdeform.cli import example_path
+from warpdeform.cli import example_path, main
 from warpdeform.jobs.bake import bake
-from warpdeform.jobs.pose import main
 from warpdeform.rig.pose import quat_multiply
 from warpdeform.sketch.camera import SketchCamera
 from warpdeform.sketch.document import SketchScene
@@ -36,7 +35,7 @@ CHAIN = ["shoulder", "shoulder/elbow", "shoulder/elbow/wrist"]
 
 
 def run(argv, capsys):
-    status = main([str(a) for a in argv])
+    status = main(["pose", *(str(a) for a in argv)])
     out, err = capsys.readouterr()
     return status, out, err
 
@@ -309,7 +308,7 @@ def test_unreadable_documents_exit_2(arm_files, tmp_path, capsys):
 def test_pose_runs_as_a_module(arm_files, tmp_path):
     doc = write_doc(tmp_path, "strokes.json", arm_document(arm_files))
     output = tmp_path / "posed.usda"
-    command = [sys.executable, "-m", "warpdeform.jobs.pose", str(arm_files["shot"]), "--strokes", doc, "-o", str(output)]
+    command = [sys.executable, "-m", "warpdeform", "pose", str(arm_files["shot"]), "--strokes", doc, "-o", str(output)]
     done = subprocess.run(command, capture_output=True, text=True, cwd="/")
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("posed 1 operation at time 1 (key)")
@@ -329,3 +328,17 @@ def test_explicit_camera_document_matches_the_prim(arm_files):
     assert isinstance(rebuilt, SketchCamera)
     points = np.array([[0.0, 12.0, 0.0], [5.8, 12.0, 1.0]])
     np.testing.assert_allclose(rebuilt.project(points)[0], camera.project(points)[0], rtol=0.0, atol=1e-9)
+
+
+def test_readme_document_example_is_valid():
+    """Verify the stroke document README.md shows under `warpdeform pose` passes the document's own
+    validation (a README example that drifted from the format would fail here)."""
+    from pathlib import Path
+
+    from warpdeform.sketch.document import SketchDocument
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("## `warpdeform pose`"):]
+    example = section[section.index("```json") + len("```json"):]
+    doc = SketchDocument.from_dict(json.loads(example[:example.index("```")]), label="README.md")
+    assert doc.width == 1280 and doc.camera.prim == "/Cam" and len(doc.operations) == 1

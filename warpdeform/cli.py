@@ -1,4 +1,5 @@
-"""Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``, ``warpdeform render``.
+"""Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``, ``warpdeform render``,
+``warpdeform pose``.
 
 Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim,
 joint or option; nothing written), 128 + the signal's number when stopped by SIGINT (130), SIGHUP
@@ -58,7 +59,7 @@ def _positive_int(value: str) -> int:
 
 # Options whose value may start with "-" (a negative frame such as -5:-1), which argparse would take for
 # an option unless written --frames=-5:-1; see _join_negative_values.
-_NEGATIVE_VALUE_OPTIONS = ("--frames",)
+_NEGATIVE_VALUE_OPTIONS = ("--frames", "--time")
 _NEGATIVE_VALUE = re.compile(r"^-[0-9.]")
 
 
@@ -318,7 +319,55 @@ def build_parser() -> argparse.ArgumentParser:
                         help="on a refusal, also print every diagnostic USD issued while reading the input")
     render.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
     render.add_argument("--quiet", action="store_true", help="no summary line")
+
+    pose = sub.add_parser(
+        "pose",
+        help="pose a skeleton from a stroke document into a new USD layer",
+        description="Solve the pose operations of DOC.json (SKETCH.md 7.1: camera, baseline and offset strokes) "
+        "on INPUT and write OUTPUT, a new layer that sublayers INPUT and holds the SkelAnimation's solved "
+        "rotations (and translations where bones stretch). INPUT is never modified.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    pose.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
+    pose.add_argument("--strokes", metavar="DOC.json", required=True, type=_nonempty, help="the stroke document")
+    pose.add_argument("-o", "--output", metavar="OUTPUT", type=_nonempty,
+                      help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.posed.usda beside INPUT")
+    pose.add_argument("--time", type=_finite_float, default=None, metavar="T",
+                      help="time code to solve and key at; default: the document's time")
+    pose.add_argument("--mode", choices=["key", "additive"], default=None,
+                      help="key: samples at the time; additive: the solved offset over every sample; default: "
+                      "the operations' options.output (key)")
+    add_device_args(pose)
+    pose.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
+    pose.add_argument("--quiet", action="store_true", help="no summary line")
+    pose.add_argument("--json", action="store_true",
+                      help="print a JSON report (residual per joint in pixels, iterations, times) instead of the summary")
     return parser
+
+
+def _finite_float(value: str) -> float:
+    """argparse type of a time code: a finite number."""
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+    if not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{value!r} is not finite")
+    return number
+
+
+def _pose(args) -> int:
+    from warpdeform.jobs.pose import pose_layer
+
+    report = pose_layer(args.input, args.strokes, args.output, time=args.time, mode=args.mode, device=args.device,
+                        force=args.force)
+    if args.json:
+        print(json.dumps(report.to_json_dict(), indent=2, default=float))
+    elif not args.quiet:
+        for warning in report.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        print(report.summary())
+    return 0
 
 
 def _bake(args) -> int:
@@ -441,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _bind(args)
             if args.command == "render":
                 return _render(args)
+            if args.command == "pose":
+                return _pose(args)
             raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)

@@ -21,16 +21,12 @@ What the layer holds, per ``--mode``:
 (document, stage, camera prim, joint names) raises one-line :class:`~warpdeform.errors.InputError`
 before any output exists; the input file is only ever opened for reading.
 
-CLI: :func:`add_pose_parser` and :func:`run_pose` (for ``warpdeform.cli``); ``python -m
-warpdeform.jobs.pose`` runs the same command on its own.
+CLI: ``warpdeform pose`` (:mod:`warpdeform.cli` parses the options and calls :func:`pose_layer`).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import sys
 import time as _time
 from dataclasses import asdict, dataclass, field
 
@@ -43,7 +39,7 @@ from warpdeform.rig.pose import quat_multiply
 from warpdeform.sketch.document import OUTPUT_MODES, SketchDocument, SketchScene, evaluate_document
 from warpdeform.usd.layers import OverLayerWriter
 
-__all__ = ["PoseLayerWriter", "PoseReport", "add_pose_parser", "default_pose_path", "main", "pose_layer", "run_pose"]
+__all__ = ["PoseLayerWriter", "PoseReport", "default_pose_path", "pose_layer"]
 
 STRETCH_EPSILON = 1e-9
 """A chain joint whose translation changed by more than this (relative) was stretched (or, as a chain root
@@ -299,95 +295,3 @@ def _scaled(values, factor: dict[int, float]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- CLI
-
-def _time_code(value: str) -> float:
-    try:
-        number = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not np.isfinite(number):
-        raise argparse.ArgumentTypeError(f"{value!r} is not finite")
-    return number
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as a one-line InputError (exit 2), as ``warpdeform.cli``'s does."""
-
-    def error(self, message):
-        raise InputError(f"{self.prog}: {message}")
-
-
-def _nonempty(value: str) -> str:
-    if not value.strip():
-        raise argparse.ArgumentTypeError("empty value")
-    return value
-
-
-def add_pose_parser(subparsers) -> argparse.ArgumentParser:
-    """Add the ``pose`` subcommand to ``subparsers`` (``warpdeform.cli.build_parser``'s) and return it."""
-    pose = subparsers.add_parser(
-        "pose",
-        help="pose a skeleton from a stroke document into a new USD layer",
-        description="Solve the pose operations of DOC.json (SKETCH.md 7.1: camera, baseline and offset strokes) "
-        "on INPUT and write OUTPUT, a new layer that sublayers INPUT and holds the SkelAnimation's solved "
-        "rotations (and translations where bones stretch). INPUT is never modified.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    pose.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
-    pose.add_argument("--strokes", metavar="DOC.json", required=True, type=_nonempty, help="the stroke document")
-    pose.add_argument("-o", "--output", metavar="OUTPUT", type=_nonempty,
-                      help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.posed.usda beside INPUT")
-    pose.add_argument("--time", type=_time_code, default=None, metavar="T",
-                      help="time code to solve and key at; default: the document's time")
-    pose.add_argument("--mode", choices=list(OUTPUT_MODES), default=None,
-                      help="key: samples at the time; additive: the solved offset over every sample; default: "
-                      "the operations' options.output (key)")
-    pose.add_argument("--device", default="cpu", type=_nonempty, help="Warp device: cpu or cuda:0")
-    pose.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
-    pose.add_argument("--quiet", action="store_true", help="no summary line")
-    pose.add_argument("--json", action="store_true",
-                      help="print a JSON report (residual per joint in pixels, iterations, times) instead of the summary")
-    pose.add_argument("--verbose", action="store_true",
-                      help="on a refusal, also print every diagnostic USD issued while reading the input")
-    return pose
-
-
-def run_pose(args) -> int:
-    """Run a parsed ``pose`` command; returns 0 (errors propagate as InputError for the CLI's exit 2)."""
-    report = pose_layer(args.input, args.strokes, args.output, time=args.time, mode=args.mode, device=args.device,
-                        force=args.force)
-    if args.json:
-        print(json.dumps(report.to_json_dict(), indent=2, default=float))
-    elif not args.quiet:
-        for warning in report.warnings:
-            print(f"warning: {warning}", file=sys.stderr)
-        print(report.summary())
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m warpdeform.jobs.pose INPUT --strokes DOC.json ...``: the ``pose`` command on its own, with
-    the CLI's exit statuses (2 and one line on bad input, 128 + signal when stopped)."""
-    from warpdeform.jobs.signals import exit_status, terminate_as_interrupt
-
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        with terminate_as_interrupt():
-            parser = _Parser(prog="warpdeform")
-            sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-            add_pose_parser(sub)
-            return run_pose(parser.parse_args(["pose", *argv]))
-    except InputError as error:
-        print(f"warpdeform: error: {error}", file=sys.stderr)
-        if "--verbose" in argv:
-            for detail in error.details:
-                print(f"warpdeform: usd: {detail}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as interrupt:
-        print("warpdeform: interrupted" + (f" ({interrupt})" if getattr(interrupt, "signum", None) else ""),
-              file=sys.stderr)
-        return exit_status(interrupt)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

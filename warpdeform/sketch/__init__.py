@@ -1,13 +1,38 @@
-"""Sketch interface, first half (SKETCH.md): the camera, the raster query (G-buffer) and strokes.
+"""Sketch posing (SKETCH.md): the camera, the raster query (G-buffer), strokes, chain selection, the pose
+solve and the stroke document.
 
-Modules: ``camera`` (:class:`SketchCamera`: project, unproject, pixel rays; USD camera prims are read by
-:func:`warpdeform.usd.read_camera`), ``gbuffer`` (:class:`RasterQuery`: the refit ``wp.Mesh``, its
-G-buffer renders and stroke lookups, kernels in ``warpdeform.kernels.sketch``) and ``strokes``
-(:class:`Stroke`, knots, resampling and the :class:`Operation` that stores its input pose).
+Modules, in the data's order: ``camera`` (:class:`SketchCamera`: project, unproject, pixel rays; USD
+camera prims are read by :func:`warpdeform.usd.read_camera`), ``gbuffer`` (:class:`RasterQuery`: the
+refit ``wp.Mesh``, its G-buffer renders and stroke lookups, kernels in ``warpdeform.kernels.sketch``),
+``strokes`` (:class:`Stroke`, knots, resampling and the :class:`Operation` that stores its input pose),
+``chain`` (:func:`select_chain`: baseline stroke -> joints), ``pose`` (:func:`solve_chain_pose`) and
+``document`` (:class:`SketchDocument`, the JSON file; :class:`SketchScene`, a stage ready to solve on;
+:func:`evaluate_document`). ``warpdeform pose`` (``warpdeform.jobs.pose``) writes the result as a layer.
 """
 
 from warpdeform.sketch.camera import PROJECTIONS, SketchCamera
+from warpdeform.sketch.chain import SELECT_MODES, ChainSelection, select_chain
+from warpdeform.sketch.document import (
+    OUTPUT_MODES,
+    OperationResult,
+    SketchDocument,
+    SketchScene,
+    evaluate_document,
+    pose_from_strokes,
+    solve_operation,
+)
 from warpdeform.sketch.gbuffer import BACKGROUND_DEPTH, LOOKUP_MODES, GBuffer, RasterQuery, SurfacePoints
+from warpdeform.sketch.pose import (
+    AXES,
+    CORRESPONDENCES,
+    DEPTH_MODES,
+    SOLVERS,
+    JointPose,
+    PoseOptions,
+    PoseResult,
+    StretchOptions,
+    solve_chain_pose,
+)
 from warpdeform.sketch.strokes import (
     CATMULL_ROM_ALPHA,
     Operation,
@@ -23,22 +48,41 @@ from warpdeform.sketch.strokes import (
 )
 
 __all__ = [
+    "AXES",
     "BACKGROUND_DEPTH",
     "CATMULL_ROM_ALPHA",
+    "CORRESPONDENCES",
+    "DEPTH_MODES",
     "LOOKUP_MODES",
+    "OUTPUT_MODES",
     "PROJECTIONS",
+    "SELECT_MODES",
+    "SOLVERS",
+    "ChainSelection",
     "GBuffer",
+    "JointPose",
     "Operation",
+    "OperationResult",
+    "PoseOptions",
+    "PoseResult",
     "RasterQuery",
     "SketchCamera",
+    "SketchDocument",
+    "SketchScene",
     "SolveInput",
+    "StretchOptions",
     "Stroke",
     "SurfacePoints",
     "catmull_rom",
     "catmull_rom_parameters",
     "clean_polyline",
+    "evaluate_document",
     "fit_knots",
     "orient_offset",
     "polyline_frame",
+    "pose_from_strokes",
     "resample_polyline",
+    "select_chain",
+    "solve_chain_pose",
+    "solve_operation",
 ]

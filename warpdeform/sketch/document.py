@@ -512,9 +512,8 @@ class SketchScene:
 
     def surface_points(self, pose: JointPose, time: float, camera: SketchCamera, pixels: np.ndarray):
         """The baseline samples' :class:`SurfacePoints` on the mesh posed by ``pose`` (exact ray lookup)."""
-        query = self.raster_query(pose, time)
-        gbuffer = query.render(camera)
-        return gbuffer.lookup(pixels, vertex_bone=self.binding().vertex_bone)
+        # Exact rays for the samples only: a whole G-buffer render cost ~30 ms at 1280x720 on the CPU.
+        return self.raster_query(pose, time).cast(camera, pixels, vertex_bone=self.binding().vertex_bone)
 
     def camera(self, spec: CameraSpec, width: int, height: int, time: float, *, label: str = "document") -> SketchCamera:
         """The document's camera at ``time``: the prim when given (refused when the stage lacks it), else

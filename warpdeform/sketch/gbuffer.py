@@ -183,6 +183,12 @@ class RasterQuery:
         launch_range(render_pixel_face_kernel, count, [self.mesh.id, put_camera(camera)], [out], self.device)
         return out
 
+    def cast(self, camera: SketchCamera, pixels, *, vertex_bone=None) -> SurfacePoints:
+        """Surface points under stroke samples by exact rays of ``camera`` against the mesh as it is now,
+        without rendering a G-buffer (what :meth:`GBuffer.lookup`'s ``"ray"`` mode gives, for a few hundred
+        samples instead of every pixel). Arguments as :meth:`GBuffer.lookup`."""
+        return _surface_lookup(self, pixels, vertex_bone, query_surface_kernel, [self.mesh.id, put_camera(camera)])
+
     def _latest(self) -> GBuffer:
         if self._last is None:
             raise WarpdeformError("no G-buffer yet: call render(camera) first")
@@ -287,47 +293,12 @@ class GBuffer:
             raise InputError(f"lookup mode: {mode!r} is not one of {', '.join(LOOKUP_MODES)}")
         if mode == "ray" and self.stale:
             raise WarpdeformError("lookup: the mesh was updated after this G-buffer was rendered; render again")
-        samples = np.asarray(pixels, dtype=np.float64).reshape(-1, 2) if np.size(pixels) else np.zeros((0, 2))
-        if not np.all(np.isfinite(samples)):
-            raise InputError("lookup: stroke sample positions must be finite")
-        count = len(samples)
-        device = self.device
-        if vertex_bone is None:
-            bones = np.zeros(0, np.int32)
-        else:
-            bones = vertex_bone if isinstance(vertex_bone, wp.array) else np.asarray(vertex_bone, np.int32)
-        if vertex_bone is not None and len(bones) != self.query.point_count:
-            raise InputError(f"vertex_bone: expected {self.query.point_count} entries, got {len(bones)}")
-        sample_pixel = to_device(samples, wp.vec2, device)
-        bone_array = as_device(bones, wp.int32, device)
-        outputs = [
-            wp.empty(count, dtype=wp.int32, device=device),
-            wp.empty(count, dtype=wp.vec2, device=device),
-            wp.empty(count, dtype=wp.vec3, device=device),
-            wp.empty(count, dtype=float, device=device),
-            wp.empty((count, 3), dtype=wp.int32, device=device),
-            wp.empty((count, 3), dtype=wp.int32, device=device),
-        ]
-        if count:
-            mesh = self.query.mesh.id
-            if mode == "ray":
-                inputs = [mesh, self._device_camera, sample_pixel, bone_array]
-                wp.launch(query_surface_kernel, dim=count, inputs=inputs, outputs=outputs, device=device)
-            else:
-                inputs = [mesh, self.width, self.height, self.face_array, self.barycentric_array, self.depth_array,
-                          self.position_array, sample_pixel, bone_array]
-                wp.launch(sample_gbuffer_kernel, dim=count, inputs=inputs, outputs=outputs, device=device)
-        face, barycentric, position, depth, face_vertex, face_bone = (to_host(a) for a in outputs)
-        return SurfacePoints(
-            pixels=samples,
-            face=face,
-            barycentric=barycentric.reshape(count, 2),
-            position=position.reshape(count, 3),
-            depth=depth,
-            hit=face >= 0,
-            face_vertex=face_vertex.reshape(count, 3),
-            face_vertex_bone=None if vertex_bone is None else face_bone.reshape(count, 3),
-        )
+        if mode == "ray":
+            return _surface_lookup(self.query, pixels, vertex_bone, query_surface_kernel,
+                                   [self.query.mesh.id, self._device_camera])
+        return _surface_lookup(self.query, pixels, vertex_bone, sample_gbuffer_kernel,
+                               [self.query.mesh.id, self.width, self.height, self.face_array, self.barycentric_array,
+                                self.depth_array, self.position_array])
 
     def silhouette_mask(self) -> np.ndarray:
         """(height, width) bool silhouette pixels (:mod:`warpdeform.kernels.sketch.gbuffer`'s rule: a hit pixel
@@ -346,3 +317,41 @@ class GBuffer:
         """(s, 2) int32 (x, y) pixel indices of :meth:`silhouette_mask`, row-major order (centres at +0.5)."""
         ys, xs = np.nonzero(self.silhouette_mask())
         return np.stack([xs, ys], axis=1).astype(np.int32)
+
+
+def _surface_lookup(query: RasterQuery, pixels, vertex_bone, kernel, leading_inputs: list) -> SurfacePoints:
+    """Validate stroke samples (and ``vertex_bone``) and launch a lookup ``kernel`` (the exact-ray or the
+    texel one) whose inputs are ``leading_inputs`` then the samples and the bones."""
+    samples = np.asarray(pixels, dtype=np.float64).reshape(-1, 2) if np.size(pixels) else np.zeros((0, 2))
+    if not np.all(np.isfinite(samples)):
+        raise InputError("lookup: stroke sample positions must be finite")
+    count = len(samples)
+    device = query.device
+    if vertex_bone is None:
+        bones = np.zeros(0, np.int32)
+    else:
+        bones = vertex_bone if isinstance(vertex_bone, wp.array) else np.asarray(vertex_bone, np.int32)
+    if vertex_bone is not None and len(bones) != query.point_count:
+        raise InputError(f"vertex_bone: expected {query.point_count} entries, got {len(bones)}")
+    outputs = [
+        wp.empty(count, dtype=wp.int32, device=device),
+        wp.empty(count, dtype=wp.vec2, device=device),
+        wp.empty(count, dtype=wp.vec3, device=device),
+        wp.empty(count, dtype=float, device=device),
+        wp.empty((count, 3), dtype=wp.int32, device=device),
+        wp.empty((count, 3), dtype=wp.int32, device=device),
+    ]
+    if count:
+        inputs = [*leading_inputs, to_device(samples, wp.vec2, device), as_device(bones, wp.int32, device)]
+        wp.launch(kernel, dim=count, inputs=inputs, outputs=outputs, device=device)
+    face, barycentric, position, depth, face_vertex, face_bone = (to_host(a) for a in outputs)
+    return SurfacePoints(
+        pixels=samples,
+        face=face,
+        barycentric=barycentric.reshape(count, 2),
+        position=position.reshape(count, 3),
+        depth=depth,
+        hit=face >= 0,
+        face_vertex=face_vertex.reshape(count, 3),
+        face_vertex_bone=None if vertex_bone is None else face_bone.reshape(count, 3),
+    )
