@@ -105,29 +105,42 @@ def progress_bar(enabled: bool, total: int, description: str, unit: str):
     return tqdm(total=total, unit=unit, desc=description, leave=False, dynamic_ncols=True)
 
 
-def check_output_path(input_path: str, output_path: str, *, force: bool) -> str:
-    """Validate where a job may write, before any work. Returns the absolute output path.
+def check_output_path(input_path: str | None, output_path: str, *, force: bool,
+                      extensions: tuple[str, ...] = OUTPUT_EXTENSIONS, option: str | None = None) -> str:
+    """Validate where a job may write (a layer, or with ``extensions`` a picture), before any work.
+    Returns the absolute output path.
+
+    Args:
+        input_path: the job's INPUT (the output may not be it), or None.
+        output_path: where to write.
+        force: an existing output may be replaced.
+        extensions: the extensions the output may end in (lower case).
+        option: the option that named the output (``--sheet``), to prefix the messages with.
 
     Raises:
-        InputError: wrong extension, output equals input, exists without ``force``, or the folder is
-            missing or not writable.
+        InputError: empty, wrong extension, output equals input, exists without ``force``, a folder, or
+            its folder is missing or not writable.
     """
+    named = f"{option} {output_path}" if option else f"{output_path}"
+    if not output_path:
+        raise InputError(f"{option or 'OUTPUT'}: empty file name")
     output = os.path.abspath(output_path)
     extension = os.path.splitext(output)[1].lower()
-    if extension not in OUTPUT_EXTENSIONS:
-        raise InputError(f"{output_path}: the output must end in {', '.join(OUTPUT_EXTENSIONS)}")
-    source = os.path.abspath(input_path)
-    if output == source or (os.path.exists(output) and os.path.exists(source) and os.path.samefile(output, source)):
-        raise InputError(f"{output_path}: the output is the input file; choose another -o OUTPUT")
-    if os.path.exists(output) and not force:
-        raise InputError(f"{output_path}: already exists (use --force to replace it)")
+    if extension not in extensions:
+        raise InputError(f"{named}: the output must end in {', '.join(extensions)}")
+    if input_path:
+        source = os.path.abspath(input_path)
+        if output == source or (os.path.exists(output) and os.path.exists(source) and os.path.samefile(output, source)):
+            raise InputError(f"{named}: the output is the input file; choose another output")
     if os.path.isdir(output):
-        raise InputError(f"{output_path}: is a folder")
+        raise InputError(f"{named}: is a folder")
+    if os.path.exists(output) and not force:
+        raise InputError(f"{named}: already exists (use --force to replace it)")
     folder = os.path.dirname(output)
     if not os.path.isdir(folder):
-        raise InputError(f"{folder}: the output folder does not exist")
+        raise InputError(f"{named}: the output folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{folder}: the output folder is not writable")
+        raise InputError(f"{named}: the output folder {folder} is not writable")
     return output
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from warpdeform.errors import InputError
 from warpdeform.files import atomic_output
-from warpdeform.jobs.common import check_input_file, output_beside, start_job
+from warpdeform.jobs.common import check_input_file, check_output_path, output_beside, start_job
 from warpdeform.jobs.times import time_grid
 
 __all__ = ["COLOR_MODES", "IMAGE_EXTENSIONS", "MAX_RENDER_FRAMES", "RENDER_METHODS", "default_render_path",
@@ -85,26 +85,9 @@ def parse_color(color: str) -> tuple[str, str | None]:
                      f"{', '.join(METRICS)})")
 
 
-def _check_image_output(input_path: str, output: str, *, force: bool) -> str:
-    """The absolute output path after the checks ``check_output_path`` makes for layers (extension,
-    not the input, exists only with ``force``, folder exists and is writable)."""
-    absolute = os.path.abspath(output)
-    extension = os.path.splitext(absolute)[1].lower()
-    if extension not in IMAGE_EXTENSIONS:
-        raise InputError(f"{output}: the output must end in {', '.join(IMAGE_EXTENSIONS)}")
-    source = os.path.abspath(input_path) if input_path else ""
-    if absolute == source or (os.path.exists(absolute) and os.path.exists(source) and os.path.samefile(absolute, source)):
-        raise InputError(f"{output}: the output is the input file; choose another -o OUTPUT")
-    if os.path.isdir(absolute):
-        raise InputError(f"{output}: is a folder")
-    if os.path.exists(absolute) and not force:
-        raise InputError(f"{output}: already exists (use --force to replace it)")
-    folder = os.path.dirname(absolute)
-    if not os.path.isdir(folder):
-        raise InputError(f"{folder}: the output folder does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{folder}: the output folder is not writable")
-    return absolute
+def _check_picture_output(input_path: str, output: str, *, force: bool) -> str:
+    """The absolute picture path after :func:`~warpdeform.jobs.common.check_output_path`'s checks."""
+    return check_output_path(input_path, output, force=force, extensions=IMAGE_EXTENSIONS)
 
 
 @dataclass
@@ -191,7 +174,7 @@ def render(
         if isinstance(input_path, (str, os.PathLike)):
             check_input_file(input_path)
             source_path = os.fspath(input_path)
-        output = _check_image_output(source_path, os.fspath(output), force=force)
+        output = _check_picture_output(source_path, os.fspath(output), force=force)
     animated_output = extension in (".gif", ".mp4")
     if turntable and output is not None and not animated_output:
         raise InputError(f"--turntable {turntable}: a turntable is an animation; write .gif or .mp4")

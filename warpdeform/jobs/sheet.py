@@ -29,6 +29,7 @@ import numpy as np
 
 from warpdeform.errors import InputError
 from warpdeform.files import atomic_output
+from warpdeform.jobs.common import check_output_path
 
 __all__ = [
     "MAX_SHEET_ROWS",
@@ -96,27 +97,14 @@ def add_binding_picture_args(parser: argparse.ArgumentParser) -> None:
 
 
 def check_picture_path(path: str, *, force: bool, option: str = "--sheet") -> str:
-    """Validate where a picture may be written, before any work; returns the absolute path.
+    """Validate where a picture may be written, before any work; returns the absolute path
+    (:func:`~warpdeform.jobs.common.check_output_path` with the picture extensions).
 
     Raises:
         InputError: not ``.png``, exists without ``force``, is a folder, or its folder is missing or not
             writable.
     """
-    if not path:
-        raise InputError(f"{option}: empty file name")
-    output = os.path.abspath(path)
-    if os.path.splitext(output)[1].lower() not in PICTURE_EXTENSIONS:
-        raise InputError(f"{option} {path}: the picture must end in {', '.join(PICTURE_EXTENSIONS)}")
-    if os.path.isdir(output):
-        raise InputError(f"{option} {path}: is a folder")
-    if os.path.exists(output) and not force:
-        raise InputError(f"{option} {path}: already exists (use --force to replace it)")
-    folder = os.path.dirname(output)
-    if not os.path.isdir(folder):
-        raise InputError(f"{option} {path}: the folder {folder} does not exist")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"{option} {path}: the folder {folder} is not writable")
-    return output
+    return check_output_path(None, path, force=force, extensions=PICTURE_EXTENSIONS, option=option)
 
 
 def _sheet_times(spec: str) -> list[float]:
