@@ -26,8 +26,9 @@ from tolerances import (
 
 from warpdeform.cli import example_path
 from warpdeform.errors import InputError
+from warpdeform.rigs import translation_matrix, tube_mesh
 from warpdeform.sketch.camera import SketchCamera
-from warpdeform.sketch.chain import select_chain_joints, tree_path
+from warpdeform.sketch.chain import select_chain, select_chain_joints, select_chain_surface, tree_path
 from warpdeform.sketch.document import (
     SketchDocument,
     SketchScene,
@@ -37,10 +38,20 @@ from warpdeform.sketch.document import (
 )
 from warpdeform.sketch.pose import JointPose, PoseOptions, StretchOptions, quat_to_matrix
 from warpdeform.sketch.strokes import Operation, Stroke
+from warpdeform.usd import author_skinned_stage
 
 TIME = 1.0
 ARM_ANGLES = {"shoulder": 25.0, "shoulder/elbow": -50.0}
 CHAIN_ANGLES = [15.0, -20.0, 25.0, -10.0, 30.0, -15.0]
+# The Y skeleton: a chest (the root) with two 3-joint arms in a T pose along x, 1 unit bones.
+Y_NAMES = ["chest", "chest/shoulder_l", "chest/shoulder_l/elbow_l", "chest/shoulder_l/elbow_l/hand_l",
+           "chest/shoulder_r", "chest/shoulder_r/elbow_r", "chest/shoulder_r/elbow_r/hand_r"]
+Y_PARENTS = np.array([-1, 0, 1, 2, 0, 4, 5])
+Y_X = np.array([0.0, -1.0, -2.0, -3.0, 1.0, 2.0, 3.0])
+Y_HAND_TO_HAND = [3, 2, 1, 0, 4, 5, 6]
+"""hand_l -> elbow_l -> shoulder_l -> chest -> shoulder_r -> elbow_r -> hand_r (chest: the common ancestor)."""
+Y_ANGLES = {1: 20.0, 2: -35.0, 4: -25.0, 5: 30.0}
+"""Both arms bent at the shoulder and elbow; the chest (which drives both arms) keeps its rotation."""
 
 
 def in_plane(degrees: float) -> np.ndarray:
@@ -80,6 +91,38 @@ def chain7(tmp_path_factory):
     path = write_chain_stage(tmp_path_factory.mktemp("chain7") / "chain7.usda", joint_x=np.arange(7.0), bend=0.0)
     scene = SketchScene(path, device="cpu")
     camera = SketchCamera.look_at([3.0, 0.0, 14.0], [3.0, 0.0, 0.0], size=(1280, 720), fov=0.8)
+    return scene, camera
+
+
+@pytest.fixture(scope="module")
+def ychest(tmp_path_factory):
+    """The Y skeleton (:data:`Y_NAMES`) skinned rigidly by one tube along x (each vertex to the bone it lies
+    on, by x), and a camera looking at it along -Z."""
+    path = str(tmp_path_factory.mktemp("ychest") / "ychest.usda")
+    positions = np.stack([Y_X, np.zeros(7), np.zeros(7)], axis=1)
+    rest_local = np.stack([translation_matrix(positions[j] - (positions[p] if p >= 0 else 0.0))
+                           for j, p in enumerate(Y_PARENTS)])
+    x = np.linspace(-3.5, 3.5, 43)
+    points, counts, indices, _ = tube_mesh(x, np.full_like(x, 0.4), np.full_like(x, 0.4), 16)
+    # The bone a point lies on is driven by its proximal joint: chest within a unit of the centre, then the
+    # shoulder, the elbow, and the hand's extension beyond x = +-3.
+    reach = np.minimum(np.floor(np.abs(points[:, 0])), 3).astype(int)
+    left = np.array([0, 1, 2, 3])[reach]
+    right = np.array([0, 4, 5, 6])[reach]
+    joint_indices = np.where(points[:, 0] < 0, left, right)[:, None].astype(np.int32)
+    rotations = np.zeros((1, 7, 4))
+    rotations[..., 3] = 1.0
+    author_skinned_stage(
+        path, root_name="Rig", joint_names=Y_NAMES, joint_bind=np.stack([translation_matrix(p) for p in positions]),
+        joint_rest_local=rest_local,
+        meshes=[{"name": "Body", "points": points, "face_vertex_counts": counts, "face_vertex_indices": indices,
+                 "joint_indices": joint_indices, "joint_weights": np.ones((len(points), 1), np.float32)}],
+        animation={"times": np.array([TIME]), "translations": rest_local[None, :, 3, :3], "rotations": rotations,
+                   "scales": np.ones((1, 7, 3))},
+        meters_per_unit=0.01, time_range=(TIME, TIME),
+    )
+    scene = SketchScene(path, device="cpu")
+    camera = SketchCamera.look_at([0.0, 0.0, 14.0], [0.0, 0.0, 0.0], size=(1280, 720), fov=0.8)
     return scene, camera
 
 
@@ -434,3 +477,138 @@ def test_document_round_trip_locks_chains_and_topology_hash_unlocks_them(chain7,
     stale["topology_hash"] = scene.topology_hash()
     _, _, _, results = evaluate_document(SketchDocument.from_dict(stale), scene)
     assert results[0].selection.mode == "explicit"
+
+
+def hand_to_hand(scene, camera, target, path=Y_HAND_TO_HAND):
+    """Baseline and offset strokes drawn along ``path`` of the rest and target poses, and their projected
+    joints (J, 2)."""
+    rest_px, _ = camera.project(scene.joint_world(scene.input_pose(TIME), TIME))
+    target_px, _ = camera.project(scene.joint_world(target, TIME))
+    return Stroke(drawn(rest_px[path])), Stroke(drawn(target_px[path])), rest_px, target_px
+
+
+@pytest.mark.parametrize("solver", ["greedy", "lm"])
+@pytest.mark.parametrize("select", ["surface", "joints"])
+def test_hand_to_hand_stroke_splits_at_the_chest(ychest, select, solver):
+    """SKETCH.md 4.1 B.4: a stroke from one hand across the chest to the other selects the tree path through
+    the chest, split there into two sub-chains anchored at it; both arms reach the target, the chest stays."""
+    scene, camera = ychest
+    pose = scene.input_pose(TIME)
+    target = target_pose(scene, Y_ANGLES)
+    baseline, offset, rest_px, target_px = hand_to_hand(scene, camera, target)
+    operation = Operation(input_pose=pose.to_local_transforms(), baseline=baseline, offset=offset)
+    selection, result, _ = solve_operation(scene, camera, operation, TIME, select=select,
+                                           options=PoseOptions(solver=solver))
+    assert selection.mode == select and selection.fallback is None
+    assert list(selection.joints) == Y_HAND_TO_HAND  # both arms, the chest once, in stroke order
+    assert selection.names == [Y_NAMES[j] for j in Y_HAND_TO_HAND]
+    assert selection.split and selection.ancestor == 0 and not selection.reversed
+    assert [list(c) for c in selection.sub_chains] == [[0, 1, 2, 3], [0, 4, 5, 6]]
+    assert list(result.chain) == Y_HAND_TO_HAND
+    check_recovered(result, target_px, Y_HAND_TO_HAND)
+    # The common ancestor is unmoved: its local transform and its projection.
+    np.testing.assert_array_equal(result.pose.rotations[0], pose.rotations[0])
+    np.testing.assert_array_equal(result.pose.translations[0], pose.translations[0])
+    np.testing.assert_allclose(result.joints_px[3], rest_px[0], rtol=0.0, atol=POSE_EXACT_PX)
+    assert result.metrics["bone_len_change_max"] < 1e-9
+    assert result.metrics["sub_chains"] == [[Y_NAMES[j] for j in (1, 2, 3)], [Y_NAMES[j] for j in (4, 5, 6)]]
+    # Drawn the other way (right hand first) the path runs the other way and solves the same pose.
+    back = Operation(input_pose=pose.to_local_transforms(), baseline=Stroke(baseline.points[::-1]),
+                     offset=Stroke(offset.points[::-1]))
+    selection_back, result_back, _ = solve_operation(scene, camera, back, TIME, select=select,
+                                                     options=PoseOptions(solver=solver))
+    assert list(selection_back.joints) == Y_HAND_TO_HAND[::-1] and selection_back.ancestor == 0
+    check_recovered(result_back, target_px, Y_HAND_TO_HAND[::-1])
+
+
+def test_recorded_hand_to_hand_path_is_reused(ychest):
+    """The resolved path locks into the document like a chain (SKETCH.md 4.1 C) and re-evaluates the same."""
+    scene, camera = ychest
+    target = target_pose(scene, Y_ANGLES)
+    baseline, offset, _, target_px = hand_to_hand(scene, camera, target)
+    operations = [{"id": "arms", "type": "pose", "baseline": baseline.points.tolist(),
+                   "offset": offset.points.tolist(), "options": {"select": "joints"}}]
+    document = SketchDocument.from_dict(document_dict(camera, scene.skeleton.path, operations))
+    _, _, first, results = evaluate_document(document, scene)
+    assert results[0].selection.split
+    document.record_chains(results)
+    locked = SketchDocument.from_dict(document.to_dict())
+    _, _, again, results = evaluate_document(locked, scene)
+    assert results[0].selection.mode == "explicit" and results[0].selection.ancestor == 0
+    assert list(results[0].selection.joints) == Y_HAND_TO_HAND
+    np.testing.assert_allclose(again.rotations, first.rotations, rtol=0.0, atol=1e-12)
+    check_recovered(results[0].result, target_px, Y_HAND_TO_HAND)
+
+
+def test_joints_mode_picks_the_hand_to_hand_path(ychest):
+    scene, camera = ychest
+    rest_px, _ = camera.project(scene.joint_world(scene.input_pose(TIME), TIME))
+    across = Stroke(drawn(rest_px[Y_HAND_TO_HAND])).resampled()[0]
+    assert list(select_chain_joints(rest_px, Y_PARENTS, across)) == Y_HAND_TO_HAND
+    assert list(select_chain_joints(rest_px, Y_PARENTS, across[::-1])) == Y_HAND_TO_HAND[::-1]
+    # Along one arm only (chest to hand), the monotone chain as before: root first, the stroke reversed.
+    arm_only = Stroke(drawn(rest_px[[3, 2, 1, 0]])).resampled()[0]
+    selection = select_chain(rest_px, Y_PARENTS, Y_NAMES, arm_only, select="joints")
+    assert list(selection.joints) == [0, 1, 2, 3] and selection.reversed and not selection.split
+    assert [list(c) for c in selection.sub_chains] == [[0, 1, 2, 3]]
+
+
+def test_surface_bones_across_the_chest_form_a_split_path():
+    """Mode A on synthetic hits (bone ids in stroke order): left forearm, upper arm and chest bone, then the
+    right arm's; a single-sample flicker is removed by the majority filter."""
+    from types import SimpleNamespace
+
+    # Bones of the Y skeleton: proximal and distal joints (the hands' extension bones: distal -1).
+    bone_joint = np.array([0, 1, 2, 3, 0, 4, 5, 6])
+    bone_child = np.array([1, 2, 3, -1, 4, 5, 6, -1])
+
+    def hits(sequence):
+        count = len(sequence)
+        return SimpleNamespace(
+            hit=np.ones(count, bool), barycentric=np.tile([[0.8, 0.1]], (count, 1)).astype(np.float32),
+            face_vertex_bone=np.repeat(np.array(sequence)[:, None], 3, axis=1).astype(np.int32),
+            face_vertex=np.zeros((count, 3), np.int32))
+
+    across = [2] * 10 + [1] * 10 + [0] * 6 + [4] * 6 + [5] * 4 + [1] + [5] * 5 + [6] * 10
+    joints, runs, hit_fraction, reason = select_chain_surface(hits(across), bone_joint, bone_child, Y_PARENTS)
+    assert reason is None and hit_fraction == 1.0
+    assert runs == [2, 1, 0, 4, 5, 6]
+    assert list(joints) == Y_HAND_TO_HAND
+    # Only the two forearms under the stroke: the bones skipped are filled in by the path through the chest.
+    joints, _, _, reason = select_chain_surface(hits([2] * 20 + [6] * 20), bone_joint, bone_child, Y_PARENTS)
+    assert reason is None and list(joints) == Y_HAND_TO_HAND
+    # The stroke's own direction sets the path's: right forearm first.
+    joints, _, _, reason = select_chain_surface(hits([6] * 20 + [2] * 20), bone_joint, bone_child, Y_PARENTS)
+    assert reason is None and list(joints) == Y_HAND_TO_HAND[::-1]
+
+
+@pytest.mark.parametrize("solver", ["greedy", "lm"])
+def test_hand_to_hand_with_stretch_and_move_root(ychest, solver):
+    """On a split path, stretch lengthens the chest's bones too (each moves only its own arm), and
+    move_root translates the chest (carrying both arms) at constant depth; the chest never turns."""
+    scene, camera = ychest
+    pose = scene.input_pose(TIME)
+    target = target_pose(scene, Y_ANGLES)
+    _, _, rest_px, target_px = hand_to_hand(scene, camera, target)
+
+    def polyline(px):
+        points = drawn(px[Y_HAND_TO_HAND])
+        return Stroke(points, knots=points, knot_type="polyline")
+
+    longer = target_px[0] + 1.25 * (target_px - target_px[0])  # scaled about the chest on screen
+    options = PoseOptions(correspondence="absolute", solver=solver, stretch=StretchOptions(enabled=True))
+    result = pose_from_strokes(scene, camera, polyline(rest_px), polyline(longer), time=TIME, select="joints",
+                               options=options)
+    assert result.metrics["joint_px_max"] < POSE_STRETCH_PX
+    assert np.linalg.norm(result.joints_px - longer[Y_HAND_TO_HAND], axis=1).max() < POSE_JOINT_PX
+    stretched = [k for k, j in enumerate(Y_HAND_TO_HAND) if j != 0]
+    np.testing.assert_allclose(result.stretch[stretched], 1.25, rtol=POSE_STRETCH_RTOL, atol=0.0)
+    np.testing.assert_array_equal(result.pose.scales, pose.scales)
+    np.testing.assert_array_equal(result.pose.rotations[0], pose.rotations[0])
+
+    shifted = target_px + np.array([30.0, 20.0])
+    moved = pose_from_strokes(scene, camera, polyline(rest_px), polyline(shifted), time=TIME, select="joints",
+                              options=PoseOptions(correspondence="absolute", solver=solver, move_root=True))
+    assert np.linalg.norm(moved.joints_px - shifted[Y_HAND_TO_HAND], axis=1).max() < POSE_JOINT_PX
+    assert moved.metrics["depth_change_max"] < 1e-9
+    np.testing.assert_array_equal(moved.pose.rotations[0], pose.rotations[0])

@@ -5,7 +5,7 @@ Modules, in the data's order: ``camera`` (:class:`SketchCamera`: project, unproj
 camera prims are read by :func:`warpdeform.usd.read_camera`), ``gbuffer`` (:class:`RasterQuery`: the
 refit ``wp.Mesh``, its G-buffer renders and stroke lookups, kernels in ``warpdeform.kernels.sketch``),
 ``strokes`` (:class:`Stroke`, knots, resampling and the :class:`Operation` that stores its input pose),
-``chain`` (:func:`select_chain`: baseline stroke -> joints), ``pose`` (:func:`solve_chain_pose`) and
+``chain`` (:func:`select_chain`: baseline stroke -> joints), ``pose`` (:func:`solve_chain_pose`; :func:`solve_path_pose` for a path through a common ancestor) and
 ``document`` (:class:`SketchDocument`, the JSON file; :class:`SketchScene`, a stage ready to solve on;
 :func:`evaluate_document`). ``warpdeform pose`` (``warpdeform.jobs.pose``) writes the result as a layer.
 """
@@ -32,6 +32,7 @@ from warpdeform.sketch.pose import (
     PoseResult,
     StretchOptions,
     solve_chain_pose,
+    solve_path_pose,
 )
 from warpdeform.sketch.strokes import (
     CATMULL_ROM_ALPHA,
@@ -85,4 +86,5 @@ __all__ = [
     "select_chain",
     "solve_chain_pose",
     "solve_operation",
+    "solve_path_pose",
 ]

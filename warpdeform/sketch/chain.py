@@ -12,13 +12,17 @@ Three ways, tried in this order by :func:`select_chain`:
   the path). A leaf's extension bone ends at the leaf joint itself. Falls back to the joints when fewer
   than 30 % of the samples hit, or the bones visited do not lie on one root-to-leaf path.
 - **joints** (mode B): the projected joints; for the 3 joints nearest each stroke end (within
-  ``max_px``), every ancestor-descendant pair is scored by the mean distance of 64 baseline samples to
-  the projected chain polyline plus both end distances; the lowest wins.
+  ``max_px``), the tree path of every pair is scored by the mean distance of 64 baseline samples to
+  the projected path polyline plus both end distances; the lowest wins.
 
-A chain is returned root side first. ``reversed`` says the stroke runs from the chain's tip to its root
-(the caller reverses both strokes, so arc length grows along the chain as SKETCH.md 4.2.2 assumes).
-Paths through a lowest common ancestor that is neither end (hand to hand across the chest), which
-SKETCH.md 4.1 B.4 splits into two sub-chains, are not selected yet: mode B skips such pairs.
+A monotone chain (a joint and some of its descendants) is returned root side first; ``reversed`` says the
+stroke runs from the chain's tip to its root (the caller reverses both strokes, so arc length grows along
+the chain as SKETCH.md 4.2.2 assumes). A path through a lowest common ancestor that is neither end (hand
+to hand across the chest, SKETCH.md 4.1 B.4) is returned in stroke order, first joint at the stroke's
+start, with ``ancestor`` set: :attr:`ChainSelection.sub_chains` splits it there into two monotone chains,
+each anchored at the ancestor, which :func:`~warpdeform.sketch.pose.solve_path_pose` solves with the
+matching parts of the strokes. Surface selection (mode A) yields such a path when the bones under the
+stroke lie on one tree path through their common ancestor; an explicit chain may name one too.
 
 Host NumPy; the per-sample surface query itself is the G-buffer's Warp kernel.
 """
@@ -39,6 +43,7 @@ __all__ = [
     "select_chain",
     "select_chain_joints",
     "select_chain_surface",
+    "split_path",
     "tree_path",
 ]
 
@@ -66,13 +71,16 @@ class ChainSelection:
     """A selected chain.
 
     Attributes:
-        joints: (K,) int64 joint indices, root side first, each the parent of the next.
+        joints: (K,) int64 joint indices: a monotone chain root side first, each the parent of the next;
+            a split path (``ancestor`` >= 0) in stroke order, up to the ancestor and down again.
         names: their joint paths.
         mode: ``"explicit"``, ``"surface"`` or ``"joints"`` (what selected it).
         reversed: the baseline runs from the chain's tip to its root.
         hit_fraction: fraction of baseline samples that hit the mesh (NaN without a surface query).
         bones: bone ids visited in stroke order after the majority filter (surface mode), else empty.
         fallback: why surface selection fell back to the joints, or None.
+        ancestor: for a path through a lowest common ancestor (``joints`` then runs in stroke order, not
+            root first), that ancestor's joint index; -1 for a monotone chain.
     """
 
     joints: np.ndarray
@@ -82,6 +90,27 @@ class ChainSelection:
     hit_fraction: float = float("nan")
     bones: list[int] = field(default_factory=list)
     fallback: str | None = None
+    ancestor: int = -1
+
+    @property
+    def split(self) -> bool:
+        """The path goes up to a common ancestor and down again (SKETCH.md 4.1 B.4): solved as two chains."""
+        return self.ancestor >= 0
+
+    @property
+    def sub_chains(self) -> list[np.ndarray]:
+        """The monotone chains to solve, each (K_i,) int64 root side first: ``[joints]`` for a monotone chain;
+        for a split path, the part before the ancestor then the part after it, each starting at the ancestor
+        (stroke-start side first)."""
+        return [self.joints] if not self.split else split_path(self.joints, self.ancestor)
+
+
+def split_path(path: np.ndarray, ancestor: int) -> list[np.ndarray]:
+    """Split a tree path (P,) through ``ancestor`` into its two monotone halves, each (K_i,) int64 starting
+    at the ancestor: ``path[:i + 1]`` reversed and ``path[i:]``, ``i`` the ancestor's position."""
+    path = np.asarray(path, dtype=np.int64)
+    i = int(np.flatnonzero(path == ancestor)[0])
+    return [path[: i + 1][::-1].copy(), path[i:].copy()]
 
 
 def joint_depths(parents: np.ndarray) -> np.ndarray:
@@ -183,7 +212,8 @@ def select_chain_surface(surface, bone_joint: np.ndarray, bone_child: np.ndarray
             than :data:`END_RUN_COVERAGE` of their bone are dropped.
 
     Returns:
-        ``(joints (K,) root side first, bones visited in stroke order, hit fraction, None)`` or
+        ``(joints (K,), bones visited in stroke order, hit fraction, None)`` (joints root side first, or in
+        stroke order for a path through a common ancestor that is neither end) or
         ``(None, bones, hit fraction, reason)``.
     """
     if surface.face_vertex_bone is None:
@@ -217,13 +247,38 @@ def select_chain_surface(surface, bone_joint: np.ndarray, bone_child: np.ndarray
     bottom = max(distal, key=lambda j: depth[j])
     path = _monotone(parents, top, bottom)
     if path is None or not set(proximal + distal) <= set(path):
-        return None, runs, hit_fraction, "the bones under the stroke do not lie on one root-to-leaf path"
+        # Not one root-to-leaf path: maybe one tree path up to a common ancestor and down again (hand to hand
+        # across the chest, SKETCH.md 4.1 B.4), from an end joint of the first bone to one of the last.
+        crossing = _path_through_ancestor(parents, visited, proximal, distal)
+        if crossing is None:
+            return None, runs, hit_fraction, ("the bones under the stroke do not lie on one root-to-leaf path "
+                                              "or one path through a common ancestor")
+        return np.asarray(crossing, dtype=np.int64), runs, hit_fraction, None
     if len(path) < 2:
         # Only a leaf's extension bone was hit: pose the bone into the leaf joint instead.
         if parents[path[0]] < 0:
             return None, runs, hit_fraction, "the stroke covers a single joint with no bone"
         path = [int(parents[path[0]]), path[0]]
     return np.asarray(path, dtype=np.int64), runs, hit_fraction, None
+
+
+def _path_through_ancestor(parents: np.ndarray, visited: list[int], proximal: list[int], distal: list[int]
+                           ) -> list[int] | None:
+    """The tree path, in stroke order, from an end joint of the first visited bone to an end joint of the
+    last, through a lowest common ancestor that is neither end, containing every visited bone's joints
+    (the longest such: the stroke's end bones are covered whole); None when there is none."""
+    if len(visited) < 2:
+        return None
+    wanted = set(proximal + distal)
+    best = None
+    for a in dict.fromkeys((proximal[0], distal[0])):
+        for b in dict.fromkeys((proximal[-1], distal[-1])):
+            path, lca = tree_path(parents, a, b)
+            if lca < 0 or lca in (a, b) or not wanted <= set(path):
+                continue
+            if best is None or len(path) > len(best):
+                best = path
+    return best
 
 
 def _polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
@@ -238,7 +293,8 @@ def _polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
 
 def select_chain_joints(joints_px: np.ndarray, parents: np.ndarray, baseline: np.ndarray, *,
                         max_px: float = DEFAULT_MAX_PX) -> np.ndarray:
-    """Mode B: the ancestor-descendant chain whose projection best follows the baseline.
+    """Mode B: the tree path whose projection best follows the baseline: an ancestor-descendant chain, or a
+    path through the two ends' lowest common ancestor (SKETCH.md 4.1 B.3-4).
 
     Args:
         joints_px: (J, 2) projected joints, pixels (behind-camera joints should be NaN: never chosen).
@@ -247,10 +303,11 @@ def select_chain_joints(joints_px: np.ndarray, parents: np.ndarray, baseline: np
         max_px: end joints farther than this from the stroke's ends are rejected.
 
     Returns:
-        (K,) joint indices, root side first.
+        (K,) joint indices: root side first for a monotone chain; in stroke order (first joint nearest the
+        stroke's start) for a path through a common ancestor that is neither end.
 
     Raises:
-        InputError: no pair of joints within ``max_px`` of the ends forms an ancestor-descendant chain.
+        InputError: no pair of joints within ``max_px`` of the ends lies in one skeleton tree.
     """
     baseline = np.asarray(baseline, dtype=np.float64)
     distances = {end: np.linalg.norm(joints_px - baseline[index], axis=1) for end, index in (("start", 0), ("end", -1))}
@@ -267,7 +324,10 @@ def select_chain_joints(joints_px: np.ndarray, parents: np.ndarray, baseline: np
                 continue
             path = _monotone(parents, a, b)
             if path is None:
-                continue
+                # Up to the lowest common ancestor and down again, kept in stroke order (a first).
+                path, lca = tree_path(parents, a, b)
+                if lca < 0:
+                    continue
             score = float(np.mean(_polyline_distance(picks, joints_px[path])) + distances["start"][a] + distances["end"][b])
             if score < best_score:
                 best, best_score = path, score
@@ -323,6 +383,11 @@ def select_chain(
     joints_px = np.asarray(joints_px, dtype=np.float64)
     baseline = np.asarray(baseline, dtype=np.float64)
     if chain is not None:
+        crossing = _explicit_crossing(list(chain), joint_names, parents)
+        if crossing is not None:
+            # A recorded hand-to-hand path (record_chains writes it in stroke order): keep it as given.
+            return ChainSelection(crossing[0], [joint_names[j] for j in crossing[0]], "explicit", False,
+                                  ancestor=crossing[1])
         joints = chain_from_names(list(chain), joint_names, parents)
         return ChainSelection(joints, [joint_names[j] for j in joints], "explicit",
                               _stroke_reversed(joints_px, joints, baseline))
@@ -336,8 +401,43 @@ def select_chain(
             joints, runs, hit_fraction, fallback = select_chain_surface(surface, bone_joint, bone_child, parents,
                                                                               vertex_t=vertex_t)
             if fallback is None:
-                return ChainSelection(joints, [joint_names[j] for j in joints], "surface",
-                                      _stroke_reversed(joints_px, joints, baseline), hit_fraction, runs)
+                return _selection(joints, joint_names, parents, joints_px, baseline, "surface", hit_fraction, runs)
     joints = select_chain_joints(joints_px, parents, baseline, max_px=max_px)
-    return ChainSelection(joints, [joint_names[j] for j in joints], "joints",
-                          _stroke_reversed(joints_px, joints, baseline), hit_fraction, runs, fallback)
+    return _selection(joints, joint_names, parents, joints_px, baseline, "joints", hit_fraction, runs, fallback)
+
+
+def _selection(joints: np.ndarray, joint_names: list[str], parents: np.ndarray, joints_px: np.ndarray,
+               baseline: np.ndarray, mode: str, hit_fraction: float, runs: list[int], fallback: str | None = None
+               ) -> ChainSelection:
+    """A :class:`ChainSelection` of a selected tree path: monotone (root first, maybe reversed) or through
+    an interior common ancestor (stroke order, never reversed)."""
+    _, lca = tree_path(parents, int(joints[0]), int(joints[-1]))
+    names = [joint_names[j] for j in joints]
+    if lca not in (int(joints[0]), int(joints[-1])):
+        return ChainSelection(joints, names, mode, False, hit_fraction, runs, fallback, ancestor=lca)
+    return ChainSelection(joints, names, mode, _stroke_reversed(joints_px, joints, baseline), hit_fraction, runs,
+                          fallback)
+
+
+def _explicit_crossing(names: list[str], joint_names: list[str], parents: np.ndarray):
+    """``(path (P,) int64, ancestor)`` when the explicit joint paths ``names`` are exactly the tree path
+    between their ends through an interior common ancestor; None otherwise (then
+    :func:`chain_from_names` validates them as a parent-to-child chain and reports what is wrong)."""
+    by_path = {name: i for i, name in enumerate(joint_names)}
+    by_leaf: dict[str, list[int]] = {}
+    for i, name in enumerate(joint_names):
+        by_leaf.setdefault(name.rsplit("/", 1)[-1], []).append(i)
+    indices = []
+    for name in names:
+        if name in by_path:
+            indices.append(by_path[name])
+        elif len(by_leaf.get(name, [])) == 1:
+            indices.append(by_leaf[name][0])
+        else:
+            return None
+    if len(indices) < 3:
+        return None
+    path, lca = tree_path(parents, indices[0], indices[-1])
+    if lca < 0 or lca in (indices[0], indices[-1]) or path != indices:
+        return None
+    return np.asarray(path, dtype=np.int64), lca

@@ -54,6 +54,7 @@ from warpdeform.sketch.pose import (
     PoseResult,
     StretchOptions,
     solve_chain_pose,
+    solve_path_pose,
 )
 from warpdeform.sketch.strokes import KNOT_TYPES, Operation, Stroke
 
@@ -582,9 +583,16 @@ def solve_operation(
     if selection.reversed:
         # Arc length must grow from the chain's root (SKETCH.md 4.2.2): walk both strokes the other way.
         baseline, offset, sigma = baseline[::-1], offset[::-1], 1.0 - sigma[::-1]
-    result = solve_chain_pose(camera, scene.parents, pose, selection.joints, baseline, offset, sigma,
-                              skel_to_world=scene.skel_to_world(time), options=options,
-                              joint_names=scene.joint_names, warm_start=operation.warm_start, device=device)
+    if selection.split:
+        # Hand to hand across the chest (SKETCH.md 4.1 B.4): two sub-chains anchored at the common ancestor,
+        # each solved with its part of the strokes (the path is in stroke order, so never reversed).
+        result = solve_path_pose(camera, scene.parents, pose, selection.joints, selection.ancestor, baseline,
+                                 offset, sigma, skel_to_world=scene.skel_to_world(time), options=options,
+                                 joint_names=scene.joint_names, warm_start=operation.warm_start, device=device)
+    else:
+        result = solve_chain_pose(camera, scene.parents, pose, selection.joints, baseline, offset, sigma,
+                                  skel_to_world=scene.skel_to_world(time), options=options,
+                                  joint_names=scene.joint_names, warm_start=operation.warm_start, device=device)
     result.metrics["runtime_ms"]["selection"] = selection_ms
     result.metrics["selection"] = selection.mode
     return selection, result, selection_ms

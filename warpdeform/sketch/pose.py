@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import itertools
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -61,6 +61,7 @@ __all__ = [
     "rotation_about",
     "rotation_between",
     "solve_chain_pose",
+    "solve_path_pose",
     "solve_sphere",
     "solve_view_plane",
     "view_axis_parameters",
@@ -676,6 +677,7 @@ def solve_chain_pose(
     options: PoseOptions | None = None,
     joint_names: list[str] | None = None,
     warm_start: np.ndarray | None = None,
+    targets_px: np.ndarray | None = None,
     device=None,
 ) -> PoseResult:
     """Solve one pose operation on a chain (SKETCH.md 4.2 and 4.3), from ``pose``.
@@ -693,6 +695,9 @@ def solve_chain_pose(
         joint_names: joint paths, for the result.
         warm_start: the last solution's ``parameters`` for this operation (least-squares start only; a
             converged solve does not depend on it).
+        targets_px: (K, 2) joint targets, pixels, computed by the caller (:func:`solve_path_pose` does, for
+            a chain hanging off a fixed ancestor); default: from the strokes (SKETCH.md 4.2). The strokes
+            still score the curve metrics. Row 0 is replaced by the root's projection unless ``move_root``.
         device: accepted for API uniformity; the solve is host numerics (no kernel).
 
     Raises:
@@ -718,8 +723,11 @@ def solve_chain_pose(
 
     positions0, _ = _ChainState(pose, parents, chain, skel_to_world).world()
     joints0_px, depth0 = projector.project(positions0)
-    targets, _ = joint_targets(baseline, offset, sigma, joints0_px, correspondence=options.correspondence,
-                               parameterization=options.parameterization)
+    if targets_px is None:
+        targets, _ = joint_targets(baseline, offset, sigma, joints0_px, correspondence=options.correspondence,
+                                   parameterization=options.parameterization)
+    else:
+        targets = np.array(targets_px, dtype=np.float64).reshape(len(chain), 2)
     if not options.move_root:
         targets[0] = joints0_px[0]  # the chain root stays where it is (SKETCH.md 4.2.4)
 
@@ -783,6 +791,188 @@ def solve_chain_pose(
         parameters=np.zeros(0) if parameters is None else np.asarray(parameters, dtype=np.float64),
         metrics=metrics,
     )
+
+
+def _stroke_part(baseline: np.ndarray, offset: np.ndarray, sigma: np.ndarray, start: float, stop: float, count: int):
+    """The strokes between normalised arc lengths ``start`` and ``stop`` (``stop < start`` walks them
+    backwards), resampled to ``count`` samples at uniform parameter: ``(baseline (count, 2), offset
+    (count, 2), sigma (count,))`` with sigma renormalised to [0, 1] (SKETCH.md 4.1 B.4: each sub-chain
+    gets the matching part of B and O, arc length growing away from the common ancestor)."""
+    s = start + (stop - start) * np.linspace(0.0, 1.0, count)
+    return _at(baseline, sigma, s), _at(offset, sigma, s), np.linspace(0.0, 1.0, count)
+
+
+def solve_path_pose(
+    camera: SketchCamera,
+    parents: np.ndarray,
+    pose: JointPose,
+    path,
+    ancestor: int,
+    baseline: np.ndarray,
+    offset: np.ndarray,
+    sigma: np.ndarray | None = None,
+    *,
+    skel_to_world: np.ndarray | None = None,
+    options: PoseOptions | None = None,
+    joint_names: list[str] | None = None,
+    warm_start: np.ndarray | None = None,
+    device=None,
+) -> PoseResult:
+    """Solve one pose operation on a tree path through a lowest common ancestor (SKETCH.md 4.1 B.4), e.g.
+    hand -> chest -> other hand.
+
+    The path is split at the ancestor into two monotone sub-chains, each anchored there; the strokes are
+    split at the ancestor's arc-length parameter ``s_a`` (SKETCH.md 4.2.2 over the whole path, so every
+    joint before the ancestor has ``s <= s_a`` and every one after ``s >= s_a``), and each sub-chain's part
+    is walked away from the ancestor. Each sub-chain's targets come from its own part (4.2.3); the two are
+    solved one after the other by :func:`solve_chain_pose`.
+
+    The ancestor stays fixed, rotation included: its rotation drives the first bone of *both* sub-chains,
+    so turning it for one would drag the other. The bones from the ancestor to its two path children keep
+    their input direction (with stretch enabled each may change length, which moves only its own child);
+    those children are the roots of the chains solved. With
+    ``move_root`` the ancestor is translated in the view plane at constant depth onto its target on the
+    whole strokes first, carrying both branches.
+
+    Args:
+        camera, parents, pose, skel_to_world, options, joint_names, device: as :func:`solve_chain_pose`.
+        path: (P,) joint indices in stroke order, consecutive joints parent and child, up to ``ancestor``
+            and down again (:attr:`~warpdeform.sketch.chain.ChainSelection.joints` of a split selection).
+        ancestor: the lowest common ancestor of the path's ends, an interior joint of ``path``.
+        baseline, offset: (M, 2) dense strokes, pixels, drawn from ``path[0]``'s end to ``path[-1]``'s.
+        sigma: (M,) their normalised arc length (default uniform).
+        warm_start: the last solution's ``parameters`` (both sub-solves', concatenated).
+
+    Returns:
+        A :class:`PoseResult` over the whole path in stroke order (``chain``, ``targets_px``, ``joints_px``,
+        ``residual_px``, ``stretch`` per path joint; the ancestor's residual is 0 unless ``move_root``);
+        ``parameters`` the sub-solves' concatenated; ``metrics`` combined (maxima, means over the path's
+        joints, iterations and runtimes summed, ``sub_chains`` the solved joint paths).
+
+    Raises:
+        InputError: ``path`` is not such a path.
+    """
+    options = options or PoseOptions()
+    path = np.asarray(path, dtype=np.int64)
+    parents = np.asarray(parents)
+    if ancestor not in path[1:-1]:
+        raise InputError(f"chain: joint {ancestor} is not an interior common ancestor of the path")
+    i = int(np.flatnonzero(path == ancestor)[0])
+    for k, (a, b) in enumerate(itertools.pairwise(path)):
+        if int(parents[a if k < i else b]) != int(b if k < i else a):
+            raise InputError(f"chain: the path does not go up to joint {ancestor} and down again at {a} -> {b}")
+    baseline = np.asarray(baseline, dtype=np.float64)
+    offset = np.asarray(offset, dtype=np.float64)
+    sigma = np.linspace(0.0, 1.0, len(baseline)) if sigma is None else np.asarray(sigma, dtype=np.float64)
+    skel_to_world = np.eye(4) if skel_to_world is None else np.asarray(skel_to_world, dtype=np.float64)
+    names = [joint_names[j] for j in path] if joint_names is not None else [str(j) for j in path]
+    projector = _Projector(camera, options.axis)
+
+    def project_path(current: JointPose) -> tuple[np.ndarray, np.ndarray]:
+        return projector.project(_joint_world(current, parents, path, skel_to_world))
+
+    joints0_px, depth0 = project_path(pose)
+    whole_targets, s = joint_targets(baseline, offset, sigma, joints0_px, correspondence=options.correspondence,
+                                     parameterization=options.parameterization)
+    split_at = float(s[i])
+    current = pose
+    if options.move_root:
+        state = _ChainState(pose, parents, np.array([ancestor]), skel_to_world)
+        state.move_root(projector, whole_targets[i], float(depth0[i]))
+        current = state.finish()
+    sub_options = replace(options, move_root=False)
+    halves = [(path[: i + 1][::-1], split_at, 0.0), (path[i:], split_at, 1.0)]
+    bones = [len(half) - 2 for half, _, _ in halves]
+    per_bone = 0 if options.depth == "sphere" else (2 if options.stretch.enabled else 1)
+    warm = [None, None]
+    if warm_start is not None and len(warm_start) == per_bone * sum(b for b in bones if b > 0):
+        cut = per_bone * max(bones[0], 0)
+        warm = [np.asarray(warm_start[:cut]), np.asarray(warm_start[cut:])]
+    targets = np.array(joints0_px)
+    stretch = np.ones(len(path))
+    parameters, results = [], []
+    for h, (half, start, stop) in enumerate(halves):
+        order = np.arange(i, -1, -1) if h == 0 else np.arange(i, len(path))  # path positions of ``half``
+        part_b, part_o, part_sigma = _stroke_part(baseline, offset, sigma, start, stop, len(baseline))
+        # Targets from the input pose's projection, as solve_chain_pose does: the baseline was drawn over it
+        # (not over the pose move_root or the other half's solve left).
+        anchored, _ = joint_targets(part_b, part_o, part_sigma, joints0_px[order],
+                                    correspondence=options.correspondence, parameterization=options.parameterization)
+        targets[order[1:]] = anchored[1:]
+        if options.stretch.enabled:
+            # The ancestor's bone may still stretch: that moves only this side's child joint.
+            current, stretch[order[1]] = _stretch_bone(current, parents, half[0], half[1], projector, anchored[1],
+                                                       options.stretch, skel_to_world)
+        if len(half) < 3:
+            continue  # only the ancestor's own bone on this side: no rotation to solve
+        # The ancestor's bone keeps its direction, so the solved chain starts at its child (a fixed root).
+        result = solve_chain_pose(camera, parents, current, half[1:], part_b, part_o, part_sigma,
+                                  skel_to_world=skel_to_world, options=sub_options, joint_names=joint_names,
+                                  warm_start=warm[h], targets_px=anchored[1:], device=device)
+        current = result.pose
+        stretch[order[2:]] = result.stretch[1:]
+        parameters.append(result.parameters)
+        results.append(result)
+    joints_px, depth = project_path(current)
+    if options.move_root:
+        targets[i] = whole_targets[i]
+    else:
+        targets[i] = joints0_px[i]
+    residual = np.linalg.norm(joints_px - targets, axis=1)
+    if not options.move_root:
+        residual[i] = 0.0
+    movable = np.ones(len(path), dtype=bool)
+    movable[i] = options.move_root
+    length_in = np.linalg.norm(np.diff(_joint_world(pose, parents, path, skel_to_world), axis=0), axis=1)
+    length_out = np.linalg.norm(np.diff(_joint_world(current, parents, path, skel_to_world), axis=0), axis=1)
+    iterations: dict = {}
+    runtime = {"correspondence": 0.0, "greedy": 0.0, "least_squares": 0.0, "solve": 0.0}
+    for result in results:
+        for key, value in result.metrics["iterations"].items():
+            iterations[key] = iterations.get(key, 0) + value
+        for key in runtime:
+            runtime[key] += result.metrics["runtime_ms"][key]
+    metrics = {
+        "joint_px_mean": float(residual[movable].mean()),
+        "joint_px_max": float(residual[movable].max()),
+        "bone_len_change_max": float(np.max(np.abs(length_out / np.maximum(length_in, 1e-300) - 1.0))),
+        "depth_change_max": float(np.max(np.abs(depth - depth0))),
+        "iterations": iterations,
+        "runtime_ms": runtime,
+        "selected_chain": names,
+        "sub_chains": [r.chain_names for r in results],
+        "converged": bool(residual[movable].max() <= options.tol_px),
+        "curve_px_mean": float(np.mean([r.metrics["curve_px_mean"] for r in results])) if results else 0.0,
+        "curve_px_max": float(max([r.metrics["curve_px_max"] for r in results], default=0.0)),
+    }
+    return PoseResult(
+        chain=path, chain_names=names, pose=current, input_pose=pose,
+        rotations=current.rotations[path].copy(), translations=current.translations[path].copy(),
+        stretch=stretch, targets_px=targets, joints_px=joints_px, residual_px=residual,
+        parameters=np.concatenate(parameters) if parameters else np.zeros(0), metrics=metrics,
+    )
+
+
+def _stretch_bone(pose: JointPose, parents: np.ndarray, joint: int, child: int, projector: _Projector,
+                  target: np.ndarray, stretch: StretchOptions, skel_to_world: np.ndarray) -> tuple[JointPose, float]:
+    """The bone ``joint -> child`` stretched, direction kept, so ``child`` comes closest to the view ray of
+    ``target`` (pixels) (SKETCH.md 4.3.1 step 6, clamped and softened as :class:`StretchOptions` says).
+    Returns (the new pose, the factor on the child's translation; 1 when the ray is parallel or behind)."""
+    head, tail = _joint_world(pose, parents, [joint, child], skel_to_world)
+    origin, direction = projector.ray(np.asarray(target, dtype=np.float64))
+    lam = _closest_on_ray(origin, direction, head, tail - head)
+    if lam is None or lam <= 0:
+        return pose, 1.0
+    factor = _clamped_stretch(1.0, lam, stretch)
+    stretched = pose.copy()
+    stretched.translations[child] = factor * pose.translations[child]
+    return stretched, factor
+
+
+def _joint_world(pose: JointPose, parents: np.ndarray, joints, skel_to_world: np.ndarray) -> np.ndarray:
+    """World positions (n, 3) of ``joints`` in ``pose`` (column-vector FK from the skeleton's roots)."""
+    return np.array([chain_world(pose, [int(j)], *_parent_world(pose, parents, int(j), skel_to_world))[0][0]
+                     for j in joints])
 
 
 def _curve_metrics(baseline, offset, sigma, joints0_px, joints_px, options: PoseOptions) -> dict:
