@@ -160,3 +160,28 @@ KNOT_IDEMPOTENCE_RAD = 1e-8
 #   a polyline drawn with sharp corners bulges up to 1.9 px between its knots, which the curve metric
 #   would charge the solver for (0.09 px measured with polyline knots).
 POSE_CURVE_PX = 1.0
+
+# Silhouette over-sketching (SKETCH.md 6; tests/test_sketch_surface.py): strokes 3-5 px outside a silhouette
+# part (sine bumps) on a 2342-vertex sphere (160x120, perspective and orthographic), the packaged arm
+# (320x180) and CesiumMan (320x240):
+# - the stroke's distance to the re-rendered, re-extracted silhouette (the issue's mean < 1 px and
+#   max < 2.5 px; measured 0.21-0.41 px mean and 0.53-1.71 px max, the largest on CesiumMan where a
+#   stroke end meets a sharp turn of the contour: the silhouette pixel centres sit up to half a pixel
+#   inside the true contour, and pixel tracing cuts corners);
+# - libigl's ARAP (spokes energy) against the NumPy/SciPy local-global reference on a 98-vertex sphere,
+#   scene units (measured 5e-6 over 0.26 displacements: libigl fits the rotations in single precision).
+SURFACE_SILHOUETTE_MEAN_PX = 1.0
+SURFACE_SILHOUETTE_MAX_PX = 2.5
+ARAP_REFERENCE_ATOL = 5e-5
+
+# Surface edit layers (SKETCH.md 6.6; tests/test_edits.py), points a few units from the origin in float32:
+# - the attachment frame kernel's rotation of s plus a' against the attachment kernel's own output with
+#   length adjustment, crease and clamp off (the same float32 operations in two kernels);
+# - a baked edit read back in each frame's vertex frames, R^T L^-1 (p_edited - p_plain), against the stored
+#   w(f) delta: the float32 rounding of the edited point (ulp ~5e-7 at |p| ~ 5) through the frame;
+# - the LBS polar / DQS frames (rotation matrix entries) against float64 NumPy: Warp's float32 svd3 of a
+#   scaled, blended matrix (2.8e-7 measured on the tube).
+# Measured: 9.6e-7, 1.5e-7 and 2.8e-7 (the bound is float32 rounding of order-5 points with 10x margin).
+EDIT_FRAME_ATOL = 1e-5
+EDIT_BAKE_ATOL = 1e-5
+EDIT_SKIN_FRAME_ATOL = 1e-5

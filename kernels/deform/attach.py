@@ -233,3 +233,64 @@ def make_deform_attachment_kernel(
         vertex_out[i] = wp.transform_point(output_transform, posed)
 
     return deform_attachment_kernel
+
+
+@functools.cache
+def make_attachment_rotation_kernel(smoothing: int, smooth_profile: int, split_twist: bool):
+    """A companion of :func:`make_deform_attachment_kernel` that writes, for listed vertices, the rotation
+    the deform kernel applies to the scale vector s (skeleton space): Q_b with the twist distributed along
+    the bone and the joint smoothing factors, exactly as the deform kernel's rotation part computes it.
+
+    Surface edits (SKETCH.md 6.6) are stored in this frame. Length adjustment, crease rigidity and the
+    concave clamp move the point after the rotation and do not change the frame; thickness, bulge and
+    squash scale s and do not either. Kept as a separate kernel so the deform kernel's code, and so its
+    output, is untouched; ``tests/test_edits.py`` checks that the two agree.
+    """
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def attachment_rotation_kernel(
+        first: int,
+        vertex_ids: wp.array[wp.int32],
+        binding: VertexBinding,
+        bones: DeviceBones,
+        joints: AttachmentJoints,
+        # outputs
+        vertex_rotation: wp.array[wp.quat],
+    ):
+        i = vertex_ids[first + wp.tid()]
+        b = binding.vertex_bone[i]
+        t = binding.vertex_t[i]
+        p = bones.bone_joint[b]
+        c = bones.bone_child[b]
+        base = joints.joint_rotation[p]
+        parent_bone = joints.joint_parent_bone[p]
+        near_p = float(0.0)
+        near_c = float(0.0)
+        if wp.static(smoothing != 0):
+            if parent_bone >= 0:
+                near_p = 1.0 - zone_profile(t / bones.bone_rho_plus[b], wp.static(smooth_profile))
+            if c >= 0:
+                near_c = 1.0 - zone_profile((1.0 - t) / bones.bone_rho_minus[b], wp.static(smooth_profile))
+        if wp.static(split_twist):
+            if c >= 0:
+                twist = t * joints.joint_twist_angle[c]
+                if twist != 0.0:
+                    base = wp.quat_from_axis_angle(bones.bone_axis[b], twist) * base
+        rotation = base
+        if wp.static(smoothing == 2):
+            if near_p > 0.0:
+                if wp.static(split_twist):
+                    rotation = quat_from_axis_half(joints.joint_swing_power[p], -0.5 * near_p) * rotation
+                else:
+                    rotation = quat_from_axis_half(joints.joint_relative_power[p], -0.5 * near_p) * rotation
+            if near_c > 0.0:
+                if wp.static(split_twist):
+                    rotation = quat_from_axis_half(joints.joint_swing_power[c], 0.5 * near_c) * rotation
+                else:
+                    rotation = quat_from_axis_half(joints.joint_relative_power[c], 0.5 * near_c) * rotation
+        if wp.static(smoothing == 1):
+            if near_p > 0.0:
+                rotation = quat_from_axis_half(joints.joint_relative_power[p], -near_p) * rotation
+        vertex_rotation[i] = rotation
+
+    return attachment_rotation_kernel

@@ -14,6 +14,7 @@ from warpdeform.errors import InputError
 from warpdeform.kernels.deform.attach import (
     AttachmentJoints,
     AttachmentOptions,
+    make_attachment_rotation_kernel,
     make_deform_attachment_kernel,
 )
 from warpdeform.kernels.rig.pose import pose_bone_ends_kernel, pose_joint_rotations_kernel
@@ -146,6 +147,42 @@ class AttachmentDeformer(Deformer):
         self._threads = threads
         self._commands: dict[tuple[bool, bool], RangeLaunch] = {}
         self._select_command()
+        self._rotations: wp.array | None = None  # vertex_rotations' output, allocated on first use
+
+    def vertex_rotation_command(self, vertex_ids: wp.array) -> RangeLaunch:
+        """A recorded launch that writes the attachment frames of ``vertex_ids`` ((k,) wp.int32 on the
+        deformer's device, each once) into :meth:`vertex_rotations`' array, for the pose of the last
+        :meth:`deform` at the time it is launched (what a per-frame caller replays)."""
+        rotations = self._rotation_array()
+        settings, options = self.settings, self._options
+        kernel = make_attachment_rotation_kernel(options.smoothing, options.smooth_profile, bool(settings.split_twist))
+        return RangeLaunch(kernel, vertex_ids.shape[0], inputs=[vertex_ids, *self._vertex_inputs], outputs=[rotations],
+                           device=self.device, threads=self._threads)
+
+    def vertex_rotations(self, vertex_ids: wp.array | None = None) -> wp.array:
+        """Each vertex's attachment frame at the pose of the last :meth:`deform`: the rotation the deform
+        kernel applied to its scale vector (skeleton space; the mesh-space frame is the linear part of that
+        call's ``skel_to_mesh`` times it). The frame surface edits are stored in (SKETCH.md 6.6).
+
+        Args:
+            vertex_ids: (k,) wp.int32 on the deformer's device, the vertices to refresh (each once); None
+                refreshes all.
+
+        Returns:
+            (vertex_count,) wp.quat on the deformer's device, reused by every call; only the listed entries
+            are current (the others keep older values, the identity at first).
+        """
+        rotations = self._rotation_array()
+        if vertex_ids is None:
+            vertex_ids = to_device(np.arange(self.vertex_count, dtype=np.int32), wp.int32, self.device)
+        self.vertex_rotation_command(vertex_ids).launch()
+        return rotations
+
+    def _rotation_array(self) -> wp.array:
+        if self._rotations is None:
+            identity = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (self.vertex_count, 1))
+            self._rotations = to_device(identity, wp.quat, self.device)
+        return self._rotations
 
     def reset_history(self) -> None:
         """Forget last frame's rotation signs (the next frame starts from the w >= 0 hemisphere)."""

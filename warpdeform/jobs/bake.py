@@ -19,8 +19,9 @@ from warpdeform import __version__
 from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, job_times
+from warpdeform.sketch.edits import SurfaceEdits
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
-from warpdeform.usd import BakeLayerWriter
+from warpdeform.usd import BakeLayerWriter, read_mesh_edits
 
 __all__ = ["BakeReport", "bake"]
 
@@ -35,7 +36,8 @@ class BakeReport:
     device: str
     meshes: list[dict] = field(default_factory=list)
     """Per baked mesh: ``path``, ``points``, ``normals`` (attribute or None), ``binding`` (``stored``, the
-    bind mode used, or None for lbs/dqs)."""
+    bind mode used, or None for lbs/dqs) and, for a mesh with stored surface edits only, ``edits`` (their
+    names, in the order applied)."""
     frame_range: tuple[float, float] = (0.0, 0.0)
     sample_count: int = 0
     """Time codes written per mesh (frames plus animation keys inside the range)."""
@@ -135,12 +137,16 @@ def bake(
                                            if method == "attach" else (None, None))
                 deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
                 geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
-                jobs.append((r, m, mesh, deformer, geometry))
+                # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists.
+                layers = read_mesh_edits(source, mesh)
+                edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}") if layers else None
+                jobs.append((r, m, mesh, deformer, geometry, edits))
                 report.meshes.append({
                     "path": mesh.path,
                     "points": mesh.point_count,
                     "normals": mesh.normals.attribute if mesh.normals is not None else None,
                     "binding": binding_source,
+                    **({"edits": [layer.name for layer in layers]} if layers else {}),
                 })
                 report.point_count += mesh.point_count
                 setup_bar.update(1)
@@ -155,7 +161,7 @@ def bake(
     )
     report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
-        mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _) in jobs]
+        mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _, _) in jobs]
         root_slots = {
             r: writer.add_root_extent(rig.skel_root_path)
             for r, rig in enumerate(source.rigs)
@@ -201,11 +207,14 @@ def _read_animation(source, times, bar):
 
 def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples, control_samples,
                  bar) -> None:
-    """Deform every mesh at every time and author points, normals and extents (the SkelRoot's too)."""
+    """Deform every mesh at every time, add its surface edits, and author points, normals and extents (the
+    SkelRoot's too)."""
     for ti, time_code in enumerate(times):
         root_bounds: dict[int, list[np.ndarray]] = {}
-        for slot, (r, m, _mesh, deformer, geometry) in zip(mesh_slots, jobs, strict=True):
+        for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
             points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
+            if edits is not None:
+                edits.apply(points_device, to_mesh_samples[r][m][ti], time_code)
             normals = geometry.normals(points_device) if geometry.with_normals else None
             extent = geometry.extent(points_device)
             writer.write_mesh(slot, time_code, deformer.download(), extent, normals)

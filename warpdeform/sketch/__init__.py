@@ -21,6 +21,7 @@ from warpdeform.sketch.document import (
     pose_from_strokes,
     solve_operation,
 )
+from warpdeform.sketch.edits import SurfaceEditLayer, SurfaceEdits, to_local, vertex_rotations
 from warpdeform.sketch.gbuffer import BACKGROUND_DEPTH, LOOKUP_MODES, GBuffer, RasterQuery, SurfacePoints
 from warpdeform.sketch.pose import (
     AXES,
@@ -47,6 +48,18 @@ from warpdeform.sketch.strokes import (
     polyline_frame,
     resample_polyline,
 )
+from warpdeform.sketch.surface import (
+    SURFACE_METHODS,
+    RoiSolver,
+    SilhouettePart,
+    StrokeMapping,
+    SurfaceEdit,
+    extract_silhouettes,
+    geodesic_roi,
+    handles_and_targets,
+    match_stroke,
+    surface_edit,
+)
 
 __all__ = [
     "AXES",
@@ -59,6 +72,7 @@ __all__ = [
     "PROJECTIONS",
     "SELECT_MODES",
     "SOLVERS",
+    "SURFACE_METHODS",
     "ChainSelection",
     "GBuffer",
     "JointPose",
@@ -67,18 +81,28 @@ __all__ = [
     "PoseOptions",
     "PoseResult",
     "RasterQuery",
+    "RoiSolver",
+    "SilhouettePart",
     "SketchCamera",
     "SketchDocument",
     "SketchScene",
     "SolveInput",
     "StretchOptions",
     "Stroke",
+    "StrokeMapping",
+    "SurfaceEdit",
+    "SurfaceEditLayer",
+    "SurfaceEdits",
     "SurfacePoints",
     "catmull_rom",
     "catmull_rom_parameters",
     "clean_polyline",
     "evaluate_document",
+    "extract_silhouettes",
     "fit_knots",
+    "geodesic_roi",
+    "handles_and_targets",
+    "match_stroke",
     "orient_offset",
     "polyline_frame",
     "pose_from_strokes",
@@ -87,4 +111,7 @@ __all__ = [
     "solve_chain_pose",
     "solve_operation",
     "solve_path_pose",
+    "surface_edit",
+    "to_local",
+    "vertex_rotations",
 ]
