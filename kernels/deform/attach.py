@@ -244,7 +244,9 @@ def make_attachment_rotation_kernel(smoothing: int, smooth_profile: int, split_t
     Surface edits (SKETCH.md 6.6) are stored in this frame. Length adjustment, crease rigidity and the
     concave clamp move the point after the rotation and do not change the frame; thickness, bulge and
     squash scale s and do not either. Kept as a separate kernel so the deform kernel's code, and so its
-    output, is untouched; ``tests/test_edits.py`` checks that the two agree.
+    output, is untouched; ``tests/test_edits.py`` checks that the two agree. (Sharing the rotation code
+    through a ``wp.func`` was measured: it changed attach bakes of the examples by up to 1.8e-8 of the
+    diagonal, where they are bit-identical to every earlier revision now, so the lines are repeated.)
     """
 
     @wp.kernel(module="unique", enable_backward=False)
