@@ -117,6 +117,14 @@ def main() -> int:
     args = parser.parse_args()
     init_warp()
     print(f"# machine: {machine()}; device: {args.device}")
+    run_bake_inputs(run_case, args)
+    return 0
+
+
+def run_bake_inputs(run_case, args) -> None:
+    """``run_case(name, path, scratch, args)`` on the bake benchmarks' inputs: CesiumMan from
+    ``$WARPDEFORM_ASSETS`` (skipped, said, when absent) and the dense arm of ``args.dense_points``
+    points (0 skips it), in a scratch folder removed afterwards."""
     folder = os.environ.get("WARPDEFORM_ASSETS")
     with tempfile.TemporaryDirectory() as scratch:
         if folder and os.path.isfile(os.path.join(folder, "CesiumMan.usdz")):
@@ -125,7 +133,6 @@ def main() -> int:
             print("# CesiumMan skipped: WARPDEFORM_ASSETS does not point at the shared assets")
         if args.dense_points:
             run_case("dense_arm", dense_arm(scratch, args.dense_points), scratch, args)
-    return 0
 
 
 if __name__ == "__main__":

@@ -18,13 +18,12 @@ import argparse
 import os
 import statistics
 import sys
-import tempfile
 
 import numpy as np
 from pxr import Sdf
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_bake import dense_arm
+from bench_bake import run_bake_inputs
 from common import machine
 
 import warpdeform as wd
@@ -99,14 +98,7 @@ def main() -> int:
     args = parser.parse_args()
     init_warp()
     print(f"# machine: {machine()}; device: {args.device}")
-    folder = os.environ.get("WARPDEFORM_ASSETS")
-    with tempfile.TemporaryDirectory() as scratch:
-        if folder and os.path.isfile(os.path.join(folder, "CesiumMan.usdz")):
-            run_case("cesiumman", os.path.join(folder, "CesiumMan.usdz"), scratch, args)
-        else:
-            print("# CesiumMan skipped: WARPDEFORM_ASSETS does not point at the shared assets")
-        if args.dense_points:
-            run_case("dense_arm", dense_arm(scratch, args.dense_points), scratch, args)
+    run_bake_inputs(run_case, args)
     return 0
 
 

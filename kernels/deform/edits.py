@@ -15,6 +15,7 @@ pivot joint), without the scale/shear blend.
 
 import warp as wp
 
+from warpdeform.kernels.deform.skinning import dqs_pivot_joint
 from warpdeform.kernels.math import FloatQuat
 
 wp.set_module_options({"enable_backward": False})
@@ -116,13 +117,7 @@ def dqs_vertex_rotation_kernel(
     # The real part of skin_dqs_kernel's blend, in its float64 and with its pivot sign alignment.
     i = vertex_ids[first + wp.tid()]
     influence_count = influence_joint.shape[1]
-    pivot = int(-1)
-    pivot_weight = float(-1.0)
-    for k in range(influence_count):
-        w = influence_weight[i, k]
-        if pivot < 0 or pivot_weight < w:
-            pivot_weight = w
-            pivot = influence_joint[i, k]
+    pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
     zero = wp.float64(0.0)
     pivot_real = wp.quatd(zero, zero, zero, zero)
     if pivot >= 0:

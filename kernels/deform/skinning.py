@@ -35,6 +35,20 @@ def skin_lbs_kernel(
     vertex_out[i] = wp.transform_point(output_transform, posed)
 
 
+@wp.func
+def dqs_pivot_joint(influence_joint: wp.array2d[wp.int32], influence_weight: wp.array2d[float], i: int) -> int:
+    """The joint of vertex ``i``'s largest weight (the first on ties; -1 without influences): the pivot
+    UsdSkel's DQS aligns every dual quaternion's sign to."""
+    pivot = int(-1)
+    pivot_weight = float(-1.0)
+    for k in range(influence_joint.shape[1]):
+        w = influence_weight[i, k]
+        if pivot < 0 or pivot_weight < w:
+            pivot_weight = w
+            pivot = influence_joint[i, k]
+    return pivot
+
+
 @wp.kernel
 def skin_dqs_kernel(
     first_vertex: int,
@@ -58,13 +72,7 @@ def skin_dqs_kernel(
     rest = vertex_rest[i]
     influence_count = influence_joint.shape[1]
 
-    pivot = int(-1)
-    pivot_weight = float(-1.0)
-    for k in range(influence_count):
-        w = influence_weight[i, k]
-        if pivot < 0 or pivot_weight < w:
-            pivot_weight = w
-            pivot = influence_joint[i, k]
+    pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
     zero = wp.float64(0.0)
     pivot_real = wp.quatd(zero, zero, zero, zero)
     if pivot >= 0:

@@ -29,7 +29,7 @@ import warp as wp
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import IDENTITY, Deformer
 from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeformer
-from warpdeform.device import RangeLaunch, to_device, warp_mat44
+from warpdeform.device import RangeLaunch, to_device, to_host, warp_mat44
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.edits import (
     apply_surface_edits_kernel,
@@ -177,7 +177,7 @@ def to_local(
         raise ValueError(f"{len(displacement)} displacements for {len(vertices)} vertices")
     deformer.deform(pose, skel_to_mesh, controls)
     ids = to_device(vertices, wp.int32, deformer.device)
-    rotation = _rotation_matrices(vertex_rotations(deformer, ids).numpy()[vertices])
+    rotation = _rotation_matrices(to_host(vertex_rotations(deformer, ids))[vertices])
     linear = (IDENTITY if skel_to_mesh is None else np.asarray(skel_to_mesh, np.float64))[:3, :3]
     # Row-vector transform: mesh = skel @ linear, so skeleton-space d_skel = d @ linear^-1.
     in_skel = displacement @ np.linalg.inv(linear)
