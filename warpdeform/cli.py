@@ -1,5 +1,5 @@
 """Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``, ``warpdeform render``,
-``warpdeform pose``.
+``warpdeform pose``, ``warpdeform sculpt``.
 
 Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim,
 joint or option; nothing written), 128 + the signal's number when stopped by SIGINT (130), SIGHUP
@@ -342,6 +342,34 @@ def build_parser() -> argparse.ArgumentParser:
     pose.add_argument("--quiet", action="store_true", help="no summary line")
     pose.add_argument("--json", action="store_true",
                       help="print a JSON report (residual per joint in pixels, iterations, times) instead of the summary")
+
+    sculpt = sub.add_parser(
+        "sculpt",
+        help="over-sketch a mesh's silhouettes from a stroke document into surface edits in a new USD layer",
+        description="Evaluate DOC.json's operations in order on INPUT (surface operations: a stroke over a "
+        "silhouette moves it there, as-rigid-as-possible within a region of interest; pose operations as "
+        "warpdeform pose solves them) and write OUTPUT, a new layer that sublayers INPUT and holds the mesh's "
+        "edits (offsets in each vertex's deformation frame, so warpdeform bake carries them through every frame) "
+        "and any pose. INPUT is never modified.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    sculpt.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
+    sculpt.add_argument("--strokes", metavar="DOC.json", required=True, type=_nonempty, help="the stroke document")
+    sculpt.add_argument("-o", "--output", metavar="OUTPUT", type=_nonempty,
+                        help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.sculpted.usda beside INPUT")
+    sculpt.add_argument("--time", type=_finite_float, default=None, metavar="T",
+                        help="time code to sketch at; default: the document's time")
+    sculpt.add_argument("--method", choices=["attach", "lbs", "dqs"], default="attach",
+                        help="the deformer the strokes are drawn over; its vertex frames store the edits (bake "
+                        "with the same method)")
+    sculpt.add_argument("--mode", choices=["key", "additive"], default=None,
+                        help="how the document's pose operations are written (as warpdeform pose --mode)")
+    add_device_args(sculpt)
+    sculpt.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
+    sculpt.add_argument("--quiet", action="store_true", help="no summary line")
+    sculpt.add_argument("--json", action="store_true",
+                        help="print a JSON report (stroke-to-silhouette distance in pixels, ROI size, iterations, "
+                        "times per operation) instead of the summary")
     return parser
 
 
@@ -361,6 +389,20 @@ def _pose(args) -> int:
 
     report = pose_layer(args.input, args.strokes, args.output, time=args.time, mode=args.mode, device=args.device,
                         force=args.force)
+    if args.json:
+        print(json.dumps(report.to_json_dict(), indent=2, default=float))
+    elif not args.quiet:
+        for warning in report.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        print(report.summary())
+    return 0
+
+
+def _sculpt(args) -> int:
+    from warpdeform.jobs.sculpt import sculpt
+
+    report = sculpt(args.input, args.strokes, args.output, time=args.time, method=args.method, mode=args.mode,
+                    device=args.device, force=args.force)
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2, default=float))
     elif not args.quiet:
@@ -492,6 +534,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _render(args)
             if args.command == "pose":
                 return _pose(args)
+            if args.command == "sculpt":
+                return _sculpt(args)
             raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)

@@ -140,6 +140,9 @@ def bake(
                 # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists.
                 layers = read_mesh_edits(source, mesh)
                 edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}") if layers else None
+                report.warnings += [f"mesh {mesh.path}: edit '{layer.name}' was made in {layer.method} frames; "
+                                    f"baked in {method} frames (bake with --method {layer.method} to keep its shape)"
+                                    for layer in layers if layer.method not in (None, method)]
                 jobs.append((r, m, mesh, deformer, geometry, edits))
                 report.meshes.append({
                     "path": mesh.path,

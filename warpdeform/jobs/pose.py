@@ -39,7 +39,8 @@ from warpdeform.rig.pose import quat_multiply
 from warpdeform.sketch.document import OUTPUT_MODES, SketchDocument, SketchScene, evaluate_document
 from warpdeform.usd.layers import OverLayerWriter
 
-__all__ = ["PoseLayerWriter", "PoseReport", "default_pose_path", "pose_layer"]
+__all__ = ["PoseLayerWriter", "PoseReport", "default_pose_path", "operation_record", "pose_layer", "resolve_mode",
+           "write_animation"]
 
 STRETCH_EPSILON = 1e-9
 """A chain joint whose translation changed by more than this (relative) was stretched (or, as a chain root
@@ -150,7 +151,11 @@ def pose_layer(
     """
     started = _time.perf_counter()
     document = SketchDocument.load(strokes_path)
-    mode = _resolve_mode(document, mode)
+    surface = [i for i, op in enumerate(document.operations) if op.kind == "surface"]
+    if surface:
+        raise InputError(f"{document.label}: operations[{surface[0]}] is a 'surface' operation; warpdeform sculpt "
+                         "writes documents with surface operations (their edits and the pose)")
+    mode = resolve_mode(document, mode)
     if time is not None and not np.isfinite(time):
         raise InputError(f"--time {time}: expected a finite time code")
     job = start_job(input_path, device=device, output_path=output_path or default_pose_path(input_path), force=force)
@@ -175,22 +180,8 @@ def pose_layer(
                         seconds_solve=solve_seconds, warnings=list(source.warnings))
     if document.stage is not None and os.path.basename(document.stage) != os.path.basename(input_path):
         report.warnings.append(f"{label} was drawn on stage {document.stage!r}; solved on {input_path} (INPUT wins)")
-    solved = sorted({int(j) for r in results for j in r.result.chain[:-1]})
-    moved = sorted({int(j) for r in results for j in r.result.chain})  # translations: stretch, move_root
-    for r in results:
-        metrics = r.result.metrics
-        report.operations.append({
-            "id": r.id,
-            "chain": list(r.result.chain_names),
-            "selection": r.selection.mode,
-            "selection_fallback": r.selection.fallback,
-            "residual_px": r.result.residuals_by_joint(),
-            "joint_px_max": metrics["joint_px_max"],
-            "stretch": {name: float(s) for name, s in zip(r.result.chain_names, r.result.stretch, strict=True)},
-            "iterations": metrics["iterations"],
-            "runtime_ms": metrics["runtime_ms"],
-            "seconds": r.seconds,
-        })
+    solved, moved = solved_joints(results)
+    report.operations = [operation_record(r) for r in results]
 
     info = source.info
     writer = PoseLayerWriter(
@@ -200,7 +191,7 @@ def pose_layer(
     )
     report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
-        _write_animation(writer, scene, input_pose, final_pose, solved, moved, solve_time, mode, label)
+        write_animation(writer, scene, input_pose, final_pose, solved, moved, solve_time, mode, label)
         save_started = _time.perf_counter()
         writer.commit()
         report.seconds_save = _time.perf_counter() - save_started
@@ -211,19 +202,46 @@ def pose_layer(
     return report
 
 
-def _resolve_mode(document: SketchDocument, mode: str | None) -> str:
+def solved_joints(results) -> tuple[list[int], list[int]]:
+    """The joints whose rotations the pose results set, and those whose translations may have changed
+    (stretch, ``move_root``); surface results are skipped."""
+    poses = [r for r in results if r.kind == "pose"]
+    solved = sorted({int(j) for r in poses for j in r.result.chain[:-1]})
+    moved = sorted({int(j) for r in poses for j in r.result.chain})
+    return solved, moved
+
+
+def operation_record(r) -> dict:
+    """One pose operation's entry of a ``--json`` report."""
+    metrics = r.result.metrics
+    return {
+        "id": r.id,
+        "type": "pose",
+        "chain": list(r.result.chain_names),
+        "selection": r.selection.mode,
+        "selection_fallback": r.selection.fallback,
+        "residual_px": r.result.residuals_by_joint(),
+        "joint_px_max": metrics["joint_px_max"],
+        "stretch": {name: float(s) for name, s in zip(r.result.chain_names, r.result.stretch, strict=True)},
+        "iterations": metrics["iterations"],
+        "runtime_ms": metrics["runtime_ms"],
+        "seconds": r.seconds,
+    }
+
+
+def resolve_mode(document: SketchDocument, mode: str | None) -> str:
     if mode is not None:
         if mode not in OUTPUT_MODES:
             raise InputError(f"--mode {mode!r}: choose one of {', '.join(OUTPUT_MODES)}")
         return mode
-    modes = {op.output for op in document.operations}
+    modes = {op.output for op in document.operations if op.kind == "pose"} or {"key"}
     if len(modes) > 1:
         raise InputError(f"{document.label}: operations disagree on options.output ({', '.join(sorted(modes))}); "
                          "pass --mode")
     return modes.pop()
 
 
-def _write_animation(writer: PoseLayerWriter, scene: SketchScene, input_pose, final_pose, solved: list[int],
+def write_animation(writer: PoseLayerWriter, scene: SketchScene, input_pose, final_pose, solved: list[int],
                      moved: list[int], time_code: float, mode: str, label: str) -> None:
     """Author the SkelAnimation overs of the solved joints (module docstring)."""
     from pxr import UsdSkel

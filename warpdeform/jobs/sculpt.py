@@ -1,21 +1,25 @@
-"""``sculpt`` (storage half): store a surface displacement made at one time as an edit layer
-(SKETCH.md 6.6) in a new layer over INPUT, so ``warpdeform bake`` carries it through every frame.
+"""``sculpt``: over-sketch a mesh's silhouettes from a stroke document (SKETCH.md 6) and store the edits
+as layers (SKETCH.md 6.6) in a new layer over INPUT, so ``warpdeform bake`` carries them through every
+frame.
 
-The data's path: the stage's rig (``warpdeform.jobs.common.start_job``) -> the mesh's deformer posed at
-``time`` -> the displacement (mesh space, at that pose) expressed in each vertex's frame
-(:func:`warpdeform.sketch.edits.to_local`) -> the mesh's stored edits plus the new one
-(:func:`warpdeform.usd.write_surface_edits`) in a layer of ``over``s written atomically. Bad input raises
-one-line :class:`~warpdeform.errors.InputError` before any output exists.
+The data's path: stroke document (``warpdeform.sketch.document``, validated first) -> the stage's rig
+(``warpdeform.jobs.common.start_job``) -> per operation, in order (:func:`evaluate_document`): a pose
+solve, or a surface edit on the mesh as the deformer of ``--method`` and the edits so far show it at the
+document's time (G-buffer silhouettes, stroke match, geodesic ROI, ARAP or Laplacian solve) -> each edit's
+world displacement expressed in its vertices' frames (:func:`warpdeform.sketch.edits.to_local`) -> one
+layer of ``over``s, written atomically: the mesh's stored edits plus the new ones
+(:func:`warpdeform.usd.write_surface_edits`) and, when the document also poses, the SkelAnimation's
+overs exactly as ``warpdeform pose`` writes them. Bad input raises one-line
+:class:`~warpdeform.errors.InputError` before any output exists.
 
-Not built here: the stroke half (stroke document -> :func:`warpdeform.sketch.surface.surface_edit` ->
-displacement) and the ``warpdeform sculpt`` command; :func:`sculpt_layer` takes the displacement.
+:func:`sculpt_layer` stores a displacement made elsewhere (a NumPy array) the same way.
 """
 
 from __future__ import annotations
 
 import os
 import time as _time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -24,11 +28,12 @@ from warpdeform.deform import make_deformer, mesh_binding
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import output_beside, start_job
 from warpdeform.sketch.edits import SurfaceEditLayer, to_local
+from warpdeform.sketch.document import SketchDocument, SketchScene, evaluate_document
 from warpdeform.types import Method
 from warpdeform.usd import read_mesh_edits, write_surface_edits
 from warpdeform.usd.layers import OverLayerWriter
 
-__all__ = ["SculptReport", "default_sculpt_path", "sculpt_layer"]
+__all__ = ["SculptDocumentReport", "SculptReport", "default_sculpt_path", "sculpt", "sculpt_layer"]
 
 
 def default_sculpt_path(input_path: str) -> str:
@@ -111,7 +116,7 @@ def sculpt_layer(
     roi = np.flatnonzero(np.any(displacement != 0.0, axis=1)).astype(np.int32)
     offsets = to_local(deformer, source.joint_transforms(r, time), roi, displacement[roi],
                        skel_to_mesh=source.skel_to_mesh(r, m, time), controls=source.joint_controls(r, time))
-    edit = SurfaceEditLayer(name, roi, offsets, weight=weight)
+    edit = SurfaceEditLayer(name, roi, offsets, weight=weight, method=method)
     edit.check(skinned.point_count, where)
     edits = [*existing, edit]
     info = source.info
@@ -127,3 +132,138 @@ def sculpt_layer(
     return SculptReport(input=os.path.abspath(input_path), output=output, mesh=skinned.path, edit=name,
                         edits=[e.name for e in edits], method=method, time=float(time), roi_size=len(roi),
                         seconds=_time.perf_counter() - started)
+
+
+@dataclass
+class SculptDocumentReport:
+    """What :func:`sculpt` did; :meth:`to_json_dict` is the CLI's ``--json`` object."""
+
+    input: str
+    output: str
+    strokes: str
+    mesh: str
+    method: str
+    time: float
+    device: str
+    mode: str
+    """How the document's pose operations were written (``key`` / ``additive``; unused without any)."""
+    operations: list[dict] = field(default_factory=list)
+    """Per operation, in order. Surface: ``id``, ``type``, ``edit`` (the layer's name),
+    ``distance_px_before``, ``distance_px_after`` / ``max_px_after`` (stroke to the new silhouette, as a
+    bake shows it), ``roi_size``, ``handles``, ``anchors``, ``radius``, ``solver``, ``iterations``,
+    ``seconds_factor``, ``seconds``. Pose: as ``warpdeform pose --json`` reports them."""
+    edits: list[str] = field(default_factory=list)
+    """Every edit the mesh holds in the output, in order (the new ones last)."""
+    seconds: float = 0.0
+    seconds_save: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        surface = [op for op in self.operations if op["type"] == "surface"]
+        poses = len(self.operations) - len(surface)
+        after = [op["distance_px_after"] for op in surface if op["distance_px_after"] is not None]
+        distance = f", stroke to silhouette {max(after):.2f} px mean (worst edit)" if after else ""
+        posed = f" and {poses} pose operation{'s' if poses != 1 else ''}" if poses else ""
+        return (f"sculpted {len(surface)} edit{'s' if len(surface) != 1 else ''}{posed} on {self.mesh} at time "
+                f"{self.time:g} ({self.method}){distance}, in {self.seconds:.2f} s -> {self.output}")
+
+    def to_json_dict(self) -> dict:
+        return asdict(self)
+
+
+def sculpt(
+    input_path: str,
+    strokes_path: str,
+    output_path: str | None = None,
+    *,
+    time: float | None = None,
+    method: Method | str = Method.ATTACH,
+    mode: str | None = None,
+    device: str | None = None,
+    force: bool = False,
+) -> SculptDocumentReport:
+    """Evaluate the stroke document ``strokes_path`` (pose and surface operations, in order) on
+    ``input_path`` and write its edits (and pose) as a new layer.
+
+    Args:
+        input_path: a UsdSkel file (never modified).
+        strokes_path: the stroke document (JSON, SKETCH.md 7.1) with at least one ``surface`` operation.
+        output_path: ``.usda``, ``.usdc`` or ``.usd`` layer to create; default ``<stem>.sculpted.usda``.
+        time: the time code to sketch at (default: the document's ``time``).
+        method: the deformer the strokes were drawn over and whose frames store the edits (``attach``,
+            ``lbs``, ``dqs``); bake the result with the same method.
+        mode: how pose operations are written (``key`` or ``additive``, see :mod:`warpdeform.jobs.pose`).
+        device: Warp device of the deformer and the G-buffer.
+        force: replace an existing output.
+
+    Raises:
+        InputError: bad document, stage, camera, mesh, method or output; a stroke that matches no
+            silhouette; an edit name the mesh already holds. Nothing is written.
+    """
+    from warpdeform.jobs.pose import PoseLayerWriter, operation_record, resolve_mode, solved_joints, write_animation
+
+    started = _time.perf_counter()
+    document = SketchDocument.load(strokes_path)
+    label = document.label
+    if not document.has_surface_operations:
+        raise InputError(f"{label}: has no 'surface' operation to sculpt (warpdeform pose writes pose-only documents)")
+    method = Method.parse(method, "--method").value
+    mode = resolve_mode(document, mode)
+    if time is not None and not np.isfinite(time):
+        raise InputError(f"--time {time}: expected a finite time code")
+    job = start_job(input_path, device=device, output_path=output_path or default_sculpt_path(input_path), force=force)
+    source, output = job.source, job.output
+    for name, check in (("skeleton", lambda: source.rig_index(document.skeleton)),
+                        ("mesh", lambda: document.mesh is None or source.mesh_index(document.skeleton, document.mesh))):
+        try:
+            check()
+        except InputError as error:
+            raise InputError(f"{label}: {name}: {error}") from None
+    scene = SketchScene(source, skeleton=document.skeleton, mesh=document.mesh, device=job.device, method=method)
+    sketch_time = document.time if time is None else float(time)
+    poses = any(op.kind == "pose" for op in document.operations)
+    if poses and scene.rig.animation_path is None:
+        raise InputError(f"{label}: skeleton {scene.skeleton.path} has no SkelAnimation (skel:animationSource) "
+                         "to carry the document's pose operations")
+    _, input_pose, final_pose, results = evaluate_document(document, scene, time=sketch_time, device=job.device)
+
+    report = SculptDocumentReport(input=os.path.abspath(input_path), output=output,
+                                  strokes=os.path.abspath(strokes_path), mesh=scene.mesh.path, method=method,
+                                  time=sketch_time, device=str(job.device), mode=mode,
+                                  warnings=list(source.warnings))
+    for r in results:
+        if r.kind == "pose":
+            report.operations.append(operation_record(r))
+            continue
+        edit = r.edit
+        report.operations.append({
+            "id": r.id, "type": "surface", "edit": r.layer.name,
+            "distance_px_before": float(r.distance_px_before),
+            "distance_px_after": r.distance_px_after, "max_px_after": r.max_px_after,
+            "roi_size": int(len(edit.roi)), "handles": int(len(edit.handles)), "anchors": int(len(edit.anchors)),
+            "radius": float(edit.radius), "solver": edit.method, "iterations": int(edit.iterations),
+            "seconds_factor": float(edit.factor_seconds), "seconds": float(r.seconds),
+        })
+    edits = scene.edit_layers
+    report.edits = [e.name for e in edits]
+    info = source.info
+    writer = PoseLayerWriter(
+        output, input_path, info, (info.start_time_code, info.end_time_code) if info.has_time_range else None,
+        custom_data={"warpdeform": {"version": __version__, "command": "sculpt", "sculpt_method": method,
+                                    "time": sketch_time, "strokes": os.path.basename(strokes_path)}},
+    )
+    report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
+    try:
+        if poses:
+            solved, moved = solved_joints(results)
+            write_animation(writer, scene, input_pose, final_pose, solved, moved, sketch_time, mode, label)
+        with writer._writing():
+            write_surface_edits(writer.layer, scene.mesh.path, edits)
+        save_started = _time.perf_counter()
+        writer.commit()
+        report.seconds_save = _time.perf_counter() - save_started
+    except BaseException:
+        writer.abort()
+        raise
+    report.seconds = _time.perf_counter() - started
+    return report

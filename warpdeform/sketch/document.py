@@ -20,7 +20,13 @@ Format ``"warpdeform-sketch"``, version 1. Fields read (``*`` required):
   ``parameterization``, ``depth``, ``axis``, ``stretch`` {``enabled``, ``min``, ``max``, ``weight``},
   ``solver`` {``type`` greedy | lm, ``max_nfev``, ``tol_px``}, ``move_root``, ``output`` key |
   additive) and
-  ``resolved`` {``chain``} (a locked chain, used like ``options.chain``).
+  ``resolved`` {``chain``} (a locked chain, used like ``options.chain``); or ``type`` ``"surface"``
+  (SKETCH.md 6, a silhouette over-sketch), ``id``, ``stroke``\\* (as a baseline), ``options``
+  (``target`` silhouette, ``match_max_px``, ``roi`` {``kind`` geodesic, ``radius`` (scene units) or
+  ``radius_factor``}, ``solver`` (arap | laplacian, or {``type``, ``max_iterations``, ``tol``,
+  ``weights`` cotan}), ``layer`` {``frame`` attachment, ``weight``, ``frames`` all, ``name`` (the edit's
+  name, default the id)}) and ``resolved`` (an optional cache, re-resolved on every evaluation).
+  Pose and surface operations apply in document order.
 
 Every refusal is one :class:`~warpdeform.errors.InputError` line naming the document and the field:
 ``strokes.json: operations[0].baseline: expected a list of [x, y] pixel pairs``.
@@ -38,6 +44,7 @@ import math
 import os
 import time as _time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -57,6 +64,7 @@ from warpdeform.sketch.pose import (
     solve_path_pose,
 )
 from warpdeform.sketch.strokes import KNOT_TYPES, Operation, Stroke
+from warpdeform.sketch.surface import MAX_MATCH_DISTANCE_PX, ROI_RADIUS_FACTOR, SURFACE_METHODS
 
 __all__ = [
     "DOCUMENT_FORMAT",
@@ -67,6 +75,8 @@ __all__ = [
     "PoseOperationSpec",
     "SketchDocument",
     "SketchScene",
+    "SurfaceOperationResult",
+    "SurfaceOperationSpec",
     "evaluate_document",
     "pose_from_strokes",
     "solve_operation",
@@ -179,6 +189,7 @@ class PoseOperationSpec:
         source: the operation's JSON object (for saving back).
     """
 
+    kind: ClassVar[str] = "pose"
     id: str
     baseline: Stroke
     offset: Stroke
@@ -188,6 +199,39 @@ class PoseOperationSpec:
     chain_from_resolved: bool = False
     max_px: float = DEFAULT_MAX_PX
     output: str = "key"
+    source: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SurfaceOperationSpec:
+    """One ``"surface"`` operation as loaded (SKETCH.md 6): an over-sketch stored as an edit layer.
+
+    Attributes:
+        id: the operation's id.
+        stroke: the stroke the matched silhouette part should follow.
+        method: ``"arap"`` or ``"laplacian"``.
+        iterations: ARAP's most local/global iterations (``solver.max_iterations``).
+        tol: ARAP's early stop (``solver.tol``), None: every iteration.
+        roi_radius: geodesic ROI radius in scene units (``roi.radius``), None: ``radius_factor`` times
+            the largest handle displacement.
+        radius_factor: ``roi.radius_factor``.
+        match_max_px: the stroke's largest mean distance to a silhouette part that still matches, pixels.
+        weight: the edit layer's weight.
+        name: the edit layer's name (an identifier).
+        source: the operation's JSON object.
+    """
+
+    kind: ClassVar[str] = "surface"
+    id: str
+    stroke: Stroke
+    method: str = "arap"
+    iterations: int = 10
+    tol: float | None = None
+    roi_radius: float | None = None
+    radius_factor: float = ROI_RADIUS_FACTOR
+    match_max_px: float = MAX_MATCH_DISTANCE_PX
+    weight: float = 1.0
+    name: str = ""
     source: dict = field(default_factory=dict)
 
 
@@ -202,7 +246,7 @@ class SketchDocument:
     camera: CameraSpec
     skeleton: str
     mesh: str | None
-    operations: list[PoseOperationSpec]
+    operations: list[PoseOperationSpec | SurfaceOperationSpec]
     stage: str | None = None
     topology_hash: str | None = None
     source: dict = field(default_factory=dict)
@@ -261,6 +305,10 @@ class SketchDocument:
         for i, op_id in enumerate(ids):
             if op_id in ids[:i]:
                 f.fail(f"operations[{i}].id", f"{op_id!r} is used twice")
+        names = [(i, s.name) for i, s in enumerate(specs) if s.kind == "surface"]
+        for k, (i, name) in enumerate(names):
+            if name in [n for _, n in names[:k]]:
+                f.fail(f"operations[{i}].options.layer.name", f"edit name {name!r} is used twice")
         return cls(label=label, width=width, height=height, time=time, camera=camera, skeleton=skeleton, mesh=mesh,
                    operations=specs, stage=stage, topology_hash=topology, source=data)
 
@@ -278,7 +326,12 @@ class SketchDocument:
         """Lock each operation's resolved chain into the document (``resolved.chain``, SKETCH.md 4.1 C), so
         a re-evaluation selects the same joints."""
         for spec, result in zip(self.operations, results, strict=False):
-            spec.source.setdefault("resolved", {})["chain"] = list(result.selection.names)
+            if spec.kind == "pose":
+                spec.source.setdefault("resolved", {})["chain"] = list(result.selection.names)
+
+    @property
+    def has_surface_operations(self) -> bool:
+        return any(spec.kind == "surface" for spec in self.operations)
 
 
 def _read_camera_spec(f: _Fields, camera: dict) -> CameraSpec:
@@ -353,13 +406,16 @@ def _read_stroke(f: _Fields, value, where: str) -> Stroke:
     return stroke
 
 
-def _read_operation(f: _Fields, op, index: int) -> PoseOperationSpec:
+OPERATION_TYPES = ("pose", "surface")
+
+
+def _read_operation(f: _Fields, op, index: int) -> PoseOperationSpec | SurfaceOperationSpec:
     where = f"operations[{index}]"
     op = f.mapping(op, where)
-    kind = f.string(f.required(op, "type", f"{where}."), f"{where}.type")
-    if kind != "pose":
-        f.fail(f"{where}.type", f"{kind!r} operations are not supported yet (only 'pose')")
+    kind = f.string(f.required(op, "type", f"{where}."), f"{where}.type", OPERATION_TYPES)
     op_id = f.string(op["id"], f"{where}.id") if op.get("id") is not None else f"op{index}"
+    if kind == "surface":
+        return _read_surface_operation(f, op, index, op_id)
     baseline = _read_stroke(f, f.required(op, "baseline", f"{where}."), f"{where}.baseline")
     offset = _read_stroke(f, f.required(op, "offset", f"{where}."), f"{where}.offset")
     options = f.mapping(op.get("options") or {}, f"{where}.options")
@@ -417,6 +473,54 @@ def _read_operation(f: _Fields, op, index: int) -> PoseOperationSpec:
                              output="additive" if output == "additive_layer" else output, source=op)
 
 
+def _read_surface_operation(f: _Fields, op: dict, index: int, op_id: str) -> SurfaceOperationSpec:
+    where = f"operations[{index}]"
+    stroke = _read_stroke(f, f.required(op, "stroke", f"{where}."), f"{where}.stroke")
+    options = f.mapping(op.get("options") or {}, f"{where}.options")
+    w = f"{where}.options"
+    f.string(options.get("target", "silhouette"), f"{w}.target", ("silhouette",))
+    match_max_px = (f.number(options["match_max_px"], f"{w}.match_max_px", positive=True)
+                    if options.get("match_max_px") is not None else MAX_MATCH_DISTANCE_PX)
+    roi = f.mapping(options.get("roi") or {}, f"{w}.roi")
+    f.string(roi.get("kind", "geodesic"), f"{w}.roi.kind", ("geodesic",))
+    if roi.get("radius") is not None and roi.get("radius_factor") is not None:
+        f.fail(f"{w}.roi", "give radius (scene units) or radius_factor, not both")
+    radius = f.number(roi["radius"], f"{w}.roi.radius", positive=True) if roi.get("radius") is not None else None
+    factor = (f.number(roi["radius_factor"], f"{w}.roi.radius_factor", positive=True)
+              if roi.get("radius_factor") is not None else ROI_RADIUS_FACTOR)
+    method, iterations, tol = "arap", 10, None
+    if options.get("solver") is not None:
+        solver = options["solver"]
+        if isinstance(solver, str):
+            method = f.string(solver, f"{w}.solver", SURFACE_METHODS)
+        else:
+            solver = f.mapping(solver, f"{w}.solver")
+            method = f.string(solver.get("type", "arap"), f"{w}.solver.type", SURFACE_METHODS)
+            f.string(solver.get("weights", "cotan"), f"{w}.solver.weights", ("cotan",))
+            if solver.get("max_iterations") is not None:
+                iterations = f.number(solver["max_iterations"], f"{w}.solver.max_iterations", positive=True,
+                                      integer=True)
+            if solver.get("tol") is not None:
+                tol = f.number(solver["tol"], f"{w}.solver.tol", positive=True)
+    layer = f.mapping(options.get("layer") or {}, f"{w}.layer")
+    f.string(layer.get("frame", "attachment"), f"{w}.layer.frame", ("attachment",))
+    f.string(layer.get("frames", "all"), f"{w}.layer.frames", ("all",))
+    weight = f.number(layer.get("weight", 1.0), f"{w}.layer.weight")
+    if layer.get("name") is not None:
+        name = f.string(layer["name"], f"{w}.layer.name")
+        if not (name.isidentifier() and name.isascii()):
+            f.fail(f"{w}.layer.name", f"{name!r} is not an identifier (letters, digits, _; not starting with a digit)")
+    else:
+        name = op_id
+        if not (name.isidentifier() and name.isascii()):
+            f.fail(f"{w}.layer.name", f"missing, and the id {op_id!r} is not an identifier to name the edit by")
+    if op.get("resolved") is not None:
+        f.mapping(op["resolved"], f"{where}.resolved")
+    return SurfaceOperationSpec(id=op_id, stroke=stroke, method=method, iterations=iterations, tol=tol,
+                                roi_radius=radius, radius_factor=factor, match_max_px=match_max_px, weight=weight,
+                                name=name, source=op)
+
+
 # ---------------------------------------------------------------------------------------------- scene
 
 def topology_hash(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarray) -> str:
@@ -429,24 +533,35 @@ def topology_hash(face_vertex_counts: np.ndarray, face_vertex_indices: np.ndarra
 
 
 class SketchScene:
-    """One rig of a stage, ready for sketch posing: skeleton, input pose, skeleton-to-world, and (built on
-    first use) the mesh's binding, its attachment deformer and its :class:`RasterQuery`.
+    """One rig of a stage, ready for sketching: skeleton, input pose, skeleton-to-world, the mesh's surface
+    edits, and (built on first use) the mesh's binding, its deformer and its :class:`RasterQuery`.
+
+    The G-buffer shows the mesh as a bake would produce it at that pose and time: the deformer of
+    ``method`` with the skeleton's authored joint controls, then the mesh's stored surface edits and those
+    added by earlier operations (:meth:`add_edit`), in order.
 
     Args:
         source: a :class:`~warpdeform.usd.stage.SkelStage` or a USD file path.
         skeleton: the Skeleton prim path (None: the stage's only rig).
-        mesh: the skinned Mesh prim path for surface selection (None: the rig's first mesh).
+        mesh: the skinned Mesh prim path for surface selection and edits (None: the rig's first mesh).
         device: Warp device of the deformer and the G-buffer.
+        method: the deformer (``attach``, ``lbs``, ``dqs``).
 
     Raises:
-        InputError: unknown skeleton or mesh.
+        InputError: unknown skeleton or mesh, bad stored edits, a mesh without weights for lbs/dqs.
     """
 
-    def __init__(self, source, *, skeleton: str | None = None, mesh: str | None = None, device=None):
+    def __init__(self, source, *, skeleton: str | None = None, mesh: str | None = None, device=None,
+                 method: str = "attach"):
+        from warpdeform.sketch.edits import EDIT_METHODS
+        from warpdeform.usd.edits import read_mesh_edits
         from warpdeform.usd.stage import SkelStage
 
+        if method not in EDIT_METHODS:
+            raise InputError(f"--method {method!r}: choose one of {', '.join(EDIT_METHODS)}")
         self.source = source if isinstance(source, SkelStage) else SkelStage(source)
         self.device = device
+        self.method = method
         if skeleton is None and len(self.source.rigs) != 1:
             raise InputError(f"{self.source.path}: {len(self.source.rigs)} rigs; name the skeleton")
         self.rig_index = 0 if skeleton is None else self.source.rig_index(skeleton)
@@ -459,6 +574,11 @@ class SketchScene:
         self._binding = None
         self._deformer = None
         self._raster = None
+        self._edit_layers = read_mesh_edits(self.source, self.mesh)
+        self.stored_edit_count = len(self._edit_layers)
+        """Edits the mesh held on the stage (the first of :attr:`edit_layers`)."""
+        self._edits = None
+        self.last_points: np.ndarray | None = None
 
     @property
     def stage(self):
@@ -494,17 +614,50 @@ class SketchScene:
             self._binding, _ = mesh_binding(self.mesh, self.skeleton, None, device=self.device)
         return self._binding
 
+    @property
+    def edit_layers(self) -> list:
+        """The mesh's :class:`~warpdeform.sketch.edits.SurfaceEditLayer` list: stored ones, then added ones."""
+        return list(self._edit_layers)
+
+    def add_edit(self, layer) -> None:
+        """Append an edit layer: later G-buffers and :meth:`deformed_points` include it."""
+        self._edit_layers.append(layer)
+        self._edits = None
+
+    def deformer(self):
+        """The mesh's deformer of :attr:`method` (cached)."""
+        if self._deformer is None:
+            from warpdeform.deform import make_deformer
+
+            binding = self.binding() if self.method == "attach" else None
+            self._deformer = make_deformer(self.method, self.skeleton, self.mesh, binding=binding, device=self.device)
+        return self._deformer
+
+    def controls(self, time: float):
+        """The skeleton's authored joint controls at ``time`` (None when it has none)."""
+        return self.source.joint_controls(self.rig_index, time)
+
+    def deformed_points(self, pose: JointPose, time: float) -> np.ndarray:
+        """(n, 3) float64 world positions of the mesh at ``pose`` and ``time``: the deformer, then every
+        edit layer (class docstring)."""
+        from warpdeform.sketch.edits import SurfaceEdits
+
+        deformer = self.deformer()
+        skel_to_world = self.skel_to_world(time)
+        # The deformer's output transform takes skeleton space straight to world space.
+        deformer.deform(pose.to_skel_transforms(self.parents), skel_to_world, self.controls(time))
+        if self._edit_layers:
+            if self._edits is None:
+                self._edits = SurfaceEdits(deformer, self._edit_layers, where=f"{self.source.path}: mesh {self.mesh.path}")
+            self._edits.apply(deformer.points, skel_to_world, time)
+        return deformer.download().astype(np.float64)
+
     def raster_query(self, pose: JointPose, time: float):
-        """The :class:`RasterQuery` of the mesh deformed by ``pose`` in world space (refit after the first)."""
-        from warpdeform.deform import make_deformer
+        """The :class:`RasterQuery` of :meth:`deformed_points` (refit after the first; the points are kept
+        as :attr:`last_points`)."""
         from warpdeform.sketch.gbuffer import RasterQuery
 
-        if self._deformer is None:
-            self._deformer = make_deformer("attach", self.skeleton, self.mesh, binding=self.binding(),
-                                           device=self.device)
-        # The deformer's output transform takes skeleton space straight to world space.
-        self._deformer.deform(pose.to_skel_transforms(self.parents), self.skel_to_world(time))
-        points = self._deformer.download().astype(np.float64)
+        points = self.last_points = self.deformed_points(pose, time)
         if self._raster is None:
             self._raster = RasterQuery(points, self.mesh.triangles(), device=self.device)
         else:
@@ -534,8 +687,93 @@ class SketchScene:
 # ---------------------------------------------------------------------------------------------- solving
 
 @dataclass
+class SurfaceOperationResult:
+    """One evaluated surface operation.
+
+    Attributes:
+        id: the operation's id.
+        edit: the :class:`~warpdeform.sketch.surface.SurfaceEdit` (world-space displacement, ROI, ...).
+        layer: the :class:`~warpdeform.sketch.edits.SurfaceEditLayer` it stores (the ROI less its fixed
+            ring, offsets in the deformer's vertex frames).
+        distance_px_before: mean stroke-to-silhouette distance before the edit, pixels.
+        distance_px_after, max_px_after: mean and largest stroke-to-new-silhouette distance, pixels, of
+            the mesh as a bake shows it (offsets stored in float32, the layer's weight); None unmeasured.
+        seconds: the whole operation (G-buffer, edit, frames, measurement).
+    """
+
+    kind: ClassVar[str] = "surface"
+    id: str
+    edit: object
+    layer: object
+    distance_px_before: float
+    distance_px_after: float | None = None
+    max_px_after: float | None = None
+    seconds: float = 0.0
+
+
+def solve_surface_operation(
+    scene: SketchScene,
+    camera: SketchCamera,
+    spec: SurfaceOperationSpec,
+    pose: JointPose,
+    time: float,
+    *,
+    index: int = 0,
+    label: str = "document",
+    measure: bool = True,
+) -> SurfaceOperationResult:
+    """Over-sketch ``spec.stroke`` on the mesh of ``scene`` at ``pose`` and ``time`` and add the edit to the
+    scene as a layer in its deformer's vertex frames (SKETCH.md 6.6 step 2).
+
+    Raises:
+        InputError: the stroke matches no silhouette, the edit's name is taken by a stored edit; one line
+            naming the document and the operation.
+    """
+    from warpdeform.sketch.edits import SurfaceEditLayer, to_local
+    from warpdeform.sketch.surface import match_stroke, surface_edit
+
+    started = _time.perf_counter()
+    where = f"operations[{index}]"
+    if spec.name in [layer.name for layer in scene.edit_layers]:
+        raise InputError(f"{label}: {where}.options.layer.name: mesh {scene.mesh.path} already holds an edit "
+                         f"named {spec.name!r}")
+    raster = scene.raster_query(pose, time)
+    points = scene.last_points
+    faces = scene.mesh.triangles()
+    try:
+        edit = surface_edit(points, faces, camera, spec.stroke, gbuffer=raster.render(camera),
+                            method=spec.method, roi_radius=spec.roi_radius, radius_factor=spec.radius_factor,
+                            iterations=spec.iterations, tol=spec.tol, max_distance_px=spec.match_max_px)
+    except InputError as error:
+        raise InputError(f"{label}: {where}.stroke: {error}") from None
+    vertices = np.setdiff1d(edit.roi, edit.anchors).astype(np.int32)  # the ring stays fixed: offset 0
+    skel = pose.to_skel_transforms(scene.parents)
+    # The displacement is in world space and the frames' output transform is skeleton -> world.
+    offsets = to_local(scene.deformer(), skel, vertices, edit.displacement[vertices],
+                       skel_to_mesh=scene.skel_to_world(time), controls=scene.controls(time))
+    layer = SurfaceEditLayer(spec.name, vertices, offsets, weight=spec.weight, method=scene.method)
+    scene.add_edit(layer)
+    result = SurfaceOperationResult(spec.id, edit, layer, edit.distance_px)
+    if measure:
+        from warpdeform.sketch.surface import extract_silhouettes
+
+        after = scene.raster_query(pose, time)
+        try:
+            _, mapping, mean_px = match_stroke(extract_silhouettes(after.render(camera), faces), spec.stroke,
+                                               max_distance_px=float("inf"))
+            result.distance_px_after = float(mean_px)
+            result.max_px_after = float(mapping.sample_distance_px.max())
+        except InputError:  # the edit moved the silhouette out of the image: nothing to measure against
+            pass
+    result.seconds = _time.perf_counter() - started
+    return result
+
+
+@dataclass
 class OperationResult:
     """One evaluated operation: its id, the chain selection and the pose solve."""
+
+    kind: ClassVar[str] = "pose"
 
     id: str
     selection: ChainSelection
@@ -628,22 +866,28 @@ def evaluate_document(
     *,
     time: float | None = None,
     device=None,
-) -> tuple[SketchCamera, JointPose, JointPose, list[OperationResult]]:
+    measure: bool = True,
+) -> tuple[SketchCamera, JointPose, JointPose, list[OperationResult | SurfaceOperationResult]]:
     """Evaluate every operation of ``document`` in order (SKETCH.md 4.4): each starts from the pose the
-    previous one left, and its G-buffer shows the mesh in that pose.
+    previous one left, and its G-buffer shows the mesh in that pose with the edits made so far; a surface
+    operation adds its edit layer to ``scene`` (:meth:`SketchScene.add_edit`).
 
     Args:
         document: the loaded document.
         scene: its stage's rig (:class:`SketchScene` of ``document.skeleton`` and ``document.mesh``).
         time: the time code (default ``document.time``).
         device: Warp device (default the scene's).
+        measure: surface operations also re-render the edited mesh and measure the stroke's distance to
+            its new silhouette (:attr:`SurfaceOperationResult.distance_px_after`).
 
     Returns:
-        (camera, input pose, final pose, one :class:`OperationResult` per operation).
+        (camera, input pose, final pose, one :class:`OperationResult` or
+        :class:`SurfaceOperationResult` per operation).
 
     Raises:
         InputError: the camera prim is missing, an explicit chain names an unknown joint, no chain is
-            found near a stroke; one line naming the document and the field.
+            found near a stroke, a surface stroke matches no silhouette, an edit name is taken; one line
+            naming the document and the field.
     """
     time = document.time if time is None else float(time)
     camera = scene.camera(document.camera, document.width, document.height, time, label=document.label)
@@ -653,6 +897,10 @@ def evaluate_document(
     results = []
     for index, spec in enumerate(document.operations):
         started = _time.perf_counter()
+        if spec.kind == "surface":
+            results.append(solve_surface_operation(scene, camera, spec, pose, time, index=index,
+                                                   label=document.label, measure=measure))
+            continue
         chain = spec.chain if (spec.chain is not None and (hash_matches or not spec.chain_from_resolved)) else None
         operation = Operation(input_pose=pose.to_local_transforms(), baseline=spec.baseline, offset=spec.offset,
                               options={"id": spec.id})

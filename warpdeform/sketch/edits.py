@@ -37,7 +37,10 @@ from warpdeform.kernels.deform.edits import (
     lbs_vertex_rotation_kernel,
 )
 
-__all__ = ["SurfaceEditLayer", "SurfaceEdits", "to_local", "vertex_rotation_command", "vertex_rotations"]
+__all__ = ["EDIT_METHODS", "SurfaceEditLayer", "SurfaceEdits", "to_local", "vertex_rotation_command", "vertex_rotations"]
+
+EDIT_METHODS = ("attach", "lbs", "dqs")
+"""Deformers that give vertex frames for edits."""
 
 
 @dataclass
@@ -59,6 +62,9 @@ class SurfaceEditLayer:
     weight: float = 1.0
     weight_samples: tuple[tuple[float, float], ...] = field(default_factory=tuple)
     """(time code, weight) pairs, sorted by time; empty = the constant ``weight``."""
+    method: str | None = None
+    """The deformer whose frames the offsets are in (``attach``, ``lbs``, ``dqs``), when recorded; a bake
+    with another method applies them in its own frames (and says so)."""
 
     def __post_init__(self):
         self.vertices = np.ascontiguousarray(self.vertices, dtype=np.int32).reshape(-1)
@@ -87,6 +93,9 @@ class SurfaceEditLayer:
         weights = [self.weight] + [w for _, w in self.weight_samples]
         if not (np.all(np.isfinite(self.offsets)) and np.all(np.isfinite(weights))):
             raise InputError(f"{where}: edit '{self.name}' has a NaN or inf offset or weight")
+        if self.method is not None and self.method not in EDIT_METHODS:
+            raise InputError(f"{where}: edit '{self.name}' names method '{self.method}', not one of "
+                             f"{', '.join(EDIT_METHODS)}")
 
 
 def vertex_rotation_command(deformer: Deformer, vertex_ids: wp.array) -> tuple[RangeLaunch, wp.array]:

@@ -441,13 +441,14 @@ def geodesic_roi(points, faces, handles, radius: float) -> RegionOfInterest:
     return RegionOfInterest(vertices=vertices, distance=d, weight=weight, anchors=anchors, radius=float(radius))
 
 
-def default_roi_radius(points, faces, handles, targets) -> float:
-    """SKETCH.md 6.4's default: ``3 * max |target - handle|``, at least twice the mean edge length."""
+def default_roi_radius(points, faces, handles, targets, factor: float = ROI_RADIUS_FACTOR) -> float:
+    """SKETCH.md 6.4's default: ``factor * max |target - handle|`` (3 by default), at least twice the mean
+    edge length."""
     points = np.asarray(points, np.float64)
     edges = mesh_edges(faces)
     mean_edge = float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean())
     largest = float(np.linalg.norm(targets - points[handles], axis=1).max()) if len(handles) else 0.0
-    return max(ROI_RADIUS_FACTOR * largest, ROI_MIN_EDGES * mean_edge)
+    return max(factor * largest, ROI_MIN_EDGES * mean_edge)
 
 
 # ---------------------------------------------------------------------------------------------- solve
@@ -465,17 +466,23 @@ class RoiSolver:
         method: ``"arap"`` (libigl, cotangent spokes energy, local/global iterations) or ``"laplacian"``
             (one bi-Laplacian least-squares solve of the displacement, ``min |L d|^2``: differential
             coordinates kept, rotations not, so large edits shear).
-        iterations: ARAP local/global iterations per :meth:`solve`.
+        iterations: ARAP local/global iterations per :meth:`solve` (the most, with ``tol``).
+        tol: ARAP only: stop early once an iteration moves no vertex by more than ``tol`` times the ROI's
+            bounding-box diagonal (None: always ``iterations``); :attr:`iterations_run` says how many ran.
         soft_handles: Laplacian only: ids (subset of ``constrained``) turned into soft constraints of
             weight ``soft_weight`` (the rest stay hard).
     """
 
     def __init__(self, points, faces, roi, constrained, *, method: str = "arap", iterations: int = 10,
-                 soft_handles=None, soft_weight: float = 1.0e3):
+                 tol: float | None = None, soft_handles=None, soft_weight: float = 1.0e3):
         if method not in SURFACE_METHODS:
             raise InputError(f"method: {method!r} is not one of {', '.join(SURFACE_METHODS)}")
         if int(iterations) < 1:
             raise InputError(f"iterations: {iterations} must be >= 1")
+        if tol is not None and not (np.isfinite(tol) and tol > 0):
+            raise InputError(f"tol: {tol} must be a positive number")
+        self.tol = None if tol is None else float(tol)
+        self.iterations_run = 0
         points = np.asarray(points, np.float64)
         faces = np.asarray(faces, np.int64)
         self.method, self.iterations = method, int(iterations)
@@ -535,11 +542,29 @@ class RoiSolver:
 
             guess = self.rest.copy()
             guess[self.pinned] = positions
-            return igl.arap_solve(positions, self._data, guess)
+            if self.tol is None:
+                self.iterations_run = self.iterations
+                return igl.arap_solve(positions, self._data, guess)
+            # One local/global iteration per call (equal to one call of max_iter n: libigl keeps no state
+            # between iterations but the positions), so the change can be checked after each.
+            self._data.max_iter = 1
+            limit = self.tol * float(np.linalg.norm(np.ptp(self.rest, axis=0)))
+            try:
+                for step in range(1, self.iterations + 1):
+                    solved = igl.arap_solve(positions, self._data, guess)
+                    change = float(np.abs(solved - guess).max())
+                    guess = solved
+                    if change <= limit:
+                        break
+            finally:
+                self._data.max_iter = self.iterations
+            self.iterations_run = step
+            return guess
         displacement = np.zeros_like(self.rest)
         displacement[self.pinned] = positions - self.rest[self.pinned]
         rhs = -(self._coupling @ displacement[self._hard]) + self._penalty[:, None] * displacement[self._free]
         displacement[self._free] = self._lu.solve(rhs)
+        self.iterations_run = 1
         return self.rest + displacement
 
     @property
@@ -591,7 +616,8 @@ class SurfaceEdit:
 
 
 def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None, device=None,
-                 method: str = "arap", roi_radius: float | None = None, iterations: int = 10,
+                 method: str = "arap", roi_radius: float | None = None, radius_factor: float = ROI_RADIUS_FACTOR,
+                 iterations: int = 10, tol: float | None = None,
                  max_distance_px: float = MAX_MATCH_DISTANCE_PX) -> SurfaceEdit:
     """Over-sketch a silhouette: deform the mesh so the matched silhouette part follows the stroke.
 
@@ -603,8 +629,11 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
         gbuffer: a G-buffer of ``points`` under ``camera`` (None: rendered here on ``device``).
         device: Warp device for the G-buffer render (None: Warp's default).
         method: ``"arap"`` (default) or ``"laplacian"``.
-        roi_radius: geodesic ROI radius, scene units (None: :func:`default_roi_radius`).
-        iterations: ARAP local/global iterations.
+        roi_radius: geodesic ROI radius, scene units (None: :func:`default_roi_radius` with
+            ``radius_factor``).
+        radius_factor: the default radius's multiple of the largest handle displacement.
+        iterations: ARAP local/global iterations (the most, with ``tol``).
+        tol: ARAP early stop (:class:`RoiSolver`); None runs every iteration.
         max_distance_px: :func:`match_stroke`'s rejection distance.
 
     Raises:
@@ -626,10 +655,13 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
     parts = extract_silhouettes(gbuffer, faces)
     part, mapping, distance_px = match_stroke(parts, stroke_px, max_distance_px=max_distance_px)
     handles, targets, target_px = handles_and_targets(points, camera, mapping)
-    radius = default_roi_radius(points, faces, handles, targets) if roi_radius is None else float(roi_radius)
+    if not (np.isfinite(radius_factor) and radius_factor > 0):
+        raise InputError(f"radius_factor: {radius_factor} must be a positive number")
+    radius = (default_roi_radius(points, faces, handles, targets, radius_factor) if roi_radius is None
+              else float(roi_radius))
     roi = geodesic_roi(points, faces, handles, radius)
     constrained = np.concatenate([handles, roi.anchors])
-    solver = RoiSolver(points, faces, roi.vertices, constrained, method=method, iterations=iterations)
+    solver = RoiSolver(points, faces, roi.vertices, constrained, method=method, iterations=iterations, tol=tol)
     fixed = points[solver.pinned_vertices].copy()
     where = {int(v): i for i, v in enumerate(solver.pinned_vertices)}
     fixed[[where[int(v)] for v in handles]] = targets
@@ -642,5 +674,5 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
     return SurfaceEdit(displacement=displacement, roi=roi.vertices, weight=roi.weight, anchors=roi.anchors,
                        handles=handles, targets=targets, target_px=target_px, part=part, mapping=mapping,
                        distance_px=distance_px, radius=radius, method=method,
-                       iterations=iterations if method == "arap" else 1, factor_seconds=solver.factor_seconds,
+                       iterations=solver.iterations_run, factor_seconds=solver.factor_seconds,
                        seconds=time.perf_counter() - started)

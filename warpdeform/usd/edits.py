@@ -6,7 +6,9 @@ Per edit ``<name>`` (an identifier), in the order of ``warpdeform:edits``:
 - ``primvars:warpdeform:edit:<name>:vertices`` (int[], constant): the edited vertex ids, each once;
 - ``primvars:warpdeform:edit:<name>:offsets`` (vector3f[], constant): one offset per listed vertex, in the
   vertex's deformation frame (:mod:`warpdeform.sketch.edits`);
-- ``warpdeform:edit:<name>:weight`` (float, may be time-sampled; default 1): the layer weight.
+- ``warpdeform:edit:<name>:weight`` (float, may be time-sampled; default 1): the layer weight;
+- ``warpdeform:edit:<name>:method`` (token, uniform, optional): the deformer whose frames hold the
+  offsets (``attach``, ``lbs`` or ``dqs``; ``warpdeform sculpt`` writes it).
 
 ``warpdeform bake`` applies them after the deformer. Imports ``pxr``, NumPy, ``warpdeform.errors`` and
 :class:`~warpdeform.sketch.edits.SurfaceEditLayer`.
@@ -18,7 +20,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
 from warpdeform.errors import InputError
-from warpdeform.sketch.edits import SurfaceEditLayer
+from warpdeform.sketch.edits import EDIT_METHODS, SurfaceEditLayer
 
 __all__ = ["EDITS_ATTRIBUTE", "edit_attributes", "read_mesh_edits", "read_surface_edits", "write_surface_edits"]
 
@@ -27,11 +29,12 @@ EDITS_ATTRIBUTE = "warpdeform:edits"
 
 
 def edit_attributes(name: str) -> dict[str, str]:
-    """The attribute names of edit ``name``: ``vertices``, ``offsets`` and ``weight``."""
+    """The attribute names of edit ``name``: ``vertices``, ``offsets``, ``weight`` and ``method``."""
     return {
         "vertices": f"primvars:warpdeform:edit:{name}:vertices",
         "offsets": f"primvars:warpdeform:edit:{name}:offsets",
         "weight": f"warpdeform:edit:{name}:weight",
+        "method": f"warpdeform:edit:{name}:method",
     }
 
 
@@ -77,7 +80,8 @@ def read_surface_edits(prim: Usd.Prim, point_count: int, where: str) -> list[Sur
         if not np.all(np.isfinite(offsets)):
             raise InputError(f"{where}: {attrs['offsets']} contains NaN or inf")
         weight, samples = _weight(prim, attrs["weight"], where)
-        edits.append(SurfaceEditLayer(name, vertices.astype(np.int32), offsets, weight=weight, weight_samples=samples))
+        edits.append(SurfaceEditLayer(name, vertices.astype(np.int32), offsets, weight=weight, weight_samples=samples,
+                                      method=_method(prim, attrs["method"], where)))
     return edits
 
 
@@ -107,6 +111,19 @@ def _weight(prim: Usd.Prim, name: str, where: str) -> tuple[float, tuple[tuple[f
     if not (np.isfinite(weight) and all(np.isfinite(w) for _, w in samples)):
         raise InputError(f"{where}: {name} is NaN or inf")
     return weight, samples
+
+
+def _method(prim: Usd.Prim, name: str, where: str) -> str | None:
+    """The recorded frame method of an edit, None when unauthored."""
+    attr = prim.GetAttribute(name)
+    if not attr or not attr.HasAuthoredValue():
+        return None
+    if attr.GetTypeName() not in (Sdf.ValueTypeNames.Token, Sdf.ValueTypeNames.String):
+        raise InputError(f"{where}: {name} is {attr.GetTypeName()}, not token")
+    value = str(attr.Get())
+    if value not in EDIT_METHODS:
+        raise InputError(f"{where}: {name} is '{value}', not one of {', '.join(EDIT_METHODS)}")
+    return value
 
 
 def write_surface_edits(layer: Sdf.Layer, mesh_path: str, edits: list[SurfaceEditLayer]) -> None:
@@ -139,3 +156,7 @@ def write_surface_edits(layer: Sdf.Layer, mesh_path: str, edits: list[SurfaceEdi
         weight.default = float(edit.weight)
         for time, value in edit.weight_samples:
             layer.SetTimeSample(weight.path, time, float(value))
+        if edit.method is not None:
+            method = Sdf.AttributeSpec(prim, attrs["method"], types.Token, variability=Sdf.VariabilityUniform)
+            method.custom = True
+            method.default = edit.method
