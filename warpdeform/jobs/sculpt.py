@@ -27,8 +27,8 @@ from warpdeform import __version__
 from warpdeform.deform import make_deformer, mesh_binding
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import output_beside, start_job
-from warpdeform.sketch.edits import SurfaceEditLayer, to_local
 from warpdeform.sketch.document import SketchDocument, SketchScene, evaluate_document
+from warpdeform.sketch.edits import SurfaceEditLayer, to_local
 from warpdeform.types import Method
 from warpdeform.usd import read_mesh_edits, write_surface_edits
 from warpdeform.usd.layers import OverLayerWriter
@@ -200,7 +200,13 @@ def sculpt(
         InputError: bad document, stage, camera, mesh, method or output; a stroke that matches no
             silhouette; an edit name the mesh already holds. Nothing is written.
     """
-    from warpdeform.jobs.pose import PoseLayerWriter, operation_record, resolve_mode, solved_joints, write_animation
+    from warpdeform.jobs.pose import (
+        PoseLayerWriter,
+        operation_record,
+        resolve_mode,
+        solved_joints,
+        write_animation,
+    )
 
     started = _time.perf_counter()
     document = SketchDocument.load(strokes_path)
@@ -240,7 +246,7 @@ def sculpt(
             "id": r.id, "type": "surface", "edit": r.layer.name,
             "distance_px_before": float(r.distance_px_before),
             "distance_px_after": r.distance_px_after, "max_px_after": r.max_px_after,
-            "roi_size": int(len(edit.roi)), "handles": int(len(edit.handles)), "anchors": int(len(edit.anchors)),
+            "roi_size": len(edit.roi), "handles": len(edit.handles), "anchors": len(edit.anchors),
             "radius": float(edit.radius), "solver": edit.method, "iterations": int(edit.iterations),
             "seconds_factor": float(edit.factor_seconds), "seconds": float(r.seconds),
         })

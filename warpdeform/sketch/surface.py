@@ -553,12 +553,11 @@ class RoiSolver:
                 for step in range(1, self.iterations + 1):
                     solved = igl.arap_solve(positions, self._data, guess)
                     change = float(np.abs(solved - guess).max())
-                    guess = solved
+                    guess, self.iterations_run = solved, step
                     if change <= limit:
                         break
             finally:
                 self._data.max_iter = self.iterations
-            self.iterations_run = step
             return guess
         displacement = np.zeros_like(self.rest)
         displacement[self.pinned] = positions - self.rest[self.pinned]
