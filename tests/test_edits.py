@@ -95,8 +95,9 @@ def test_apply_kernel_matches_numpy():
 
 
 def _weighted_reference(skeleton, mesh, pose, method):
-    """Float64 NumPy frames of the weight-based deformers: polar(sum w A) (lbs), normalised real blend (dqs,
-    rigid joints only)."""
+    """Float64 NumPy frames of the weight-based deformers: the normalised, pivot-aligned weighted blend of
+    the joints' polar rotations (lbs, through an SVD per joint) and of the joints' real parts (dqs, rigid
+    joints only)."""
     from scipy.spatial.transform import Rotation
 
     skinning = np.einsum("jab,jbc->jac", skeleton.joint_bind_inverse, pose)
@@ -105,8 +106,15 @@ def _weighted_reference(skeleton, mesh, pose, method):
     for i in range(mesh.point_count):
         joints, weights = mesh.joint_indices[i], mesh.joint_weights[i].astype(np.float64)
         if method == "lbs":
-            u, _, vt = np.linalg.svd(np.einsum("k,kab->ab", weights, linear[joints]))
-            frames.append(u @ vt)
+            polar = []
+            for matrix in linear[joints]:
+                u, _, vt = np.linalg.svd(matrix)
+                polar.append(u @ vt)
+            real = Rotation.from_matrix(np.stack(polar)).as_quat()
+            pivot = real[np.argmax(weights)]
+            signs = np.where(real @ pivot < 0, -1.0, 1.0)
+            blend = (weights * signs) @ real
+            frames.append(Rotation.from_quat(blend / np.linalg.norm(blend)).as_matrix())
         else:
             real = Rotation.from_matrix(linear[joints] / np.linalg.norm(linear[joints][:, :, 0], axis=1)[:, None, None]).as_quat()
             pivot = real[np.argmax(weights)]
@@ -118,9 +126,9 @@ def _weighted_reference(skeleton, mesh, pose, method):
 
 @pytest.mark.parametrize("method,stretch", [("lbs", True), ("dqs", False)])
 def test_weighted_frames_match_numpy(method, stretch):
-    """Verify the LBS frame (polar rotation of the blended skinning matrix, here with stretched bones and a
-    scaled elbow joint) and the DQS frame (normalised blended real part) against float64 NumPy/SciPy on
-    random poses."""
+    """Verify the LBS frame (blend of the joints' polar rotations, here with stretched bones and a scaled
+    elbow joint) and the DQS frame (normalised blended real part) against float64 NumPy/SciPy on random
+    poses."""
     skeleton, mesh = _chain()
     deformer = make_deformer(method, skeleton, mesh, device="cpu")
     rng = np.random.default_rng(11)
@@ -132,6 +140,35 @@ def test_weighted_frames_match_numpy(method, stretch):
         frames = _matrices(vertex_rotations(deformer).numpy())
         expected = _weighted_reference(skeleton, mesh, pose, method)
         np.testing.assert_allclose(frames, expected, rtol=EXACT, atol=EDIT_SKIN_FRAME_ATOL)
+
+
+@pytest.mark.parametrize("overlap", [False, True])
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_weighted_apply_kernels_match_numpy(method, overlap):
+    """Verify apply_lbs_surface_edits_kernel / apply_dqs_surface_edits_kernel (the frame blended inside the
+    apply, through SurfaceEdits) and, for overlapping edits, the frame pass then apply_surface_edits_kernel,
+    add w L (R delta) with R the float64 NumPy frame, and touch nothing else."""
+    skeleton, mesh = _chain()
+    deformer = make_deformer(method, skeleton, mesh, device="cpu")
+    rng = np.random.default_rng(9)
+    pose = random_pose(skeleton, rng)
+    to_mesh = rotation_matrix([1, 2, 3], 0.7) @ np.diag([1.5, 1.5, 1.5, 1.0]) @ translation_matrix([1, -2, 0.5])
+    ids = np.sort(rng.choice(mesh.point_count, size=40, replace=False)).astype(np.int32)
+    offsets = rng.normal(scale=0.2, size=(len(ids), 3)).astype(np.float32)
+    plain = deformer.deform(pose, to_mesh).numpy().copy()
+    layers = [SurfaceEditLayer("bump", ids, offsets, weight=0.625)]
+    if overlap:
+        layers.append(SurfaceEditLayer("again", ids, -2.0 * offsets, weight=0.25))
+    edits = SurfaceEdits(deformer, layers)
+    assert edits.fused == (not overlap)
+    edited = edits.apply(deformer.points, to_mesh).numpy()
+    frames = _weighted_reference(skeleton, mesh, pose, method)[ids]
+    expected = plain.astype(np.float64)
+    total = 0.625 - (0.5 if overlap else 0.0)
+    expected[ids] += total * np.einsum("kij,kj->ki", frames, offsets) @ to_mesh[:3, :3]
+    np.testing.assert_allclose(edited, expected, rtol=EXACT, atol=EDIT_FRAME_ATOL)
+    outside = np.setdiff1d(np.arange(mesh.point_count), ids)
+    np.testing.assert_array_equal(edited[outside], plain[outside])
 
 
 @pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])

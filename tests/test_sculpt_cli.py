@@ -278,3 +278,20 @@ def test_arap_tolerance_stops_early_and_equals_the_fixed_count():
     loose = RoiSolver(points, faces, roi, fixed, iterations=50, tol=1e-3)
     loose.solve(target)
     assert 1 <= loose.iterations_run < 50
+
+
+def test_readme_surface_example_runs(arm_files, tmp_path, capsys):
+    """The stroke document README.md shows under `warpdeform sculpt` is valid and, on the packaged arm seen
+    from the tests' camera, sculpts the stroke onto the silhouette."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme[readme.index("## `warpdeform sculpt`"):]
+    example = section[section.index("```json") + len("```json"):]
+    doc = json.loads(example[:example.index("```")])
+    path = write_doc(tmp_path, "readme.json", doc)
+    status, out, err = run("sculpt", [arm_files["shot"], "--strokes", path, "-o", tmp_path / "s.usda", "--json"],
+                           capsys)
+    assert status == 0, err
+    (operation,) = json.loads(out)["operations"]
+    assert operation["distance_px_before"] > 1.0 and operation["distance_px_after"] < SURFACE_SILHOUETTE_MEAN_PX

@@ -7,10 +7,14 @@ vertices, where R_v is the vertex's frame rotation (skeleton space) and L the li
 deformer's ``output_transform`` (skeleton space -> mesh space, column-vector mat44). An edit lists each
 vertex once, so every thread writes its own point; edits are launched one after another, in order.
 
-The frame of a weight-based deformer (``lbs_vertex_rotation_kernel``, ``dqs_vertex_rotation_kernel``)
-is its blended rotation: the rotation factor of the polar decomposition of the LBS blend of the joints'
-3x3 skinning matrices, or the normalised real part of the DQS blend (UsdSkel's sign alignment to the
-pivot joint), without the scale/shear blend.
+The frame of a weight-based deformer is a blend of its joints' rotations, without their scale/shear:
+for LBS the normalised weighted sum of the joints' rotation quaternions (``pose_joint_rotation_kernel``:
+the polar rotation of each joint's 3x3 skinning matrix, once per joint and frame), signs aligned to the
+vertex's largest-weight joint as UsdSkel's DQS aligns them (``lbs_vertex_rotation_kernel``); for DQS the
+normalised real part of its dual-quaternion blend (``dqs_vertex_rotation_kernel``). The LBS frame blends
+quaternions rather than taking the polar rotation of each vertex's blended matrix: the same rotation for
+a vertex of one joint, within a fraction of a degree of it elsewhere, at a fifth of the cost (a Newton
+polar iteration per vertex cost 0.7x the LBS itself).
 """
 
 import warp as wp
@@ -80,42 +84,90 @@ def polar_rotation(blend: wp.mat33) -> wp.mat33:
 
 
 @wp.kernel
+def pose_joint_rotation_kernel(
+    joint_matrix: wp.array[wp.mat44],
+    # outputs
+    joint_rotation: wp.array[wp.quat],
+):
+    # joint_matrix holds the skinning transforms as skin_lbs_kernel reads them (column-vector mat44).
+    j = wp.tid()
+    m = joint_matrix[j]
+    linear = wp.mat33(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+    joint_rotation[j] = wp.normalize(wp.quat_from_matrix(polar_rotation(linear)))
+
+
+@wp.func
+def lbs_vertex_rotation(
+    influence_joint: wp.array2d[wp.int32],
+    influence_weight: wp.array2d[float],
+    joint_rotation: wp.array[wp.quat],
+    i: int,
+) -> wp.quat:
+    """Vertex ``i``'s LBS frame (module docstring); the identity without influences (such a vertex
+    stays at the origin)."""
+    pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
+    rotation = wp.quat_identity()
+    if pivot >= 0:
+        pivot_rotation = joint_rotation[pivot]
+        blend = wp.quat(0.0, 0.0, 0.0, 0.0)
+        for k in range(influence_joint.shape[1]):
+            w = influence_weight[i, k]
+            if w != 0.0:
+                q = joint_rotation[influence_joint[i, k]]
+                if wp.dot(q, pivot_rotation) < 0.0:
+                    w = -w
+                blend += w * q
+        length = wp.length(blend)
+        if length > 1.0e-12:
+            rotation = blend / length
+    return rotation
+
+
+@wp.kernel
 def lbs_vertex_rotation_kernel(
     first: int,
     vertex_ids: wp.array[wp.int32],
     influence_joint: wp.array2d[wp.int32],
     influence_weight: wp.array2d[float],
-    joint_matrix: wp.array[wp.mat44],
+    joint_rotation: wp.array[wp.quat],
     # outputs
     vertex_rotation: wp.array[wp.quat],
 ):
     i = vertex_ids[first + wp.tid()]
-    blend = wp.mat33(0.0)
-    total = float(0.0)
-    for k in range(influence_joint.shape[1]):
-        w = influence_weight[i, k]
-        if w != 0.0:
-            m = joint_matrix[influence_joint[i, k]]
-            blend += w * wp.mat33(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
-            total += wp.abs(w)
-    rotation = wp.quat_identity()
-    if total > 0.0:  # a vertex without weights stays at the origin: no frame, the identity
-        rotation = wp.normalize(wp.quat_from_matrix(polar_rotation(blend)))
-    vertex_rotation[i] = rotation
+    vertex_rotation[i] = lbs_vertex_rotation(influence_joint, influence_weight, joint_rotation, i)
 
 
 @wp.kernel
-def dqs_vertex_rotation_kernel(
-    first: int,
-    vertex_ids: wp.array[wp.int32],
+def apply_lbs_surface_edits_kernel(
+    first_edit: int,
+    edit_vertex: wp.array[wp.int32],
+    edit_offset: wp.array[wp.vec3],
+    weight: float,
+    influence_joint: wp.array2d[wp.int32],
+    influence_weight: wp.array2d[float],
+    joint_rotation: wp.array[wp.quat],
+    output_transform: wp.mat44,
+    # outputs
+    points: wp.array[wp.vec3],
+):
+    # apply_surface_edits_kernel with the LBS frame computed in place: one pass over the edit's vertices
+    # instead of a frame pass and an apply pass (the frame costs about what the apply does).
+    k = first_edit + wp.tid()
+    v = edit_vertex[k]
+    rotation = lbs_vertex_rotation(influence_joint, influence_weight, joint_rotation, v)
+    turned = wp.quat_rotate(rotation, edit_offset[k])
+    points[v] = points[v] + weight * wp.transform_vector(output_transform, turned)
+
+
+@wp.func
+def dqs_vertex_rotation(
     influence_joint: wp.array2d[wp.int32],
     influence_weight: wp.array2d[float],
     joint_real: wp.array(dtype=FloatQuat),
-    # outputs
-    vertex_rotation: wp.array[wp.quat],
-):
-    # The real part of skin_dqs_kernel's blend, in its float64 and with its pivot sign alignment.
-    i = vertex_ids[first + wp.tid()]
+    i: int,
+) -> wp.quat:
+    """Vertex ``i``'s DQS frame: the real part of skin_dqs_kernel's blend, in its float64 and with its
+    pivot sign alignment, normalised (the identity where it vanishes)."""
     influence_count = influence_joint.shape[1]
     pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
     zero = wp.float64(0.0)
@@ -134,4 +186,39 @@ def dqs_vertex_rotation_kernel(
     real_length = wp.length(real_sum)
     if real_length >= wp.float64(1.0e-10):
         rotation = wp.quat(real_sum / real_length)
-    vertex_rotation[i] = rotation
+    return rotation
+
+
+@wp.kernel
+def dqs_vertex_rotation_kernel(
+    first: int,
+    vertex_ids: wp.array[wp.int32],
+    influence_joint: wp.array2d[wp.int32],
+    influence_weight: wp.array2d[float],
+    joint_real: wp.array(dtype=FloatQuat),
+    # outputs
+    vertex_rotation: wp.array[wp.quat],
+):
+    i = vertex_ids[first + wp.tid()]
+    vertex_rotation[i] = dqs_vertex_rotation(influence_joint, influence_weight, joint_real, i)
+
+
+@wp.kernel
+def apply_dqs_surface_edits_kernel(
+    first_edit: int,
+    edit_vertex: wp.array[wp.int32],
+    edit_offset: wp.array[wp.vec3],
+    weight: float,
+    influence_joint: wp.array2d[wp.int32],
+    influence_weight: wp.array2d[float],
+    joint_real: wp.array(dtype=FloatQuat),
+    output_transform: wp.mat44,
+    # outputs
+    points: wp.array[wp.vec3],
+):
+    # apply_surface_edits_kernel with the DQS frame computed in place (see apply_lbs_surface_edits_kernel).
+    k = first_edit + wp.tid()
+    v = edit_vertex[k]
+    rotation = dqs_vertex_rotation(influence_joint, influence_weight, joint_real, v)
+    turned = wp.quat_rotate(rotation, edit_offset[k])
+    points[v] = points[v] + weight * wp.transform_vector(output_transform, turned)

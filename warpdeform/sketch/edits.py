@@ -10,8 +10,9 @@ deformer). The frame M_v is, per deformer:
 - ``attach``: the rotation the attachment kernel applies to the scale vector s (the bone's rotation,
   twist distribution and joint smoothing; :meth:`AttachmentDeformer.vertex_rotations`), so delta is an
   edit of s and length adjustment / crease rigidity do not scale it (SKETCH.md 6.6 step 4);
-- ``lbs``: the rotation factor of the polar decomposition of the vertex's blended 3x3 skinning matrix
-  (sum_k w_k A_k); its stretch and shear are not applied to delta;
+- ``lbs``: the normalised weighted blend of the vertex's joints' rotation quaternions (each the polar
+  rotation of the joint's 3x3 skinning matrix; signs aligned to the largest-weight joint); the joints'
+  stretch and shear are not applied to delta;
 - ``dqs``: the normalised real part of the vertex's blended dual quaternion (the joints' scale/shear blend
   is not applied to delta).
 
@@ -32,12 +33,23 @@ from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeform
 from warpdeform.device import RangeLaunch, to_device, to_host, warp_mat44
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.edits import (
+    apply_dqs_surface_edits_kernel,
+    apply_lbs_surface_edits_kernel,
     apply_surface_edits_kernel,
     dqs_vertex_rotation_kernel,
     lbs_vertex_rotation_kernel,
+    pose_joint_rotation_kernel,
 )
 
-__all__ = ["EDIT_METHODS", "SurfaceEditLayer", "SurfaceEdits", "to_local", "vertex_rotation_command", "vertex_rotations"]
+__all__ = [
+    "EDIT_METHODS",
+    "FUSED_OVERLAP",
+    "SurfaceEditLayer",
+    "SurfaceEdits",
+    "to_local",
+    "vertex_rotation_command",
+    "vertex_rotations",
+]
 
 EDIT_METHODS = ("attach", "lbs", "dqs")
 """Deformers that give vertex frames for edits."""
@@ -118,14 +130,38 @@ def vertex_rotation_command(deformer: Deformer, vertex_ids: wp.array) -> tuple[R
     if rotations is None:
         identity = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (deformer.vertex_count, 1))
         rotations = deformer.__dict__["_edit_rotations"] = to_device(identity, wp.quat, device)
-    if isinstance(deformer, LinearBlendDeformer):
-        kernel, joints = lbs_vertex_rotation_kernel, deformer._joint_matrix.array
-    else:
-        kernel, joints = dqs_vertex_rotation_kernel, deformer._joint_real
+    joint_step, joints = _joint_frames(deformer)
+    kernel = lbs_vertex_rotation_kernel if isinstance(deformer, LinearBlendDeformer) else dqs_vertex_rotation_kernel
     command = RangeLaunch(kernel, vertex_ids.shape[0],
                           inputs=[vertex_ids, deformer._influence_joint, deformer._influence_weight, joints],
                           outputs=[rotations], device=device)
-    return command, rotations
+    return (command if joint_step is None else _LaunchSequence([joint_step, command])), rotations
+
+
+def _joint_frames(deformer: Deformer):
+    """(per-frame joint launch or None, the joint rotations the vertex frames blend) of an lbs or dqs
+    deformer: LBS's rotations come from a recorded :func:`pose_joint_rotation_kernel` launch over its
+    skinning matrices; DQS blends the real parts its own per-frame joint launch writes."""
+    if not isinstance(deformer, LinearBlendDeformer):
+        return None, deformer._joint_real
+    joints = deformer.__dict__.get("_edit_joint_rotations")
+    if joints is None:
+        joints = deformer.__dict__["_edit_joint_rotations"] = wp.zeros(deformer._slot_count, dtype=wp.quat,
+                                                                       device=deformer.device)
+    step = wp.launch(pose_joint_rotation_kernel, dim=deformer._slot_count, inputs=[deformer._joint_matrix.array],
+                     outputs=[joints], device=deformer.device, record_cmd=True)
+    return step, joints
+
+
+class _LaunchSequence:
+    """Recorded launches replayed in order by one :meth:`launch`."""
+
+    def __init__(self, commands):
+        self._commands = list(commands)
+
+    def launch(self) -> None:
+        for command in self._commands:
+            command.launch()
 
 
 def vertex_rotations(deformer: Deformer, vertex_ids: wp.array | None = None) -> wp.array:
@@ -193,13 +229,23 @@ def to_local(
     return np.einsum("kji,kj->ki", rotation, in_skel).astype(np.float32)
 
 
+FUSED_OVERLAP = 1.25
+"""lbs/dqs edits whose vertex lists add up to at most this many times their union blend each frame inside
+the apply (one pass); more overlap computes the frames once over the union first (measured on the 100 k
+dense arm: one 10 % edit +0.3 ms a frame fused against +0.5 ms in two passes; three edits over every
+vertex +9.6 ms fused against +5 ms)."""
+
+
 class SurfaceEdits:
     """Edit layers of one mesh on the device, applied to its deformer's output every frame.
 
-    Built once: uploads each layer's vertex ids and offsets and records the launches (the frames of the
+    Built once: uploads each layer's vertex ids and offsets and records the launches: the frames of the
     union of the edited vertices, then one
-    :func:`~warpdeform.kernels.deform.edits.apply_surface_edits_kernel` per layer). :meth:`apply` replays
-    them with the frame's weights and transform, skipping layers of weight 0; no device allocation per frame.
+    :func:`~warpdeform.kernels.deform.edits.apply_surface_edits_kernel` per layer; or, for ``lbs`` /
+    ``dqs`` edits that barely overlap (:data:`FUSED_OVERLAP`, :attr:`fused`), the joints' rotations (LBS)
+    and one apply per layer that blends each vertex's frame in place (``apply_lbs_surface_edits_kernel``,
+    ``apply_dqs_surface_edits_kernel``). :meth:`apply` replays them
+    with the frame's weights and transform, skipping layers of weight 0; no device allocation per frame.
     """
 
     def __init__(self, deformer: Deformer, layers: list[SurfaceEditLayer], *, where: str = "surface edits"):
@@ -211,17 +257,33 @@ class SurfaceEdits:
         self._active = [layer for layer in self.layers if len(layer.vertices)]
         self._frames = None
         self._commands: list[RangeLaunch] = []
+        self._transform: np.ndarray | None = None  # the output transform the commands hold
+        self._weights = [1.0] * len(self._active)  # the weights they hold
         if not self._active:
             return
-        union = np.unique(np.concatenate([layer.vertices for layer in self._active])).astype(np.int32)
-        self._union = to_device(union, wp.int32, device)
-        self._frames, rotations = vertex_rotation_command(deformer, self._union)
         self._buffers = []  # the recorded launches hold raw pointers: keep the arrays alive with them
+        if not isinstance(deformer, (AttachmentDeformer, LinearBlendDeformer, DualQuaternionDeformer)):
+            raise TypeError(f"no vertex frame for a {type(deformer).__name__}")
+        union = np.unique(np.concatenate([layer.vertices for layer in self._active])).astype(np.int32)
+        listed = sum(len(layer.vertices) for layer in self._active)
+        # The weight-based frames are cheap blends of per-joint rotations: computed inside each apply when
+        # the edits barely overlap (each frame is then blended about once); for overlapping edits, and for
+        # attach (whose frame is the attachment kernel's own rotation), once per vertex of their union.
+        self.fused = not isinstance(deformer, AttachmentDeformer) and listed <= FUSED_OVERLAP * len(union)
+        if self.fused:
+            self._frames, joints = _joint_frames(deformer)
+            kernel = (apply_lbs_surface_edits_kernel if isinstance(deformer, LinearBlendDeformer)
+                      else apply_dqs_surface_edits_kernel)
+            frame_inputs = [deformer._influence_joint, deformer._influence_weight, joints]
+        else:
+            self._union = to_device(union, wp.int32, device)
+            self._frames, rotations = vertex_rotation_command(deformer, self._union)
+            kernel, frame_inputs = apply_surface_edits_kernel, [rotations]
         for layer in self._active:
             ids, offsets = to_device(layer.vertices, wp.int32, device), to_device(layer.offsets, wp.vec3, device)
             self._buffers.append((ids, offsets))
-            self._commands.append(RangeLaunch(apply_surface_edits_kernel, len(layer.vertices),
-                                              inputs=[ids, offsets, 1.0, rotations, warp_mat44(IDENTITY)],
+            self._commands.append(RangeLaunch(kernel, len(layer.vertices),
+                                              inputs=[ids, offsets, 1.0, *frame_inputs, warp_mat44(IDENTITY)],
                                               outputs=[deformer.points], device=device))
 
     def apply(self, points: wp.array, skel_to_mesh: np.ndarray | None = None, time: float | None = None) -> wp.array:
@@ -243,12 +305,21 @@ class SurfaceEdits:
         weights = [layer.weight_at(time) for layer in self._active]
         if not any(weights):
             return points
-        self._frames.launch()
-        transform = warp_mat44(IDENTITY if skel_to_mesh is None else skel_to_mesh)
-        for weight, command in zip(weights, self._commands, strict=True):
+        if self._frames is not None:
+            self._frames.launch()
+        matrix = IDENTITY if skel_to_mesh is None else np.asarray(skel_to_mesh)
+        # Parameters are set only when they change: a bake's transform and weights are mostly constant.
+        changed = self._transform is None or not np.array_equal(matrix, self._transform)
+        if changed:
+            self._transform = np.array(matrix, dtype=np.float64)
+            transform = warp_mat44(matrix)
+        for index, (weight, command) in enumerate(zip(weights, self._commands, strict=True)):
             if weight == 0.0:
                 continue
-            command.set_param("weight", float(weight))
-            command.set_param("output_transform", transform)
+            if weight != self._weights[index]:
+                command.set_param("weight", float(weight))
+                self._weights[index] = weight
+            if changed:
+                command.set_param("output_transform", transform)
             command.launch()
         return points
