@@ -236,6 +236,11 @@ dense arm: one 10 % edit +0.3 ms a frame fused against +0.5 ms in two passes; th
 vertex +9.6 ms fused against +5 ms)."""
 
 
+EDIT_MIN_CHUNK = 4096
+"""Edited vertices per CPU thread at least (see ``RangeLaunch.chunk_bounds``): an apply that blends its
+frame costs about as much per vertex as LBS, so a region of 10 k vertices is worth two threads."""
+
+
 class SurfaceEdits:
     """Edit layers of one mesh on the device, applied to its deformer's output every frame.
 
@@ -284,7 +289,7 @@ class SurfaceEdits:
             self._buffers.append((ids, offsets))
             self._commands.append(RangeLaunch(kernel, len(layer.vertices),
                                               inputs=[ids, offsets, 1.0, *frame_inputs, warp_mat44(IDENTITY)],
-                                              outputs=[deformer.points], device=device))
+                                              outputs=[deformer.points], device=device, min_chunk=EDIT_MIN_CHUNK))
 
     def apply(self, points: wp.array, skel_to_mesh: np.ndarray | None = None, time: float | None = None) -> wp.array:
         """Add every layer to the deformer's output in place: points[v] += w(time) L M_v delta_v.
