@@ -21,9 +21,9 @@ from tolerances import EXACT, SURFACE_SILHOUETTE_MAX_PX, SURFACE_SILHOUETTE_MEAN
 
 from warpdeform.cli import main
 from warpdeform.jobs.bake import bake
-from warpdeform.sketch import RasterQuery
+from warpdeform.sketch import RasterQuery, SketchCamera, Stroke
 from warpdeform.sketch.document import SketchScene
-from warpdeform.sketch.surface import RoiSolver, extract_silhouettes, match_stroke
+from warpdeform.sketch.surface import RoiSolver, extract_silhouettes, match_stroke, stroke_silhouette_distance
 from warpdeform.usd import read_camera, read_mesh_edits
 from warpdeform.usd.stage import SkelStage
 
@@ -295,3 +295,46 @@ def test_readme_surface_example_runs(arm_files, tmp_path, capsys):
     assert status == 0, err
     (operation,) = json.loads(out)["operations"]
     assert operation["distance_px_before"] > 1.0 and operation["distance_px_after"] < SURFACE_SILHOUETTE_MEAN_PX
+
+
+@pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])
+def test_sculpt_posed_cesium_man(tmp_path, capsys, method):
+    """A third-party character in mid-animation (CesiumMan, frame 10, seen from the side): strokes over two
+    stretches of its outer contour are sculpted there by each deformer, within the issue's distances, as the
+    bake of the output shows them."""
+    from shared_assets import asset_path
+    from test_sketch_pose import document_dict
+    from test_sketch_surface import over_sketch
+
+    asset, time = asset_path("CesiumMan.usdz"), 10.0
+    scene = SketchScene(asset, device="cpu", method=method)
+    points = scene.deformed_points(scene.input_pose(time), time)
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2.0
+    extent = np.ptp(points, axis=0)
+    view = SketchCamera.look_at(centre + 4.5 * np.eye(3)[np.argmin(extent)], centre, np.eye(3)[np.argmax(extent)],
+                                np.radians(25), (480, 360))
+    faces = scene.mesh.triangles()
+    gbuffer = RasterQuery(points, faces, device="cpu").render(view)
+    outline = extract_silhouettes(gbuffer, faces)[0]
+    strokes = [over_sketch(outline, gbuffer.hit_mask, int(where * len(outline.pixels)), 40, 4.0) for where in (0.1, 0.4)]
+    operations = [{"id": f"edit{i}", "type": "surface", "stroke": stroke.tolist()} for i, stroke in enumerate(strokes)]
+    doc = document_dict(view, scene.skeleton.path, operations, mesh=scene.mesh.path)
+    doc["time"] = time
+    output = tmp_path / "sculpted.usda"
+    status, out, err = run("sculpt", [asset, "--strokes", write_doc(tmp_path, "s.json", doc), "-o", output,
+                                      "--method", method, "--json"], capsys)
+    assert status == 0, err
+    for operation in json.loads(out)["operations"]:
+        assert operation["distance_px_before"] > 2.0
+        assert operation["distance_px_after"] < SURFACE_SILHOUETTE_MEAN_PX
+        assert operation["max_px_after"] < SURFACE_SILHOUETTE_MAX_PX
+    baked = tmp_path / "sculpted.usdc"
+    bake(str(output), str(baked), frames=f"{time:g}", method=method, device="cpu")
+    stage = Usd.Stage.Open(str(baked))
+    prim = stage.GetPrimAtPath(scene.mesh.path)
+    matrix = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time), dtype=np.float64)
+    world = np.array(prim.GetAttribute("points").Get(time), dtype=np.float64) @ matrix[:3, :3] + matrix[3, :3]
+    rendered = RasterQuery(world, faces, device="cpu").render(view)
+    for stroke in strokes:
+        mean_px, max_px = stroke_silhouette_distance(rendered, Stroke(stroke))
+        assert mean_px < SURFACE_SILHOUETTE_MEAN_PX and max_px < SURFACE_SILHOUETTE_MAX_PX, (mean_px, max_px)

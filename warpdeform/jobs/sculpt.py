@@ -149,8 +149,9 @@ class SculptDocumentReport:
     """How the document's pose operations were written (``key`` / ``additive``; unused without any)."""
     operations: list[dict] = field(default_factory=list)
     """Per operation, in order. Surface: ``id``, ``type``, ``edit`` (the layer's name),
-    ``distance_px_before``, ``distance_px_after`` / ``max_px_after`` (stroke to the new silhouette, as a
-    bake shows it), ``roi_size``, ``handles``, ``anchors``, ``radius``, ``solver``, ``iterations``,
+    ``distance_px_before``, ``distance_px_after`` / ``max_px_after`` (mean / largest distance from the
+    stroke to the nearest silhouette pixel, before and after, as a bake shows it), ``match_distance_px``
+    (the matched part's distance, the match's measure), ``roi_size``, ``handles``, ``anchors``, ``radius``, ``solver``, ``iterations``,
     ``seconds_factor``, ``seconds``. Pose: as ``warpdeform pose --json`` reports them."""
     edits: list[str] = field(default_factory=list)
     """Every edit the mesh holds in the output, in order (the new ones last)."""
@@ -246,6 +247,7 @@ def sculpt(
             "id": r.id, "type": "surface", "edit": r.layer.name,
             "distance_px_before": float(r.distance_px_before),
             "distance_px_after": r.distance_px_after, "max_px_after": r.max_px_after,
+            "match_distance_px": float(r.match_distance_px),
             "roi_size": len(edit.roi), "handles": len(edit.handles), "anchors": len(edit.anchors),
             "radius": float(edit.radius), "solver": edit.method, "iterations": int(edit.iterations),
             "seconds_factor": float(edit.factor_seconds), "seconds": float(r.seconds),

@@ -17,9 +17,12 @@ from warpdeform.sketch.document import (
     OperationResult,
     SketchDocument,
     SketchScene,
+    SurfaceOperationResult,
+    SurfaceOperationSpec,
     evaluate_document,
     pose_from_strokes,
     solve_operation,
+    solve_surface_operation,
 )
 from warpdeform.sketch.edits import SurfaceEditLayer, SurfaceEdits, to_local, vertex_rotations
 from warpdeform.sketch.gbuffer import BACKGROUND_DEPTH, LOOKUP_MODES, GBuffer, RasterQuery, SurfacePoints
@@ -58,6 +61,7 @@ from warpdeform.sketch.surface import (
     geodesic_roi,
     handles_and_targets,
     match_stroke,
+    stroke_silhouette_distance,
     surface_edit,
 )
 
@@ -93,6 +97,8 @@ __all__ = [
     "SurfaceEdit",
     "SurfaceEditLayer",
     "SurfaceEdits",
+    "SurfaceOperationResult",
+    "SurfaceOperationSpec",
     "SurfacePoints",
     "catmull_rom",
     "catmull_rom_parameters",
@@ -111,6 +117,8 @@ __all__ = [
     "solve_chain_pose",
     "solve_operation",
     "solve_path_pose",
+    "solve_surface_operation",
+    "stroke_silhouette_distance",
     "surface_edit",
     "to_local",
     "vertex_rotations",

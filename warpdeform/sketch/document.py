@@ -695,9 +695,11 @@ class SurfaceOperationResult:
         edit: the :class:`~warpdeform.sketch.surface.SurfaceEdit` (world-space displacement, ROI, ...).
         layer: the :class:`~warpdeform.sketch.edits.SurfaceEditLayer` it stores (the ROI less its fixed
             ring, offsets in the deformer's vertex frames).
-        distance_px_before: mean stroke-to-silhouette distance before the edit, pixels.
-        distance_px_after, max_px_after: mean and largest stroke-to-new-silhouette distance, pixels, of
-            the mesh as a bake shows it (offsets stored in float32, the layer's weight); None unmeasured.
+        distance_px_before: mean distance from the stroke to the nearest silhouette pixel before the edit
+            (:func:`~warpdeform.sketch.surface.stroke_silhouette_distance`), pixels.
+        distance_px_after, max_px_after: mean and largest such distance to the new silhouette, of the
+            mesh as a bake shows it (offsets stored in float32, the layer's weight); None unmeasured.
+        match_distance_px: the matched part's mean distance from the stroke (the match's own measure).
         seconds: the whole operation (G-buffer, edit, frames, measurement).
     """
 
@@ -708,6 +710,7 @@ class SurfaceOperationResult:
     distance_px_before: float
     distance_px_after: float | None = None
     max_px_after: float | None = None
+    match_distance_px: float = 0.0
     seconds: float = 0.0
 
 
@@ -730,7 +733,7 @@ def solve_surface_operation(
             naming the document and the operation.
     """
     from warpdeform.sketch.edits import SurfaceEditLayer, to_local
-    from warpdeform.sketch.surface import match_stroke, surface_edit
+    from warpdeform.sketch.surface import stroke_silhouette_distance, surface_edit
 
     started = _time.perf_counter()
     where = f"operations[{index}]"
@@ -740,8 +743,10 @@ def solve_surface_operation(
     raster = scene.raster_query(pose, time)
     points = scene.last_points
     faces = scene.mesh.triangles()
+    gbuffer = raster.render(camera)
     try:
-        edit = surface_edit(points, faces, camera, spec.stroke, gbuffer=raster.render(camera),
+        before = stroke_silhouette_distance(gbuffer, spec.stroke)
+        edit = surface_edit(points, faces, camera, spec.stroke, gbuffer=gbuffer,
                             method=spec.method, roi_radius=spec.roi_radius, radius_factor=spec.radius_factor,
                             iterations=spec.iterations, tol=spec.tol, max_distance_px=spec.match_max_px)
     except InputError as error:
@@ -753,16 +758,11 @@ def solve_surface_operation(
                        skel_to_mesh=scene.skel_to_world(time), controls=scene.controls(time))
     layer = SurfaceEditLayer(spec.name, vertices, offsets, weight=spec.weight, method=scene.method)
     scene.add_edit(layer)
-    result = SurfaceOperationResult(spec.id, edit, layer, edit.distance_px)
+    result = SurfaceOperationResult(spec.id, edit, layer, before[0], match_distance_px=edit.distance_px)
     if measure:
-        from warpdeform.sketch.surface import extract_silhouettes
-
         after = scene.raster_query(pose, time)
         try:
-            _, mapping, mean_px = match_stroke(extract_silhouettes(after.render(camera), faces), spec.stroke,
-                                               max_distance_px=float("inf"))
-            result.distance_px_after = float(mean_px)
-            result.max_px_after = float(mapping.sample_distance_px.max())
+            result.distance_px_after, result.max_px_after = stroke_silhouette_distance(after.render(camera), spec.stroke)
         except InputError:  # the edit moved the silhouette out of the image: nothing to measure against
             pass
     result.seconds = _time.perf_counter() - started

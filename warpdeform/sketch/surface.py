@@ -50,6 +50,7 @@ __all__ = [
     "geodesic_roi",
     "handles_and_targets",
     "match_stroke",
+    "stroke_silhouette_distance",
     "surface_edit",
 ]
 
@@ -361,6 +362,26 @@ def match_stroke(parts: list[SilhouettePart], stroke_px, *, max_distance_px: flo
         raise InputError(f"the stroke matches no silhouette (nearest part: {nearest}; limit "
                          f"{max_distance_px:g} px, length ratio 0.5-2, ends within {MAX_ENDPOINT_DISTANCE_PX:g} px)")
     return best
+
+
+def stroke_silhouette_distance(gbuffer, stroke_px) -> tuple[float, float]:
+    """Mean and largest distance (pixels) from the stroke, resampled every pixel, to the nearest silhouette
+    pixel centre of ``gbuffer`` (any part): how far the drawn line is from the contour it asked for.
+
+    Unlike :func:`match_stroke`'s per-part mapping this does not depend on how the contour is segmented,
+    which an edit can change (a gap narrowed, a part split at a new depth jump).
+
+    Raises:
+        InputError: the stroke is shorter than 2 px, or the G-buffer has no silhouette.
+    """
+    from scipy.spatial import cKDTree
+
+    samples = _stroke_samples(stroke_px)
+    rows, columns = np.nonzero(gbuffer.silhouette_mask())
+    if not len(rows):
+        raise InputError("the G-buffer shows no silhouette to measure the stroke against")
+    distance, _ = cKDTree(np.stack([columns + 0.5, rows + 0.5], axis=1)).query(samples)
+    return float(distance.mean()), float(distance.max())
 
 
 def handles_and_targets(points, camera: SketchCamera, mapping: StrokeMapping
