@@ -338,3 +338,31 @@ def test_sculpt_posed_cesium_man(tmp_path, capsys, method):
     for stroke in strokes:
         mean_px, max_px = stroke_silhouette_distance(rendered, Stroke(stroke))
         assert mean_px < SURFACE_SILHOUETTE_MEAN_PX and max_px < SURFACE_SILHOUETTE_MAX_PX, (mean_px, max_px)
+
+
+def test_a_mesh_too_coarse_for_the_stroke_gets_a_warning(tmp_path, capsys):
+    """RiggedSimple's 160-vertex cylinder cannot take a 3 px bump between two of its contour vertices: the
+    edit is written, and the summary warns with the distance left."""
+    from shared_assets import asset_path
+    from test_sketch_pose import document_dict
+    from test_sketch_surface import over_sketch
+
+    asset = asset_path("RiggedSimple.usdz")
+    scene = SketchScene(asset, device="cpu")
+    time = scene.source.info.start_time_code
+    points = scene.deformed_points(scene.input_pose(time), time)
+    centre, extent = (points.min(axis=0) + points.max(axis=0)) / 2.0, np.ptp(points, axis=0)
+    view = SketchCamera.look_at(centre + 3.0 * extent.max() * np.eye(3)[np.argmin(extent)], centre,
+                                np.eye(3)[np.argmax(extent)], np.radians(30), (400, 300))
+    faces = scene.mesh.triangles()
+    gbuffer = RasterQuery(points, faces, device="cpu").render(view)
+    outline = extract_silhouettes(gbuffer, faces)[0]
+    stroke = over_sketch(outline, gbuffer.hit_mask, int(0.2 * len(outline.pixels)), 30, 3.0)
+    doc = document_dict(view, scene.skeleton.path, [{"id": "e", "type": "surface", "stroke": stroke.tolist()}],
+                        mesh=scene.mesh.path)
+    doc["time"] = time
+    output = tmp_path / "coarse.usda"
+    status, out, err = run("sculpt", [asset, "--strokes", write_doc(tmp_path, "s.json", doc), "-o", output], capsys)
+    assert status == 0 and output.exists()
+    assert "warning: operation e: the new silhouette is still" in err and "too coarse" in err
+    assert out.startswith("sculpted 1 edit")

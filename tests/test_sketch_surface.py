@@ -15,7 +15,14 @@ from warpdeform.cli import example_path
 from warpdeform.errors import InputError
 from warpdeform.sketch import RasterQuery, SketchCamera
 from warpdeform.sketch.document import SketchScene
-from warpdeform.sketch.surface import RoiSolver, extract_silhouettes, geodesic_roi, match_stroke, surface_edit
+from warpdeform.sketch.surface import (
+    RoiSolver,
+    extract_silhouettes,
+    geodesic_roi,
+    match_stroke,
+    surface_edit,
+    weld_vertices,
+)
 
 SIZE = (160, 120)
 
@@ -258,3 +265,37 @@ def test_bad_options_are_refused():
         surface_edit(points, faces, view, stroke, method="poisson")
     with pytest.raises(InputError, match="stroke"):
         surface_edit(points, faces, view, [[1.0, 2.0]])
+
+
+def test_weld_vertices_matches_brute_force():
+    rng = np.random.default_rng(4)
+    base = rng.normal(size=(60, 3))
+    points = np.concatenate([base, base[[3, 7, 7, 20]], base[[3]] + 1e-9])  # twins, a triple, a near-twin
+    representative = weld_vertices(points)
+    distance = np.linalg.norm(points[:, None] - points[None], axis=2)
+    close = distance < 1e-6 * np.linalg.norm(np.ptp(points, axis=0))
+    expected = np.array([np.flatnonzero(row).min() for row in close])  # no chains in this set
+    np.testing.assert_array_equal(representative, expected)
+    assert (representative[60:] == [3, 7, 7, 20, 3]).all()
+
+
+def test_split_seams_move_together():
+    """A mesh with split vertices along a seam (as glTF exports have) is edited as the welded mesh is: the
+    twins of every vertex get its displacement, so the seam never opens."""
+    points, faces = sphere()
+    view = camera()
+    stroke = bump_stroke(silhouette_parts(points, faces, view)[0])
+    welded = surface_edit(points, faces, view, stroke, device="cpu")
+    # Split: the faces on the viewer's side of the y = 0 plane get their own copies of their vertices.
+    centroid_y = points[faces].mean(axis=1)[:, 1]
+    upper = np.unique(faces[centroid_y > 0])
+    copy_of = np.full(len(points), -1)
+    copy_of[upper] = len(points) + np.arange(len(upper))
+    split_faces = faces.copy()
+    split_faces[centroid_y > 0] = copy_of[faces[centroid_y > 0]]
+    split_points = np.concatenate([points, points[upper]])
+    assert len(np.unique(split_faces)) > len(points)  # the seam really is split: both copies are used
+    split = surface_edit(split_points, split_faces, view, stroke, device="cpu")
+    np.testing.assert_allclose(split.displacement[: len(points)], welded.displacement, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(split.displacement[len(points):], welded.displacement[upper], rtol=0.0, atol=1e-9)
+    assert np.abs(welded.displacement[upper]).max() > 0.01  # the edit reaches the split side

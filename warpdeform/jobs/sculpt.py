@@ -36,6 +36,12 @@ from warpdeform.usd.layers import OverLayerWriter
 __all__ = ["SculptDocumentReport", "SculptReport", "default_sculpt_path", "sculpt", "sculpt_layer"]
 
 
+COARSE_WARNING_PX = 1.0
+"""A surface operation whose stroke stays further than this (mean, pixels) from the new silhouette gets a
+warning: the mesh has too few vertices under the stroke to take its shape (a 160-vertex cylinder leaves a
+3 px bump at 1.7-2.3 px)."""
+
+
 def default_sculpt_path(input_path: str) -> str:
     """Where ``sculpt`` writes by default: ``<stem>.sculpted.usda`` beside the input (text, small)."""
     return output_beside(input_path, ".sculpted.usda")
@@ -252,6 +258,12 @@ def sculpt(
             "radius": float(edit.radius), "solver": edit.method, "iterations": int(edit.iterations),
             "seconds_factor": float(edit.factor_seconds), "seconds": float(r.seconds),
         })
+    for op in report.operations:
+        after = op.get("distance_px_after")
+        if op["type"] == "surface" and after is not None and after > COARSE_WARNING_PX:
+            report.warnings.append(
+                f"operation {op['id']}: the new silhouette is still {after:.2f} px (mean) from the stroke, with "
+                f"{op['handles']} mesh vertices under it: the mesh is too coarse there to follow the stroke closely")
     edits = scene.edit_layers
     report.edits = [e.name for e in edits]
     info = source.info

@@ -52,6 +52,7 @@ __all__ = [
     "match_stroke",
     "stroke_silhouette_distance",
     "surface_edit",
+    "weld_vertices",
 ]
 
 SURFACE_METHODS = ("arap", "laplacian")
@@ -364,6 +365,33 @@ def match_stroke(parts: list[SilhouettePart], stroke_px, *, max_distance_px: flo
     return best
 
 
+WELD_TOLERANCE = 1.0e-6
+"""Vertices closer than this fraction of the mesh's bounding-box diagonal are one vertex for the surface
+solve (:func:`weld_vertices`)."""
+
+
+def weld_vertices(points, tolerance: float = WELD_TOLERANCE) -> np.ndarray:
+    """(n,) int64: for each vertex, the lowest id of the vertices coincident with it (closer than
+    ``tolerance`` times the bounding-box diagonal, chained), itself when it has none."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, np.float64)
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    limit = tolerance * float(np.linalg.norm(np.ptp(points, axis=0)))
+    pairs = cKDTree(points).query_pairs(limit, output_type="ndarray") if limit > 0 else np.zeros((0, 2), np.int64)
+    if not len(pairs):
+        return np.arange(n, dtype=np.int64)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    lowest = np.full(label.max() + 1, n, np.int64)
+    np.minimum.at(lowest, label, np.arange(n))
+    return lowest[label]
+
+
 def stroke_silhouette_distance(gbuffer, stroke_px) -> tuple[float, float]:
     """Mean and largest distance (pixels) from the stroke, resampled every pixel, to the nearest silhouette
     pixel centre of ``gbuffer`` (any part): how far the drawn line is from the contour it asked for.
@@ -602,10 +630,10 @@ class SurfaceEdit:
 
     Attributes:
         displacement: (n, 3) float64 per-vertex offset, scene units; exactly 0 outside ``roi``.
-        roi: (k,) int32 ROI vertex ids.
+        roi: (k,) int32 ROI vertex ids (coincident twins of region vertices included).
         weight: (k,) float64 the ROI's falloff (1 at the handles, 0 at the radius).
-        anchors: (a,) int32 fixed ring.
-        handles: (h,) int32 handle vertex ids.
+        anchors: (a,) int32 fixed ring (twins included).
+        handles: (h,) int32 handle vertex ids (one per group of coincident vertices: its lowest id).
         targets: (h, 3) float64 handle targets (world).
         target_px: (h, 2) float64 handle targets on screen.
         part: the matched :class:`SilhouettePart`.
@@ -672,16 +700,24 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
         gbuffer = RasterQuery(points, faces, device=device).render(camera)
     elif gbuffer.query.point_count != len(points):
         raise InputError(f"gbuffer: rendered from {gbuffer.query.point_count} points, got {len(points)}")
+    if not (np.isfinite(radius_factor) and radius_factor > 0):
+        raise InputError(f"radius_factor: {radius_factor} must be a positive number")
     parts = extract_silhouettes(gbuffer, faces)
     part, mapping, distance_px = match_stroke(parts, stroke_px, max_distance_px=max_distance_px)
     handles, targets, target_px = handles_and_targets(points, camera, mapping)
-    if not (np.isfinite(radius_factor) and radius_factor > 0):
-        raise InputError(f"radius_factor: {radius_factor} must be a positive number")
-    radius = (default_roi_radius(points, faces, handles, targets, radius_factor) if roi_radius is None
+    # The solve runs on the mesh with coincident vertices welded (seams of split normals or UVs, as glTF
+    # and most DCC exports have): otherwise the region stops at a seam and one side tears away.
+    representative = weld_vertices(points)
+    welded = representative[np.asarray(faces, np.int64)]
+    welded = welded[(welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 0] != welded[:, 2])]
+    handles, first = np.unique(representative[handles], return_index=True)
+    handles = handles.astype(np.int32)
+    targets, target_px = targets[first], target_px[first]
+    radius = (default_roi_radius(points, welded, handles, targets, radius_factor) if roi_radius is None
               else float(roi_radius))
-    roi = geodesic_roi(points, faces, handles, radius)
+    roi = geodesic_roi(points, welded, handles, radius)
     constrained = np.concatenate([handles, roi.anchors])
-    solver = RoiSolver(points, faces, roi.vertices, constrained, method=method, iterations=iterations, tol=tol)
+    solver = RoiSolver(points, welded, roi.vertices, constrained, method=method, iterations=iterations, tol=tol)
     fixed = points[solver.pinned_vertices].copy()
     where = {int(v): i for i, v in enumerate(solver.pinned_vertices)}
     fixed[[where[int(v)] for v in handles]] = targets
@@ -691,7 +727,14 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
     # The anchors and unconstrained-by-faces ROI vertices come back from the solver as given; make
     # "fixed" exact (no round-off from the solver's copy).
     displacement[roi.anchors] = 0.0
-    return SurfaceEdit(displacement=displacement, roi=roi.vertices, weight=roi.weight, anchors=roi.anchors,
+    # Every vertex moves with its representative; the region, its weights and the ring gain the twins.
+    displacement = displacement[representative]
+    slot = np.full(len(points), -1, np.int64)
+    slot[roi.vertices] = np.arange(len(roi.vertices))
+    region = np.flatnonzero(slot[representative] >= 0).astype(np.int32)
+    weight = roi.weight[slot[representative[region]]]
+    anchors = np.flatnonzero(np.isin(representative, roi.anchors)).astype(np.int32)
+    return SurfaceEdit(displacement=displacement, roi=region, weight=weight, anchors=anchors,
                        handles=handles, targets=targets, target_px=target_px, part=part, mapping=mapping,
                        distance_px=distance_px, radius=radius, method=method,
                        iterations=solver.iterations_run, factor_seconds=solver.factor_seconds,
