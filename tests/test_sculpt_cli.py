@@ -349,7 +349,7 @@ def test_a_mesh_too_coarse_for_the_stroke_gets_a_warning(tmp_path, capsys):
 
     asset = asset_path("RiggedSimple.usdz")
     scene = SketchScene(asset, device="cpu")
-    time = scene.source.info.start_time_code
+    time = (scene.source.info.start_time_code + scene.source.info.end_time_code) / 2.0
     points = scene.deformed_points(scene.input_pose(time), time)
     centre, extent = (points.min(axis=0) + points.max(axis=0)) / 2.0, np.ptp(points, axis=0)
     view = SketchCamera.look_at(centre + 3.0 * extent.max() * np.eye(3)[np.argmin(extent)], centre,
