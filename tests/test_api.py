@@ -10,7 +10,7 @@ import warp as wp
 import warpdeform as wd
 from warpdeform.types import BIND_MODES, METHODS
 
-STAGE_PACKAGES = ("usd", "rig", "binding", "deform", "sketch", "quality", "pictures", "jobs", "rigs")
+STAGE_PACKAGES = ("usd", "rig", "binding", "deform", "sketch", "quality", "pictures", "jobs", "rigs", "batch")
 
 
 def test_facade_exports_exactly_its_all():
