@@ -1,0 +1,115 @@
+"""Planning a batch: each shot's time codes, split into chunks, and the fingerprint that lets a finished
+chunk be skipped when the batch runs again.
+
+A shot's time codes are exactly the ones ``warpdeform bake`` of it samples (:func:`warpdeform.jobs.times.job_times`
+on its stage, with its FRAMESPEC and limit). Chunk k holds samples ``[k N, (k + 1) N)`` of that list
+(N = the chunk size in samples), so every animation key falls in exactly one chunk and the chunks of a
+shot, put together, are the single bake's samples.
+
+A chunk's fingerprint is a SHA-256 over what its result depends on: warpdeform's version, the shot's
+bake options (output excluded), the chunk's time codes and position in the shot, the shot's first time
+code (the joint state a chunk starts from is replayed from there), and every layer the shot's stage
+composes (path, size, modification time). A chunk file whose recorded fingerprint matches is reused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+
+from warpdeform import __version__
+from warpdeform.batch.manifest import Shot
+from warpdeform.errors import InputError
+
+__all__ = ["DEFAULT_CHUNK_FRAMES", "ChunkPlan", "ShotPlan", "chunk_bounds", "plan_shot"]
+
+DEFAULT_CHUNK_FRAMES = 48
+"""Time samples per chunk when neither the manifest nor ``--chunk-frames`` sets it (two seconds at 24
+fps: enough work per task to hide the scheduler's cost, small enough to spread a shot over workers)."""
+
+
+def chunk_bounds(count: int, chunk_frames: int) -> list[tuple[int, int]]:
+    """``[(first, end), ...]`` sample index ranges of ``count`` samples in chunks of ``chunk_frames``."""
+    if chunk_frames < 1:
+        raise InputError(f"--chunk-frames {chunk_frames}: must be at least 1")
+    return [(lo, min(lo + chunk_frames, count)) for lo in range(0, count, chunk_frames)]
+
+
+@dataclass(frozen=True)
+class ChunkPlan:
+    """One chunk of a shot.
+
+    Attributes:
+        shot: the shot's name.
+        index: the chunk's position in the shot (0-based).
+        times: its time codes, in order.
+        fingerprint: see the module docstring.
+    """
+
+    shot: str
+    index: int
+    times: tuple[float, ...]
+    fingerprint: str
+
+
+@dataclass(frozen=True)
+class ShotPlan:
+    """A shot's time codes and chunks.
+
+    Attributes:
+        shot: the :class:`~warpdeform.batch.manifest.Shot`.
+        times: every time code the shot's bake samples.
+        chunks: the :class:`ChunkPlan` list, in time order.
+        point_count: points baked per time code (all meshes).
+        layers: the stage's composed layer files (what the fingerprints cover).
+    """
+
+    shot: Shot
+    times: tuple[float, ...]
+    chunks: tuple[ChunkPlan, ...]
+    point_count: int
+    layers: tuple[str, ...]
+
+
+def _layer_stamps(stage) -> list[tuple[str, int, int]]:
+    """(path, size, mtime_ns) of every file layer the stage composes, sorted."""
+    stamps = set()
+    for layer in stage.GetUsedLayers():
+        path = layer.realPath
+        if not path or not os.path.exists(path):  # anonymous / in-memory layers, or inside a .usdz
+            continue
+        info = os.stat(path)
+        stamps.add((os.path.abspath(path), info.st_size, info.st_mtime_ns))
+    return sorted(stamps)
+
+
+def plan_shot(shot: Shot, chunk_frames: int) -> ShotPlan:
+    """Read the shot's stage and plan its chunks (module docstring).
+
+    Raises:
+        InputError: the shot's input is unreadable or bad, or its frames would be refused by the bake;
+            the message names the shot.
+    """
+    from warpdeform.jobs.common import check_input_file
+    from warpdeform.jobs.times import job_times
+    from warpdeform.usd.stage import SkelStage
+
+    try:
+        check_input_file(shot.input)
+        source = SkelStage(shot.input)
+        times, _, _ = job_times(source, shot.frames, shot.max_samples, writes=True)
+    except InputError as error:
+        raise InputError(f"shot {shot.name}: {error}") from None
+    stamps = _layer_stamps(source.stage)
+    options = [a for i, a in enumerate(shot.bake_argv) if not (a == "-o" or (i and shot.bake_argv[i - 1] == "-o"))]
+    base = {"version": __version__, "options": options, "layers": stamps, "start": float(times[0]) if times else None}
+    chunks = []
+    for index, (lo, hi) in enumerate(chunk_bounds(len(times), chunk_frames)):
+        part = tuple(float(t) for t in times[lo:hi])
+        text = json.dumps({**base, "chunk": index, "times": [repr(t) for t in part]}, sort_keys=True)
+        chunks.append(ChunkPlan(shot.name, index, part, hashlib.sha256(text.encode()).hexdigest()))
+    point_count = sum(mesh.point_count for rig in source.rigs for mesh in rig.meshes)
+    return ShotPlan(shot=shot, times=tuple(float(t) for t in times), chunks=tuple(chunks), point_count=point_count,
+                    layers=tuple(s[0] for s in stamps))
