@@ -299,3 +299,21 @@ def test_split_seams_move_together():
     np.testing.assert_allclose(split.displacement[: len(points)], welded.displacement, rtol=0.0, atol=1e-9)
     np.testing.assert_allclose(split.displacement[len(points):], welded.displacement[upper], rtol=0.0, atol=1e-9)
     assert np.abs(welded.displacement[upper]).max() > 0.01  # the edit reaches the split side
+
+
+def test_zero_area_faces_stay_out_of_the_solve():
+    """A zero-area face inside the region (a vertex on the midpoint of an edge, as exports leave them)
+    changes nothing of the edit, and its extra vertex moves with the edge it sits on."""
+    points, faces = sphere()
+    view = camera()
+    stroke = bump_stroke(silhouette_parts(points, faces, view)[0])
+    clean = surface_edit(points, faces, view, stroke, device="cpu")
+    inside = set(np.setdiff1d(clean.roi, clean.anchors).tolist())
+    a, b, _ = next(face for face in faces if set(face.tolist()) <= inside)
+    extra = len(points)
+    edited = surface_edit(np.vstack([points, (points[a] + points[b]) / 2.0]), np.vstack([faces, [a, extra, b]]),
+                          view, stroke, device="cpu")
+    assert np.all(np.isfinite(edited.displacement))
+    np.testing.assert_allclose(edited.displacement[:extra], clean.displacement, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(edited.displacement[extra], (clean.displacement[a] + clean.displacement[b]) / 2.0,
+                               rtol=0.0, atol=1e-9)

@@ -365,6 +365,33 @@ def match_stroke(parts: list[SilhouettePart], stroke_px, *, max_distance_px: flo
     return best
 
 
+DEGENERATE_AREA = 1.0e-10
+"""A face whose doubled area is below this times the squared mean edge length has no shape to keep."""
+
+
+def _faceless(roi, faces, constrained) -> np.ndarray:
+    """ROI vertices on none of ``faces`` and not constrained (they sit on zero-area faces only)."""
+    on_face = np.zeros(int(max(roi.max(initial=0), faces.max(initial=0))) + 1, bool)
+    on_face[faces.ravel()] = True
+    free = roi[~on_face[roi]]
+    return np.setdiff1d(free, constrained)
+
+
+def _follow_neighbours(displacement, edges, vertices, passes: int = 20) -> None:
+    """Give ``vertices`` the mean displacement of their edge neighbours (Jacobi passes, in place)."""
+    if not len(vertices):
+        return
+    chosen = np.zeros(len(displacement), bool)
+    chosen[vertices] = True
+    links = np.concatenate([edges, edges[:, ::-1]])
+    links = links[chosen[links[:, 0]]]
+    count = np.bincount(links[:, 0], minlength=len(displacement)).astype(np.float64)
+    for _ in range(passes):
+        total = np.zeros_like(displacement)
+        np.add.at(total, links[:, 0], displacement[links[:, 1]])
+        displacement[vertices] = total[vertices] / np.maximum(count[vertices], 1.0)[:, None]
+
+
 WELD_TOLERANCE = 1.0e-6
 """Vertices closer than this fraction of the mesh's bounding-box diagonal are one vertex for the surface
 solve (:func:`weld_vertices`)."""
@@ -717,7 +744,14 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
               else float(roi_radius))
     roi = geodesic_roi(points, welded, handles, radius)
     constrained = np.concatenate([handles, roi.anchors])
-    solver = RoiSolver(points, welded, roi.vertices, constrained, method=method, iterations=iterations, tol=tol)
+    # Zero-area faces have no cotangent weights (libigl's are infinite): they connect the region but
+    # stay out of the solve; a vertex on no other face follows its neighbours below.
+    corners = points[welded]
+    doubled_area = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    edges = mesh_edges(welded)
+    mean_edge = float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean()) if len(edges) else 0.0
+    solid = welded[doubled_area > DEGENERATE_AREA * mean_edge * mean_edge]
+    solver = RoiSolver(points, solid, roi.vertices, constrained, method=method, iterations=iterations, tol=tol)
     fixed = points[solver.pinned_vertices].copy()
     where = {int(v): i for i, v in enumerate(solver.pinned_vertices)}
     fixed[[where[int(v)] for v in handles]] = targets
@@ -727,6 +761,7 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
     # The anchors and unconstrained-by-faces ROI vertices come back from the solver as given; make
     # "fixed" exact (no round-off from the solver's copy).
     displacement[roi.anchors] = 0.0
+    _follow_neighbours(displacement, edges, _faceless(roi.vertices, solid, constrained))
     # Every vertex moves with its representative; the region, its weights and the ring gain the twins.
     displacement = displacement[representative]
     slot = np.full(len(points), -1, np.int64)
