@@ -57,6 +57,26 @@ def _positive_int(value: str) -> int:
     return number
 
 
+def _clip_frames(value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
+    if number < 0:
+        raise argparse.ArgumentTypeError(f"{value!r} must be at least 1 (or 0 for one layer)")
+    return number
+
+
+def _size(value: str) -> int:
+    from warpdeform.jobs.times import parse_size
+
+    try:
+        return parse_size(value)
+    except InputError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not a size such as 4G, 512M or a number of bytes "
+                                         "(at least 1)") from None
+
+
 # Options whose value may start with "-" (a negative frame such as -5:-1), which argparse would take for
 # an option unless written --frames=-5:-1; see _join_negative_values.
 _NEGATIVE_VALUE_OPTIONS = ("--frames", "--time")
@@ -238,6 +258,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_limit_args(bake)
     add_writer_args(bake, "OUTPUT", quiet="no progress bar, no summary line",
                     json="print a JSON report on stdout instead of the summary")
+    bake.add_argument("--clip-frames", type=_clip_frames, default=None, metavar="N",
+                      help="write the samples as USD value clips of N time samples each, in the folder "
+                      "OUTPUT.clips beside OUTPUT (0: always one layer); default: one layer while the estimated "
+                      "output fits --max-memory, value clips above it")
+    bake.add_argument("--max-memory", type=_size, default=None, metavar="SIZE",
+                      help="memory budget (4G, 512M, bytes; powers of 1024) above which the output switches to "
+                      "value clips, and which one clip must fit; default: a quarter of the physical memory")
     add_bind_mode_arg(bake)
     add_joint_args(bake)
 
@@ -391,6 +418,8 @@ def _bake(args) -> int:
         settings=joint_settings(args),
         bind_mode=args.bind,
         max_samples=args.max_samples,
+        clip_frames=args.clip_frames,
+        max_memory=args.max_memory,
     )
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2))

@@ -18,10 +18,12 @@ import numpy as np
 from warpdeform import __version__
 from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
-from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, job_times
+from warpdeform.errors import InputError
+from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
 from warpdeform.sketch.edits import SurfaceEdits
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
 from warpdeform.usd import BakeLayerWriter, read_mesh_edits
+from warpdeform.usd.clips import ClipBakeWriter, clip_folder, remove_replaced_clips
 
 __all__ = ["BakeReport", "bake"]
 
@@ -50,7 +52,14 @@ class BakeReport:
     seconds_save: float = 0.0
     output_bytes_estimate: int = 0
     """Bytes of points, normals and extents the layer was estimated to hold before the bake (the limit
-    check; USD's deduplication of repeated samples makes the file smaller)."""
+    check and the layout's choice; USD's deduplication of repeated samples makes the file smaller)."""
+    max_memory: int = 0
+    """The memory budget in bytes (``max_memory``) the layout was chosen against."""
+    clip_frames: int | None = None
+    """Time samples per value clip, or None when the output is one layer."""
+    clip_count: int = 0
+    clip_folder: str | None = None
+    """The folder holding the value clips (``<output>.clips``), or None."""
     settings: dict = field(default_factory=dict)
     """Attachment settings used (``attach`` only)."""
     warnings: list[str] = field(default_factory=list)
@@ -61,6 +70,8 @@ class BakeReport:
             f"baked {meshes} mesh{'es' if meshes != 1 else ''}, {self.point_count} points, "
             f"{self.sample_count} time samples ({self.frame_range[0]:g}-{self.frame_range[1]:g}) "
             f"with {self.method} on {self.device} in {self.seconds:.2f} s -> {self.output}"
+            + (f" ({self.clip_count} value clip{'s' if self.clip_count != 1 else ''} of {self.clip_frames} "
+               f"samples in {self.clip_folder})" if self.clip_frames is not None else "")
         )
 
     def to_json_dict(self) -> dict:
@@ -81,6 +92,8 @@ def bake(
     settings: AttachmentSettings | None = None,
     bind_mode: BindMode | str | None = None,
     max_samples: int = DEFAULT_MAX_SAMPLES,
+    clip_frames: int | None = None,
+    max_memory: int | str | None = None,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -101,18 +114,30 @@ def bake(
             mode; a mode binds every mesh afresh with it.
         max_samples: most time samples per mesh (see :mod:`warpdeform.jobs.times`); a longer bake is
             refused with its estimate (samples, points, output bytes) before any work.
+        clip_frames: output layout. None: one layer while the estimated output fits ``max_memory``,
+            else value clips (:mod:`warpdeform.usd.clips`) of as many samples as fit a quarter of it
+            (at most :data:`~warpdeform.jobs.times.CLIP_BYTES`); 0: always one layer; N >= 1: value
+            clips of N time samples each, in the folder ``<output>.clips`` beside the output.
+        max_memory: the memory budget, bytes or a SIZE (``4G``, ``512M``); None: a quarter of the
+            physical memory (:func:`~warpdeform.jobs.times.default_max_memory`).
 
     Raises:
-        InputError: bad input or output, or over ``max_samples``; nothing is written.
+        InputError: bad input or output, bad ``clip_frames`` or ``max_memory``, clips over the budget,
+            an existing clip folder without ``force``, or over ``max_samples``; nothing is written.
         KeyboardInterrupt: stopped (SIGINT, or SIGTERM/SIGHUP under
             :func:`~warpdeform.jobs.signals.terminate_as_interrupt`); the temporary file is removed.
     """
     started = _time.perf_counter()
     method = Method.parse(method, "--method").value
     bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
+    check_clip_frames(clip_frames)
+    budget = parse_size(max_memory) if max_memory is not None else None
     job = start_job(input_path, device=device, output_path=output_path or default_output_path(input_path), force=force)
     source, warp_device, output = job.source, job.device, job.output
     times, frame_range, estimate = job_times(source, frames, max_samples, writes=True)
+    plan = plan_output(estimate, clip_frames=clip_frames, max_memory=budget)
+    if plan.clip_frames is not None and os.path.lexists(clip_folder(output)) and not force:
+        raise InputError(f"{clip_folder(output)}: the clip folder already exists (use --force to replace it)")
     settings = settings or AttachmentSettings()
     report = BakeReport(
         input=os.path.abspath(input_path),
@@ -122,6 +147,10 @@ def bake(
         frame_range=frame_range,
         sample_count=len(times),
         output_bytes_estimate=estimate.output_bytes,
+        max_memory=plan.max_memory,
+        clip_frames=plan.clip_frames,
+        clip_count=plan.clip_count,
+        clip_folder=clip_folder(output) if plan.clip_frames is not None else None,
         settings={f.name: _plain(getattr(settings, f.name)) for f in fields(settings)} if method == "attach" else {},
         warnings=list(source.warnings),
     )
@@ -151,14 +180,13 @@ def bake(
                 report.point_count += mesh.point_count
                 setup_bar.update(1)
 
-    writer = BakeLayerWriter(
-        output,
-        input_path,
-        source.info,
-        frame_range,
-        custom_data={"warpdeform": {"version": __version__, "method": method,
-                                    **({"settings": _layer_safe(report.settings)} if report.settings else {})}},
-    )
+    layer_data = {"warpdeform": {"version": __version__, "method": method,
+                                 **({"settings": _layer_safe(report.settings)} if report.settings else {})}}
+    if plan.clip_frames is None:
+        writer = BakeLayerWriter(output, input_path, source.info, frame_range, custom_data=layer_data)
+    else:
+        writer = ClipBakeWriter(output, input_path, source.info, frame_range, custom_data=layer_data,
+                                times=tuple(times), clip_frames=plan.clip_frames)
     report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
         mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _, _) in jobs]
@@ -181,6 +209,8 @@ def bake(
     except BaseException:
         writer.abort()
         raise
+    if plan.clip_frames is None and force and remove_replaced_clips(output):
+        report.warnings.append(f"removed {clip_folder(output)}, the value clips of the output it replaced")
     report.seconds = _time.perf_counter() - started
     return report
 
@@ -223,6 +253,7 @@ def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samp
         for r, boxes in root_bounds.items():
             corners = np.concatenate(boxes)
             writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))
+        writer.frame_done()
         bar.update(1)
 
 

@@ -20,13 +20,16 @@ The rule (README.md, "Time codes"):
 
 The number of samples is worked out from START, END and STEP before any list is built, so a runaway
 range (``1:1000000``, ``1:10x0.000001``, an ``endTimeCode`` of 1e7) is refused at once
-(:func:`check_work`) instead of growing in memory. Imports NumPy, ``warpdeform.errors`` and
+(:func:`check_work`) instead of growing in memory. The same estimate decides a bake's output layout
+(:func:`plan_output`): one layer while it fits ``--max-memory``, value clips above it. Imports NumPy, ``warpdeform.errors`` and
 ``warpdeform.usd.frames`` (no ``pxr`` of its own).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,14 +38,21 @@ from warpdeform.errors import InputError
 from warpdeform.usd.frames import frame_spec_range
 
 __all__ = [
+    "CLIP_BYTES",
     "DEFAULT_MAX_SAMPLES",
+    "DEFAULT_MEMORY_FRACTION",
     "END_TOLERANCE",
     "MIN_STRIDE",
+    "OutputPlan",
     "TimeGrid",
     "WorkEstimate",
+    "check_clip_frames",
     "check_work",
+    "default_max_memory",
     "estimate_work",
     "job_times",
+    "parse_size",
+    "plan_output",
     "sample_times",
     "time_grid",
 ]
@@ -257,3 +267,105 @@ def job_times(source, frames: str | None, max_samples: int, *, writes: bool) -> 
     check_work(grid, estimate, max_samples, writes=writes)
     times = sample_times(grid, key_times)
     return times, (float(grid.low), float(grid.high)), estimate
+
+
+# -- output layout: one layer or value clips ------------------------------------------------------
+
+DEFAULT_MEMORY_FRACTION = 0.25
+"""Default of ``--max-memory``: this fraction of the machine's physical memory (``os.sysconf``)."""
+
+_FALLBACK_MEMORY = 4 << 30
+"""Physical memory assumed where ``os.sysconf`` cannot tell (not POSIX)."""
+
+CLIP_BYTES = 256 << 20
+"""Most bytes of samples an automatic clip holds (also at most a quarter of ``--max-memory``: the clip
+being filled, the one being saved and USD's save buffers must fit together)."""
+
+_SIZE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([kKmMgGtT]?)(i?[bB])?\s*$")
+_SIZE_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
+
+
+def default_max_memory() -> int:
+    """:data:`DEFAULT_MEMORY_FRACTION` of the physical memory (4 GiB assumed where it cannot be read)."""
+    try:
+        physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        physical = 0
+    return int((physical if physical > 0 else _FALLBACK_MEMORY) * DEFAULT_MEMORY_FRACTION)
+
+
+def parse_size(value, option: str = "--max-memory") -> int:
+    """Bytes of a SIZE: a whole number of bytes or a number with K, M, G or T (powers of 1024; ``B`` or
+    ``iB`` may follow: ``4G``, ``512M``, ``1.5GiB``, ``100000``); an int is taken as bytes.
+
+    Raises:
+        InputError: not a size, or not at least 1 byte (names ``option``).
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, str)):
+        raise InputError(f"{option} {value!r}: expected a size such as 4G, 512M or a number of bytes")
+    if isinstance(value, int):
+        number = value
+    else:
+        match = _SIZE.match(value)
+        if not match:
+            raise InputError(f"{option} {value!r}: expected a size such as 4G, 512M or a number of bytes")
+        number = float(match.group(1)) * _SIZE_UNITS[match.group(2).lower()]
+        if not math.isfinite(number):
+            raise InputError(f"{option} {value!r}: not a finite size")
+        number = int(number)
+    if number < 1:
+        raise InputError(f"{option} {value!r}: must be at least 1 byte")
+    return number
+
+
+@dataclass(frozen=True)
+class OutputPlan:
+    """How a bake lays out its output, decided before any work."""
+
+    clip_frames: int | None
+    """Time samples per value clip, or None for one layer."""
+    max_memory: int
+    """The budget in bytes (``--max-memory``)."""
+    clip_count: int = 0
+    """Number of clip layers (0 for one layer)."""
+
+
+def plan_output(estimate: WorkEstimate, *, clip_frames: int | None, max_memory: int | str | None) -> OutputPlan:
+    """One layer or value clips for a bake of ``estimate``.
+
+    ``clip_frames``: None chooses (one layer while :attr:`WorkEstimate.output_bytes` fits ``max_memory``,
+    else clips of as many samples as :data:`CLIP_BYTES` and a quarter of the budget allow, at least one);
+    0 always writes one layer; N >= 1 writes clips of N samples. ``max_memory``: bytes or a SIZE
+    (:func:`parse_size`); None is :func:`default_max_memory`.
+
+    Raises:
+        InputError: a bad ``clip_frames`` or ``max_memory``, or clips (given or chosen) whose samples
+            cannot fit the budget: one frame of output over it, or N frames over it.
+    """
+    budget = default_max_memory() if max_memory is None else parse_size(max_memory)
+    check_clip_frames(clip_frames)
+    samples = max(estimate.samples, 1)
+    frame_bytes = estimate.output_bytes / samples
+    if clip_frames == 0:
+        return OutputPlan(None, budget)
+    if clip_frames is None:
+        if estimate.output_bytes <= budget:
+            return OutputPlan(None, budget)
+        if frame_bytes > budget:
+            raise InputError(f"--max-memory {_size(budget)}: one time sample of output is about {_size(frame_bytes)} "
+                             f"({estimate.points} points), over the budget; raise --max-memory")
+        clip_frames = max(1, int(min(CLIP_BYTES, budget / 4) // max(frame_bytes, 1.0)))
+    elif clip_frames * frame_bytes > budget:
+        raise InputError(f"--clip-frames {clip_frames}: a clip would hold about {_size(clip_frames * frame_bytes)} "
+                         f"of samples, over --max-memory {_size(budget)}; lower --clip-frames or raise --max-memory")
+    return OutputPlan(clip_frames, budget, clip_count=-(-samples // clip_frames))
+
+
+def check_clip_frames(clip_frames) -> None:
+    """Refuse a ``clip_frames`` that is not None or a whole number >= 0 (one line naming ``--clip-frames``)."""
+    if clip_frames is None:
+        return
+    if isinstance(clip_frames, bool) or not isinstance(clip_frames, int):
+        raise InputError(f"--clip-frames {clip_frames!r}: expected a whole number of time samples (0: one layer)")
+    if clip_frames < 0:
+        raise InputError(f"--clip-frames {clip_frames}: must be at least 1 (or 0 for one layer)")

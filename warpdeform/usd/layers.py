@@ -15,8 +15,11 @@ from __future__ import annotations
 
 import glob
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -37,6 +40,8 @@ __all__ = [
     "BakeLayerWriter",
     "BindingLayerWriter",
     "OverLayerWriter",
+    "remove_stale_folders",
+    "signals_deferred",
     "stale_temporaries",
     "temporary_path",
 ]
@@ -170,30 +175,38 @@ class OverLayerWriter:
             self.abort()
             raise
 
-    def _save(self, rename: bool = False) -> None:
+    def _save(self) -> None:
         with self._writing():
             if not self.layer.Save():
                 raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
             self._pending_bytes = 0
-            if rename:
-                os.replace(self.temp_path, self.output_path)
 
-    def commit(self) -> None:
+    def commit(self, before_rename=None) -> None:
         """Save the temporary file and rename it onto the output path (a text output: write the text
-        into a second temporary, see :data:`TEXT_IN_PROCESS_BYTES`, and rename that)."""
+        into a second temporary, see :data:`TEXT_IN_PROCESS_BYTES`, and rename that).
+
+        ``before_rename``: called just before that rename (a value-clip bake moves its clip folder into
+        place there); a stopping signal that arrives from then until the rename is done is held back and
+        delivered after it, so the two renames are never separated by a signal."""
         if not self._text:
-            self._save(rename=True)
-            return
-        self._save()
-        self._text_path = temporary_path(self.output_path)
-        with self._writing():
-            if self._written_bytes <= TEXT_IN_PROCESS_BYTES:
-                if not self.layer.Export(self._text_path):
-                    raise InputError(f"{self.output_path}: cannot write the output")
-            else:
-                self._export_in_child()
-            os.replace(self._text_path, self.output_path)
-        self._remove(self.temp_path)
+            self._save()
+            final = self.temp_path
+        else:
+            self._save()
+            self._text_path = temporary_path(self.output_path)
+            with self._writing():
+                if self._written_bytes <= TEXT_IN_PROCESS_BYTES:
+                    if not self.layer.Export(self._text_path):
+                        raise InputError(f"{self.output_path}: cannot write the output")
+                else:
+                    self._export_in_child()
+            final = self._text_path
+        with self._writing(), signals_deferred():
+            if before_rename is not None:
+                before_rename()
+            os.replace(final, self.output_path)
+        if self._text:
+            self._remove(self.temp_path)
 
     def _export_in_child(self) -> None:
         """Write the saved crate temporary as text in a fresh interpreter; a signal here kills it."""
@@ -230,6 +243,51 @@ class OverLayerWriter:
         self._remove(self._text_path)
 
 
+def remove_stale_folders(output_path: str) -> list[str]:
+    """Remove the temporary folders of ``output_path`` that dead runs left (the clip folders of
+    :mod:`warpdeform.usd.clips`, named like every temporary, see :func:`stale_temporaries`); returns them."""
+    removed = []
+    for path in stale_temporaries(output_path):
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path, ignore_errors=True)
+            if not os.path.exists(path):
+                removed.append(path)
+    return removed
+
+
+@contextmanager
+def signals_deferred():
+    """Within the block SIGINT, SIGTERM and SIGHUP are recorded instead of handled; the handlers in
+    place come back at its end and the first signal recorded is then handed to its handler (which raises,
+    under :func:`~warpdeform.jobs.signals.terminate_as_interrupt`). Outside the main thread it does
+    nothing. Keeps a few quick steps that must happen together (two renames) from being split."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = {}
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        number = getattr(signal, name, None)
+        if number is None:
+            continue
+        current = signal.getsignal(number)
+        if current in (signal.SIG_IGN, None):
+            continue
+        previous[number] = current
+        signal.signal(number, lambda signum, _frame: received.append(signum))
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        if received:
+            handler = previous[received[0]]
+            if callable(handler):
+                handler(received[0], None)
+            else:  # SIG_DFL: the default action, as if it had arrived now
+                signal.raise_signal(received[0])
+
+
 class BakeLayerWriter(OverLayerWriter):
     """The bake's layer: per baked mesh ``points`` and ``extent`` time samples, normals where the source
     authored them, and an empty ``skel:skeleton`` so no UsdSkel-aware consumer skins the baked points a
@@ -237,8 +295,13 @@ class BakeLayerWriter(OverLayerWriter):
 
     def __post_init__(self):
         super().__post_init__()
+        # Clip folders of killed value-clip bakes of this output (warpdeform.usd.clips).
+        self.removed_stale += remove_stale_folders(self.output_path)
         self._meshes: list[_MeshSpecs] = []
         self._roots: list[Sdf.Path] = []
+
+    def frame_done(self) -> None:
+        """Every sample of one time is written (a value-clip writer saves a complete clip here)."""
 
     def add_mesh(self, mesh: SkinnedMesh) -> int:
         """Declare the overs of one baked mesh; returns its index for :meth:`write_mesh`."""
