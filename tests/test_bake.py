@@ -189,3 +189,83 @@ def test_attach_bake_on_the_device(tmp_path, device):
     for time in (1.0, 2.0, 3.0):
         np.testing.assert_allclose(world_points(b, "/Rig/Tube", time), world_points(a, "/Rig/Tube", time), rtol=EXACT,
                                    atol=FLOAT32_ATOL)
+
+
+# -- per-frame host cost (issue 14): batched reads and the CPU extent give the values they replaced -----
+
+
+def test_cpu_extent_parts_fold_to_the_atomic_kernels_bits():
+    """Verify the CPU extent (parts on every core, folded on the host) has the bits of the one atomic launch,
+    signed zeros and NaN included, at sizes around the part size."""
+    import warp as wp
+
+    from warpdeform.deform.geometry import _EXTENT_CHUNK, MeshGeometry
+    from warpdeform.kernels.deform.geometry import compute_extent_kernel
+    from warpdeform.types import SkinnedMesh
+
+    rng = np.random.default_rng(0)
+    for trial, count in enumerate((1, 5, 4096, 4097, 3273, 70_000, 140_000, 9000, 1, 8193)):
+        points = rng.normal(size=(count, 3)).astype(np.float32)
+        if trial % 2 == 0:  # zeros of both signs at the minimum or maximum
+            points = np.abs(points) * (1 if trial % 4 == 0 else -1)
+            points[rng.integers(0, count, 40)] = 0.0
+            points[rng.integers(0, count, 40)] = -0.0
+        if trial % 3 == 0:
+            points[rng.integers(0, count, 9), rng.integers(0, 3)] = np.nan
+        if trial == 8:
+            points[:, 1] = np.nan
+        mesh = SkinnedMesh(path="/M", points=points, face_vertex_counts=np.zeros(0, np.int32),
+                           face_vertex_indices=np.zeros(0, np.int32), left_handed=False, geom_bind=np.eye(4),
+                           joint_indices=np.zeros((count, 1), np.int32), joint_weights=np.ones((count, 1), np.float32))
+        device = wp.get_device("cpu")
+        on_device = wp.array(points, dtype=wp.vec3, device=device)
+        got = MeshGeometry(mesh, device, with_normals=False).extent(on_device)
+        low = wp.array(np.full((1, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
+        high = wp.array(np.full((1, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
+        wp.launch(compute_extent_kernel, dim=-(-count // _EXTENT_CHUNK), inputs=[on_device, _EXTENT_CHUNK],
+                  outputs=[low, high], device=device)
+        expected = np.stack([low.numpy()[0], high.numpy()[0]]).astype(np.float32)
+        assert got.tobytes() == expected.tobytes(), (count, got, expected)
+
+
+def test_batched_transform_reads_equal_the_per_time_reads(tmp_path):
+    """Verify the batched joint, control and skeleton-to-mesh reads equal the per-time ones, with an animated
+    mesh transform (read per time) and a static one (read once)."""
+    from warpdeform.rigs import rotation_matrix, translation_matrix
+    from warpdeform.usd import SkelStage
+
+    source = write_chain_stage(tmp_path / "in.usda", mesh_xform=rotation_matrix([0, 0, 1], 0.3) @ translation_matrix([1, 2, 3]))
+    stage = Usd.Stage.Open(source)
+    op = UsdGeom.Xformable(stage.GetPrimAtPath("/Rig/Tube")).AddTranslateOp(opSuffix="wobble")
+    for t, x in ((1.0, 0.0), (3.0, 2.5)):
+        op.Set(Gf.Vec3d(x, 0.0, 0.0), t)
+    stage.GetRootLayer().Save()
+    for path, animated in ((source, True), (write_chain_stage(tmp_path / "still.usda"), False)):
+        rigs = SkelStage(path)
+        times = [1.0, 1.5, 2.0, 3.0]
+        to_mesh = rigs.skel_to_mesh_samples(0, 0, times)
+        assert to_mesh.shape == (4, 4, 4)
+        assert (to_mesh[0].tobytes() != to_mesh[-1].tobytes()) == animated
+        for i, t in enumerate(times):
+            assert to_mesh[i].tobytes() == rigs.skel_to_mesh(0, 0, t).tobytes()
+            assert rigs.mesh_to_root_samples(0, 0, times)[i].tobytes() == rigs.mesh_to_root(0, 0, t).tobytes()
+            assert rigs.joint_transform_samples(0, times)[i].tobytes() == rigs.joint_transforms(0, t).tobytes()
+        assert rigs.joint_control_samples(0, times) == [None] * 4
+
+
+def test_fast_vec3f_arrays_equal_from_numpy():
+    """Verify the memmove-filled Vt arrays the writers author hold FromNumpy's bits, for float32 and float64
+    input, and that two arrays never share storage."""
+    from pxr import Vt
+
+    from warpdeform.usd.layers import _FAST_FILL, vec3f_array
+
+    assert _FAST_FILL  # the fast route is in use with this usd-core
+    rng = np.random.default_rng(0)
+    for count in (1, 3273, 100_000):
+        for dtype in (np.float32, np.float64):
+            values = rng.normal(size=(count, 3)).astype(dtype)
+            first, second = vec3f_array(values), vec3f_array(values[::-1])
+            assert np.asarray(first).tobytes() == np.asarray(Vt.Vec3fArray.FromNumpy(values.astype(np.float32))).tobytes()
+            assert np.asarray(second).tobytes() == values[::-1].astype(np.float32).tobytes()
+    assert len(vec3f_array(np.zeros((0, 3), np.float32))) == 0

@@ -256,12 +256,14 @@ class RangeLaunch:
       one launch.
     """
 
-    def __init__(self, kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None):
+    def __init__(self, kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None,
+                 min_per_thread: int = _MIN_ELEMENTS_PER_THREAD):
         self.device = device
         self.count = int(count)
         self._commands = [
             wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs], outputs=outputs, device=device, record_cmd=True)
-            for lo, hi in self.chunk_bounds(self.count, device, threads=threads, kernel=kernel)
+            for lo, hi in self.chunk_bounds(self.count, device, threads=threads, kernel=kernel,
+                                            min_per_thread=min_per_thread)
         ]
         if len(self._commands) > 1:
             global _pool
@@ -271,18 +273,21 @@ class RangeLaunch:
             self._pool = _pool
 
     @staticmethod
-    def chunk_bounds(count: int, device, *, threads: int | None = None, kernel=None) -> list[tuple[int, int]]:
+    def chunk_bounds(count: int, device, *, threads: int | None = None, kernel=None,
+                     min_per_thread: int = _MIN_ELEMENTS_PER_THREAD) -> list[tuple[int, int]]:
         """The ``(first, end)`` element ranges a launch of ``count`` elements on ``device`` is split into.
 
         One range on CUDA, for a ``kernel`` whose module is built in debug mode or at optimization level
-        0, or below 2 x 32768 elements; otherwise up to ``threads`` (default :func:`cpu_thread_count`)
-        near-equal ranges of at least 32768 elements each. No range for ``count`` 0.
+        0, or below 2 x ``min_per_thread`` (default 32768) elements; otherwise up to ``threads`` (default
+        :func:`cpu_thread_count`) near-equal ranges of at least ``min_per_thread`` elements each (a
+        kernel whose threads each reduce thousands of points passes a smaller one). No range for
+        ``count`` 0.
         """
         count = int(count)
         thread_count = 1
         if not device.is_cuda and (kernel is None or _split_is_safe(kernel)):
             thread_count = cpu_thread_count() if threads is None else max(1, threads)
-            thread_count = min(thread_count, max(1, count // _MIN_ELEMENTS_PER_THREAD))
+            thread_count = min(thread_count, max(1, count // max(1, int(min_per_thread))))
         bounds = np.linspace(0, count, thread_count + 1).astype(np.int64)
         return [(int(lo), int(hi)) for lo, hi in itertools.pairwise(bounds) if hi > lo]
 

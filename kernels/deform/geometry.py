@@ -67,3 +67,27 @@ def compute_extent_kernel(
         high = wp.max(high, points[i])
     wp.atomic_min(extent_min, 0, low)
     wp.atomic_max(extent_max, 0, high)
+
+
+@wp.kernel
+def compute_extent_part_kernel(
+    first_part: int,
+    points: wp.array[wp.vec3],
+    part_size: int,
+    # outputs
+    part_min: wp.array[wp.vec3],
+    part_max: wp.array[wp.vec3],
+):
+    # compute_extent_kernel's chunk loop, each part's bounds stored instead of combined by atomics, so the
+    # parts can run on several CPU threads; the host folds them in order (MeshGeometry.extent). wp.min and
+    # wp.max keep the earlier operand on ties and skip NaN, so any split in order gives the same bits.
+    part = first_part + wp.tid()
+    start = part * part_size
+    end = wp.min(start + part_size, points.shape[0])
+    low = points[start]
+    high = points[start]
+    for i in range(start + 1, end):
+        low = wp.min(low, points[i])
+        high = wp.max(high, points[i])
+    part_min[part] = low
+    part_max[part] = high

@@ -18,6 +18,7 @@ import warp as wp
 from warpdeform.device import RangeLaunch, Readback, to_device
 from warpdeform.kernels.deform.geometry import (
     compute_extent_kernel,
+    compute_extent_part_kernel,
     compute_face_normal_kernel,
     gather_normal_kernel,
 )
@@ -65,6 +66,18 @@ def normal_groups(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray]:
     return start, group_face[offsets].astype(np.int32)
 
 
+def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
+    """What ``compute_extent_kernel``'s atomics leave from per-part bounds ``parts`` (P, 3), folded in
+    order from ``start`` (+inf for the minimum): Warp's CPU min/max keep the earlier operand on ties and
+    skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it is zero, the sign
+    of the first part holding a zero, and ``start`` where every part is NaN."""
+    value = reduce.reduce(parts, axis=0)
+    for axis in np.flatnonzero(value == 0.0):
+        value[axis] = parts[np.argmax(parts[:, axis] == 0.0), axis]
+    value[np.isnan(value)] = start
+    return value
+
+
 class MeshGeometry:
     """Preallocated normals and extent computation for one mesh on one device."""
 
@@ -105,6 +118,17 @@ class MeshGeometry:
                 outputs=[self._normals.array],
                 device=device,
             )
+        if not device.is_cuda:
+            # The CPU: parts of _EXTENT_CHUNK points on every core, folded on the host (see _fold), with no
+            # reset copies or atomics; the same bits as the one atomic launch below.
+            part_count = (mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK
+            self._part_min = Readback(part_count, wp.vec3, device)
+            self._part_max = Readback(part_count, wp.vec3, device)
+            self._part_command = RangeLaunch(
+                compute_extent_part_kernel, part_count, inputs=[self._points_in, _EXTENT_CHUNK],
+                outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2,
+            )
+            return
         self._extent_low_start = to_device(np.full((1, 3), np.inf, np.float32), wp.vec3, device)
         self._extent_high_start = to_device(np.full((1, 3), -np.inf, np.float32), wp.vec3, device)
         self._extent_min = Readback(1, wp.vec3, device)
@@ -132,6 +156,12 @@ class MeshGeometry:
             raise ValueError(f"expected {self.point_count} points, got {points.shape[0]}")
         if self.point_count == 0:
             return np.zeros((2, 3), np.float32)
+        if not self.device.is_cuda:
+            self._part_command.set_param("points", points)
+            self._part_command.launch()
+            low = _fold(self._part_min.download(), np.fmin, np.inf)
+            high = _fold(self._part_max.download(), np.fmax, -np.inf)
+            return np.stack([low, high]).astype(np.float32)
         wp.copy(self._extent_min.array, self._extent_low_start)
         wp.copy(self._extent_max.array, self._extent_high_start)
         self._extent_command.set_param_by_name("points", points)

@@ -217,19 +217,17 @@ def bake(
 
 def _read_animation(source, times, bar):
     """Joint transforms, joint controls and skeleton-to-mesh transforms of every rig at every time (read
-    and checked before any output exists: NaN/inf animation is bad input)."""
+    and checked before any output exists: NaN/inf animation is bad input). One pass per rig and mesh over
+    the times (:meth:`~warpdeform.usd.SkelStage.joint_transform_samples` and its siblings), a transform
+    that cannot vary computed once."""
     joint_samples, control_samples, to_mesh_samples = [], [], []
     for r, rig in enumerate(source.rigs):
-        joints, controls = [], []
-        for t in times:
-            joints.append(source.joint_transforms(r, t))
-            controls.append(source.joint_controls(r, t))
-            bar.update(1)
-        joint_samples.append(np.stack(joints))
-        control_samples.append(controls)
+        joint_samples.append(source.joint_transform_samples(r, times))
+        control_samples.append(source.joint_control_samples(r, times))
+        bar.update(len(times))
         per_mesh = []
         for m in range(len(rig.meshes)):
-            per_mesh.append(np.stack([source.skel_to_mesh(r, m, t) for t in times]))
+            per_mesh.append(source.skel_to_mesh_samples(r, m, times))
             bar.update(len(times))
         to_mesh_samples.append(per_mesh)
     return joint_samples, control_samples, to_mesh_samples
@@ -239,6 +237,7 @@ def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samp
                  bar) -> None:
     """Deform every mesh at every time, add its surface edits, and author points, normals and extents (the
     SkelRoot's too)."""
+    to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, *_rest) in jobs if r in root_slots}
     for ti, time_code in enumerate(times):
         root_bounds: dict[int, list[np.ndarray]] = {}
         for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
@@ -249,7 +248,7 @@ def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samp
             extent = geometry.extent(points_device)
             writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
             if r in root_slots:
-                root_bounds.setdefault(r, []).append(_transform_box(extent, source.mesh_to_root(r, m, time_code)))
+                root_bounds.setdefault(r, []).append(_transform_box(extent, to_root[r, m][ti]))
         for r, boxes in root_bounds.items():
             corners = np.concatenate(boxes)
             writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))

@@ -42,7 +42,7 @@ from pxr import Sdf, Usd, UsdUtils, Vt
 from warpdeform.errors import InputError
 from warpdeform.files import temporary_path
 from warpdeform.types import SkinnedMesh
-from warpdeform.usd.layers import BakeLayerWriter
+from warpdeform.usd.layers import BakeLayerWriter, vec3f_array
 
 __all__ = ["CLIP_FOLDER_SUFFIX", "ClipBakeWriter", "clip_folder", "clip_name", "remove_replaced_clips"]
 
@@ -177,12 +177,12 @@ class ClipBakeWriter(BakeLayerWriter):
             values.append((specs.normals, normals))
         layers = self._frame_layers()
         for path, array in values:
-            value = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(array))
+            value = vec3f_array(array)
             for layer in layers:
                 layer.SetTimeSample(path, time, value)
 
     def write_root_extent(self, index: int, time: float, extent: np.ndarray) -> None:
-        value = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(extent, np.float32))
+        value = vec3f_array(extent)
         for layer in self._frame_layers():
             layer.SetTimeSample(self._roots[index], time, value)
 

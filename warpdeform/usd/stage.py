@@ -428,6 +428,64 @@ class SkelStage:
             )
         return xforms
 
+    def joint_transform_samples(self, rig: int | str | Sdf.Path, times) -> np.ndarray:
+        """:meth:`joint_transforms` at every time of ``times``, (len(times), joint_count, 4, 4): the same
+        values and refusals, with USD's diagnostics trapped and the arrays checked once for all times."""
+        index = self.rig_index(rig)
+        skel_query = self._queries[index].skel_query
+        joint_count = self.rigs[index].skeleton.joint_count
+        with Tf.DiagnosticTrap() as trap:
+            samples = [skel_query.ComputeJointSkelTransforms(Usd.TimeCode(t)) for t in times]
+            trapped = bool(trap.GetErrors() or trap.GetWarnings())
+            trap.Clear()
+        if trapped or any(len(sample) != joint_count for sample in samples):
+            # Some time is refused: the one-time path finds the first and words it.
+            return np.stack([self.joint_transforms(index, t) for t in times])
+        xforms = np.array(samples, dtype=np.float64).reshape(len(samples), joint_count, 4, 4)
+        if not np.isfinite(xforms).all():
+            for t in times:
+                self.joint_transforms(index, t)  # raises at the first time with a non-finite joint
+        return xforms
+
+    def joint_control_samples(self, rig: int | str | Sdf.Path, times) -> list[JointControls | None]:
+        """:meth:`joint_controls` at every time of ``times`` (all None, read once, when none is authored)."""
+        index = self.rig_index(rig)
+        prim = self._queries[index].skel_prim
+        if not any((attr := prim.GetAttribute(name)) and attr.HasAuthoredValue() for name in CONTROL_ATTRIBUTES.values()):
+            return [None] * len(times)
+        return [self.joint_controls(index, t) for t in times]
+
+    def _transform_might_vary(self, prim: Usd.Prim) -> bool:
+        """Whether the local-to-world transform of ``prim`` might differ between times (its own or an
+        ancestor's xform ops are animated, by samples, clips or splines)."""
+        while prim and not prim.IsPseudoRoot():
+            if prim.IsA(UsdGeom.Xformable) and UsdGeom.Xformable(prim).TransformMightBeTimeVarying():
+                return True
+            prim = prim.GetParent()
+        return False
+
+    def skel_to_mesh_samples(self, rig: int | str | Sdf.Path, mesh: int | str | Sdf.Path, times) -> np.ndarray:
+        """:meth:`skel_to_mesh` at every time of ``times``, (len(times), 4, 4); computed once (at the first
+        time) when neither the skeleton's nor the mesh's transform might vary."""
+        index = self.rig_index(rig)
+        query = self._queries[index]
+        mesh_index = self.mesh_index(index, mesh)
+        if times and not (self._transform_might_vary(query.skel_prim)
+                          or self._transform_might_vary(query.mesh_prims[mesh_index])):
+            return np.repeat(self.skel_to_mesh(index, mesh_index, times[0])[None], len(times), axis=0)
+        return np.stack([self.skel_to_mesh(index, mesh_index, t) for t in times]).reshape(len(times), 4, 4)
+
+    def mesh_to_root_samples(self, rig: int | str | Sdf.Path, mesh: int | str | Sdf.Path, times) -> np.ndarray:
+        """:meth:`mesh_to_root` at every time of ``times``, (len(times), 4, 4); computed once when neither
+        the mesh's nor the SkelRoot's transform might vary."""
+        index = self.rig_index(rig)
+        query = self._queries[index]
+        mesh_index = self.mesh_index(index, mesh)
+        if times and not (self._transform_might_vary(query.mesh_prims[mesh_index])
+                          or self._transform_might_vary(query.skel_root_prim)):
+            return np.repeat(self.mesh_to_root(index, mesh_index, times[0])[None], len(times), axis=0)
+        return np.stack([self.mesh_to_root(index, mesh_index, t) for t in times]).reshape(len(times), 4, 4)
+
     def skel_to_mesh(self, rig: int | str | Sdf.Path, mesh: int | str | Sdf.Path, time: float) -> np.ndarray:
         """Skeleton space -> mesh space at ``time``: skelLocalToWorld * inverse(meshLocalToWorld)."""
         index = self.rig_index(rig)
