@@ -9,7 +9,8 @@ Both sides do the full job from a file to a saved file: open the stage, compute 
   ``primvars:normals``, which BakeSkinning does not deform) and leaves skinning bound;
 - ours: ``warpdeform.bake(...)`` (usdc), which also recomputes the normals and switches skinning off;
   ``attach`` binds every mesh with the default mode inside the bake, ``attach_stored`` bakes a layer
-  holding the binding (made once by ``warpdeform.bind_layer``, not timed), as a TD's later shots do.
+  holding the binding (made once by ``warpdeform.bind_layer``, not timed), as a TD's later shots do;
+  ``lbs_clips`` is the lbs bake written as value clips of 12 samples (``clip_frames=12``).
 Kernel modules are loaded by a warm-up bake first (the cold compile is a one-off, reported by
 bench_deform's first call, not here). Prints ``name.metric value`` lines and the ratio peer / ours.
 
@@ -84,6 +85,10 @@ def run_case(name: str, asset: str, scratch: str, args) -> None:
     stored = os.path.join(scratch, f"{name}.binding.usdc")
     wd.bind_layer(asset, stored, device=args.device, force=True)
     results["warpdeform_attach_stored"] = []
+    # The same lbs bake written as value clips of 12 samples (issue 14): the cost of streaming the output.
+    results["warpdeform_lbs_clips"] = []
+    wd.bake(asset, os.path.join(scratch, "warm_clips.usdc"), method="lbs", device=args.device, clip_frames=12,
+            force=True)
     reports = {}
     for i in range(args.repeats):
         started = time.perf_counter()
@@ -96,11 +101,15 @@ def run_case(name: str, asset: str, scratch: str, args) -> None:
         started = time.perf_counter()
         wd.bake(stored, os.path.join(scratch, f"{name}_stored{i}.usdc"), device=args.device)
         results["warpdeform_attach_stored"].append(time.perf_counter() - started)
-    methods = (*methods, "attach_stored")
-    report = reports["attach"]
-    print(f"# {name}: {report.point_count} points x {report.sample_count} samples; last attach bake: "
-          f"setup {report.seconds_setup * 1e3:.1f} ms, frames {report.seconds_frames * 1e3:.1f} ms, "
-          f"save {report.seconds_save * 1e3:.1f} ms")
+        started = time.perf_counter()
+        wd.bake(asset, os.path.join(scratch, f"{name}_clips{i}.usdc"), method="lbs", device=args.device, clip_frames=12)
+        results["warpdeform_lbs_clips"].append(time.perf_counter() - started)
+    methods = (*methods, "attach_stored", "lbs_clips")
+    for method in ("attach", "lbs"):
+        report = reports[method]
+        print(f"# {name}: {report.point_count} points x {report.sample_count} samples; last {method} bake: "
+              f"setup {report.seconds_setup * 1e3:.1f} ms, frames {report.seconds_frames * 1e3:.1f} ms, "
+              f"save {report.seconds_save * 1e3:.1f} ms")
     for key, values in results.items():
         print(f"{name}.bake.{key}.ms {statistics.median(values) * 1e3:.2f}    # [{min(values) * 1e3:.2f}-{max(values) * 1e3:.2f}]")
     peer = statistics.median(results["usdskel_bake"])
