@@ -301,3 +301,29 @@ def test_sigint_during_a_clip_bake_leaves_nothing(tmp_path):
     _, err = process.communicate(timeout=30)
     assert process.returncode == 130 and err.strip() == "warpdeform: interrupted (SIGINT)", err
     assert folder_listing(str(tmp_path)) == [] and not os.path.exists(clip_folder(str(output)))
+
+
+@pytest.mark.parametrize("clip_frames", [0, 6])
+def test_writer_thread_bakes_the_same_bits(tmp_path, monkeypatch, clip_frames):
+    """Verify authoring on the writer thread writes the same values as authoring inline (one layer and clips),
+    and an interruption of the frame loop with the thread running leaves nothing."""
+    bake_module = sys.modules["warpdeform.jobs.bake"]
+    inline = bake(example_path(), str(tmp_path / "inline.usdc"), method="lbs", clip_frames=clip_frames)
+    monkeypatch.setattr(bake_module, "AUTHOR_IN_THREAD", True)
+    threaded = bake(example_path(), str(tmp_path / "thread.usdc"), method="lbs", clip_frames=clip_frames)
+    assert threaded.sample_count == inline.sample_count == 49
+    assert assert_same_composed_values(str(tmp_path / "inline.usdc"), str(tmp_path / "thread.usdc")) > 0
+    calls = []
+    original = bake_module.MeshGeometry.extent
+
+    def stopped(self, points):
+        calls.append(1)
+        if len(calls) == 40:
+            raise KeyboardInterrupt
+        return original(self, points)
+
+    monkeypatch.setattr(bake_module.MeshGeometry, "extent", stopped)
+    listing = folder_listing(str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        bake(example_path(), str(tmp_path / "stopped.usdc"), method="lbs", clip_frames=clip_frames)
+    assert folder_listing(str(tmp_path)) == listing

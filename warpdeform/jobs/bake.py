@@ -9,7 +9,10 @@ for reading.
 
 from __future__ import annotations
 
+import functools
 import os
+import queue
+import threading
 import time as _time
 from dataclasses import asdict, dataclass, field, fields
 
@@ -24,6 +27,7 @@ from warpdeform.sketch.edits import SurfaceEdits
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
 from warpdeform.usd import BakeLayerWriter, read_mesh_edits
 from warpdeform.usd.clips import ClipBakeWriter, clip_folder, remove_replaced_clips
+from warpdeform.usd.layers import vec3f_array
 
 __all__ = ["BakeReport", "bake"]
 
@@ -233,27 +237,111 @@ def _read_animation(source, times, bar):
     return joint_samples, control_samples, to_mesh_samples
 
 
+AUTHOR_IN_THREAD = False
+"""Author each frame's samples (and the save steps and clips) on a writer thread while the next frame is
+computed. Off: on the 2-core CPU it measured 0.88x (CesiumMan) and 0.96x (250 k-point arm) of authoring
+inline (bench/RESULTS.md, issue 14), because a crate Save and most USD authoring hold the GIL (a Python
+thread runs at about 10 % of its speed during a Save) and the CPU kernels already use both cores; kept,
+tested bit-identical, for a device whose kernels leave the host cores free."""
+
+_AUTHOR_QUEUE_FRAMES = 4
+"""Frames computed ahead of the writer thread at most (their samples wait in the queue as Vt arrays)."""
+
+
+class _WriterThread:
+    """Runs the frames' authoring calls in order on one thread. An error there is raised in the caller at
+    its next :meth:`submit` or at :meth:`finish`; :meth:`stop` (on any error or signal in the caller)
+    drops what is queued and waits for the call in progress, so the writer can then be aborted safely."""
+
+    def __init__(self):
+        self._queue: queue.Queue = queue.Queue(maxsize=_AUTHOR_QUEUE_FRAMES)
+        self._error: BaseException | None = None
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="warpdeform-author", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            call = self._queue.get()
+            if call is None:
+                return
+            if self._error is not None or self._stopping:
+                continue
+            try:
+                call()
+            except BaseException as error:  # handed to the caller
+                self._error = error
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def submit(self, call) -> None:
+        self._raise()
+        self._queue.put(call)
+
+    def finish(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        self._raise()
+
+    def stop(self) -> None:
+        self._stopping = True
+        while True:
+            try:
+                self._queue.put(None, timeout=0.05)
+                break
+            except queue.Full:
+                continue
+        self._thread.join()
+
+
 def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples, control_samples,
                  bar) -> None:
     """Deform every mesh at every time, add its surface edits, and author points, normals and extents (the
-    SkelRoot's too)."""
+    SkelRoot's too), the authoring on a writer thread (:data:`AUTHOR_IN_THREAD`)."""
     to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, *_rest) in jobs if r in root_slots}
-    for ti, time_code in enumerate(times):
-        root_bounds: dict[int, list[np.ndarray]] = {}
-        for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
-            points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
-            if edits is not None:
-                edits.apply(points_device, to_mesh_samples[r][m][ti], time_code)
-            normals = geometry.normals(points_device) if geometry.with_normals else None
-            extent = geometry.extent(points_device)
-            writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
-            if r in root_slots:
-                root_bounds.setdefault(r, []).append(_transform_box(extent, to_root[r, m][ti]))
-        for r, boxes in root_bounds.items():
-            corners = np.concatenate(boxes)
-            writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))
-        writer.frame_done()
-        bar.update(1)
+    author = _WriterThread() if AUTHOR_IN_THREAD else None
+    try:
+        for ti, time_code in enumerate(times):
+            root_bounds: dict[int, list[np.ndarray]] = {}
+            samples = []
+            for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
+                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
+                if edits is not None:
+                    edits.apply(points_device, to_mesh_samples[r][m][ti], time_code)
+                normals = geometry.normals(points_device) if geometry.with_normals else None
+                extent = geometry.extent(points_device)
+                # Copied into new Vt arrays here: the host views are the next frame's buffers.
+                samples.append((slot, vec3f_array(deformer.download()), extent,
+                                vec3f_array(normals) if normals is not None else None))
+                if r in root_slots:
+                    root_bounds.setdefault(r, []).append(_transform_box(extent, to_root[r, m][ti]))
+            roots = []
+            for r, boxes in root_bounds.items():
+                corners = np.concatenate(boxes)
+                roots.append((root_slots[r], np.stack([corners.min(0), corners.max(0)])))
+            frame = functools.partial(_author_frame, writer, time_code, samples, roots)
+            if author is None:
+                frame()
+            else:
+                author.submit(frame)
+            bar.update(1)
+        if author is not None:
+            author.finish()
+    except BaseException:
+        if author is not None:
+            author.stop()
+        raise
+
+
+def _author_frame(writer, time_code: float, samples, roots) -> None:
+    for slot, points, extent, normals in samples:
+        writer.write_mesh(slot, time_code, points, extent, normals)
+    for slot, extent in roots:
+        writer.write_root_extent(slot, time_code, extent)
+    writer.frame_done()
 
 
 def _plain(value):

@@ -319,7 +319,10 @@ _FAST_FILL_MIN = 128
 
 
 def vec3f_array(array: np.ndarray) -> Vt.Vec3fArray:
-    """``array`` ((n, 3), cast to C-contiguous float32) as a new ``Vt.Vec3fArray`` with the same bits."""
+    """``array`` ((n, 3), cast to C-contiguous float32) as a new ``Vt.Vec3fArray`` with the same bits (a
+    ``Vt.Vec3fArray`` is returned as it is)."""
+    if isinstance(array, Vt.Vec3fArray):
+        return array
     array = np.ascontiguousarray(array, dtype=np.float32)
     # Below about 100 vectors (an extent) FromNumpy's fixed cost is the smaller one (0.4 us against 3.4).
     if _FAST_FILL and array.ndim == 2 and array.shape[1] == 3 and len(array) >= _FAST_FILL_MIN:
