@@ -5,7 +5,8 @@ A dense version of the packaged arm (``--points``, default 100 k, no authored no
 interpreter per bake, which reports its peak resident set (``VmHWM`` of ``/proc/self/status``) and the
 bake's seconds. Layouts: ``single`` (one layer, saved in 64 MiB steps), ``clips`` (``clip_frames``
 ``--clip-frames``, default 25) and the peer (``UsdSkel.BakeSkinning`` + Save of a new layer over the
-stage at the same time codes). ``floor`` is the same process baking one frame (interpreter, Warp, USD,
+stage at the same time codes). ``--extension usda`` writes our outputs as text: a one-layer text output
+is exported by a child interpreter at the end, whose peak (``RUSAGE_CHILDREN``) counts as the bake's. ``floor`` is the same process baking one frame (interpreter, Warp, USD,
 the stage and the deformer). Prints ``name.metric value`` lines.
 
     python bench/bench_bake_memory.py [--points 100000] [--frames 50,200,400] [--clip-frames 25] [--method lbs]
@@ -48,9 +49,12 @@ else:
                 clip_frames=args["clip_frames"], force=True)
     report = {"sample_count": r.sample_count, "clip_count": r.clip_count, "seconds_frames": r.seconds_frames}
 seconds = time.perf_counter() - started
+import resource
 with open("/proc/self/status") as status:
     peak = next(int(line.split()[1]) for line in status if line.startswith("VmHWM")) * 1024
-print(json.dumps({**report, "seconds": seconds, "peak_bytes": peak}))
+# A .usda output's text is written by a child interpreter (warpdeform.usd.layers): its peak counts too.
+children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+print(json.dumps({**report, "seconds": seconds, "peak_bytes": max(peak, children), "child_peak_bytes": children}))
 """
 
 
@@ -70,6 +74,8 @@ def main() -> int:
     parser.add_argument("--clip-frames", type=int, default=25)
     parser.add_argument("--method", default="lbs")
     parser.add_argument("--no-peer", action="store_true")
+    parser.add_argument("--extension", default="usdc", choices=["usdc", "usda"],
+                        help="output format of our bakes (usda: the text is written by a child, counted too)")
     args = parser.parse_args()
     print(f"# machine: {machine()}; device: cpu; method {args.method}; {args.points} points requested")
     with tempfile.TemporaryDirectory() as scratch:
@@ -83,11 +89,13 @@ def main() -> int:
             frames = f"1:48x{step!r}"
             peaks = {}
             for layout, clip_frames in (("single", 0), ("clips", args.clip_frames)):
-                result = run_child({**common, "layout": layout, "output": os.path.join(scratch, f"{layout}{count}.usdc"),
+                output = os.path.join(scratch, f"{layout}{count}.{args.extension}")
+                result = run_child({**common, "layout": layout, "output": output,
                                     "frames": frames, "clip_frames": clip_frames})
                 peaks[layout] = result["peak_bytes"]
-                print(f"memory.{layout}.{count}.peak_mb {result['peak_bytes'] / 1e6:.0f}    # {result['sample_count']} "
-                      f"samples, {result.get('clip_count', 0)} clips, {result['seconds']:.2f} s")
+                print(f"memory.{layout}.{args.extension}.{count}.peak_mb {result['peak_bytes'] / 1e6:.0f}    # "
+                      f"{result['sample_count']} samples, {result.get('clip_count', 0)} clips, {result['seconds']:.2f} s, "
+                      f"text-export child {result['child_peak_bytes'] / 1e6:.0f} MB")
             if not args.no_peer:
                 result = run_child({**common, "layout": "peer", "output": os.path.join(scratch, f"peer{count}.usdc"),
                                     "step": step, "samples": count})
