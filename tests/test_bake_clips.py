@@ -327,3 +327,20 @@ def test_writer_thread_bakes_the_same_bits(tmp_path, monkeypatch, clip_frames):
     with pytest.raises(KeyboardInterrupt):
         bake(example_path(), str(tmp_path / "stopped.usdc"), method="lbs", clip_frames=clip_frames)
     assert folder_listing(str(tmp_path)) == listing
+
+
+def test_a_signal_between_the_final_renames_waits_for_both():
+    """Verify SIGINT inside signals_deferred (the clip folder's and the output's renames) is delivered only
+    once the block is done, and the handlers in place before come back."""
+    from warpdeform.usd.layers import signals_deferred
+
+    steps = []
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        with signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+            steps.append("first rename")
+            steps.append("second rename")
+    assert steps == ["first rename", "second rename"]
+    assert signal.getsignal(signal.SIGINT) is before
