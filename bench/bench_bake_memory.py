@@ -95,7 +95,7 @@ def main() -> int:
                 peaks[layout] = result["peak_bytes"]
                 print(f"memory.{layout}.{args.extension}.{count}.peak_mb {result['peak_bytes'] / 1e6:.0f}    # "
                       f"{result['sample_count']} samples, {result.get('clip_count', 0)} clips, {result['seconds']:.2f} s, "
-                      f"text-export child {result['child_peak_bytes'] / 1e6:.0f} MB")
+                      f"largest child process {result['child_peak_bytes'] / 1e6:.0f} MB")
             if not args.no_peer:
                 result = run_child({**common, "layout": "peer", "output": os.path.join(scratch, f"peer{count}.usdc"),
                                     "step": step, "samples": count})

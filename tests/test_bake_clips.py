@@ -344,3 +344,24 @@ def test_a_signal_between_the_final_renames_waits_for_both():
             steps.append("second rename")
     assert steps == ["first rename", "second rename"]
     assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_clips_saved_in_steps_compose_the_same(tmp_path, monkeypatch):
+    """Verify clips saved into their temporaries at every sample (a 1-byte step) compose to the same values."""
+    import functools
+
+    bake_module = sys.modules["warpdeform.jobs.bake"]
+    bake(example_path(), str(tmp_path / "once.usdc"), method="lbs", clip_frames=16)
+    guarded = []
+    original = ClipBakeWriter._writing
+
+    def counted(self):
+        guarded.append(1)
+        return original(self)
+
+    monkeypatch.setattr(ClipBakeWriter, "_writing", counted)
+    monkeypatch.setattr(bake_module, "ClipBakeWriter", functools.partial(ClipBakeWriter, flush_bytes=1))
+    report = bake(example_path(), str(tmp_path / "steps.usdc"), method="lbs", clip_frames=16)
+    assert report.clip_count == 4 and len(guarded) > 49 * 4  # a save per sample and attribute
+    assert assert_same_composed_values(str(tmp_path / "once.usdc"), str(tmp_path / "steps.usdc")) > 0
+    assert _clip_sample_counts(report.clip_folder) == [17, 17, 17, 1]

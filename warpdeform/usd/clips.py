@@ -13,7 +13,9 @@ Layout, for an output ``shot.baked.usdc``::
         value_clips.<Prim>.topology.usdc  the prims and attributes of the clips (StitchClips' topology)
         value_clips.<Prim>.manifest.usdc  the animated attributes (StitchClips' manifest)
 
-Each clip also holds the first sample of the next one, so that between its last own sample and the
+A clip is saved into its temporary in steps of
+:data:`~warpdeform.usd.layers.FLUSH_BYTES` like a one-layer crate output, so memory is bounded by that
+step, not by the clip's size. Each clip also holds the first sample of the next one, so that between its last own sample and the
 next clip's first the value interpolates as it does in a single layer; with the duplicate ``times``
 entries StitchClips writes at each boundary removed (``Usd.ClipsAPI.SetClipTimes``; the mapping is the
 identity throughout), the composed attributes have exactly the single-layer bake's time samples and
@@ -157,34 +159,41 @@ class ClipBakeWriter(BakeLayerWriter):
             for path, type_name in self._sample_specs:
                 prim = Sdf.CreatePrimInLayer(layer, path.GetPrimPath())
                 Sdf.AttributeSpec(prim, path.name, type_name)
-        self._open[index] = (layer, temporary)
+        self._open[index] = [layer, temporary, 0]
         return layer
 
-    def _frame_layers(self) -> list[Sdf.Layer]:
+    def _frame_clips(self) -> list[int]:
         """The clips the current sample goes to: its own, and the previous one when it starts a clip."""
         if self._frame >= len(self.times):
             raise ValueError(f"more samples than the {len(self.times)} times declared")
         index, offset = divmod(self._frame, self.clip_frames)
-        layers = [self._clip_layer(index)]
-        if offset == 0 and index > 0:
-            layers.append(self._clip_layer(index - 1))
-        return layers
+        return [index, index - 1] if offset == 0 and index > 0 else [index]
+
+    def _author(self, path: Sdf.Path, time: float, value: Vt.Vec3fArray) -> None:
+        for index in self._frame_clips():
+            state = self._open.get(index)
+            layer = state[0] if state is not None else self._clip_layer(index)
+            layer.SetTimeSample(path, time, value)
+            state = self._open[index]
+            # A clip is saved into its temporary in steps too (see FLUSH_BYTES), so memory stays bounded
+            # by the step, not by the clip's size.
+            state[2] += 12 * len(value)
+            if state[2] >= self.flush_bytes:
+                with self._writing():
+                    if not layer.Save():
+                        raise InputError(f"{self._folder}: saving a clip failed")
+                state[2] = 0
 
     def write_mesh(self, index: int, time: float, points: np.ndarray, extent: np.ndarray, normals=None) -> None:
         specs = self._meshes[index]
         values = [(specs.points, points), (specs.extent, extent)]
         if specs.normals is not None and normals is not None:
             values.append((specs.normals, normals))
-        layers = self._frame_layers()
         for path, array in values:
-            value = vec3f_array(array)
-            for layer in layers:
-                layer.SetTimeSample(path, time, value)
+            self._author(path, time, vec3f_array(array))
 
     def write_root_extent(self, index: int, time: float, extent: np.ndarray) -> None:
-        value = vec3f_array(extent)
-        for layer in self._frame_layers():
-            layer.SetTimeSample(self._roots[index], time, value)
+        self._author(self._roots[index], time, vec3f_array(extent))
 
     def frame_done(self) -> None:
         """The current time's samples are all written: a clip that is now complete is saved into its
@@ -195,7 +204,7 @@ class ClipBakeWriter(BakeLayerWriter):
             self._close(index - 1)
 
     def _close(self, index: int) -> None:
-        layer, temporary = self._open.pop(index)
+        layer, temporary, _ = self._open.pop(index)
         final = os.path.join(self._folder, clip_name(index))
         with self._writing():
             if not layer.Save():
