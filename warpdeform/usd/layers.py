@@ -3,8 +3,11 @@ the output, renamed onto it only when complete). The temporary's name lets a lat
 a killed run left (:func:`temporary_path`, :func:`stale_temporaries`); a crate output is saved into it
 in steps and a text output written by a child interpreter, so a signal never waits long
 (:data:`FLUSH_BYTES`, :data:`TEXT_IN_PROCESS_BYTES`). :class:`BakeLayerWriter` holds a bake's per-frame
-points, extents and normals; :class:`BindingLayerWriter` holds each mesh's stored binding (its
-attributes are :mod:`warpdeform.usd.stored_binding`'s).
+points, extents and normals (:class:`~warpdeform.usd.clips.ClipBakeWriter` streams them into value
+clips instead); :class:`BindingLayerWriter` holds each mesh's stored binding (its attributes are
+:mod:`warpdeform.usd.stored_binding`'s). Samples are authored at the spec level (``Sdf.Layer.
+SetTimeSample``, measured faster than ``Usd.Attribute.Set``: 41 against 43 us for 3273 points, 1.25
+against 1.93 ms for 100 k) from arrays built by :func:`vec3f_array`.
 
 Imports ``pxr``, NumPy, ``warpdeform.types``, ``warpdeform.errors`` and ``warpdeform.usd`` modules
 (``values``, ``stage`` for :class:`~warpdeform.usd.stage.StageInfo`, ``stored_binding``); runs
