@@ -184,10 +184,12 @@ def test_plan_and_sizes():
     plan = plan_output(estimate, clip_frames=None, max_memory=1_000_000)
     assert plan.clip_frames == 1_000_000 // 4 // 12_024 and plan.clip_count == -(-100 // plan.clip_frames)
     assert plan_output(estimate, clip_frames=30, max_memory="1G").clip_count == 4
-    with pytest.raises(InputError, match="--clip-frames 90: .* over --max-memory"):
-        plan_output(estimate, clip_frames=90, max_memory=1_000_000)
-    with pytest.raises(InputError, match="--max-memory .* one time sample"):
-        plan_output(estimate, clip_frames=None, max_memory=10_000)
+    # A clip larger than the budget is fine (clips are saved in steps); one sample larger is not.
+    assert plan_output(estimate, clip_frames=90, max_memory=1_000_000).clip_count == 2
+    for clip_frames in (None, 5):
+        with pytest.raises(InputError, match="--max-memory .* one time sample"):
+            plan_output(estimate, clip_frames=clip_frames, max_memory=10_000)
+    assert plan_output(estimate, clip_frames=0, max_memory=10_000).clip_frames is None
     for bad in (-1, 2.5, "3", True):
         with pytest.raises(InputError, match="--clip-frames"):
             plan_output(estimate, clip_frames=bad, max_memory=None)
@@ -198,7 +200,7 @@ def test_plan_and_sizes():
     (["--clip-frames", "two"], "--clip-frames"),
     (["--max-memory", "0"], "--max-memory"),
     (["--max-memory", "4X"], "--max-memory"),
-    (["--max-memory", "100", "--clip-frames", "5"], "--clip-frames 5"),
+    (["--max-memory", "100", "--clip-frames", "5"], "one time sample of output"),
     (["--max-memory", "1k"], "--max-memory"),
 ])
 def test_bad_clip_options_exit_2_writing_nothing(tmp_path, capfd, argv, needle):

@@ -264,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
                       "output fits --max-memory, value clips above it")
     bake.add_argument("--max-memory", type=_size, default=None, metavar="SIZE",
                       help="memory budget (4G, 512M, bytes; powers of 1024) above which the output switches to "
-                      "value clips, and which one clip must fit; default: a quarter of the physical memory")
+                      "value clips (each saved in 64 MiB steps); default: a quarter of the physical memory")
     add_bind_mode_arg(bake)
     add_joint_args(bake)
 

@@ -278,8 +278,10 @@ _FALLBACK_MEMORY = 4 << 30
 """Physical memory assumed where ``os.sysconf`` cannot tell (not POSIX)."""
 
 CLIP_BYTES = 256 << 20
-"""Most bytes of samples an automatic clip holds (also at most a quarter of ``--max-memory``: the clip
-being filled, the one being saved and USD's save buffers must fit together)."""
+"""Most bytes of samples an automatic clip holds, and at most a quarter of ``--max-memory``. Memory does
+not grow with a clip's size (each clip is saved in 64 MiB steps, see
+:data:`~warpdeform.usd.layers.FLUSH_BYTES`); the size sets the files' granularity: a consumer reading
+one time opens one clip."""
 
 _SIZE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([kKmMgGtT]?)(i?[bB])?\s*$")
 _SIZE_UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
@@ -339,8 +341,8 @@ def plan_output(estimate: WorkEstimate, *, clip_frames: int | None, max_memory: 
     (:func:`parse_size`); None is :func:`default_max_memory`.
 
     Raises:
-        InputError: a bad ``clip_frames`` or ``max_memory``, or clips (given or chosen) whose samples
-            cannot fit the budget: one frame of output over it, or N frames over it.
+        InputError: a bad ``clip_frames`` or ``max_memory``, or clips (given or chosen) when one time
+            sample of output is larger than the budget (a sample is held whole while it is written).
     """
     budget = default_max_memory() if max_memory is None else parse_size(max_memory)
     check_clip_frames(clip_frames)
@@ -348,16 +350,13 @@ def plan_output(estimate: WorkEstimate, *, clip_frames: int | None, max_memory: 
     frame_bytes = estimate.output_bytes / samples
     if clip_frames == 0:
         return OutputPlan(None, budget)
+    if clip_frames is None and estimate.output_bytes <= budget:
+        return OutputPlan(None, budget)
+    if frame_bytes > budget:
+        raise InputError(f"--max-memory {_size(budget)}: one time sample of output is about {_size(frame_bytes)} "
+                         f"({estimate.points} points), over the budget; raise --max-memory")
     if clip_frames is None:
-        if estimate.output_bytes <= budget:
-            return OutputPlan(None, budget)
-        if frame_bytes > budget:
-            raise InputError(f"--max-memory {_size(budget)}: one time sample of output is about {_size(frame_bytes)} "
-                             f"({estimate.points} points), over the budget; raise --max-memory")
         clip_frames = max(1, int(min(CLIP_BYTES, budget / 4) // max(frame_bytes, 1.0)))
-    elif clip_frames * frame_bytes > budget:
-        raise InputError(f"--clip-frames {clip_frames}: a clip would hold about {_size(clip_frames * frame_bytes)} "
-                         f"of samples, over --max-memory {_size(budget)}; lower --clip-frames or raise --max-memory")
     return OutputPlan(clip_frames, budget, clip_count=-(-samples // clip_frames))
 
 
