@@ -126,8 +126,9 @@ def bake(
             physical memory (:func:`~warpdeform.jobs.times.default_max_memory`).
 
     Raises:
-        InputError: bad input or output, bad ``clip_frames`` or ``max_memory``, value clips when one sample of output is over the budget,
-            an existing clip folder without ``force``, or over ``max_samples``; nothing is written.
+        InputError: bad input or output, bad ``clip_frames`` or ``max_memory``, value clips when one
+            sample of output is over the budget, an existing clip folder without ``force``, or over
+            ``max_samples``; nothing is written.
         KeyboardInterrupt: stopped (SIGINT, or SIGTERM/SIGHUP under
             :func:`~warpdeform.jobs.signals.terminate_as_interrupt`); the temporary file is removed.
     """
