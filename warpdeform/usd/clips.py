@@ -115,7 +115,7 @@ class ClipBakeWriter(BakeLayerWriter):
             raise InputError(f"{os.path.dirname(self.output_path)}: cannot write the clip folder there "
                              f"({error.strerror})") from None
         self._sample_specs: list[tuple[Sdf.Path, Sdf.ValueTypeName]] = []
-        self._open: dict[int, tuple[Sdf.Layer, str]] = {}
+        self._open: dict[int, list] = {}  # clip index -> [layer, temporary path, bytes since its last save]
         self._frame = 0
         self.clip_paths: list[str] = []
         """Final paths (inside the clip folder once committed) of the clips saved so far."""
