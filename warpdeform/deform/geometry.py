@@ -71,6 +71,11 @@ def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
     order from ``start`` (+inf for the minimum): Warp's CPU min/max keep the earlier operand on ties and
     skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it is zero, the sign
     of the first part holding a zero, and ``start`` where every part is NaN."""
+    if len(parts) == 1:  # one part (meshes below 4097 points): its bounds, NaN as ``start``
+        value = parts[0].copy()
+        if np.isnan(value).any():
+            value[np.isnan(value)] = start
+        return value
     value = reduce.reduce(parts, axis=0)
     for axis in np.flatnonzero(value == 0.0):
         value[axis] = parts[np.argmax(parts[:, axis] == 0.0), axis]
