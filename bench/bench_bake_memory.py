@@ -1,7 +1,7 @@
 """Peak memory of long bakes: one layer against value clips (issue 14, item 2), and UsdSkel.BakeSkinning.
 
 A dense version of the packaged arm (``--points``, default 100 k, no authored normals) is baked over
-``--frames`` sample counts (default 50, 200, 400: the arm's range 1-48 at a finer step) in a fresh
+``--frames`` sample counts (default 50, 200, 500: the arm's range 1-48 at a finer step) in a fresh
 interpreter per bake, which reports its peak resident set (``VmHWM`` of ``/proc/self/status``) and the
 bake's seconds. Layouts: ``single`` (one layer, saved in 64 MiB steps), ``clips`` (``clip_frames``
 ``--clip-frames``, default 25) and the peer (``UsdSkel.BakeSkinning`` + Save of a new layer over the
@@ -70,7 +70,7 @@ def run_child(args: dict) -> dict:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--points", type=int, default=100_000)
-    parser.add_argument("--frames", default="50,200,400", help="comma-separated sample counts")
+    parser.add_argument("--frames", default="50,200,500", help="comma-separated sample counts")
     parser.add_argument("--clip-frames", type=int, default=25)
     parser.add_argument("--method", default="lbs")
     parser.add_argument("--no-peer", action="store_true")
