@@ -9,7 +9,7 @@ stage at the same time codes). ``--extension usda`` writes our outputs as text: 
 is exported by a child interpreter at the end, whose peak (``RUSAGE_CHILDREN``) counts as the bake's. ``floor`` is the same process baking one frame (interpreter, Warp, USD,
 the stage and the deformer). Prints ``name.metric value`` lines.
 
-    python bench/bench_bake_memory.py [--points 100000] [--frames 50,200,400] [--clip-frames 25] [--method lbs]
+    python bench/bench_bake_memory.py [--points 100000] [--frames 50,200,500] [--clip-frames 25] [--method lbs]
 """
 
 from __future__ import annotations
