@@ -367,3 +367,25 @@ def test_clips_saved_in_steps_compose_the_same(tmp_path, monkeypatch):
     assert report.clip_count == 4 and len(guarded) > 49 * 4  # a save per sample and attribute
     assert assert_same_composed_values(str(tmp_path / "once.usdc"), str(tmp_path / "steps.usdc")) > 0
     assert _clip_sample_counts(report.clip_folder) == [17, 17, 17, 1]
+
+
+def test_signal_during_the_final_renames_leaves_the_new_output_whole(tmp_path, monkeypatch):
+    """Verify SIGINT sent while the clip folder is moved into place is delivered after the output's rename:
+    the bake raises KeyboardInterrupt, the new output and its clips are whole (the replaced ones gone), and
+    no temporary is left."""
+    output = str(tmp_path / "out.usdc")
+    bake(example_path(), output, method="lbs", clip_frames=5)
+    bake(example_path(), str(tmp_path / "single.usdc"), method="dqs")
+    original = ClipBakeWriter._move_into_place
+
+    def signalled(self):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.01)
+        original(self)
+
+    monkeypatch.setattr(ClipBakeWriter, "_move_into_place", signalled)
+    with pytest.raises(KeyboardInterrupt):
+        bake(example_path(), output, method="dqs", clip_frames=20, force=True)
+    assert folder_listing(str(tmp_path)) == ["out.usdc", "out.usdc.clips", "single.usdc"]
+    assert _clip_sample_counts(clip_folder(output)) == [21, 21, 9]
+    assert assert_same_composed_values(str(tmp_path / "single.usdc"), output) > 0

@@ -269,6 +269,12 @@ class ClipBakeWriter(BakeLayerWriter):
         and the one it replaced comes back)."""
         super().abort()
         self._open = {}  # unsaved clips: dropped (their temporaries are inside the folder)
+        if getattr(self, "committed", False):
+            # A signal delivered right after the renames: the new output and its clips stay; only the
+            # replaced clip folder, moved aside, goes.
+            _remove_tree(getattr(self, "_aside", None))
+            self._aside = None
+            return
         if getattr(self, "_moved", False):
             _remove_tree(self.clips_path)
             self._moved = False

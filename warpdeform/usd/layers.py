@@ -121,6 +121,8 @@ class OverLayerWriter:
         self.removed_stale: list[str] = remove_stale_temporaries(self.output_path)
         # A text output is built as crate (saved in steps) and written as text on commit.
         self._text = os.path.splitext(self.output_path)[1].lower() == ".usda"
+        self.committed = False
+        """True once the output is renamed into place (:meth:`abort` then leaves it)."""
         self._text_path: str | None = None
         self._written_bytes = 0
         self.temp_path = temporary_path(self.output_path, extension=".usdc" if self._text else None)
@@ -206,12 +208,16 @@ class OverLayerWriter:
                 else:
                     self._export_in_child()
             final = self._text_path
-        with self._writing(), signals_deferred():
-            if before_rename is not None:
-                before_rename()
-            os.replace(final, self.output_path)
-        if self._text:
-            self._remove(self.temp_path)
+        # The signal is held until the renames are done and this writer is committed (so an abort on the
+        # way out leaves the new output whole), then delivered.
+        with signals_deferred():
+            with self._writing():
+                if before_rename is not None:
+                    before_rename()
+                os.replace(final, self.output_path)
+                self.committed = True
+            if self._text:
+                self._remove(self.temp_path)
 
     def _export_in_child(self) -> None:
         """Write the saved crate temporary as text in a fresh interpreter; a signal here kills it."""
