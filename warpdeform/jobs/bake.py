@@ -9,7 +9,10 @@ for reading.
 
 from __future__ import annotations
 
+import functools
 import os
+import queue
+import threading
 import time as _time
 from dataclasses import asdict, dataclass, field, fields
 
@@ -18,10 +21,13 @@ import numpy as np
 from warpdeform import __version__
 from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
-from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, job_times
+from warpdeform.errors import InputError
+from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
 from warpdeform.sketch.edits import SurfaceEdits
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
 from warpdeform.usd import BakeLayerWriter, read_mesh_edits
+from warpdeform.usd.clips import ClipBakeWriter, clip_folder, remove_replaced_clips
+from warpdeform.usd.layers import vec3f_array
 
 __all__ = ["BakeReport", "bake"]
 
@@ -50,7 +56,14 @@ class BakeReport:
     seconds_save: float = 0.0
     output_bytes_estimate: int = 0
     """Bytes of points, normals and extents the layer was estimated to hold before the bake (the limit
-    check; USD's deduplication of repeated samples makes the file smaller)."""
+    check and the layout's choice; USD's deduplication of repeated samples makes the file smaller)."""
+    max_memory: int = 0
+    """The memory budget in bytes (``max_memory``) the layout was chosen against."""
+    clip_frames: int | None = None
+    """Time samples per value clip, or None when the output is one layer."""
+    clip_count: int = 0
+    clip_folder: str | None = None
+    """The folder holding the value clips (``<output>.clips``), or None."""
     settings: dict = field(default_factory=dict)
     """Attachment settings used (``attach`` only)."""
     warnings: list[str] = field(default_factory=list)
@@ -61,6 +74,8 @@ class BakeReport:
             f"baked {meshes} mesh{'es' if meshes != 1 else ''}, {self.point_count} points, "
             f"{self.sample_count} time samples ({self.frame_range[0]:g}-{self.frame_range[1]:g}) "
             f"with {self.method} on {self.device} in {self.seconds:.2f} s -> {self.output}"
+            + (f" ({self.clip_count} value clip{'s' if self.clip_count != 1 else ''} of {self.clip_frames} "
+               f"samples in {self.clip_folder})" if self.clip_frames is not None else "")
         )
 
     def to_json_dict(self) -> dict:
@@ -81,6 +96,8 @@ def bake(
     settings: AttachmentSettings | None = None,
     bind_mode: BindMode | str | None = None,
     max_samples: int = DEFAULT_MAX_SAMPLES,
+    clip_frames: int | None = None,
+    max_memory: int | str | None = None,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -101,18 +118,31 @@ def bake(
             mode; a mode binds every mesh afresh with it.
         max_samples: most time samples per mesh (see :mod:`warpdeform.jobs.times`); a longer bake is
             refused with its estimate (samples, points, output bytes) before any work.
+        clip_frames: output layout. None: one layer while the estimated output fits ``max_memory``,
+            else value clips (:mod:`warpdeform.usd.clips`) of as many samples as fit a quarter of it
+            (at most :data:`~warpdeform.jobs.times.CLIP_BYTES`); 0: always one layer; N >= 1: value
+            clips of N time samples each, in the folder ``<output>.clips`` beside the output.
+        max_memory: the memory budget, bytes or a SIZE (``4G``, ``512M``); None: a quarter of the
+            physical memory (:func:`~warpdeform.jobs.times.default_max_memory`).
 
     Raises:
-        InputError: bad input or output, or over ``max_samples``; nothing is written.
+        InputError: bad input or output, bad ``clip_frames`` or ``max_memory``, value clips when one
+            sample of output is over the budget, an existing clip folder without ``force``, or over
+            ``max_samples``; nothing is written.
         KeyboardInterrupt: stopped (SIGINT, or SIGTERM/SIGHUP under
             :func:`~warpdeform.jobs.signals.terminate_as_interrupt`); the temporary file is removed.
     """
     started = _time.perf_counter()
     method = Method.parse(method, "--method").value
     bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
+    check_clip_frames(clip_frames)
+    budget = parse_size(max_memory) if max_memory is not None else None
     job = start_job(input_path, device=device, output_path=output_path or default_output_path(input_path), force=force)
     source, warp_device, output = job.source, job.device, job.output
     times, frame_range, estimate = job_times(source, frames, max_samples, writes=True)
+    plan = plan_output(estimate, clip_frames=clip_frames, max_memory=budget)
+    if plan.clip_frames is not None and os.path.lexists(clip_folder(output)) and not force:
+        raise InputError(f"{clip_folder(output)}: the clip folder already exists (use --force to replace it)")
     settings = settings or AttachmentSettings()
     report = BakeReport(
         input=os.path.abspath(input_path),
@@ -122,6 +152,10 @@ def bake(
         frame_range=frame_range,
         sample_count=len(times),
         output_bytes_estimate=estimate.output_bytes,
+        max_memory=plan.max_memory,
+        clip_frames=plan.clip_frames,
+        clip_count=plan.clip_count,
+        clip_folder=clip_folder(output) if plan.clip_frames is not None else None,
         settings={f.name: _plain(getattr(settings, f.name)) for f in fields(settings)} if method == "attach" else {},
         warnings=list(source.warnings),
     )
@@ -154,14 +188,13 @@ def bake(
                 report.point_count += mesh.point_count
                 setup_bar.update(1)
 
-    writer = BakeLayerWriter(
-        output,
-        input_path,
-        source.info,
-        frame_range,
-        custom_data={"warpdeform": {"version": __version__, "method": method,
-                                    **({"settings": _layer_safe(report.settings)} if report.settings else {})}},
-    )
+    layer_data = {"warpdeform": {"version": __version__, "method": method,
+                                 **({"settings": _layer_safe(report.settings)} if report.settings else {})}}
+    if plan.clip_frames is None:
+        writer = BakeLayerWriter(output, input_path, source.info, frame_range, custom_data=layer_data)
+    else:
+        writer = ClipBakeWriter(output, input_path, source.info, frame_range, custom_data=layer_data,
+                                times=tuple(times), clip_frames=plan.clip_frames)
     report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
         mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _, _) in jobs]
@@ -184,49 +217,135 @@ def bake(
     except BaseException:
         writer.abort()
         raise
+    if plan.clip_frames is None and force and remove_replaced_clips(output):
+        report.warnings.append(f"removed {clip_folder(output)}, the value clips of the output it replaced")
     report.seconds = _time.perf_counter() - started
     return report
 
 
 def _read_animation(source, times, bar):
     """Joint transforms, joint controls and skeleton-to-mesh transforms of every rig at every time (read
-    and checked before any output exists: NaN/inf animation is bad input)."""
+    and checked before any output exists: NaN/inf animation is bad input). One pass per rig and mesh over
+    the times (:meth:`~warpdeform.usd.SkelStage.joint_transform_samples` and its siblings), a transform
+    that cannot vary computed once."""
     joint_samples, control_samples, to_mesh_samples = [], [], []
     for r, rig in enumerate(source.rigs):
-        joints, controls = [], []
-        for t in times:
-            joints.append(source.joint_transforms(r, t))
-            controls.append(source.joint_controls(r, t))
-            bar.update(1)
-        joint_samples.append(np.stack(joints))
-        control_samples.append(controls)
+        joint_samples.append(source.joint_transform_samples(r, times))
+        control_samples.append(source.joint_control_samples(r, times))
+        bar.update(len(times))
         per_mesh = []
         for m in range(len(rig.meshes)):
-            per_mesh.append(np.stack([source.skel_to_mesh(r, m, t) for t in times]))
+            per_mesh.append(source.skel_to_mesh_samples(r, m, times))
             bar.update(len(times))
         to_mesh_samples.append(per_mesh)
     return joint_samples, control_samples, to_mesh_samples
 
 
+AUTHOR_IN_THREAD = False
+"""Author each frame's samples (and the save steps and clips) on a writer thread while the next frame is
+computed. Off: on the 2-core CPU it measured 0.88x (CesiumMan) and 0.96x (250 k-point arm) of authoring
+inline (bench/RESULTS.md, issue 14), because a crate Save and most USD authoring hold the GIL (a Python
+thread runs at about 10 % of its speed during a Save) and the CPU kernels already use both cores; kept,
+tested bit-identical, for a device whose kernels leave the host cores free."""
+
+_AUTHOR_QUEUE_FRAMES = 4
+"""Frames computed ahead of the writer thread at most (their samples wait in the queue as Vt arrays)."""
+
+
+class _WriterThread:
+    """Runs the frames' authoring calls in order on one thread. An error there is raised in the caller at
+    its next :meth:`submit` or at :meth:`finish`; :meth:`stop` (on any error or signal in the caller)
+    drops what is queued and waits for the call in progress, so the writer can then be aborted safely."""
+
+    def __init__(self):
+        self._queue: queue.Queue = queue.Queue(maxsize=_AUTHOR_QUEUE_FRAMES)
+        self._error: BaseException | None = None
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="warpdeform-author", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            call = self._queue.get()
+            if call is None:
+                return
+            if self._error is not None or self._stopping:
+                continue
+            try:
+                call()
+            except BaseException as error:  # handed to the caller
+                self._error = error
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+
+    def submit(self, call) -> None:
+        self._raise()
+        self._queue.put(call)
+
+    def finish(self) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        self._raise()
+
+    def stop(self) -> None:
+        self._stopping = True
+        while True:
+            try:
+                self._queue.put(None, timeout=0.05)
+                break
+            except queue.Full:
+                continue
+        self._thread.join()
+
+
 def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples, control_samples,
                  bar) -> None:
     """Deform every mesh at every time, add its surface edits, and author points, normals and extents (the
-    SkelRoot's too)."""
-    for ti, time_code in enumerate(times):
-        root_bounds: dict[int, list[np.ndarray]] = {}
-        for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
-            points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
-            if edits is not None:
-                edits.apply(points_device, to_mesh_samples[r][m][ti], time_code)
-            normals = geometry.normals(points_device) if geometry.with_normals else None
-            extent = geometry.extent(points_device)
-            writer.write_mesh(slot, time_code, deformer.download(), extent, normals)
-            if r in root_slots:
-                root_bounds.setdefault(r, []).append(_transform_box(extent, source.mesh_to_root(r, m, time_code)))
-        for r, boxes in root_bounds.items():
-            corners = np.concatenate(boxes)
-            writer.write_root_extent(root_slots[r], time_code, np.stack([corners.min(0), corners.max(0)]))
-        bar.update(1)
+    SkelRoot's too), the authoring on a writer thread (:data:`AUTHOR_IN_THREAD`)."""
+    to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, *_rest) in jobs if r in root_slots}
+    author = _WriterThread() if AUTHOR_IN_THREAD else None
+    try:
+        for ti, time_code in enumerate(times):
+            root_bounds: dict[int, list[np.ndarray]] = {}
+            samples = []
+            for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
+                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
+                if edits is not None:
+                    edits.apply(points_device, to_mesh_samples[r][m][ti], time_code)
+                normals = geometry.normals(points_device) if geometry.with_normals else None
+                extent = geometry.extent(points_device)
+                # Copied into new Vt arrays here: the host views are the next frame's buffers.
+                samples.append((slot, vec3f_array(deformer.download()), extent,
+                                vec3f_array(normals) if normals is not None else None))
+                if r in root_slots:
+                    root_bounds.setdefault(r, []).append(_transform_box(extent, to_root[r, m][ti]))
+            roots = []
+            for r, boxes in root_bounds.items():
+                corners = np.concatenate(boxes)
+                roots.append((root_slots[r], np.stack([corners.min(0), corners.max(0)])))
+            frame = functools.partial(_author_frame, writer, time_code, samples, roots)
+            if author is None:
+                frame()
+            else:
+                author.submit(frame)
+            bar.update(1)
+        if author is not None:
+            author.finish()
+    except BaseException:
+        if author is not None:
+            author.stop()
+        raise
+
+
+def _author_frame(writer, time_code: float, samples, roots) -> None:
+    for slot, points, extent, normals in samples:
+        writer.write_mesh(slot, time_code, points, extent, normals)
+    for slot, extent in roots:
+        writer.write_root_extent(slot, time_code, extent)
+    writer.frame_done()
 
 
 def _plain(value):

@@ -3,8 +3,11 @@ the output, renamed onto it only when complete). The temporary's name lets a lat
 a killed run left (:func:`temporary_path`, :func:`stale_temporaries`); a crate output is saved into it
 in steps and a text output written by a child interpreter, so a signal never waits long
 (:data:`FLUSH_BYTES`, :data:`TEXT_IN_PROCESS_BYTES`). :class:`BakeLayerWriter` holds a bake's per-frame
-points, extents and normals; :class:`BindingLayerWriter` holds each mesh's stored binding (its
-attributes are :mod:`warpdeform.usd.stored_binding`'s).
+points, extents and normals (:class:`~warpdeform.usd.clips.ClipBakeWriter` streams them into value
+clips instead); :class:`BindingLayerWriter` holds each mesh's stored binding (its attributes are
+:mod:`warpdeform.usd.stored_binding`'s). Samples are authored at the spec level (``Sdf.Layer.
+SetTimeSample``, measured faster than ``Usd.Attribute.Set``: 41 against 43 us for 3273 points, 1.25
+against 1.93 ms for 100 k) from arrays built by :func:`vec3f_array`.
 
 Imports ``pxr``, NumPy, ``warpdeform.types``, ``warpdeform.errors`` and ``warpdeform.usd`` modules
 (``values``, ``stage`` for :class:`~warpdeform.usd.stage.StageInfo`, ``stored_binding``); runs
@@ -13,10 +16,14 @@ Imports ``pxr``, NumPy, ``warpdeform.types``, ``warpdeform.errors`` and ``warpde
 
 from __future__ import annotations
 
+import ctypes
 import glob
 import os
+import shutil
+import signal
 import subprocess
 import sys
+import threading
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
@@ -37,6 +44,9 @@ __all__ = [
     "BakeLayerWriter",
     "BindingLayerWriter",
     "OverLayerWriter",
+    "remove_stale_folders",
+    "signals_deferred",
+    "vec3f_array",
     "stale_temporaries",
     "temporary_path",
 ]
@@ -111,6 +121,8 @@ class OverLayerWriter:
         self.removed_stale: list[str] = remove_stale_temporaries(self.output_path)
         # A text output is built as crate (saved in steps) and written as text on commit.
         self._text = os.path.splitext(self.output_path)[1].lower() == ".usda"
+        self.committed = False
+        """True once the output is renamed into place (:meth:`abort` then leaves it)."""
         self._text_path: str | None = None
         self._written_bytes = 0
         self.temp_path = temporary_path(self.output_path, extension=".usdc" if self._text else None)
@@ -170,30 +182,42 @@ class OverLayerWriter:
             self.abort()
             raise
 
-    def _save(self, rename: bool = False) -> None:
+    def _save(self) -> None:
         with self._writing():
             if not self.layer.Save():
                 raise InputError(f"{os.path.dirname(self.output_path)}: saving the output failed")
             self._pending_bytes = 0
-            if rename:
-                os.replace(self.temp_path, self.output_path)
 
-    def commit(self) -> None:
+    def commit(self, before_rename=None) -> None:
         """Save the temporary file and rename it onto the output path (a text output: write the text
-        into a second temporary, see :data:`TEXT_IN_PROCESS_BYTES`, and rename that)."""
+        into a second temporary, see :data:`TEXT_IN_PROCESS_BYTES`, and rename that).
+
+        ``before_rename``: called just before that rename (a value-clip bake moves its clip folder into
+        place there); a stopping signal that arrives from then until the rename is done is held back and
+        delivered after it, so the two renames are never separated by a signal."""
         if not self._text:
-            self._save(rename=True)
-            return
-        self._save()
-        self._text_path = temporary_path(self.output_path)
-        with self._writing():
-            if self._written_bytes <= TEXT_IN_PROCESS_BYTES:
-                if not self.layer.Export(self._text_path):
-                    raise InputError(f"{self.output_path}: cannot write the output")
-            else:
-                self._export_in_child()
-            os.replace(self._text_path, self.output_path)
-        self._remove(self.temp_path)
+            self._save()
+            final = self.temp_path
+        else:
+            self._save()
+            self._text_path = temporary_path(self.output_path)
+            with self._writing():
+                if self._written_bytes <= TEXT_IN_PROCESS_BYTES:
+                    if not self.layer.Export(self._text_path):
+                        raise InputError(f"{self.output_path}: cannot write the output")
+                else:
+                    self._export_in_child()
+            final = self._text_path
+        # The signal is held until the renames are done and this writer is committed (so an abort on the
+        # way out leaves the new output whole), then delivered.
+        with signals_deferred():
+            with self._writing():
+                if before_rename is not None:
+                    before_rename()
+                os.replace(final, self.output_path)
+                self.committed = True
+            if self._text:
+                self._remove(self.temp_path)
 
     def _export_in_child(self) -> None:
         """Write the saved crate temporary as text in a fresh interpreter; a signal here kills it."""
@@ -230,6 +254,91 @@ class OverLayerWriter:
         self._remove(self._text_path)
 
 
+def remove_stale_folders(output_path: str) -> list[str]:
+    """Remove the temporary folders of ``output_path`` that dead runs left (the clip folders of
+    :mod:`warpdeform.usd.clips`, named like every temporary, see :func:`stale_temporaries`); returns them."""
+    removed = []
+    for path in stale_temporaries(output_path):
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path, ignore_errors=True)
+            if not os.path.exists(path):
+                removed.append(path)
+    return removed
+
+
+@contextmanager
+def signals_deferred():
+    """Within the block SIGINT, SIGTERM and SIGHUP are recorded instead of handled; the handlers in
+    place come back at its end and the first signal recorded is then handed to its handler (which raises,
+    under :func:`~warpdeform.jobs.signals.terminate_as_interrupt`). Outside the main thread it does
+    nothing. Keeps a few quick steps that must happen together (two renames) from being split."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    previous = {}
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        number = getattr(signal, name, None)
+        if number is None:
+            continue
+        current = signal.getsignal(number)
+        if current in (signal.SIG_IGN, None):
+            continue
+        previous[number] = current
+        signal.signal(number, lambda signum, _frame: received.append(signum))
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        if received:
+            handler = previous[received[0]]
+            if callable(handler):
+                handler(received[0], None)
+            else:  # SIG_DFL: the default action, as if it had arrived now
+                signal.raise_signal(received[0])
+
+
+def _fill_fresh_array(array: np.ndarray) -> Vt.Vec3fArray:
+    """A new ``Vt.Vec3fArray`` holding ``array`` ((n, 3) float32, C-contiguous), copied in with one memmove.
+
+    ``Vt.Vec3fArray.FromNumpy`` converts element by element (about 1.3 GB/s on a 2-core Xeon: 2.1 ms for
+    250 k points, 26 us for 3273); one memmove into a freshly allocated array takes 0.3 ms / 5 us. The
+    array is new and referenced by nothing else when it is written (its buffer, which Python exposes as
+    read-only, is its own storage), and the value is handed to USD only afterwards."""
+    value = Vt.Vec3fArray(len(array))
+    ctypes.memmove(np.asarray(value).ctypes.data, array.ctypes.data, array.nbytes)
+    return value
+
+
+def _fresh_array_fill_works() -> bool:
+    """Whether :func:`_fill_fresh_array` writes a new array's own storage in this usd-core (two fresh
+    arrays: the one written holds the values, the other stays zero); else FromNumpy is used."""
+    try:
+        values = np.arange(24, dtype=np.float32).reshape(8, 3) + 1.0
+        other = Vt.Vec3fArray(8)
+        filled = _fill_fresh_array(values)
+        return np.array_equal(np.asarray(filled), values) and not np.asarray(other).any()
+    except Exception:  # any failure of the buffer route: the plain conversion
+        return False
+
+
+_FAST_FILL = _fresh_array_fill_works()
+_FAST_FILL_MIN = 128
+
+
+def vec3f_array(array: np.ndarray) -> Vt.Vec3fArray:
+    """``array`` ((n, 3), cast to C-contiguous float32) as a new ``Vt.Vec3fArray`` with the same bits (a
+    ``Vt.Vec3fArray`` is returned as it is)."""
+    if isinstance(array, Vt.Vec3fArray):
+        return array
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    # Below about 100 vectors (an extent) FromNumpy's fixed cost is the smaller one (0.4 us against 3.4).
+    if _FAST_FILL and array.ndim == 2 and array.shape[1] == 3 and len(array) >= _FAST_FILL_MIN:
+        return _fill_fresh_array(array)
+    return Vt.Vec3fArray.FromNumpy(array)
+
+
 class BakeLayerWriter(OverLayerWriter):
     """The bake's layer: per baked mesh ``points`` and ``extent`` time samples, normals where the source
     authored them, and an empty ``skel:skeleton`` so no UsdSkel-aware consumer skins the baked points a
@@ -237,8 +346,13 @@ class BakeLayerWriter(OverLayerWriter):
 
     def __post_init__(self):
         super().__post_init__()
+        # Clip folders of killed value-clip bakes of this output (warpdeform.usd.clips).
+        self.removed_stale += remove_stale_folders(self.output_path)
         self._meshes: list[_MeshSpecs] = []
         self._roots: list[Sdf.Path] = []
+
+    def frame_done(self) -> None:
+        """Every sample of one time is written (a value-clip writer saves a complete clip here)."""
 
     def add_mesh(self, mesh: SkinnedMesh) -> int:
         """Declare the overs of one baked mesh; returns its index for :meth:`write_mesh`."""
@@ -279,13 +393,13 @@ class BakeLayerWriter(OverLayerWriter):
             values.append((specs.normals, normals))
         nbytes = 0
         for path, array in values:
-            array = np.ascontiguousarray(array)
-            self.layer.SetTimeSample(path, time, Vt.Vec3fArray.FromNumpy(array))
-            nbytes += array.nbytes
+            value = vec3f_array(array)
+            self.layer.SetTimeSample(path, time, value)
+            nbytes += 12 * len(value)
         self.note_written(nbytes)
 
     def write_root_extent(self, index: int, time: float, extent: np.ndarray) -> None:
-        self.layer.SetTimeSample(self._roots[index], time, Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(extent, np.float32)))
+        self.layer.SetTimeSample(self._roots[index], time, vec3f_array(extent))
 
 
 class BindingLayerWriter(OverLayerWriter):
