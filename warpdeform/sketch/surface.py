@@ -50,7 +50,9 @@ __all__ = [
     "geodesic_roi",
     "handles_and_targets",
     "match_stroke",
+    "stroke_silhouette_distance",
     "surface_edit",
+    "weld_vertices",
 ]
 
 SURFACE_METHODS = ("arap", "laplacian")
@@ -363,6 +365,80 @@ def match_stroke(parts: list[SilhouettePart], stroke_px, *, max_distance_px: flo
     return best
 
 
+DEGENERATE_AREA = 1.0e-10
+"""A face whose doubled area is below this times the squared mean edge length has no shape to keep."""
+
+
+def _faceless(roi, faces, constrained) -> np.ndarray:
+    """ROI vertices on none of ``faces`` and not constrained (they sit on zero-area faces only)."""
+    on_face = np.zeros(int(max(roi.max(initial=0), faces.max(initial=0))) + 1, bool)
+    on_face[faces.ravel()] = True
+    free = roi[~on_face[roi]]
+    return np.setdiff1d(free, constrained)
+
+
+def _follow_neighbours(displacement, edges, vertices, passes: int = 20) -> None:
+    """Give ``vertices`` the mean displacement of their edge neighbours (Jacobi passes, in place)."""
+    if not len(vertices):
+        return
+    chosen = np.zeros(len(displacement), bool)
+    chosen[vertices] = True
+    links = np.concatenate([edges, edges[:, ::-1]])
+    links = links[chosen[links[:, 0]]]
+    count = np.bincount(links[:, 0], minlength=len(displacement)).astype(np.float64)
+    for _ in range(passes):
+        total = np.zeros_like(displacement)
+        np.add.at(total, links[:, 0], displacement[links[:, 1]])
+        displacement[vertices] = total[vertices] / np.maximum(count[vertices], 1.0)[:, None]
+
+
+WELD_TOLERANCE = 1.0e-6
+"""Vertices closer than this fraction of the mesh's bounding-box diagonal are one vertex for the surface
+solve (:func:`weld_vertices`)."""
+
+
+def weld_vertices(points, tolerance: float = WELD_TOLERANCE) -> np.ndarray:
+    """(n,) int64: for each vertex, the lowest id of the vertices coincident with it (closer than
+    ``tolerance`` times the bounding-box diagonal, chained), itself when it has none."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, np.float64)
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    limit = tolerance * float(np.linalg.norm(np.ptp(points, axis=0)))
+    pairs = cKDTree(points).query_pairs(limit, output_type="ndarray") if limit > 0 else np.zeros((0, 2), np.int64)
+    if not len(pairs):
+        return np.arange(n, dtype=np.int64)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    lowest = np.full(label.max() + 1, n, np.int64)
+    np.minimum.at(lowest, label, np.arange(n))
+    return lowest[label]
+
+
+def stroke_silhouette_distance(gbuffer, stroke_px) -> tuple[float, float]:
+    """Mean and largest distance (pixels) from the stroke, resampled every pixel, to the nearest silhouette
+    pixel centre of ``gbuffer`` (any part): how far the drawn line is from the contour it asked for.
+
+    Unlike :func:`match_stroke`'s per-part mapping this does not depend on how the contour is segmented,
+    which an edit can change (a gap narrowed, a part split at a new depth jump).
+
+    Raises:
+        InputError: the stroke is shorter than 2 px, or the G-buffer has no silhouette.
+    """
+    from scipy.spatial import cKDTree
+
+    samples = _stroke_samples(stroke_px)
+    rows, columns = np.nonzero(gbuffer.silhouette_mask())
+    if not len(rows):
+        raise InputError("the G-buffer shows no silhouette to measure the stroke against")
+    distance, _ = cKDTree(np.stack([columns + 0.5, rows + 0.5], axis=1)).query(samples)
+    return float(distance.mean()), float(distance.max())
+
+
 def handles_and_targets(points, camera: SketchCamera, mapping: StrokeMapping
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Handle vertices and their 3-D targets (SKETCH.md 6.3).
@@ -441,13 +517,14 @@ def geodesic_roi(points, faces, handles, radius: float) -> RegionOfInterest:
     return RegionOfInterest(vertices=vertices, distance=d, weight=weight, anchors=anchors, radius=float(radius))
 
 
-def default_roi_radius(points, faces, handles, targets) -> float:
-    """SKETCH.md 6.4's default: ``3 * max |target - handle|``, at least twice the mean edge length."""
+def default_roi_radius(points, faces, handles, targets, factor: float = ROI_RADIUS_FACTOR) -> float:
+    """SKETCH.md 6.4's default: ``factor * max |target - handle|`` (3 by default), at least twice the mean
+    edge length."""
     points = np.asarray(points, np.float64)
     edges = mesh_edges(faces)
     mean_edge = float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean())
     largest = float(np.linalg.norm(targets - points[handles], axis=1).max()) if len(handles) else 0.0
-    return max(ROI_RADIUS_FACTOR * largest, ROI_MIN_EDGES * mean_edge)
+    return max(factor * largest, ROI_MIN_EDGES * mean_edge)
 
 
 # ---------------------------------------------------------------------------------------------- solve
@@ -465,17 +542,23 @@ class RoiSolver:
         method: ``"arap"`` (libigl, cotangent spokes energy, local/global iterations) or ``"laplacian"``
             (one bi-Laplacian least-squares solve of the displacement, ``min |L d|^2``: differential
             coordinates kept, rotations not, so large edits shear).
-        iterations: ARAP local/global iterations per :meth:`solve`.
+        iterations: ARAP local/global iterations per :meth:`solve` (the most, with ``tol``).
+        tol: ARAP only: stop early once an iteration moves no vertex by more than ``tol`` times the ROI's
+            bounding-box diagonal (None: always ``iterations``); :attr:`iterations_run` says how many ran.
         soft_handles: Laplacian only: ids (subset of ``constrained``) turned into soft constraints of
             weight ``soft_weight`` (the rest stay hard).
     """
 
     def __init__(self, points, faces, roi, constrained, *, method: str = "arap", iterations: int = 10,
-                 soft_handles=None, soft_weight: float = 1.0e3):
+                 tol: float | None = None, soft_handles=None, soft_weight: float = 1.0e3):
         if method not in SURFACE_METHODS:
             raise InputError(f"method: {method!r} is not one of {', '.join(SURFACE_METHODS)}")
         if int(iterations) < 1:
             raise InputError(f"iterations: {iterations} must be >= 1")
+        if tol is not None and not (np.isfinite(tol) and tol > 0):
+            raise InputError(f"tol: {tol} must be a positive number")
+        self.tol = None if tol is None else float(tol)
+        self.iterations_run = 0
         points = np.asarray(points, np.float64)
         faces = np.asarray(faces, np.int64)
         self.method, self.iterations = method, int(iterations)
@@ -535,11 +618,28 @@ class RoiSolver:
 
             guess = self.rest.copy()
             guess[self.pinned] = positions
-            return igl.arap_solve(positions, self._data, guess)
+            if self.tol is None:
+                self.iterations_run = self.iterations
+                return igl.arap_solve(positions, self._data, guess)
+            # One local/global iteration per call (equal to one call of max_iter n: libigl keeps no state
+            # between iterations but the positions), so the change can be checked after each.
+            self._data.max_iter = 1
+            limit = self.tol * float(np.linalg.norm(np.ptp(self.rest, axis=0)))
+            try:
+                for step in range(1, self.iterations + 1):
+                    solved = igl.arap_solve(positions, self._data, guess)
+                    change = float(np.abs(solved - guess).max())
+                    guess, self.iterations_run = solved, step
+                    if change <= limit:
+                        break
+            finally:
+                self._data.max_iter = self.iterations
+            return guess
         displacement = np.zeros_like(self.rest)
         displacement[self.pinned] = positions - self.rest[self.pinned]
         rhs = -(self._coupling @ displacement[self._hard]) + self._penalty[:, None] * displacement[self._free]
         displacement[self._free] = self._lu.solve(rhs)
+        self.iterations_run = 1
         return self.rest + displacement
 
     @property
@@ -557,10 +657,10 @@ class SurfaceEdit:
 
     Attributes:
         displacement: (n, 3) float64 per-vertex offset, scene units; exactly 0 outside ``roi``.
-        roi: (k,) int32 ROI vertex ids.
+        roi: (k,) int32 ROI vertex ids (coincident twins of region vertices included).
         weight: (k,) float64 the ROI's falloff (1 at the handles, 0 at the radius).
-        anchors: (a,) int32 fixed ring.
-        handles: (h,) int32 handle vertex ids.
+        anchors: (a,) int32 fixed ring (twins included).
+        handles: (h,) int32 handle vertex ids (one per group of coincident vertices: its lowest id).
         targets: (h, 3) float64 handle targets (world).
         target_px: (h, 2) float64 handle targets on screen.
         part: the matched :class:`SilhouettePart`.
@@ -591,7 +691,8 @@ class SurfaceEdit:
 
 
 def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None, device=None,
-                 method: str = "arap", roi_radius: float | None = None, iterations: int = 10,
+                 method: str = "arap", roi_radius: float | None = None, radius_factor: float = ROI_RADIUS_FACTOR,
+                 iterations: int = 10, tol: float | None = None,
                  max_distance_px: float = MAX_MATCH_DISTANCE_PX) -> SurfaceEdit:
     """Over-sketch a silhouette: deform the mesh so the matched silhouette part follows the stroke.
 
@@ -603,8 +704,11 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
         gbuffer: a G-buffer of ``points`` under ``camera`` (None: rendered here on ``device``).
         device: Warp device for the G-buffer render (None: Warp's default).
         method: ``"arap"`` (default) or ``"laplacian"``.
-        roi_radius: geodesic ROI radius, scene units (None: :func:`default_roi_radius`).
-        iterations: ARAP local/global iterations.
+        roi_radius: geodesic ROI radius, scene units (None: :func:`default_roi_radius` with
+            ``radius_factor``).
+        radius_factor: the default radius's multiple of the largest handle displacement.
+        iterations: ARAP local/global iterations (the most, with ``tol``).
+        tol: ARAP early stop (:class:`RoiSolver`); None runs every iteration.
         max_distance_px: :func:`match_stroke`'s rejection distance.
 
     Raises:
@@ -623,13 +727,31 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
         gbuffer = RasterQuery(points, faces, device=device).render(camera)
     elif gbuffer.query.point_count != len(points):
         raise InputError(f"gbuffer: rendered from {gbuffer.query.point_count} points, got {len(points)}")
+    if not (np.isfinite(radius_factor) and radius_factor > 0):
+        raise InputError(f"radius_factor: {radius_factor} must be a positive number")
     parts = extract_silhouettes(gbuffer, faces)
     part, mapping, distance_px = match_stroke(parts, stroke_px, max_distance_px=max_distance_px)
     handles, targets, target_px = handles_and_targets(points, camera, mapping)
-    radius = default_roi_radius(points, faces, handles, targets) if roi_radius is None else float(roi_radius)
-    roi = geodesic_roi(points, faces, handles, radius)
+    # The solve runs on the mesh with coincident vertices welded (seams of split normals or UVs, as glTF
+    # and most DCC exports have): otherwise the region stops at a seam and one side tears away.
+    representative = weld_vertices(points)
+    welded = representative[np.asarray(faces, np.int64)]
+    welded = welded[(welded[:, 0] != welded[:, 1]) & (welded[:, 1] != welded[:, 2]) & (welded[:, 0] != welded[:, 2])]
+    handles, first = np.unique(representative[handles], return_index=True)
+    handles = handles.astype(np.int32)
+    targets, target_px = targets[first], target_px[first]
+    radius = (default_roi_radius(points, welded, handles, targets, radius_factor) if roi_radius is None
+              else float(roi_radius))
+    roi = geodesic_roi(points, welded, handles, radius)
     constrained = np.concatenate([handles, roi.anchors])
-    solver = RoiSolver(points, faces, roi.vertices, constrained, method=method, iterations=iterations)
+    # Zero-area faces have no cotangent weights (libigl's are infinite): they connect the region but
+    # stay out of the solve; a vertex on no other face follows its neighbours below.
+    corners = points[welded]
+    doubled_area = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    edges = mesh_edges(welded)
+    mean_edge = float(np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1).mean()) if len(edges) else 0.0
+    solid = welded[doubled_area > DEGENERATE_AREA * mean_edge * mean_edge]
+    solver = RoiSolver(points, solid, roi.vertices, constrained, method=method, iterations=iterations, tol=tol)
     fixed = points[solver.pinned_vertices].copy()
     where = {int(v): i for i, v in enumerate(solver.pinned_vertices)}
     fixed[[where[int(v)] for v in handles]] = targets
@@ -639,8 +761,16 @@ def surface_edit(points, faces, camera: SketchCamera, stroke_px, *, gbuffer=None
     # The anchors and unconstrained-by-faces ROI vertices come back from the solver as given; make
     # "fixed" exact (no round-off from the solver's copy).
     displacement[roi.anchors] = 0.0
-    return SurfaceEdit(displacement=displacement, roi=roi.vertices, weight=roi.weight, anchors=roi.anchors,
+    _follow_neighbours(displacement, edges, _faceless(roi.vertices, solid, constrained))
+    # Every vertex moves with its representative; the region, its weights and the ring gain the twins.
+    displacement = displacement[representative]
+    slot = np.full(len(points), -1, np.int64)
+    slot[roi.vertices] = np.arange(len(roi.vertices))
+    region = np.flatnonzero(slot[representative] >= 0).astype(np.int32)
+    weight = roi.weight[slot[representative[region]]]
+    anchors = np.flatnonzero(np.isin(representative, roi.anchors)).astype(np.int32)
+    return SurfaceEdit(displacement=displacement, roi=region, weight=weight, anchors=anchors,
                        handles=handles, targets=targets, target_px=target_px, part=part, mapping=mapping,
                        distance_px=distance_px, radius=radius, method=method,
-                       iterations=iterations if method == "arap" else 1, factor_seconds=solver.factor_seconds,
+                       iterations=solver.iterations_run, factor_seconds=solver.factor_seconds,
                        seconds=time.perf_counter() - started)
