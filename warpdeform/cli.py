@@ -1,5 +1,5 @@
 """Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``, ``warpdeform render``,
-``warpdeform pose``, ``warpdeform sculpt``.
+``warpdeform pose``, ``warpdeform sculpt``, ``warpdeform batch``.
 
 Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim,
 joint or option; nothing written), 128 + the signal's number when stopped by SIGINT (130), SIGHUP
@@ -397,6 +397,38 @@ def build_parser() -> argparse.ArgumentParser:
     sculpt.add_argument("--json", action="store_true",
                         help="print a JSON report (stroke-to-silhouette distance in pixels, ROI size, iterations, "
                         "times per operation) instead of the summary")
+
+    batch = sub.add_parser(
+        "batch",
+        help="bake every shot of a manifest in frame chunks, on a Dask cluster or here; or emit a farm template",
+        description="Bake the shots of MANIFEST (TOML: [[shots]] with input, output and the bake's options) in "
+        "chunks of time samples, each chunk a value clip, then stitch each shot's clips under its output. Chunks "
+        "whose clip already matches its inputs are reused, so an interrupted batch resumes. A bad shot fails "
+        "alone. Without --scheduler or --local the chunks run in this process, one after another.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    batch.add_argument("manifest", metavar="MANIFEST", type=_nonempty, help="the batch manifest (.toml)")
+    where = batch.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="ADDRESS", type=_nonempty,
+                       help="a running Dask scheduler (tcp://host:8786)")
+    where.add_argument("--local", metavar="N", type=_positive_int, help="start a local cluster of N worker processes")
+    batch.add_argument("--chunk-frames", metavar="N", type=_positive_int, default=None,
+                       help="time samples per chunk; default: the manifest's chunk-frames, else 48")
+    batch.add_argument("--gpus-per-worker", metavar="G", type=int, default=0,
+                       help="with --local: GPUs per worker (worker i sees its own through CUDA_VISIBLE_DEVICES); "
+                       "every chunk task asks for one GPU resource")
+    batch.add_argument("--device", default=None, type=_nonempty,
+                       help="Warp device of the tasks; default cuda:0 on a worker with a GPU, else cpu")
+    batch.add_argument("--retries", metavar="N", type=int, default=2,
+                       help="retries of a task that failed for a reason other than bad input")
+    batch.add_argument("--emit-openjd", metavar="DIR", type=_nonempty,
+                       help="write an Open Job Description template (and its params.json) into DIR instead of running")
+    batch.add_argument("--shot", metavar="NAME", type=_nonempty, help="run this shot only (a farm task's entry point)")
+    task = batch.add_mutually_exclusive_group()
+    task.add_argument("--chunk", metavar="K", type=int, help="with --shot: bake chunk K only (0-based)")
+    task.add_argument("--assemble", action="store_true", help="with --shot: stitch its chunks into its output only")
+    batch.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    batch.add_argument("--json", action="store_true", help="print a JSON report (per shot and chunk) instead")
     return parser
 
 
@@ -437,6 +469,49 @@ def _sculpt(args) -> int:
             print(f"warning: {warning}", file=sys.stderr)
         print(report.summary())
     return 0
+
+
+def _batch(args) -> int:
+    from warpdeform.batch import load_manifest
+
+    manifest = load_manifest(args.manifest)
+    if (args.chunk is not None or args.assemble) and args.shot is None:
+        raise InputError("--chunk and --assemble need --shot NAME")
+    if args.gpus_per_worker and args.local is None:
+        raise InputError("--gpus-per-worker describes the workers --local starts; a --scheduler's workers declare their own")
+    if args.emit_openjd is not None:
+        from warpdeform.batch.openjd import write_openjd
+        from warpdeform.batch.plan import DEFAULT_CHUNK_FRAMES, plan_shot
+
+        chunk_frames = args.chunk_frames or manifest.chunk_frames or DEFAULT_CHUNK_FRAMES
+        plans = [plan_shot(shot, chunk_frames) for shot in manifest.shots if args.shot in (None, shot.name)]
+        written = write_openjd(manifest, plans, chunk_frames, args.emit_openjd)
+        if args.json:
+            print(json.dumps(written, indent=2))
+        elif not args.quiet:
+            print(f"OpenJD template of {len(plans)} shots ({written['steps']} steps) -> {written['template']}")
+        return 0
+    from warpdeform.batch.run import batch, run_farm_task
+
+    if args.chunk is not None or args.assemble:
+        result = run_farm_task(manifest, args.shot, chunk=args.chunk, chunk_frames=args.chunk_frames,
+                               device=args.device)
+        if args.json:
+            print(json.dumps(result, indent=2, default=float))
+        elif not args.quiet:
+            print(result["summary"])
+        return 0 if result["status"] == "done" else 2
+    show_progress = not (args.quiet or args.json) and sys.stderr.isatty()
+    report = batch(manifest, scheduler=args.scheduler, local=args.local, chunk_frames=args.chunk_frames,
+                   gpus_per_worker=args.gpus_per_worker, device=args.device, retries=args.retries,
+                   progress=show_progress, only_shot=args.shot)
+    if args.json:
+        print(json.dumps(report.to_json_dict(), indent=2, default=float))
+    elif not args.quiet:
+        for shot in report.failed:
+            print(f"warpdeform: shot {shot['name']} failed: {shot['reason']}", file=sys.stderr)
+        print(report.summary())
+    return 2 if report.failed else 0
 
 
 def _bake(args) -> int:
@@ -565,6 +640,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _pose(args)
             if args.command == "sculpt":
                 return _sculpt(args)
+            if args.command == "batch":
+                return _batch(args)
             raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)

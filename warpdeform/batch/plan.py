@@ -44,13 +44,19 @@ class ChunkPlan:
     Attributes:
         shot: the shot's name.
         index: the chunk's position in the shot (0-based).
-        times: its time codes, in order.
+        first, end: its samples' index range in the shot's time codes.
+        times: its own time codes, in order.
+        clip_times: the time codes its clip holds: its own and the next chunk's first (so the value
+            between them interpolates as in one layer; :mod:`warpdeform.usd.clips`).
         fingerprint: see the module docstring.
     """
 
     shot: str
     index: int
+    first: int
+    end: int
     times: tuple[float, ...]
+    clip_times: tuple[float, ...]
     fingerprint: str
 
 
@@ -108,8 +114,9 @@ def plan_shot(shot: Shot, chunk_frames: int) -> ShotPlan:
     chunks = []
     for index, (lo, hi) in enumerate(chunk_bounds(len(times), chunk_frames)):
         part = tuple(float(t) for t in times[lo:hi])
-        text = json.dumps({**base, "chunk": index, "times": [repr(t) for t in part]}, sort_keys=True)
-        chunks.append(ChunkPlan(shot.name, index, part, hashlib.sha256(text.encode()).hexdigest()))
+        clip = tuple(float(t) for t in times[lo : min(hi + 1, len(times))])
+        text = json.dumps({**base, "chunk": index, "times": [repr(t) for t in clip]}, sort_keys=True)
+        chunks.append(ChunkPlan(shot.name, index, lo, hi, part, clip, hashlib.sha256(text.encode()).hexdigest()))
     point_count = sum(mesh.point_count for rig in source.rigs for mesh in rig.meshes)
     return ShotPlan(shot=shot, times=tuple(float(t) for t in times), chunks=tuple(chunks), point_count=point_count,
                     layers=tuple(s[0] for s in stamps))

@@ -73,6 +73,16 @@ class Deformer:
         self._command.launch()
         return self._output.array
 
+    def advance(self, joint_skel: np.ndarray, controls: JointControls | None = None) -> None:
+        """Pose the joints only: the per-joint state that carries from frame to frame (the attachment
+        deformer's twist unwrapping and quaternion hemispheres) moves on as :meth:`deform` of this pose
+        would move it; no vertex is deformed and :attr:`points` keeps the last output. A bake that
+        starts mid-animation replays the frames before it this way (``warpdeform batch`` chunks)."""
+        joint_skel = np.asarray(joint_skel, dtype=np.float64)
+        if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
+            raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
+        self._stage(joint_skel, controls)
+
     def download(self) -> np.ndarray:
         """Host view (vertex_count, 3) float32 of the last output; reused by the next frame."""
         return self._output.download()

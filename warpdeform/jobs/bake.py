@@ -10,6 +10,7 @@ for reading.
 from __future__ import annotations
 
 import functools
+import itertools
 import os
 import queue
 import threading
@@ -26,7 +27,7 @@ from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_ti
 from warpdeform.sketch.edits import SurfaceEdits
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
 from warpdeform.usd import BakeLayerWriter, read_mesh_edits
-from warpdeform.usd.clips import ClipBakeWriter, clip_folder, remove_replaced_clips
+from warpdeform.usd.clips import ClipBakeWriter, ClipFileWriter, clip_folder, remove_replaced_clips
 from warpdeform.usd.layers import vec3f_array
 
 __all__ = ["BakeReport", "bake"]
@@ -98,6 +99,9 @@ def bake(
     max_samples: int = DEFAULT_MAX_SAMPLES,
     clip_frames: int | None = None,
     max_memory: int | str | None = None,
+    time_codes=None,
+    history=(),
+    clip_data: dict | None = None,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -124,6 +128,13 @@ def bake(
             clips of N time samples each, in the folder ``<output>.clips`` beside the output.
         max_memory: the memory budget, bytes or a SIZE (``4G``, ``512M``); None: a quarter of the
             physical memory (:func:`~warpdeform.jobs.times.default_max_memory`).
+        time_codes: the increasing time codes to sample instead of ``frames``' (a batch chunk's).
+        history: increasing time codes before the first sample whose joints are posed first, without
+            deforming: the per-joint state that carries from frame to frame (the twist's unwrapping,
+            quaternion hemispheres) then equals a bake that sampled them (a batch chunk replays its shot
+            from the start).
+        clip_data: write OUTPUT as one value clip (:class:`~warpdeform.usd.clips.ClipFileWriter`) with
+            this ``customLayerData`` (a batch chunk's fingerprint) instead of a layer over INPUT.
 
     Raises:
         InputError: bad input or output, bad ``clip_frames`` or ``max_memory``, clips over the budget,
@@ -139,7 +150,16 @@ def bake(
     job = start_job(input_path, device=device, output_path=output_path or default_output_path(input_path), force=force)
     source, warp_device, output = job.source, job.device, job.output
     times, frame_range, estimate = job_times(source, frames, max_samples, writes=True)
-    plan = plan_output(estimate, clip_frames=clip_frames, max_memory=budget)
+    if time_codes is not None:
+        times = [float(t) for t in time_codes]
+        if not times or any(b <= a for a, b in itertools.pairwise(times)):
+            raise InputError("time_codes: expected increasing time codes")
+        frame_range = (times[0], times[-1])
+    history = [float(t) for t in history]
+    if any(b <= a for a, b in itertools.pairwise([*history, times[0]])):
+        raise InputError("history: expected increasing time codes before the first sample")
+    plan = (plan_output(estimate, clip_frames=clip_frames, max_memory=budget) if clip_data is None
+            else plan_output(estimate, clip_frames=0, max_memory=budget))
     if plan.clip_frames is not None and os.path.lexists(clip_folder(output)) and not force:
         raise InputError(f"{clip_folder(output)}: the clip folder already exists (use --force to replace it)")
     settings = settings or AttachmentSettings()
@@ -189,7 +209,10 @@ def bake(
 
     layer_data = {"warpdeform": {"version": __version__, "method": method,
                                  **({"settings": _layer_safe(report.settings)} if report.settings else {})}}
-    if plan.clip_frames is None:
+    if clip_data is not None:
+        writer = ClipFileWriter(output, input_path, source.info, frame_range,
+                                custom_data={**layer_data, **clip_data})
+    elif plan.clip_frames is None:
         writer = BakeLayerWriter(output, input_path, source.info, frame_range, custom_data=layer_data)
     else:
         writer = ClipBakeWriter(output, input_path, source.info, frame_range, custom_data=layer_data,
@@ -205,6 +228,8 @@ def bake(
         report.seconds_setup = _time.perf_counter() - started
 
         frame_started = _time.perf_counter()
+        if history:
+            _replay_history(source, history, jobs)
         with progress_bar(progress, len(times), "bake", "frame") as bar:
             _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples,
                          control_samples, bar)
@@ -220,6 +245,17 @@ def bake(
         report.warnings.append(f"removed {clip_folder(output)}, the value clips of the output it replaced")
     report.seconds = _time.perf_counter() - started
     return report
+
+
+def _replay_history(source, history, jobs) -> None:
+    """Pose every deformer's joints at the ``history`` times, in order, without deforming a vertex."""
+    for r in range(len(source.rigs)):
+        joints = source.joint_transform_samples(r, history)
+        controls = source.joint_control_samples(r, history)
+        for (rig_index, _m, _mesh, deformer, _geometry, _edits) in jobs:
+            if rig_index == r:
+                for ti in range(len(history)):
+                    deformer.advance(joints[ti], controls[ti])
 
 
 def _read_animation(source, times, bar):

@@ -46,7 +46,15 @@ from warpdeform.files import temporary_path
 from warpdeform.types import SkinnedMesh
 from warpdeform.usd.layers import BakeLayerWriter, vec3f_array
 
-__all__ = ["CLIP_FOLDER_SUFFIX", "ClipBakeWriter", "clip_folder", "clip_name", "remove_replaced_clips"]
+__all__ = [
+    "CLIP_FOLDER_SUFFIX",
+    "ClipBakeWriter",
+    "ClipFileWriter",
+    "clip_folder",
+    "clip_name",
+    "remove_replaced_clips",
+    "stitch_clip_files",
+]
 
 CLIP_FOLDER_SUFFIX = ".clips"
 """The clip folder is the output's path with this appended (``shot.baked.usdc.clips``)."""
@@ -84,6 +92,49 @@ def remove_replaced_clips(output_path: str) -> bool:
         return False
     _remove_tree(folder)
     return True
+
+
+def stitch_clip_files(folder: str, clip_paths: list[str], top_prims, first_time: float, last_time: float, *,
+                      tag: str = "") -> list[str]:
+    """``UsdUtils.StitchClips`` of ``clip_paths`` for each top-level prim path in ``top_prims``, written
+    into ``folder`` as ``value_clips.<Prim>[.<tag>].usdc`` (with StitchClips' topology and manifest beside
+    it); returns those file names. Each clip holds the next one's first sample (module docstring), so the
+    duplicate boundary entries StitchClips writes are removed: the composed samples are then exactly the
+    single layer's."""
+    names = []
+    for top in top_prims:
+        name = f"{_STITCHED_STEM}.{top.name}{'.' + tag if tag else ''}.usdc"
+        path = os.path.join(folder, name)
+        result = Sdf.Layer.CreateNew(path)
+        if result is None or not UsdUtils.StitchClips(result, list(clip_paths), top, first_time, last_time):
+            raise InputError(f"{folder}: stitching the clips failed")
+        # StitchClips repeats a clip's end and the next clip's start at the same stage time (a jump
+        # discontinuity); here both map to the same time, and the repeats would add near-duplicate time
+        # samples (t - 1e-8) to every attribute, so they go.
+        stage = Usd.Stage.Open(result)
+        clips = Usd.ClipsAPI(stage.GetPrimAtPath(top))
+        kept = []
+        for stage_time, clip_time in clips.GetClipTimes():
+            if not kept or kept[-1] != (stage_time, clip_time):
+                kept.append((stage_time, clip_time))
+        clips.SetClipTimes(Vt.Vec2dArray(kept))
+        if not result.Save():
+            raise InputError(f"{folder}: saving the stitched clips failed")
+        del stage, clips, result
+        names.append(name)
+    return names
+
+
+@dataclass
+class ClipFileWriter(BakeLayerWriter):
+    """One value clip written on its own (a batch chunk, :mod:`warpdeform.batch`): a layer at
+    ``output_path`` holding the baked prims' samples at its times (and the bake's static overs, which
+    StitchClips moves into the topology layer), no sublayers; saved into a temporary and renamed, like
+    every output. Its ``customLayerData`` carries the chunk's fingerprint."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        del self.layer.subLayerPaths[:]  # a clip is read for its samples only
 
 
 @dataclass
@@ -219,28 +270,8 @@ class ClipBakeWriter(BakeLayerWriter):
         """StitchClips per top-level prim of the baked prims; returns the stitched layers' paths relative
         to the output's folder (as they will be once the clip folder is in place)."""
         top_prims = sorted({path.GetPrimPath().GetPrefixes()[0] for path, _ in self._sample_specs})
-        relative = []
-        for top in top_prims:
-            name = f"{_STITCHED_STEM}.{top.name}.usdc"
-            path = os.path.join(self._folder, name)
-            result = Sdf.Layer.CreateNew(path)
-            if result is None or not UsdUtils.StitchClips(result, self.clip_paths, top, self.times[0], self.times[-1]):
-                raise InputError(f"{self._folder}: stitching the clips failed")
-            # StitchClips repeats a clip's end and the next clip's start at the same stage time (a jump
-            # discontinuity); here both map to the same time, and the repeats would add near-duplicate
-            # time samples (t - 1e-8) to every attribute, so they go.
-            stage = Usd.Stage.Open(result)
-            clips = Usd.ClipsAPI(stage.GetPrimAtPath(top))
-            kept = []
-            for stage_time, clip_time in clips.GetClipTimes():
-                if not kept or kept[-1] != (stage_time, clip_time):
-                    kept.append((stage_time, clip_time))
-            clips.SetClipTimes(Vt.Vec2dArray(kept))
-            if not result.Save():
-                raise InputError(f"{self._folder}: saving the stitched clips failed")
-            del stage, clips, result
-            relative.append(f"{os.path.basename(self.clips_path)}/{name}")
-        return relative
+        names = stitch_clip_files(self._folder, self.clip_paths, top_prims, self.times[0], self.times[-1])
+        return [f"{os.path.basename(self.clips_path)}/{name}" for name in names]
 
     def commit(self) -> None:
         """Save the last clips, stitch them, sublayer the stitched layers under the output layer, and put
