@@ -2,6 +2,7 @@
 time, the layout and its atomic commit, the automatic switch above the memory budget, and refusals."""
 
 import glob
+import itertools
 import os
 import signal
 import subprocess
@@ -38,7 +39,7 @@ def assert_same_composed_values(single_path, clips_path):
         assert other, attribute.GetPath()
         times = attribute.GetTimeSamples()
         assert other.GetTimeSamples() == times, attribute.GetPath()
-        probes = list(times) + [(a + b) / 2 for a, b in zip(times, times[1:], strict=False)]
+        probes = list(times) + [(a + b) / 2 for a, b in itertools.pairwise(times)]
         probes += [times[0] - 1.0, times[-1] + 1.0] if times else []
         for probe in probes:
             a, b = attribute.Get(probe), other.Get(probe)
@@ -187,7 +188,7 @@ def test_plan_and_sizes():
     # A clip larger than the budget is fine (clips are saved in steps); one sample larger is not.
     assert plan_output(estimate, clip_frames=90, max_memory=1_000_000).clip_count == 2
     for clip_frames in (None, 5):
-        with pytest.raises(InputError, match="--max-memory .* one time sample"):
+        with pytest.raises(InputError, match=r"--max-memory .* one time sample"):
             plan_output(estimate, clip_frames=clip_frames, max_memory=10_000)
     assert plan_output(estimate, clip_frames=0, max_memory=10_000).clip_frames is None
     for bad in (-1, 2.5, "3", True):
@@ -219,7 +220,7 @@ def test_bad_clip_options_through_the_api_write_nothing(tmp_path):
             bake(example_path(), str(tmp_path / "out.usdc"), **kwargs)
     assert folder_listing(str(tmp_path)) == []
     os.mkdir(tmp_path / "out.usdc.clips")
-    with pytest.raises(InputError, match="out.usdc.clips: the clip folder already exists"):
+    with pytest.raises(InputError, match=r"out\.usdc\.clips: the clip folder already exists"):
         bake(example_path(), str(tmp_path / "out.usdc"), clip_frames=5)
     assert folder_listing(str(tmp_path)) == ["out.usdc.clips"] and os.listdir(tmp_path / "out.usdc.clips") == []
 

@@ -21,8 +21,8 @@ import numpy as np
 
 from warpdeform import __version__
 from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
-from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.errors import InputError
+from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
 from warpdeform.sketch.edits import SurfaceEdits
 from warpdeform.types import AttachmentSettings, BindMode, Choice, Method

@@ -46,9 +46,9 @@ __all__ = [
     "OverLayerWriter",
     "remove_stale_folders",
     "signals_deferred",
-    "vec3f_array",
     "stale_temporaries",
     "temporary_path",
+    "vec3f_array",
 ]
 
 OUTPUT_EXTENSIONS = (".usda", ".usdc", ".usd")
