@@ -145,28 +145,45 @@ def envelope_score(radius, centre, open_end, b, v, a, t):
 
 
 def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, vertex_t, attach, bins,
-                   min_samples, min_octants, roundness, min_offset, sibling_angle):
+                   min_samples, min_octants, roundness, min_offset, sibling_angle, bone_child=None,
+                   extend_sibling_angle=None):
     """Per (bone, bin of t), the cross-section centre relative to the axis: a least-squares circle
     (x^2 + y^2 + D x + E y + F = 0, np.linalg.lstsq) through the offsets v - a of the bone's samples with
     0 < t < 1, in any orthonormal frame across the bone; zero unless no other candidate bone leaves the
     bone's head joint within ``sibling_angle`` degrees of it, there are ``min_samples`` samples in ``min_octants`` of the eight sectors around the
     centre, their RMS deviation from the circle is within ``roundness`` of its radius and the centre is
-    ``min_offset`` radii or more off the axis."""
-    out = np.zeros((len(head), bins, 3))
-    for b in range(len(head)):
+    ``min_offset`` radii or more off the axis.
+
+    With ``bone_child`` and ``extend_sibling_angle``, then the extension: repeatedly, every group without a
+    trusted centre on a bone that may fit one and leaves its head joint no nearer than
+    ``extend_sibling_angle`` to a sibling takes, among its trusted neighbours (bin k - 1, bin k + 1, the
+    last bin of the bone it continues, the first bin of its continuation; continuations within
+    ``sibling_angle``, the only such child), the centre projected across the bone about which its
+    samples' distances have the least RMS deviation, if that is within ``roundness`` of their mean
+    (always, without samples; ties: the first in that order); all groups of a pass at once."""
+    count = len(head)
+    out = np.zeros((count, bins, 3))
+    trusted = np.zeros((count, bins), bool)
+    rows_of = {}
+    units = np.zeros((count, 3))
+    fits = np.zeros(count, bool)
+    for b in range(count):
         if not candidate[b] or np.linalg.norm(tail[b] - head[b]) == 0:
             continue
         u = (tail[b] - head[b]) / np.linalg.norm(tail[b] - head[b])
-        siblings = [k for k in range(len(head)) if k != b and candidate[k] and bone_joint[k] == bone_joint[b]]
+        units[b] = u
+        siblings = [k for k in range(count) if k != b and candidate[k] and bone_joint[k] == bone_joint[b]]
         if any(np.degrees(np.arccos(np.clip(u @ (tail[k] - head[k]) / np.linalg.norm(tail[k] - head[k]), -1, 1)))
                <= sibling_angle for k in siblings if np.linalg.norm(tail[k] - head[k]) > 0):
             continue
+        fits[b] = True
         e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(u, e1)
         for k in range(bins):
             rows = [i for i in range(len(points)) if vertex_bone[i] == b and 0 < vertex_t[i] < 1
                     and min(int(vertex_t[i] * bins), bins - 1) == k]
+            rows_of[b, k] = rows
             if len(rows) < min_samples:
                 continue
             offset = np.asarray(points, float)[rows] - np.asarray(attach, float)[rows]
@@ -181,7 +198,84 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
             if np.sqrt(np.mean(deviation ** 2)) <= roundness * r and len(sectors) >= min_octants \
                     and np.hypot(cx, cy) >= min_offset * r:
                 out[b, k] = cx * e1 + cy * e2
-    return out
+                trusted[b, k] = True
+    if bone_child is None or extend_sibling_angle is None:
+        return out
+    # Continuations and the bones the extension may enter.
+    continuation = {}
+    for p in range(count):
+        kids = [c for c in range(count) if fits[p] and fits[c] and bone_child[p] >= 0 and bone_joint[c] == bone_child[p]
+                and units[p] @ units[c] >= np.cos(np.radians(sibling_angle))]
+        if len(kids) == 1:
+            continuation[p] = kids[0]
+    parent_of = {c: p for p, c in continuation.items()}
+    eligible = fits.copy()
+    for b in range(count):
+        for k in range(count):
+            if k != b and candidate[k] and bone_joint[k] == bone_joint[b] and np.linalg.norm(units[k]) > 0 \
+                    and units[b] @ units[k] >= np.cos(np.radians(extend_sibling_angle)):
+                eligible[b] = False
+    while True:
+        taken = {}
+        for b in range(count):
+            if not eligible[b]:
+                continue
+            for k in range(bins):
+                if trusted[b, k]:
+                    continue
+                sources = [(b, k - 1) if k > 0 else None, (b, k + 1) if k < bins - 1 else None,
+                           (parent_of[b], bins - 1) if k == 0 and b in parent_of else None,
+                           (continuation[b], 0) if k == bins - 1 and b in continuation else None]
+                offset = np.asarray(points, float)[rows_of[b, k]] - np.asarray(attach, float)[rows_of[b, k]]
+                best = None
+                for source in sources:
+                    if source is None or not trusted[source]:
+                        continue
+                    centre = out[source] - (out[source] @ units[b]) * units[b]
+                    distance = np.linalg.norm(offset - centre, axis=1)
+                    mean = distance.mean() if len(distance) else 0.0
+                    rms = np.sqrt(np.mean((distance - mean) ** 2)) if len(distance) else 0.0
+                    if rms <= roundness * mean and (best is None or rms < best[0]):
+                        best = (rms, centre)
+                if best is not None:
+                    taken[b, k] = best[1]
+        if not taken:
+            return out
+        for key, centre in taken.items():
+            out[key] = centre
+            trusted[key] = True
+
+
+def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sibling_angle, cap_bins):
+    """Per bone, its envelope with the first ``cap_bins`` bins of each side branch capped at the largest
+    first-bin radius of the bones leaving its tail: a candidate bone whose head joint ends exactly one
+    candidate bone (its parent), that leaves it farther than ``sibling_angle`` from the parent's
+    direction, beside another candidate bone that continues the parent within that angle."""
+    radius = np.array(radius, float)
+    count = len(head)
+    length = np.linalg.norm(np.asarray(tail) - np.asarray(head), axis=1)
+
+    def unit(b):
+        return (tail[b] - head[b]) / length[b]
+
+    def within(a, b):
+        return np.degrees(np.arccos(np.clip(unit(a) @ unit(b), -1, 1))) <= sibling_angle
+
+    for b in range(count):
+        if not candidate[b] or length[b] == 0:
+            continue
+        parents = [p for p in range(count) if candidate[p] and length[p] > 0 and bone_child[p] == bone_joint[b]]
+        if len(parents) != 1 or within(b, parents[0]):
+            continue
+        if not any(within(k, parents[0]) for k in range(count)
+                   if k != b and candidate[k] and length[k] > 0 and bone_joint[k] == bone_joint[b]):
+            continue
+        children = [c for c in range(count) if bone_child[b] >= 0 and candidate[c] and length[c] > 0
+                    and bone_joint[c] == bone_child[b]]
+        if children:
+            cap = max(radius[c, 0] for c in children)
+            radius[b, :cap_bins] = np.minimum(radius[b, :cap_bins], cap)
+    return radius
 
 
 def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
@@ -324,11 +418,12 @@ def _excess_hops(bone, i, vertex_bone, neighbours, hops):
 
 
 def repair_adjacency(points, triangles, face_component, vertex_component, neighbours, adjacent, head, tail, radius,
-                     open_end, candidate, epsilon, vertex_bone, vertex_t, attach, centre=None):
+                     open_end, candidate, epsilon, vertex_bone, vertex_t, attach, centre=None, bone_joint=None):
     """One repair round. Proposal: a vertex on a violation picks the bone of C leaving the fewest excess
     skeleton hops to its neighbours' bones (best envelope score, then lowest index, among equals) if fewer
-    than now and visible; its gain is the hops removed. A proposal is taken when no neighbour has a larger gain, or an equal
-    one and a lower index. Returns (bone, t, attachment, taken)."""
+    than now and visible; its gain is twice the hops removed, plus 1 when the picked bone has the same
+    driving joint (``bone_joint``) as the vertex's. A proposal is taken when no neighbour has a larger
+    gain, or an equal one and a lower index. Returns (bone, t, attachment, taken)."""
     n = len(points)
     hops = bone_hops(adjacent)
     proposal = {}
@@ -352,7 +447,8 @@ def repair_adjacency(points, triangles, face_component, vertex_component, neighb
                 pick = (key, c, a, t)
         if pick is not None:
             proposal[i] = pick
-            gain[i] = current - pick[0][0]
+            # Twice the hops removed, plus 1 when the move keeps the vertex's driving joint.
+            gain[i] = 2 * (current - pick[0][0]) + int(bone_joint is not None and bone_joint[pick[1]] == bone_joint[bone])
     bone_out, t_out, attach_out = np.array(vertex_bone), np.array(vertex_t, float), np.array(attach, float)
     taken = np.zeros(n, np.int64)
     for i, pick in proposal.items():

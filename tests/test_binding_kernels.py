@@ -36,13 +36,16 @@ from warpdeform.binding import (
     bone_open_ends,
     bone_radius_profile,
     build_bones,
+    cap_side_branches,
 )
 from warpdeform.binding.envelope import (
+    CENTRE_EXTEND_SIBLING_ANGLE,
     CENTRE_MIN_OCTANTS,
     CENTRE_MIN_OFFSET,
     CENTRE_MIN_SAMPLES,
     CENTRE_ROUNDNESS,
     CENTRE_SIBLING_ANGLE,
+    SIDE_BRANCH_BINS,
 )
 from warpdeform.device import launch_range, resolve_device, to_device
 from warpdeform.kernels.binding.refine import smooth_attachments_kernel
@@ -248,7 +251,7 @@ def test_adjacency_repair_matches_reference(device):
     bone, _, attach_ref, changed = ref.repair_adjacency(
         rig.points, rig.triangles, face_component, vertex_component, _rings(topology, len(rig.points)), adjacent,
         bones.bone_head, bones.bone_tail, radius, bone_open_ends(bones, skeleton), bones.bone_candidate, VISIBILITY_EPSILON,
-        vertex_bone, t, attach, centre)
+        vertex_bone, t, attach, centre, bones.bone_joint)
     assert changed.sum() > 10
     np.testing.assert_array_equal(state.vertex_bone.numpy(), bone)
     np.testing.assert_allclose(state.attach.numpy(), attach_ref, rtol=KERNEL_RTOL, atol=KERNEL_CHAIN_ATOL)
@@ -418,9 +421,63 @@ def test_bone_centre_profile_matches_reference(device):
     centre = bone_centre_profile(bones, rig.points, vertex_bone, vertex_t, attach)
     expected = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
-                                  CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE)
+                                  CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
+                                  bones.bone_child, CENTRE_EXTEND_SIBLING_ANGLE)
     assert np.abs(expected).max() > 0.05  # some bone is off-centre
     np.testing.assert_allclose(centre, expected, atol=KERNEL_ATOL)
+    # The extension gave some bins a centre their own samples do not fix.
+    fit_only = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
+                                  vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
+                                  CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE)
+    extended = np.any(expected != 0, axis=2) & ~np.any(fit_only != 0, axis=2)
+    assert extended.any()
+
+
+def test_bone_centre_profile_extends_a_centre_over_partial_and_empty_bins():
+    """Verify a bin that sees only an arc of its limb (one side sampled: too few sectors for a fit of its
+    own) and a bin without samples take the centre of the fitted bin beside them, and the child bone
+    continuing the chain takes it across the joint, while an arc of another circle (the samples' distances
+    from the neighbour's centre spread by more than CENTRE_ROUNDNESS) keeps the axis."""
+    points, bones, vertex_bone, vertex_t, attach = _offset_limb((0.15, 0.0))
+    angle = np.arctan2(points[:, 2], points[:, 1] - 0.15)
+    bins = int(RADIUS_BINS)
+    sampled = vertex_bone.copy()
+    first = (vertex_bone == 0) & (vertex_t < 1.0 / bins)
+    sampled[first & (angle > 0)] = -1  # bone 0's first bin: only an arc
+    sampled[vertex_bone == 1] = -1  # bone 1 (continuing bone 0): no samples at all
+    centre = bone_centre_profile(bones, points, sampled, vertex_t, attach)
+    np.testing.assert_allclose(centre, np.broadcast_to([0.0, 0.15, 0.0], centre.shape), atol=KERNEL_ATOL)
+    # Bone 0's first bin on a different, concentric-with-the-bone circle: not the limb's, no centre.
+    moved = points.copy()
+    arc = first & (angle <= 0)
+    moved[arc, 1:] = 0.3 * (points[arc, 1:] - [0.15, 0.0]) / np.linalg.norm(points[arc, 1:] - [0.15, 0.0], axis=1)[:, None]
+    moved[arc, 1] -= 0.2
+    centre = bone_centre_profile(bones, moved, sampled, vertex_t, attach)
+    assert not centre[0, 0].any()
+    np.testing.assert_allclose(centre[0, 1:], np.broadcast_to([0.0, 0.15, 0.0], (bins - 1, 3)), atol=KERNEL_ATOL)
+
+
+def test_cap_side_branches_matches_reference():
+    """Verify cap_side_branches against the reference on issue 9's body (the clavicles leave the chest
+    beside the neck bone, which continues the spine): the clavicles' first SIDE_BRANCH_BINS bins are
+    capped at the upper arm's first-bin radius, every other envelope is unchanged, and R4's chest (no bone
+    continues the spine there) caps nothing."""
+    rig = issue9_body(0.12)
+    bones, _ = build_bones(rig.points, rig.skeleton())
+    radius = np.random.default_rng(3).uniform(0.1, 0.6, (bones.bone_count, int(RADIUS_BINS)))
+    capped = cap_side_branches(bones, radius)
+    expected = ref.cap_side_branches(bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
+                                     bones.bone_child, radius, CENTRE_SIBLING_ANGLE, SIDE_BRANCH_BINS)
+    np.testing.assert_allclose(capped, expected, rtol=0, atol=EXACT)
+    clavicles = [b for b, name in enumerate(bones.bone_name) if name.endswith(("chest/shoulderL", "chest/shoulderR"))]
+    assert len(clavicles) == 2
+    changed = np.flatnonzero((capped != radius).any(axis=1))
+    assert set(changed) <= set(clavicles) and len(changed) > 0
+    assert (capped[:, SIDE_BRANCH_BINS:] == radius[:, SIDE_BRANCH_BINS:]).all()
+    r4 = armpit(spacing=0.12)
+    r4_bones, _ = build_bones(r4.points, r4.skeleton())
+    r4_radius = np.random.default_rng(4).uniform(0.1, 0.6, (r4_bones.bone_count, int(RADIUS_BINS)))
+    np.testing.assert_array_equal(cap_side_branches(r4_bones, r4_radius), r4_radius)
 
 
 def _centred_distance(centre, vertex_bone, vertex_t, offset):
@@ -433,7 +490,8 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     """Verify the envelope fit of a binding state (centres, measure_envelope_samples_kernel, then the
     profile) equals the centres and the profile of the NumPy distances |v - a - c(t)| of the vertices
     whose bone is still the one of the first (plain) fit, and that a vertex moved to another bone is left
-    out of both bones. Issue 9's body, so that some centres are off the bones."""
+    out of both bones, the side branches' envelopes capped (cap_side_branches). Issue 9's body, so that
+    some centres are off the bones."""
     rig = issue9_body(0.12)
     skeleton = rig.skeleton()
     state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
@@ -444,7 +502,7 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
                                                                       rig.points - vertex_offset), atol=KERNEL_ATOL)
     assert np.abs(state.centre_host).max() > 0.05
     distance = _centred_distance(state.centre_host, plain_bone, vertex_t, vertex_offset)
-    expected = bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device)
+    expected = cap_side_branches(bones, bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device))
     assert state.radius_host.any()
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     # Move a third of bone 0's vertices onto bone 1 (a far-away bone inflates nothing now).
@@ -456,7 +514,7 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     _, _, offset = state.host()
     sampled = np.where(moved_bone == plain_bone, moved_bone, -1)
     distance = _centred_distance(state.centre_host, moved_bone, vertex_t, offset)
-    expected = bone_radius_profile(bones, sampled, vertex_t, distance, device=device)
+    expected = cap_side_branches(bones, bone_radius_profile(bones, sampled, vertex_t, distance, device=device))
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     every = bone_radius_profile(bones, moved_bone, vertex_t, distance, device=device)
     # Sampling the moved vertices too gives a profile the comparison above tells apart.

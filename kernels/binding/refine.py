@@ -168,8 +168,8 @@ def propose_adjacency_repair_kernel(
     # neighbours' bones, best envelope score first, if that is fewer than now and its attachment sees the
     # vertex: a torso vertex beside a thigh vertex proposes the pelvis -> hip bone between them; between
     # two fingers, whose bones are three hops apart, each side steps one connector towards the other.
-    # ``gain_out``: hops the move removes (0: no proposal); apply_adjacency_repair_kernel decides which
-    # proposals are taken.
+    # ``gain_out``: twice the hops the move removes, plus 1 when the move keeps the vertex's driving joint
+    # (0: no proposal); apply_adjacency_repair_kernel decides which proposals are taken.
     i = first_vertex + wp.tid()
     bone = current.vertex_bone[i]
     t = current.vertex_t[i]
@@ -201,6 +201,14 @@ def propose_adjacency_repair_kernel(
             t = pick_found[3]
             attach = wp.vec3(pick_found[0], pick_found[1], pick_found[2])
             gain = excess - pick_violations
+            # Among neighbouring proposals of equal gain, one that keeps the vertex's driving joint goes
+            # first (gain_out carries it in its lowest bit): a torso vertex on the pelvis -> spine bone
+            # stepping onto the pelvis -> hip connector (both driven by the pelvis) rather than the thigh
+            # vertex beside it, which the connector would leave behind when the hip flexes.
+            keeps = int(0)
+            if bones.bone_joint[pick] == bones.bone_joint[current.vertex_bone[i]]:
+                keeps = 1
+            gain = 2 * gain + keeps
     proposal.vertex_bone[i] = bone
     proposal.vertex_t[i] = t
     proposal.vertex_attach[i] = attach

@@ -22,6 +22,7 @@ from warpdeform.binding.envelope import (
     bone_centre_profile,
     bone_open_ends,
     bone_radius_profile,
+    cap_side_branches,
 )
 from warpdeform.binding.influence import (
     INFLUENCE_PER_RADIUS,
@@ -71,6 +72,7 @@ __all__ = [
     "bone_open_ends",
     "bone_radius_profile",
     "build_bones",
+    "cap_side_branches",
     "check_mode",
     "contract_mesh",
     "default_influence",

@@ -3,7 +3,8 @@ minus the radius there and a thin limb whose axis is nearer does not take the si
 
 Owns: :func:`bone_open_ends` (where envelopes may extend past a bone's end), :func:`bone_centre_profile`
 (where the limb's cross-section centre is, when the bone is off-centre in it), :func:`bone_radius_profile`
-(the fit, sort-and-quantile kernels of ``kernels/binding/envelope.py``) and :data:`RADIUS_QUANTILE`.
+(the fit, sort-and-quantile kernels of ``kernels/binding/envelope.py``), :func:`cap_side_branches` (side
+branches no wider than the limb they lead to) and :data:`RADIUS_QUANTILE`.
 Imports ``device``, ``types``, :mod:`warpdeform.binding.topology` and the kernels.
 """
 
@@ -22,7 +23,8 @@ from warpdeform.kernels.binding.envelope import (
 from warpdeform.kernels.records import RADIUS_BINS
 from warpdeform.types import Bones, Skeleton
 
-__all__ = ["CENTRE_ROUNDNESS", "RADIUS_QUANTILE", "bone_centre_profile", "bone_open_ends", "bone_radius_profile"]
+__all__ = ["CENTRE_ROUNDNESS", "RADIUS_QUANTILE", "bone_centre_profile", "bone_open_ends", "bone_radius_profile",
+           "cap_side_branches"]
 
 RADIUS_QUANTILE = 0.25
 """Quantile of a bone's vertex distances taken as its radius (low: vertices of thicker neighbours that
@@ -37,11 +39,22 @@ CENTRE_MIN_OFFSET = 0.3
 """Smallest centre offset used, relative to the fitted radius. Measured on the shared assets, whose
 bones sit near their limbs' centres: using every offset above 0.1 r lowered CesiumMan's agreement with
 its artist's weights from 98.20 % to 98.14 %, from 0.2 r it is 98.23 %, as from 0.3 r, where R3's gap
-edges rise least (0.628 % -> 0.668 %)."""
+edges rise least (0.628 % -> 0.668 %). With the extension (:data:`CENTRE_EXTEND_SIBLING_ANGLE`), 0.15 or
+0.2 r would also keep the crotch's cap on the spine of bodies whose spine sits 0.19 torso radii off
+centre, but nearly doubles the creature's torn edges (156 -> 283 at spacing 0.04): not taken."""
 
 CENTRE_SIBLING_ANGLE = 45.0
 """Degrees: a bone leaving its head joint within this angle of another candidate bone leaving it (fingers
 from a palm) gets no centre, as their limbs share a cross-section near the joint."""
+
+CENTRE_EXTEND_SIBLING_ANGLE = 60.0
+"""Degrees: a bin whose own samples do not fix a centre takes a fitted neighbour's
+(:func:`bone_centre_profile`), except on a bone leaving its head joint within this angle of a sibling:
+there the two limbs share their cross-sections (R5's finger connectors, 55 degrees apart; extending into
+them raised R5's gap edges from 0.68 % to 0.79 %)."""
+
+SIDE_BRANCH_BINS = 2
+"""Bins, from the head, of a side branch's envelope that :func:`cap_side_branches` narrows."""
 
 CENTRE_MIN_SAMPLES = 12
 """Fewest samples of a (bone, t bin) for a centre fit."""
@@ -62,6 +75,9 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     the offset floor, raised R5's gap edges from 0.63 % to 0.78 %). A spine leaving the pelvis beside two
     hip connectors at right angles keeps its centre: the torso's lower cap then stays with it.
     Only samples with t strictly inside (0, 1) count, whose offsets are perpendicular to the bone.
+    A bin that does not fix a centre itself then takes a trusted neighbour's when its samples lie on
+    that circle (:func:`_extend_centres`): the bins of a limb's side the legs or arms cover, and bins
+    without samples, follow the rest of the limb.
 
     Args:
         points: (vertex_count, 3) rest positions.
@@ -121,6 +137,7 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     fitted &= np.hypot(cx, cy) >= CENTRE_MIN_OFFSET * radius
     bone_of_group = np.repeat(np.arange(count), bins)
     world = cx[:, None] * e1[bone_of_group] + cy[:, None] * e2[bone_of_group]
+    fitted = _extend_centres(world, fitted, offset, group, m["n"], u, bones, fits, bins)
     centre.reshape(-1, 3)[fitted] = world[fitted]
     return centre
 
@@ -194,3 +211,119 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
             if known.any():
                 profile[b] = profile[known].mean(axis=0)
     return np.nan_to_num(profile, nan=0.0)
+
+
+def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits, bins: int) -> np.ndarray:
+    """Give each (bone, bin) group without a trusted centre of its own the centre of a trusted neighbour
+    whose circle its samples lie on: the RMS deviation of their distances from that centre within
+    :data:`CENTRE_ROUNDNESS` of their mean (a group without samples has nothing against it). Neighbours:
+    the adjacent bins of the same bone and, across a joint, the last bin of the bone a bone continues
+    (within :data:`CENTRE_SIBLING_ANGLE`, the only such child) and the first bin of its continuation, that
+    centre projected across the receiving bone. Repeated until nothing changes, so a centre travels along
+    a bone and its chain. Not into bones outside ``fits`` or leaving their head joint within
+    :data:`CENTRE_EXTEND_SIBLING_ANGLE` of a sibling.
+
+    Measured on issue 9's body: the torso's lowest bins see only an arc of the torso (the legs' caps take
+    the rest) and the chest -> neck bone's only part of the top cap, so neither had a centre; the crotch's
+    cap then went to a thigh and the chest's front to the clavicle.
+
+    Args:
+        world: (bone_count * bins, 3) the fitted centres in skeleton space (modified in place).
+        fitted: (bone_count * bins,) bool, the groups whose own fit is trusted.
+        offset, group: per sample, v - a (3,) and its group.
+        samples: (bone_count * bins,) sample counts.
+        u: (bone_count, 3) unit bone axes (0 for zero length).
+        fits: (bone_count,) bool, bones that may have a centre.
+
+    Returns:
+        The new trust mask.
+    """
+    count = bones.bone_count
+    groups = count * bins
+    bone_of_group = np.repeat(np.arange(count), bins)
+    bin_of_group = np.tile(np.arange(bins), count)
+    index = np.arange(groups)
+    sources = [np.where(bin_of_group > 0, index - 1, -1), np.where(bin_of_group < bins - 1, index + 1, -1)]
+    # Continuations: child bone c of parent bone p when p's tail joint is c's head joint, within the
+    # sibling angle, c the only such child of p.
+    child, joint = np.asarray(bones.bone_child), np.asarray(bones.bone_joint)
+    continues = (child[:, None] == joint[None, :]) & (child[:, None] >= 0) & fits[:, None] & fits[None, :]
+    continues &= (u @ u.T) >= np.cos(np.radians(CENTRE_SIBLING_ANGLE))
+    continues[continues.sum(axis=1) != 1] = False
+    parent_of, child_of = np.full(count, -1), np.full(count, -1)
+    p_index, c_index = np.nonzero(continues)
+    parent_of[c_index], child_of[p_index] = p_index, c_index
+    first, last = bin_of_group == 0, bin_of_group == bins - 1
+    from_parent, from_child = np.full(groups, -1), np.full(groups, -1)
+    up = parent_of[bone_of_group[first]]
+    from_parent[first] = np.where(up >= 0, up * bins + bins - 1, -1)
+    down = child_of[bone_of_group[last]]
+    from_child[last] = np.where(down >= 0, down * bins, -1)
+    sources += [from_parent, from_child]
+    candidate = np.asarray(bones.bone_candidate) != 0
+    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(count, dtype=bool)
+    narrow = (sibling & (u @ u.T >= np.cos(np.radians(CENTRE_EXTEND_SIBLING_ANGLE)))).any(axis=1)
+    eligible = (fits & ~narrow)[bone_of_group]
+    trusted = fitted & fits[bone_of_group]
+    n = np.maximum(samples, 1)
+    axis = u[bone_of_group]
+    for _ in range(groups):
+        best_rms = np.full(groups, np.inf)
+        best = np.zeros((groups, 3))
+        for source in sources:
+            ok = (source >= 0) & ~trusted & eligible
+            ok[ok] = trusted[source[ok]]
+            if not ok.any():
+                continue
+            proposed = np.where(ok[:, None], world[np.maximum(source, 0)], 0.0)
+            proposed -= np.einsum("ij,ij->i", proposed, axis)[:, None] * axis  # across the receiving bone
+            distance = np.linalg.norm(offset - proposed[group], axis=1)
+            mean = np.bincount(group, weights=distance, minlength=groups) / n
+            rms = np.sqrt(np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=groups) / n)
+            ok &= rms <= CENTRE_ROUNDNESS * mean  # no samples: 0 <= 0
+            better = ok & (rms < best_rms)
+            best_rms[better] = rms[better]
+            best[better] = proposed[better]
+        take = np.isfinite(best_rms)
+        if not take.any():
+            break
+        world[take] = best[take]
+        trusted |= take
+    return trusted | fitted
+
+
+def cap_side_branches(bones: Bones, radius: np.ndarray) -> np.ndarray:
+    """Narrow the envelopes of side branches: a bone leaving a joint through which its parent bone
+    continues into another bone (within :data:`CENTRE_SIBLING_ANGLE`; a clavicle leaving the chest beside
+    the neck) keeps, in its first :data:`SIDE_BRANCH_BINS` bins, a radius no larger than the largest
+    first-bin radius of the bones leaving its tail (the upper arm). Near the trunk such a bone's samples
+    are the trunk's own vertices, so its fitted radius is the trunk's and it took the chest's front,
+    inside the shoulder's smoothing zone (issue 9). Its last bins keep their radius: there it carries the
+    armpit's seam, which narrowing them too moved onto the clavicle's end from the arm's side (3 arm
+    vertices left behind by up to 0.26 units in 2 bodies of the randomised family).
+
+    Args:
+        radius: (bone_count, RADIUS_BINS) the fitted envelopes.
+
+    Returns:
+        A new (bone_count, RADIUS_BINS) float64 array.
+    """
+    radius = np.array(radius, np.float64)
+    count = bones.bone_count
+    candidate = np.asarray(bones.bone_candidate) != 0
+    axis = bones.bone_tail - bones.bone_head
+    length = np.linalg.norm(axis, axis=1)
+    u = np.divide(axis, length[:, None], out=np.zeros_like(axis), where=length[:, None] > 0)
+    joint, child = np.asarray(bones.bone_joint), np.asarray(bones.bone_child)
+    cos_limit = np.cos(np.radians(CENTRE_SIBLING_ANGLE))
+    for b in np.flatnonzero(candidate & (length > 0)):
+        parents = np.flatnonzero((child == joint[b]) & candidate & (length > 0))
+        if len(parents) != 1 or u[b] @ u[parents[0]] >= cos_limit:
+            continue  # a root's bone, or the trunk's own continuation
+        others = np.flatnonzero((joint == joint[b]) & candidate & (length > 0) & (np.arange(count) != b))
+        if not len(others) or (u[others] @ u[parents[0]]).max() < cos_limit:
+            continue  # nothing continues the trunk through this joint (R4's chest)
+        children = np.flatnonzero((joint == child[b]) & candidate & (length > 0)) if child[b] >= 0 else []
+        if len(children):
+            radius[b, :SIDE_BRANCH_BINS] = np.minimum(radius[b, :SIDE_BRANCH_BINS], radius[children, 0].max())
+    return radius

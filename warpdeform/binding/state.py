@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.binding.envelope import bone_centre_profile, bone_open_ends, bone_radius_profile
+from warpdeform.binding.envelope import bone_centre_profile, bone_open_ends, bone_radius_profile, cap_side_branches
 from warpdeform.binding.projection import project_closest
 from warpdeform.binding.report import EdgeMeasure
 from warpdeform.binding.topology import MeshTopology, bone_adjacency, bone_hops
@@ -204,7 +204,8 @@ class BindingState:
                   inputs=[self.visibility.points, self.attach, self.vertex_bone, self.vertex_t, self._plain_bone,
                           self.device_bones.bone_centre],
                   outputs=[distance, sample_bone], device=self.device)
-        self.set_radius(bone_radius_profile(self.bones, sample_bone, self.vertex_t, distance, device=self.device))
+        radius = bone_radius_profile(self.bones, sample_bone, self.vertex_t, distance, device=self.device)
+        self.set_radius(cap_side_branches(self.bones, radius))
 
     def repair_adjacency(self, max_rounds: int = REPAIR_ROUNDS) -> int:
         """Move vertices off adjacency violations onto connecting bones (propose, then take the proposals
