@@ -9,8 +9,11 @@ bones). The issue's body (``issue9_body``, 3.9 tall) is bound with its two skin-
 joints (one joint per bone, one joint per limb); the randomised family (``random_body``) with one joint
 per bone, aggregated over seeds as worst / median, lengths relative to each body's height.
 
-    python bench/binding_bodies.py [--spacing 0.032] [--seeds 50] [--family-spacing 0.05] [--device cpu]
-                                   [--modes closest,repair]
+    python bench/binding_bodies.py [--spacing 0.032] [--seeds 50] [--first-seed 0] [--family-spacing 0.05]
+                                   [--device cpu] [--modes closest,repair] [--skip-body]
+
+``--first-seed 80 --seeds 10`` measures bodies the tests do not pin (seeds 80-89), to check a change on
+bodies it was not tuned on.
 """
 
 from __future__ import annotations
@@ -48,7 +51,9 @@ def measure(rig, mode, painting, device):
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spacing", type=float, default=0.032, help="the issue body's grid spacing (0.032: ~26 k vertices)")
-    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--seeds", type=int, default=50, help="how many bodies of the randomised family")
+    parser.add_argument("--first-seed", type=int, default=0, help="the family's first seed")
+    parser.add_argument("--skip-body", action="store_true", help="measure only the randomised family")
     parser.add_argument("--family-spacing", type=float, default=0.05)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--modes", default=",".join(BIND_MODES),
@@ -61,6 +66,13 @@ def main(argv=None) -> None:
     init_warp()
     print(f"# binding_bodies: {machine()}; default mode {DEFAULT_BIND_MODE}\n")
 
+    if not args.skip_body:
+        measure_body(args, modes)
+    if args.seeds > 0:
+        measure_family(args, modes)
+
+
+def measure_body(args, modes) -> None:
     rig = issue9_body(args.spacing)
     print(f"## Issue 9's body: {len(rig.points)} vertices, height {rig.height:.2f}, spacing {args.spacing}\n")
     print("| painting | mode | pose | other limbs' vertices that move (units, count) | moved limb's vertices left behind "
@@ -75,14 +87,16 @@ def main(argv=None) -> None:
                       f"{100 * m.misbound:.2f} % | {seconds:.2f} |")
     sys.stdout.flush()
 
-    if args.seeds <= 0:
-        return
+
+def measure_family(args, modes) -> None:
     started = time.perf_counter()
-    bodies = [random_body(seed, args.family_spacing) for seed in range(args.seeds)]
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    bodies = [random_body(seed, args.family_spacing) for seed in seeds]
     sizes = [len(b.points) for b in bodies]
-    print(f"\n## Randomised family: {args.seeds} bodies (seeds 0-{args.seeds - 1}), spacing {args.family_spacing}, "
+    print(f"\n## Randomised family: {args.seeds} bodies (seeds {seeds[0]}-{seeds[-1]}), spacing {args.family_spacing}, "
           f"{min(sizes)}-{max(sizes)} vertices, one joint per bone; worst / median over seeds; lengths / height; "
-          f"failing = bodies with any count > 0 or stretch > 3x\n")
+          f"counts: worst / median (total); failing = bodies with any count > 0 or stretch > 3x (in brackets: "
+          f"with a count > 0)\n")
     print("| mode | pose | other limbs move (max / height) | count | left behind (max / height) | count | "
           "worst edge stretch | misbound | failing bodies |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -95,11 +109,14 @@ def main(argv=None) -> None:
                                    m.worst_stretch, m.misbound))
         for pose, values in rows.items():
             v = np.array(values)
-            failing = int(((v[:, 1] > 0) | (v[:, 3] > 0) | (v[:, 4] > 3.0)).sum())
+            counted = (v[:, 1] > 0) | (v[:, 3] > 0)
+            failing = int((counted | (v[:, 4] > 3.0)).sum())
             cells = [f"{v[:, k].max():.3g} / {np.median(v[:, k]):.3g}" for k in range(4)]
+            for k in (1, 3):
+                cells[k] += f" ({int(v[:, k].sum())})"
             print(f"| {mode} | {pose} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} | "
                   f"{v[:, 4].max():.1f}x / {np.median(v[:, 4]):.1f}x | {100 * v[:, 5].max():.2f} % / {100 * np.median(v[:, 5]):.2f} % | "
-                  f"{failing} / {len(bodies)} |")
+                  f"{failing} / {len(bodies)} ({int(counted.sum())}) |")
         sys.stdout.flush()
     print(f"\nfamily: {time.perf_counter() - started:.0f} s")
 

@@ -146,13 +146,16 @@ def envelope_score(radius, centre, open_end, b, v, a, t):
 
 def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, vertex_t, attach, bins,
                    min_samples, min_octants, roundness, min_offset, sibling_angle, bone_child=None,
-                   extend_sibling_angle=None):
+                   extend_sibling_angle=None, consistent=None):
     """Per (bone, bin of t), the cross-section centre relative to the axis: a least-squares circle
     (x^2 + y^2 + D x + E y + F = 0, np.linalg.lstsq) through the offsets v - a of the bone's samples with
     0 < t < 1, in any orthonormal frame across the bone; zero unless no other candidate bone leaves the
     bone's head joint within ``sibling_angle`` degrees of it, there are ``min_samples`` samples in ``min_octants`` of the eight sectors around the
     centre, their RMS deviation from the circle is within ``roundness`` of its radius and the centre is
-    ``min_offset`` radii or more off the axis.
+    ``min_offset`` radii or more off the axis. With ``consistent`` = (offset, bins, spread): on a bone
+    where at least ``bins`` bins pass every other gate with an offset of ``offset`` radii or more and
+    each of their centres is within ``spread`` of its radius from their mean, those bins' floor is
+    ``offset``.
 
     With ``bone_child`` and ``extend_sibling_angle``, then the extension: repeatedly, every group without a
     trusted centre on a bone that may fit one and leaves its head joint no nearer than
@@ -167,6 +170,7 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
     rows_of = {}
     units = np.zeros((count, 3))
     fits = np.zeros(count, bool)
+    passing = {}
     for b in range(count):
         if not candidate[b] or np.linalg.norm(tail[b] - head[b]) == 0:
             continue
@@ -195,9 +199,18 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
                 continue
             deviation = np.hypot(x - cx, y - cy) - r
             sectors = {min(int((np.arctan2(yy - cy, xx - cx) + np.pi) / (np.pi / 4)), 7) for xx, yy in zip(x, y, strict=True)}
-            if np.sqrt(np.mean(deviation ** 2)) <= roundness * r and len(sectors) >= min_octants \
-                    and np.hypot(cx, cy) >= min_offset * r:
-                out[b, k] = cx * e1 + cy * e2
+            if np.sqrt(np.mean(deviation ** 2)) <= roundness * r and len(sectors) >= min_octants:
+                passing[b, k] = (np.hypot(cx, cy) / r, np.array([cx, cy]), r, cx * e1 + cy * e2)
+        floor = {k: min_offset for k in range(bins)}
+        if consistent is not None:
+            weak = {k: p for (bb, k), p in passing.items() if bb == b and p[0] >= consistent[0]}
+            if len(weak) >= consistent[1]:
+                mean = np.mean([p[1] for p in weak.values()], axis=0)
+                if all(np.linalg.norm(p[1] - mean) <= consistent[2] * p[2] for p in weak.values()):
+                    floor = {k: consistent[0] for k in range(bins)}
+        for k in range(bins):
+            if (b, k) in passing and passing[b, k][0] >= floor[k]:
+                out[b, k] = passing[b, k][3]
                 trusted[b, k] = True
     if bone_child is None or extend_sibling_angle is None:
         return out

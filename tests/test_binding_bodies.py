@@ -2,10 +2,13 @@
 random_body): the issue's metrics (warpdeform.quality.limb_motion) pinned at what the default achieves
 today, so that they cannot regress, and beside them closest projection, which the default must beat.
 
-Measured with bench/binding_bodies.py (docs/BINDING.md has the tables). The issue's full acceptance is
-still open: a few torso vertices at the crotch's front move with a flexed hip, the chest's front moves
-with a raised arm, and edges at the connector/thigh and clavicle seams stretch past 3x; the bounds
-below are the measured values with a small allowance, not the issue's targets.
+Measured with bench/binding_bodies.py (docs/BINDING.md has the tables). On the issue's body (10.4 k
+vertices here) the default now moves no other limb's vertex and leaves no moved limb's vertex behind in
+either test pose and either painting. The issue's full acceptance is still open: on the randomised
+family a few inner-thigh vertices still stay with the torso when the hip flexes (2 bodies), raising an
+arm still moves chest vertices bound to the clavicle in 39 of the 50 bodies, and on every body edges at
+the connector/thigh and clavicle seams stretch past 3x. The family's bounds below are the
+measured values (deterministic on the CPU), not the issue's targets.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from warpdeform.rigs import issue9_body, random_body
 
 FLEX = np.radians(60.0)
 FAMILY_SEEDS = range(50)
+UNSEEN_SEEDS = range(80, 90)
+"""Bodies the changes of issue 9's third session were checked on but not tuned on."""
 FAMILY_SPACING = 0.08
 """Coarser than the bench's 0.05 so that the 50 bodies bind in CI time (1.5-6 k vertices each)."""
 
@@ -40,49 +45,47 @@ def _motion(body, binding, leaf, axis):
 
 
 @pytest.mark.parametrize("painting", ["bone", "limb"])
-def test_default_keeps_the_inner_thigh_with_its_leg(body, painting):
-    """Verify flexing the left hip by 60 degrees leaves (almost) no leg vertex behind: the envelope measures
-    from the leg's cross-section centre, not from the femur the rig places towards the outside, so the
-    inner thigh stays on the thigh bone. Before the centres (measured on this body, 10.4 k vertices): 54
-    vertices left behind by up to 0.18 of the height with one joint per bone, 17 with one per limb; now
-    at most 2, by at most 0.15; closest projection leaves more behind."""
+def test_default_keeps_the_crotch_on_its_limbs(body, painting):
+    """Verify flexing the left hip by 60 degrees moves no torso vertex and leaves no leg vertex behind (each
+    by more than 1e-3 of the height), and no labelled vertex is misbound. The inner thigh stays on the thigh
+    because envelopes measure from the leg's cross-section centre (the femur sits towards the outside); the
+    torso's lower cap stays on the spine because the spine's lowest bins, which see only an arc of the
+    torso, take the centre of the bins above them. Measured on this body: 54 / 17 leg vertices left
+    behind (one joint per bone / per limb) before the centres, then 2 / 0 with 5 / 9 torso vertices of the
+    crotch's cap moving with the leg (misbound 0.15 / 0.33 %); now 0 and 0 (misbound 0); closest
+    projection misbinds more."""
     default = _motion(body, _bind(body, painting), "hipL", [1, 0, 0])
-    assert default.left_behind_count <= 2
-    assert default.left_behind_max <= 0.15
-    assert default.misbound <= 0.004  # before: 1.5 % (bone), 0.8 % (limb)
-    # Five to nine torso vertices at the front of the crotch's cap (its fillet with the thigh) go with the
-    # leg: the known cost of the centres (0 and 1 before), pinned so it cannot grow.
-    assert default.other_moved_count <= 9
+    assert default.left_behind_count == 0
+    assert default.other_moved_count == 0
+    assert default.other_moved_max < 1e-3 and default.left_behind_max < 1e-3
+    assert default.misbound == 0.0
     closest = _motion(body, _bind(body, painting, "closest"), "hipL", [1, 0, 0])
-    assert closest.misbound > 2 * default.misbound
+    assert closest.misbound > 0.01
 
 
-def test_limb_painting_keeps_open_ends_open(body):
-    """Verify that with each limb weighted to one joint (the legs to the knees, the arms to the elbows), the
-    caps beyond the unweighted leaves stay with their own limb: an envelope is open past a joint that no
-    candidate bone continues. Before (ends open only at roots and leaf extensions): 5.6 % misbound and 175
-    torso vertices moving up to 0.63 units when the left arm rises 60 degrees; with open ends 0.8 % and
-    14; with the centres 0.33 % and 7."""
-    arm = _motion(body, _bind(body, "limb"), "shoulderL", [0, 0, 1])
-    assert arm.misbound < 0.004
-    assert arm.other_moved_count <= 10
+@pytest.mark.parametrize("painting", ["bone", "limb"])
+def test_arm_raise_moves_no_chest_vertex(body, painting):
+    """Verify raising the left arm 60 degrees moves no torso vertex and leaves no arm vertex behind. Before:
+    19 chest vertices (one joint per bone) and 7 (one per limb) moved by up to 0.18 / 0.39 units, bound to
+    the clavicle inside the shoulder's smoothing zone: the chest -> neck bone's bins see only part of the
+    top cap and had no centre, and the clavicle's envelope near the chest is the torso's. Now the top
+    cap's bins take the centre of the bin above them, and the clavicle's first half is no wider than the
+    upper arm (binding.cap_side_branches)."""
+    arm = _motion(body, _bind(body, painting), "shoulderL", [0, 0, 1])
+    assert arm.other_moved_count == 0
     assert arm.left_behind_count == 0
-
-
-def test_arm_raise_moves_fewer_chest_vertices(body):
-    """Verify raising the left arm 60 degrees with one joint per bone moves at most 19 torso vertices (71
-    before the centres): chest vertices bound to the clavicle inside the shoulder's smoothing zone, the
-    remaining failure of the issue's arm case."""
-    arm = _motion(body, _bind(body, "bone"), "shoulderL", [0, 0, 1])
-    assert arm.other_moved_count <= 19
-    assert arm.left_behind_count == 0
+    assert arm.misbound == 0.0
 
 
 @pytest.fixture(scope="module")
 def family():
-    """The default binding's metrics on the randomised family, per seed: (misbound, hip flex, arm raise)."""
+    """The default binding's metrics on the randomised family, per seed: (hip flex, arm raise)."""
+    return _family(FAMILY_SEEDS)
+
+
+def _family(seeds):
     rows = []
-    for seed in FAMILY_SEEDS:
+    for seed in seeds:
         rig = random_body(seed, FAMILY_SPACING)
         binding = _bind(rig, "bone")
         rows.append((_motion(rig, binding, "hipL", [1, 0, 0]), _motion(rig, binding, "shoulderL", [0, 0, 1])))
@@ -92,29 +95,52 @@ def family():
 def test_family_binds_every_body_to_its_limbs(family):
     """Verify, on all 50 bodies of the randomised family (random radii 0.3-1x the torso's, bone offsets,
     A/T poses, leg gaps, fingers), the default's misbinding and what a 60-degree hip flexion leaves of
-    the moved leg behind. Measured before the cross-section centres / now: misbound worst 1.27 % /
-    0.56 %; left behind 235 / 24 vertices in 24 / 12 bodies, worst 0.210 / 0.139 of the height; no
-    arm left behind (2 bodies before)."""
-    assert max(hip.misbound for hip, _ in family) < FAMILY_MISBOUND_MAX
+    the moved leg behind. Measured before this session / now: misbound worst 0.565 % / 0.230 %; left
+    behind 24 vertices in 12 bodies / 2 in 2 (the adjacency repair now lets the torso vertex beside an
+    inner-thigh vertex step onto the pelvis -> hip connector, both driven by the pelvis, instead of the
+    thigh vertex), worst 0.1386 of the height both; no arm left behind."""
+    assert max(hip.misbound for hip, _ in family) <= FAMILY_MISBOUND_MAX
     assert sum(hip.left_behind_count for hip, _ in family) <= FAMILY_BEHIND_VERTICES
-    assert max(hip.left_behind_max for hip, _ in family) < FAMILY_BEHIND_MAX
+    assert sum(hip.left_behind_count > 0 for hip, _ in family) <= FAMILY_BEHIND_BODIES
+    assert max(hip.left_behind_max for hip, _ in family) <= FAMILY_BEHIND_MAX
     assert all(arm.left_behind_count == 0 for _, arm in family)
 
 
 def test_family_other_limbs_mostly_still(family):
-    """Verify that across the family a hip flexion moves other limbs' vertices in few bodies (12 bodies,
-    32 vertices before the centres; 9 and 12 now) and that an arm raise moves torso vertices by less
-    than 0.125 of the height (0.135 before; the chest/clavicle failure that remains open: 48 bodies)."""
+    """Verify that across the family a hip flexion moves no other limb's vertex (9 bodies, 12 vertices
+    before this session: the torso's cap now keeps the centre of the bins above it, and a spine 0.15-0.3
+    torso radii off centre keeps its centre where its bins agree) and that an arm raise moves fewer torso
+    vertices in fewer bodies (48 bodies, 1327 vertices, worst 0.116 of the height before; 39, 424 and
+    0.105 now). The arm case stays open: 39 bodies."""
     assert sum(hip.other_moved_count > 0 for hip, _ in family) <= FAMILY_HIP_MOVING_BODIES
     assert sum(hip.other_moved_count for hip, _ in family) <= FAMILY_HIP_MOVING_VERTICES
-    assert max(arm.other_moved_max for _, arm in family) < FAMILY_ARM_OTHER_MAX
+    assert sum(arm.other_moved_count > 0 for _, arm in family) <= FAMILY_ARM_MOVING_BODIES
+    assert sum(arm.other_moved_count for _, arm in family) <= FAMILY_ARM_MOVING_VERTICES
+    assert max(arm.other_moved_max for _, arm in family) <= FAMILY_ARM_OTHER_MAX
 
 
-# Measured values (see the tests' docstrings) with a small allowance; each fails on the binding before
-# the cross-section centres.
-FAMILY_MISBOUND_MAX = 0.007
-FAMILY_BEHIND_VERTICES = 30
-FAMILY_BEHIND_MAX = 0.15
-FAMILY_HIP_MOVING_BODIES = 10
-FAMILY_HIP_MOVING_VERTICES = 16
-FAMILY_ARM_OTHER_MAX = 0.125
+def test_unseen_bodies_of_the_family():
+    """Verify the default on ten bodies (seeds 80-89) the changes were not tuned on. Before this session /
+    now: misbound worst 0.339 % / 0.335 %; hip flexion: left behind 4 / 3 vertices, other limbs' vertices
+    moving 2 (body 86, whose spine sits 0.19 torso radii off centre) / 0; arm raise: 262 / 61 torso
+    vertices moving, worst 0.101 / 0.070 of the height, nothing left behind."""
+    rows = _family(UNSEEN_SEEDS)
+    assert max(hip.misbound for hip, _ in rows) <= 0.00336
+    assert sum(hip.left_behind_count for hip, _ in rows) <= 3
+    assert sum(hip.other_moved_count for hip, _ in rows) == 0
+    assert sum(arm.other_moved_count for _, arm in rows) <= 61
+    assert max(arm.other_moved_max for _, arm in rows) <= 0.0704
+    assert all(arm.left_behind_count == 0 for _, arm in rows)
+
+
+# Measured values (see the tests' docstrings): the runs are deterministic on the CPU, so the bounds are
+# the figures themselves, rounded up in the last digit; each fails on the binding before this session.
+FAMILY_MISBOUND_MAX = 0.00230
+FAMILY_BEHIND_VERTICES = 2
+FAMILY_BEHIND_BODIES = 2
+FAMILY_BEHIND_MAX = 0.1387
+FAMILY_HIP_MOVING_BODIES = 0
+FAMILY_HIP_MOVING_VERTICES = 0
+FAMILY_ARM_MOVING_BODIES = 39
+FAMILY_ARM_MOVING_VERTICES = 424
+FAMILY_ARM_OTHER_MAX = 0.1049

@@ -39,6 +39,9 @@ from warpdeform.binding import (
     cap_side_branches,
 )
 from warpdeform.binding.envelope import (
+    CENTRE_CONSISTENCY,
+    CENTRE_CONSISTENT_BINS,
+    CENTRE_CONSISTENT_OFFSET,
     CENTRE_EXTEND_SIBLING_ANGLE,
     CENTRE_MIN_OCTANTS,
     CENTRE_MIN_OFFSET,
@@ -375,14 +378,30 @@ def _offset_limb(offset, radius=0.3, length=2.0, count=4000, seed=5):
     return points, bones, vertex_bone, vertex_t, attach
 
 
-@pytest.mark.parametrize("offset", [(0.0, 0.0), (0.05, 0.0), (0.15, -0.1), (0.0, 0.2)])
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (0.03, 0.0), (0.05, 0.0), (0.15, -0.1), (0.0, 0.2)])
 def test_bone_centre_profile_finds_the_limb_axis(offset):
     """Verify the cross-section fit finds a limb's axis offset from its bones (the bones sit towards one
-    side of the limb, as riggers place femurs), and leaves centres below CENTRE_MIN_OFFSET radii at 0."""
+    side of the limb, as riggers place femurs), and leaves centres below CENTRE_CONSISTENT_OFFSET radii at
+    0 (the limb is straight: its bins agree, so CENTRE_CONSISTENT_OFFSET, not CENTRE_MIN_OFFSET, is the
+    floor)."""
     points, bones, vertex_bone, vertex_t, attach = _offset_limb(offset)
     centre = bone_centre_profile(bones, points, vertex_bone, vertex_t, attach)
-    expected = np.array([0.0, *offset]) if np.hypot(*offset) >= CENTRE_MIN_OFFSET * 0.3 else np.zeros(3)
+    expected = np.array([0.0, *offset]) if np.hypot(*offset) >= CENTRE_CONSISTENT_OFFSET * 0.3 else np.zeros(3)
     np.testing.assert_allclose(centre, np.broadcast_to(expected, centre.shape), atol=KERNEL_ATOL)
+
+
+def test_bone_centre_profile_needs_agreeing_bins_below_the_offset_floor():
+    """Verify a centre between CENTRE_CONSISTENT_OFFSET and CENTRE_MIN_OFFSET radii off the bone is used
+    only where the bone's bins agree on it: a limb whose axis swings from one side of the bone to the other
+    between bins (0.06 either way, radius 0.3: 0.2 r) keeps the axis, as the same limb with the axis 0.06
+    to one side everywhere does not."""
+    points, bones, vertex_bone, vertex_t, attach = _offset_limb((0.06, 0.0))
+    np.testing.assert_allclose(bone_centre_profile(bones, points, vertex_bone, vertex_t, attach)[:, :, 1], 0.06,
+                               atol=KERNEL_ATOL)
+    swinging = points.copy()
+    odd = (np.minimum((vertex_t * int(RADIUS_BINS)).astype(int), int(RADIUS_BINS) - 1) % 2) == 1
+    swinging[odd, 1] -= 0.12
+    assert not bone_centre_profile(bones, swinging, vertex_bone, vertex_t, attach).any()
 
 
 def test_bone_centre_profile_refuses_partial_and_unround_sections():
@@ -422,13 +441,15 @@ def test_bone_centre_profile_matches_reference(device):
     expected = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
                                   CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
-                                  bones.bone_child, CENTRE_EXTEND_SIBLING_ANGLE)
+                                  bones.bone_child, CENTRE_EXTEND_SIBLING_ANGLE,
+                                  (CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY))
     assert np.abs(expected).max() > 0.05  # some bone is off-centre
     np.testing.assert_allclose(centre, expected, atol=KERNEL_ATOL)
     # The extension gave some bins a centre their own samples do not fix.
     fit_only = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
-                                  CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE)
+                                  CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
+                                  consistent=(CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY))
     extended = np.any(expected != 0, axis=2) & ~np.any(fit_only != 0, axis=2)
     assert extended.any()
 

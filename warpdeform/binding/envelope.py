@@ -39,9 +39,22 @@ CENTRE_MIN_OFFSET = 0.3
 """Smallest centre offset used, relative to the fitted radius. Measured on the shared assets, whose
 bones sit near their limbs' centres: using every offset above 0.1 r lowered CesiumMan's agreement with
 its artist's weights from 98.20 % to 98.14 %, from 0.2 r it is 98.23 %, as from 0.3 r, where R3's gap
-edges rise least (0.628 % -> 0.668 %). With the extension (:data:`CENTRE_EXTEND_SIBLING_ANGLE`), 0.15 or
-0.2 r would also keep the crotch's cap on the spine of bodies whose spine sits 0.19 torso radii off
-centre, but nearly doubles the creature's torn edges (156 -> 283 at spacing 0.04): not taken."""
+edges rise least (0.628 % -> 0.668 %). A bone whose bins agree on the centre may use a smaller offset
+(:data:`CENTRE_CONSISTENT_OFFSET`); lowering this floor itself to 0.15 or 0.2 r for every bin nearly
+doubled the creature's torn edges (156 -> 283 at spacing 0.04)."""
+
+CENTRE_CONSISTENT_OFFSET = 0.15
+"""Smallest centre offset, relative to the radius, used on a bone where :data:`CENTRE_CONSISTENT_BINS`
+bins that pass every other gate have centres within :data:`CENTRE_CONSISTENCY` radii of their mean: an
+off-centre spine (issue 9's random bodies place it 0-0.45 torso radii towards the back) is the same
+offset in every bin, where noise is not. Measured: with it, no torso vertex of the randomised family's
+crotch follows a flexed hip (2 bodies before), the creature's torn edges stay 156."""
+
+CENTRE_CONSISTENT_BINS = 2
+"""Bins that must agree for :data:`CENTRE_CONSISTENT_OFFSET`."""
+
+CENTRE_CONSISTENCY = 0.05
+"""Largest distance of an agreeing bin's centre from the bins' mean centre, relative to its radius."""
 
 CENTRE_SIBLING_ANGLE = 45.0
 """Degrees: a bone leaving its head joint within this angle of another candidate bone leaving it (fingers
@@ -69,7 +82,8 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     RADIUS_BINS, 3) float64: an algebraic (Kasa) circle fit, in the plane across the bone, of the
     sampled vertices' offsets from their attachments. 0 (the axis) where the fit is not trusted: fewer
     than :data:`CENTRE_MIN_SAMPLES`, less than :data:`CENTRE_MIN_OCTANTS` sectors covered, not round to
-    :data:`CENTRE_ROUNDNESS`, nearer the axis than :data:`CENTRE_MIN_OFFSET` of the radius, and on bones
+    :data:`CENTRE_ROUNDNESS`, nearer the axis than :data:`CENTRE_MIN_OFFSET` of the radius (than
+    :data:`CENTRE_CONSISTENT_OFFSET` on a bone whose bins agree on the centre), and on bones
     that leave their head joint within :data:`CENTRE_SIBLING_ANGLE` of another candidate bone (fingers
     from a palm share one cross-section there, so each sees only a part of it: fitting them too, without
     the offset floor, raised R5's gap edges from 0.63 % to 0.78 %). A spine leaving the pelvis beside two
@@ -134,7 +148,15 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     octant = np.minimum(((np.arctan2(dy, dx) + np.pi) / (0.25 * np.pi)).astype(np.int64), 7)
     covered = np.bincount(group * 8 + octant, minlength=groups * 8).reshape(groups, 8) > 0
     fitted &= covered.sum(axis=1) >= CENTRE_MIN_OCTANTS
-    fitted &= np.hypot(cx, cy) >= CENTRE_MIN_OFFSET * radius
+    # The offset floor: CENTRE_MIN_OFFSET radii, or CENTRE_CONSISTENT_OFFSET where at least
+    # CENTRE_CONSISTENT_BINS bins of the bone that pass the other gates agree on the centre.
+    offset_r = np.hypot(cx, cy) / np.maximum(radius, 1e-300)
+    weak = (fitted & (offset_r >= CENTRE_CONSISTENT_OFFSET)).reshape(count, bins)
+    planar = np.stack([cx, cy], -1).reshape(count, bins, 2)
+    mean = np.where(weak[..., None], planar, 0.0).sum(axis=1) / np.maximum(weak.sum(axis=1), 1)[:, None]
+    spread = np.linalg.norm(planar - mean[:, None, :], axis=2) / np.maximum(radius.reshape(count, bins), 1e-300)
+    consistent = (weak.sum(axis=1) >= CENTRE_CONSISTENT_BINS) & (np.where(weak, spread, 0.0).max(axis=1) <= CENTRE_CONSISTENCY)
+    fitted &= (offset_r >= CENTRE_MIN_OFFSET) | (np.repeat(consistent, bins) & (offset_r >= CENTRE_CONSISTENT_OFFSET))
     bone_of_group = np.repeat(np.arange(count), bins)
     world = cx[:, None] * e1[bone_of_group] + cy[:, None] * e2[bone_of_group]
     fitted = _extend_centres(world, fitted, offset, group, m["n"], u, bones, fits, bins)
