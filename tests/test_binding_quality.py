@@ -154,23 +154,23 @@ def test_contraction_mode_beats_closest_projection_on_the_crotch():
 
 def test_envelopes_do_not_feed_back_on_cesium_man():
     """Verify the envelope refit samples only vertices still on their plain visible bone: on CesiumMan
-    the default binding then agrees with the artist's weights on at least 98 % of the vertices (97.6 %
+    the default binding then agrees with the artist's weights on at least 98.6 % of the vertices (97.6 %
     when the refit sampled every vertex, which grew the right clavicle's radius 0.052 -> 0.118 and gave
-    it 41 neck vertices), and fewer than 10 vertices whose top artist joint is a neck joint end on a
-    clavicle (27 with the old refit, 0 with closest projection: the first envelope round still moves
-    some, see docs/BINDING.md)."""
+    it 41 neck vertices; 98.2 % before issue 9's third session), and no vertex whose top artist joint is a
+    neck joint ends on a clavicle (27 with the old refit, 9 before the clavicles' first half was capped at
+    the upper arm's radius, binding.cap_side_branches; 0 with closest projection)."""
     rig = wd.SkelStage(asset_path("CesiumMan.usdz")).rigs[0]
     mesh, skeleton = rig.meshes[0], rig.skeleton
     binding = wd.bind_mesh(mesh, skeleton, mode=DEFAULT_BIND_MODE, device="cpu")
     weight = mesh.joint_weight_matrix(skeleton.joint_count)
     bound_joint_weight = weight[np.arange(mesh.point_count), binding.bones.bone_joint[binding.vertex_bone]]
-    assert float((bound_joint_weight >= 0.25).mean()) >= 0.98
+    assert float((bound_joint_weight >= 0.25).mean()) >= 0.986
     names = [name.split("/")[-1] for name in skeleton.joint_names]
     top = np.array([names[j] for j in weight.argmax(axis=1)])
     child = binding.bones.bone_child[binding.vertex_bone]
     on_clavicle = np.isin([names[c] if c >= 0 else "" for c in child], ["Skeleton_arm_joint_R", "Skeleton_arm_joint_L__4_"])
     neck = np.char.startswith(top.astype(str), "Skeleton_neck_joint")
-    assert (neck & on_clavicle).sum() < 10
+    assert (neck & on_clavicle).sum() == 0
 
 
 BODY_RELATIVE = 1e-3
