@@ -147,7 +147,10 @@ def test_limb_motion_matches_reference(mode):
            measured.worst_stretch, measured.misbound)
     assert got[1] == expected[1] and got[3] == expected[3]
     np.testing.assert_allclose(np.array(got)[[0, 2, 4, 5]], np.array(expected)[[0, 2, 4, 5]], rtol=EXACT, atol=HOST_ATOL)
-    assert max(got[0], got[2]) > 0.01  # the coarse body shows a failure for the comparison to mean something
+    # The coarse body must show something for the comparison to mean it: closest projection's failures;
+    # the default moves no other limb and leaves none behind there since issue 9's third session, so its
+    # stretched seams (and the zero counts) are what it compares.
+    assert max(got[0], got[2]) > 0.01 if mode == "closest" else got[4] > 3.0
     rest = limb_motion(rig, binding, skeleton.joint_bind)
     assert rest.moved_limbs == [] and rest.other_moved_count == 0 and rest.left_behind_count == 0
     assert rest.other_moved_max < 1e-6
