@@ -12,7 +12,12 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.binding.envelope import bone_centre_profile, bone_open_ends, bone_radius_profile, cap_side_branches
+from warpdeform.binding.envelope import (
+    bone_centre_profile,
+    bone_open_ends,
+    bone_radius_profile,
+    cap_side_branches,
+)
 from warpdeform.binding.projection import project_closest
 from warpdeform.binding.report import EdgeMeasure
 from warpdeform.binding.topology import MeshTopology, bone_adjacency, bone_hops

@@ -236,11 +236,6 @@ dense arm: one 10 % edit +0.3 ms a frame fused against +0.5 ms in two passes; th
 vertex +9.6 ms fused against +5 ms)."""
 
 
-EDIT_MIN_CHUNK = 4096
-"""Edited vertices per CPU thread at least (``RangeLaunch``'s ``min_per_thread``): an apply that blends its
-frame costs about as much per vertex as LBS, so a region of 10 k vertices is worth two threads."""
-
-
 class SurfaceEdits:
     """Edit layers of one mesh on the device, applied to its deformer's output every frame.
 
@@ -289,7 +284,7 @@ class SurfaceEdits:
             self._buffers.append((ids, offsets))
             self._commands.append(RangeLaunch(kernel, len(layer.vertices),
                                               inputs=[ids, offsets, 1.0, *frame_inputs, warp_mat44(IDENTITY)],
-                                              outputs=[deformer.points], device=device, min_per_thread=EDIT_MIN_CHUNK))
+                                              outputs=[deformer.points], device=device))
 
     def apply(self, points: wp.array, skel_to_mesh: np.ndarray | None = None, time: float | None = None) -> wp.array:
         """Add every layer to the deformer's output in place: points[v] += w(time) L M_v delta_v.
