@@ -2,8 +2,8 @@
 2 worker processes, and the scheduler's cost per task.
 
 Shots: the packaged arm's skeleton and animation around a denser tube (``--points`` points, 48 frames,
-no stored binding: each chunk binds, as a first bake does) and the packaged arm itself, alternating; each
-shot cut into chunks of ``--chunk-frames`` samples. Every run starts from an empty output folder (no
+no stored binding: each shot's bind task binds it once for its chunks) and the packaged arm itself,
+alternating; each shot cut into chunks of ``--chunk-frames`` samples. Every run starts from an empty output folder (no
 chunk reused). Throughput is point-samples (points x time samples baked) per second of wall time, the
 whole batch from the manifest to the last output (planning, cluster start excluded: the cluster is
 started before the clock, as a TD's long-lived one would be).
@@ -57,10 +57,12 @@ def run(label: str, path: str, client=None, workers: int = 1) -> None:
     wall = time.perf_counter() - started
     assert not report.failed, report.failed
     tasks = [c for s in report.shots for c in s["chunks"]]
-    busy = sum(c["seconds"] for c in tasks) + sum(s["assemble"]["seconds"] for s in report.shots)
-    count = len(tasks) + len(report.shots)
+    busy = (sum(c["seconds"] for c in tasks) + sum(s["assemble"]["seconds"] for s in report.shots)
+            + sum(s["binding"]["seconds"] for s in report.shots if s["binding"]))
+    count = len(tasks) + 2 * len(report.shots)
     print(f"{label}.point_samples_per_s {report.point_samples / wall:.0f}    # {report.point_samples} in {wall:.2f} s")
-    print(f"{label}.tasks {count}    # {len(tasks)} chunks, {len(report.shots)} assembles; task time {busy:.2f} s")
+    print(f"{label}.tasks {count}    # {len(tasks)} chunks, {len(report.shots)} binds and assembles each; "
+          f"task time {busy:.2f} s")
     if client is not None:
         print(f"{label}.scheduler_ms_per_task {(wall - busy / workers) / count * 1e3:.1f}    "
               "# (wall - task time / workers) / tasks")

@@ -109,6 +109,9 @@ def test_batch_in_process_equals_the_single_bakes_and_a_bad_shot_fails_alone(sho
     assert assert_same_samples(folder / "out" / "a.baked.usdc", folder / "single_a.usdc") >= 6
     assert assert_same_samples(folder / "out" / "b.baked.usda", folder / "single_b.usdc") >= 6
     assert not (folder / "out" / "bad.usdc").exists()
+    # The attach shot's meshes were bound once for all its chunks; the lbs shot needs no binding.
+    assert len([n for n in os.listdir(folder / "out" / "a.baked.usdc.clips") if n.startswith("binding.")]) == 1
+    assert not [n for n in os.listdir(folder / "out" / "b.baked.usda.clips") if n.startswith("binding.")]
 
     status = main(["batch", str(manifest)])
     out, err = capsys.readouterr()

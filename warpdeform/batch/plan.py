@@ -70,6 +70,11 @@ class ShotPlan:
         chunks: the :class:`ChunkPlan` list, in time order.
         point_count: points baked per time code (all meshes).
         layers: the stage's composed layer files (what the fingerprints cover).
+        bind_mode: the mode a bind task binds every mesh with once for all the chunks (an attach shot
+            with ``bind`` set, or whose meshes store no binding, as the bake would bind them all), None
+            when the chunks need none (lbs/dqs, stored bindings) or bind some meshes themselves (a mix of
+            stored and unstored).
+        binding_fingerprint: names the bind task's layer (``binding.<fingerprint>.usdc``).
     """
 
     shot: Shot
@@ -77,6 +82,8 @@ class ShotPlan:
     chunks: tuple[ChunkPlan, ...]
     point_count: int
     layers: tuple[str, ...]
+    bind_mode: str | None = None
+    binding_fingerprint: str = ""
 
 
 def _layer_stamps(stage) -> list[tuple[str, int, int]]:
@@ -117,6 +124,15 @@ def plan_shot(shot: Shot, chunk_frames: int) -> ShotPlan:
         clip = tuple(float(t) for t in times[lo : min(hi + 1, len(times))])
         text = json.dumps({**base, "chunk": index, "times": [repr(t) for t in clip]}, sort_keys=True)
         chunks.append(ChunkPlan(shot.name, index, lo, hi, part, clip, hashlib.sha256(text.encode()).hexdigest()))
-    point_count = sum(mesh.point_count for rig in source.rigs for mesh in rig.meshes)
+    meshes = [mesh for rig in source.rigs for mesh in rig.meshes]
+    point_count = sum(mesh.point_count for mesh in meshes)
+    bind_mode = None
+    if shot.method == "attach" and (shot.bind is not None or all(m.binding is None and m.binding_problem is None
+                                                                  for m in meshes)):
+        from warpdeform.types import DEFAULT_BIND_MODE
+
+        bind_mode = shot.bind or DEFAULT_BIND_MODE
+    binding = hashlib.sha256(json.dumps({"version": __version__, "layers": stamps, "mode": bind_mode},
+                                        sort_keys=True).encode()).hexdigest()
     return ShotPlan(shot=shot, times=tuple(float(t) for t in times), chunks=tuple(chunks), point_count=point_count,
-                    layers=tuple(s[0] for s in stamps))
+                    layers=tuple(s[0] for s in stamps), bind_mode=bind_mode, binding_fingerprint=binding)

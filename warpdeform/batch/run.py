@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 
 from warpdeform.batch.manifest import Manifest, load_manifest
 from warpdeform.batch.plan import DEFAULT_CHUNK_FRAMES, ShotPlan, plan_shot
-from warpdeform.batch.tasks import assemble_shot, run_chunk
+from warpdeform.batch.tasks import assemble_shot, bind_shot, run_chunk
 from warpdeform.errors import InputError
 
 __all__ = ["DEFAULT_RETRIES", "BatchReport", "batch", "local_cluster", "run_farm_task"]
@@ -45,8 +45,8 @@ class BatchReport:
 
     ``shots``: per shot ``name``, ``input``, ``output``, ``status`` (``done``, ``failed``), ``reason`` (a
     failure's one line), ``samples``, ``points``, ``chunks`` (per chunk ``chunk``, ``worker``,
-    ``device``, ``seconds``, ``point_samples``, ``skipped``, ``attempts``), ``assemble`` (its worker and
-    seconds)."""
+    ``device``, ``seconds``, ``point_samples``, ``skipped``, ``attempts``), ``binding`` (the bind task's
+    ``path``, ``seconds``, ``skipped``), ``assemble`` (its worker and seconds)."""
 
     manifest: str
     scheduler: str
@@ -112,7 +112,7 @@ def _plan(manifest: Manifest, chunk_frames: int, only: str | None) -> tuple[list
 
 def _shot_record(shot, **values) -> dict:
     return {"name": shot.name, "input": shot.input, "output": shot.output, "status": "done", "reason": "",
-            "samples": 0, "points": 0, "chunks": [], "assemble": None, **values}
+            "samples": 0, "points": 0, "chunks": [], "binding": None, "assemble": None, **values}
 
 
 def batch(
@@ -207,11 +207,12 @@ def _run(plans: list[ShotPlan], client, *, device, retries: int, gpu: bool, prog
     with progress_bar(progress, total, "batch", "task") as bar:
         if client is None:
             for plan in plans:
+                binding = bind_shot(plan, device)
                 chunks = []
                 for chunk in plan.chunks:
-                    chunks.append(run_chunk(plan, chunk.index, device))
+                    chunks.append(run_chunk(plan, chunk.index, device, binding))
                     bar.update(1)
-                records.append(assemble_shot(plan, *chunks))
+                records.append(assemble_shot(plan, *chunks, binding=binding))
                 bar.update(1)
             return records
         from distributed import as_completed
@@ -219,13 +220,16 @@ def _run(plans: list[ShotPlan], client, *, device, retries: int, gpu: bool, prog
         resources = {"GPU": 1} if gpu else None
         futures = []
         for plan in plans:
-            chunk_futures = [client.submit(run_chunk, plan, chunk.index, device, key=f"chunk-{plan.shot.name}-"
+            # The shot's meshes are bound once (a no-op task when the chunks need no binding).
+            binding = client.submit(bind_shot, plan, device, key=f"bind-{plan.shot.name}", retries=retries,
+                                    resources=resources, pure=False)
+            chunk_futures = [client.submit(run_chunk, plan, chunk.index, device, binding, key=f"chunk-{plan.shot.name}-"
                                            f"{chunk.index}-{chunk.fingerprint[:12]}", retries=retries,
                                            resources=resources, pure=False)
                              for chunk in plan.chunks]
             futures += chunk_futures
-            futures.append(client.submit(assemble_shot, plan, *chunk_futures, key=f"assemble-{plan.shot.name}",
-                                         retries=retries, pure=False))
+            futures.append(client.submit(assemble_shot, plan, *chunk_futures, binding=binding,
+                                         key=f"assemble-{plan.shot.name}", retries=retries, pure=False))
         shots = {f"assemble-{plan.shot.name}": plan.shot for plan in plans}
         for future in as_completed(futures):
             bar.update(1)

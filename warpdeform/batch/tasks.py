@@ -9,6 +9,8 @@ Layout, for a shot whose output is ``shot.baked.usdc`` (the same folder a ``warp
     shot.baked.usdc.clips/
         clip.<k>.<chunk fingerprint>.usdc            chunk k's samples (and the next chunk's first)
         value_clips.<Prim>.<shot fingerprint>.usdc   StitchClips' result (topology and manifest beside)
+        binding.<fingerprint>.usdc                   the meshes' binding, made once by the bind task
+                                                     for every chunk (attach shots that bind)
 
 Files are named by the fingerprints of what they hold (:mod:`warpdeform.batch.plan`), so a task never
 overwrites a file another output refers to: a chunk is written once (to a temporary, renamed), a rerun
@@ -31,7 +33,7 @@ import time as _time
 from warpdeform.batch.plan import ShotPlan
 from warpdeform.errors import InputError
 
-__all__ = ["assemble_shot", "chunk_path", "run_chunk"]
+__all__ = ["assemble_shot", "bind_shot", "binding_path", "chunk_path", "run_chunk"]
 
 _BATCH_KEY = "warpdeform_batch"
 """The ``customLayerData`` key of a chunk clip's and an assembled output's fingerprint."""
@@ -43,6 +45,36 @@ def chunk_path(plan: ShotPlan, index: int) -> str:
 
     chunk = plan.chunks[index]
     return os.path.join(clip_folder(plan.shot.output), f"clip.{index:05d}.{chunk.fingerprint[:16]}.usdc")
+
+
+def binding_path(plan: ShotPlan) -> str | None:
+    """Where the bind task of ``plan`` writes (None when the shot needs none)."""
+    from warpdeform.usd.clips import clip_folder
+
+    if plan.bind_mode is None:
+        return None
+    return os.path.join(clip_folder(plan.shot.output), f"binding.{plan.binding_fingerprint[:16]}.usdc")
+
+
+def bind_shot(plan: ShotPlan, device: str | None = None) -> dict:
+    """Bind the shot's meshes once for all its chunks (``plan.bind_mode``; a stored-binding layer over
+    INPUT, :func:`warpdeform.jobs.bind.bind_layer`), unless that layer is already there (its name holds
+    the fingerprint of what it depends on, and it appears only complete). Returns ``status``, ``reason``,
+    ``path`` (None: the chunks bind what they need), ``skipped``, ``seconds``, ``worker``."""
+    from warpdeform.jobs.bind import bind_layer
+
+    started = _time.perf_counter()
+    path = binding_path(plan)
+    record = {"status": "done", "reason": "", "path": path, "skipped": path is None or os.path.isfile(path),
+              "seconds": 0.0, "worker": _worker()}
+    if not record["skipped"]:
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            bind_layer(plan.shot.input, path, mode=plan.bind_mode, device=_device(device), force=True)
+        except InputError as error:
+            record.update(status="failed", reason=f"shot {plan.shot.name}: {error}")
+    record["seconds"] = _time.perf_counter() - started
+    return record
 
 
 def _recorded_fingerprint(path: str) -> str | None:
@@ -85,10 +117,11 @@ def _device(device: str | None) -> str:
     return "cpu"
 
 
-def run_chunk(plan: ShotPlan, index: int, device: str | None = None) -> dict:
-    """Bake chunk ``index`` of ``plan`` into its clip (or reuse the clip already there). Returns the chunk's
-    record: ``shot``, ``chunk``, ``status`` (``done`` / ``failed``), ``reason``, ``skipped``, ``worker``,
-    ``device``, ``seconds``, ``point_samples``, ``attempts``, ``path``."""
+def run_chunk(plan: ShotPlan, index: int, device: str | None = None, binding: dict | None = None) -> dict:
+    """Bake chunk ``index`` of ``plan`` into its clip (or reuse the clip already there). ``binding``: the
+    shot's :func:`bind_shot` record (None: the chunk makes sure of it itself, as a farm task does).
+    Returns the chunk's record: ``shot``, ``chunk``, ``status`` (``done`` / ``failed``), ``reason``,
+    ``skipped``, ``worker``, ``device``, ``seconds``, ``point_samples``, ``attempts``, ``path``."""
     from warpdeform.jobs.bake import bake
 
     started = _time.perf_counter()
@@ -109,10 +142,20 @@ def run_chunk(plan: ShotPlan, index: int, device: str | None = None) -> dict:
         stream.write(f"{record['worker']}\n")
     with open(attempts, encoding="utf-8") as stream:
         record["attempts"] = sum(1 for _ in stream)
+    if binding is None and plan.bind_mode is not None:
+        binding = bind_shot(plan, device)
+    if binding is not None and binding["status"] != "done":
+        record.update(status="failed", reason=binding["reason"])
+        record["seconds"] = _time.perf_counter() - started
+        return record
+    # With the shot's binding layer, the chunk bakes over it and reads the stored binding.
+    source, bind_mode = shot.input, shot.bind
+    if binding is not None and binding["path"] is not None:
+        source, bind_mode = binding["path"], None
     try:
         record["device"] = _device(device)
-        bake(shot.input, path, time_codes=chunk.clip_times, history=plan.times[: chunk.first], method=shot.method,
-             settings=shot.settings, bind_mode=shot.bind, device=record["device"], force=True,
+        bake(source, path, time_codes=chunk.clip_times, history=plan.times[: chunk.first], method=shot.method,
+             settings=shot.settings, bind_mode=bind_mode, device=record["device"], force=True,
              max_samples=shot.max_samples,
              clip_data={_BATCH_KEY: {"fingerprint": chunk.fingerprint, "shot": shot.name, "chunk": index}})
     except InputError as error:
@@ -125,15 +168,17 @@ def _shot_fingerprint(plan: ShotPlan) -> str:
     return hashlib.sha256("".join(chunk.fingerprint for chunk in plan.chunks).encode()).hexdigest()
 
 
-def assemble_shot(plan: ShotPlan, *chunks: dict) -> dict:
+def assemble_shot(plan: ShotPlan, *chunks: dict, binding: dict | None = None) -> dict:
     """Stitch the clips of ``plan``'s chunks under its output layer (module docstring). ``chunks``: the
-    chunk tasks' records (a farm's assemble task passes none: the clips are checked on disk). Returns the
-    shot's record: ``name``, ``input``, ``output``, ``status``, ``reason``, ``samples``, ``points``,
-    ``chunks`` (the records), ``assemble`` (``worker``, ``seconds``, ``skipped``)."""
+    chunk tasks' records (a farm's assemble task passes none: the clips are checked on disk); ``binding``:
+    the bind task's record. Returns the shot's record: ``name``, ``input``, ``output``, ``status``,
+    ``reason``, ``samples``, ``points``, ``chunks`` (the records), ``binding``, ``assemble`` (``worker``,
+    ``seconds``, ``skipped``)."""
     started = _time.perf_counter()
     shot = plan.shot
     record = {"name": shot.name, "input": shot.input, "output": shot.output, "status": "done", "reason": "",
-              "samples": len(plan.times), "points": plan.point_count, "chunks": list(chunks), "assemble": None}
+              "samples": len(plan.times), "points": plan.point_count, "chunks": list(chunks), "binding": binding,
+              "assemble": None}
     failed = [c for c in chunks if c["status"] != "done"]
     if failed:
         record.update(status="failed", reason=failed[0]["reason"])
@@ -209,11 +254,13 @@ def _remove_unreferenced(plan: ShotPlan, paths: list[str], fingerprint: str) -> 
 
     folder = clip_folder(plan.shot.output)
     keep = {os.path.basename(p) for p in paths}
+    if binding_path(plan) is not None:
+        keep.add(os.path.basename(binding_path(plan)))
     tag = fingerprint[:16]
     for name in os.listdir(folder):
         if name in keep or f".{tag}." in name:
             continue
-        if name.startswith(("clip.", "value_clips.")):
+        if name.startswith(("clip.", "value_clips.", "binding.")):
             try:
                 os.remove(os.path.join(folder, name))
             except OSError:
