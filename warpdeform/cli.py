@@ -47,24 +47,23 @@ def _nonempty(value: str) -> str:
     return value
 
 
-def _positive_int(value: str) -> int:
+def _whole_number(value: str, minimum: int, hint: str = "") -> int:
+    """argparse type helper: ``value`` as an int of at least ``minimum`` (``hint`` ends the message)."""
     try:
         number = int(value)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 1:
-        raise argparse.ArgumentTypeError(f"{value!r} must be at least 1")
+    if number < minimum:
+        raise argparse.ArgumentTypeError(f"{value!r} must be at least {hint or minimum}")
     return number
+
+
+def _positive_int(value: str) -> int:
+    return _whole_number(value, 1)
 
 
 def _clip_frames(value: str) -> int:
-    try:
-        number = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a whole number") from None
-    if number < 0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be at least 1 (or 0 for one layer)")
-    return number
+    return _whole_number(value, 0, "1 (or 0 for one layer)")
 
 
 def _size(value: str) -> int:
