@@ -283,3 +283,27 @@ def test_local_gpu_workers_declare_the_resource(shots):
     assert {c["device"] for c in chunks} == {expected}
     single_bakes(folder)
     assert_same_samples(folder / "out" / "b.baked.usda", folder / "single_b.usdc")
+
+
+def test_outputs_no_batch_wrote_are_kept_unless_forced(shots, capsys):
+    """An existing layer at a shot's output that a batch did not write (a hand-made bake) fails that shot
+    before any task runs and stays as it was; --force replaces it. A wrong extension fails the shot alone."""
+    folder, manifest = shots
+    (folder / "out").mkdir()
+    bake(str(folder / "arm.usda"), str(folder / "out" / "a.baked.usdc"), frames="1:2", device="cpu")
+    before = (folder / "out" / "a.baked.usdc").read_bytes()
+    report = batch(manifest, only_shot="a")
+    (shot,) = report.shots
+    assert shot["status"] == "failed" and "exists and no batch wrote it (use --force" in shot["reason"]
+    assert (folder / "out" / "a.baked.usdc").read_bytes() == before
+    assert not (folder / "out" / "a.baked.usdc.clips").exists()
+    assert main(["batch", str(manifest), "--shot", "a", "--force", "--quiet"]) == 0
+    single_bakes(folder)
+    assert_same_samples(folder / "out" / "a.baked.usdc", folder / "single_a.usdc")
+    assert batch(manifest, only_shot="a").shots[0]["assemble"]["skipped"]  # its own output: reused
+
+    text = manifest.read_text().replace("out/b.baked.usda", "out/b.baked.abc")
+    manifest.write_text(text)
+    (b,) = batch(manifest, only_shot="b").shots
+    assert b["status"] == "failed" and "b.baked.abc: the output must end in .usda, .usdc, .usd" in b["reason"]
+    capsys.readouterr()

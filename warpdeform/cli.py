@@ -426,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     task = batch.add_mutually_exclusive_group()
     task.add_argument("--chunk", metavar="K", type=int, help="with --shot: bake chunk K only (0-based)")
     task.add_argument("--assemble", action="store_true", help="with --shot: stitch its chunks into its output only")
+    batch.add_argument("--force", action="store_true",
+                       help="replace outputs that exist and no batch wrote (a batch's own are always replaced or reused)")
     batch.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
     batch.add_argument("--json", action="store_true", help="print a JSON report (per shot and chunk) instead")
     return parser
@@ -494,7 +496,7 @@ def _batch(args) -> int:
 
     if args.chunk is not None or args.assemble:
         result = run_farm_task(manifest, args.shot, chunk=args.chunk, chunk_frames=args.chunk_frames,
-                               device=args.device)
+                               device=args.device, force=args.force)
         if args.json:
             print(json.dumps(result, indent=2, default=float))
         elif not args.quiet:
@@ -503,7 +505,7 @@ def _batch(args) -> int:
     show_progress = not (args.quiet or args.json) and sys.stderr.isatty()
     report = batch(manifest, scheduler=args.scheduler, local=args.local, chunk_frames=args.chunk_frames,
                    gpus_per_worker=args.gpus_per_worker, device=args.device, retries=args.retries,
-                   progress=show_progress, only_shot=args.shot)
+                   progress=show_progress, only_shot=args.shot, force=args.force)
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2, default=float))
     elif not args.quiet:

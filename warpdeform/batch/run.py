@@ -95,12 +95,36 @@ def local_cluster(workers: int, *, gpus_per_worker: int = 0):
     return SpecCluster(workers=specs, scheduler=scheduler)
 
 
-def _plan(manifest: Manifest, chunk_frames: int, only: str | None) -> tuple[list[ShotPlan], list[dict]]:
+def check_shot_output(shot, *, force: bool) -> None:
+    """Refuse a shot's output before any of its tasks run: a wrong extension, the input itself, a folder,
+    or an existing layer that no batch wrote (unless ``force``; a batch's own output is replaced, which
+    is how a batch resumes). The output's folder may be missing: the tasks create it.
+
+    Raises:
+        InputError: naming the shot and the output.
+    """
+    from warpdeform.batch.tasks import recorded_batch
+    from warpdeform.usd.layers import OUTPUT_EXTENSIONS
+
+    where = f"shot {shot.name}: {shot.output}"
+    if os.path.splitext(shot.output)[1].lower() not in OUTPUT_EXTENSIONS:
+        raise InputError(f"{where}: the output must end in {', '.join(OUTPUT_EXTENSIONS)}")
+    if os.path.exists(shot.input) and os.path.exists(shot.output) and os.path.samefile(shot.input, shot.output):
+        raise InputError(f"{where}: is the shot's input")
+    if os.path.isdir(shot.output):
+        raise InputError(f"{where}: is a folder")
+    if os.path.exists(shot.output) and not force and recorded_batch(shot.output) is None:
+        raise InputError(f"{where}: exists and no batch wrote it (use --force to replace it)")
+
+
+def _plan(manifest: Manifest, chunk_frames: int, only: str | None, force: bool = False
+          ) -> tuple[list[ShotPlan], list[dict]]:
     plans, failed = [], []
     for shot in manifest.shots:
         if only is not None and shot.name != only:
             continue
         try:
+            check_shot_output(shot, force=force)
             plans.append(plan_shot(shot, chunk_frames))
         except InputError as error:
             failed.append(_shot_record(shot, status="failed", reason=str(error)))
@@ -127,6 +151,7 @@ def batch(
     retries: int = DEFAULT_RETRIES,
     progress: bool = False,
     only_shot: str | None = None,
+    force: bool = False,
 ) -> BatchReport:
     """Bake every shot of ``manifest`` in chunks (module docstring).
 
@@ -142,6 +167,8 @@ def batch(
         retries: see :data:`DEFAULT_RETRIES`.
         progress: a progress bar over chunks and shots on stderr.
         only_shot: run this shot only.
+        force: replace outputs that exist and were not written by a batch (a batch's own are replaced,
+            or reused when they match, always).
 
     Returns:
         The :class:`BatchReport`; a failed shot is in it with its reason (no exception).
@@ -157,7 +184,7 @@ def batch(
         raise InputError(f"--chunk-frames {chunk_frames}: must be at least 1")
     if gpus_per_worker < 0:
         raise InputError(f"--gpus-per-worker {gpus_per_worker}: must not be negative")
-    plans, failed = _plan(manifest, chunk_frames, only_shot)
+    plans, failed = _plan(manifest, chunk_frames, only_shot, force)
     owned = None
     try:
         if client is None and scheduler is not None:
@@ -243,7 +270,7 @@ def _run(plans: list[ShotPlan], client, *, device, retries: int, gpu: bool, prog
 
 
 def run_farm_task(manifest: Manifest, shot_name: str, *, chunk: int | None = None, chunk_frames: int | None = None,
-                  device: str | None = None) -> dict:
+                  device: str | None = None, force: bool = False) -> dict:
     """One task of a farm job (:mod:`warpdeform.batch.openjd`): bake chunk ``chunk`` of the shot, or, with
     ``chunk`` None, assemble the shot from the clips its chunk tasks wrote. Returns the task's record with
     ``status`` and a one-line ``summary``.
@@ -252,7 +279,7 @@ def run_farm_task(manifest: Manifest, shot_name: str, *, chunk: int | None = Non
         InputError: no such shot or chunk; the shot's input is bad (the farm task fails with the line).
     """
     chunk_frames = chunk_frames or manifest.chunk_frames or DEFAULT_CHUNK_FRAMES
-    plans, failed = _plan(manifest, chunk_frames, shot_name)
+    plans, failed = _plan(manifest, chunk_frames, shot_name, force)
     if failed:
         raise InputError(failed[0]["reason"])
     (plan,) = plans

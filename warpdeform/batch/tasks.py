@@ -33,7 +33,7 @@ import time as _time
 from warpdeform.batch.plan import ShotPlan
 from warpdeform.errors import InputError
 
-__all__ = ["assemble_shot", "bind_shot", "binding_path", "chunk_path", "run_chunk"]
+__all__ = ["assemble_shot", "bind_shot", "binding_path", "chunk_path", "recorded_batch", "run_chunk"]
 
 _BATCH_KEY = "warpdeform_batch"
 """The ``customLayerData`` key of a chunk clip's and an assembled output's fingerprint."""
@@ -77,8 +77,9 @@ def bind_shot(plan: ShotPlan, device: str | None = None) -> dict:
     return record
 
 
-def _recorded_fingerprint(path: str) -> str | None:
-    """The fingerprint stored in a layer's ``customLayerData``, None when the file is missing or unreadable."""
+def recorded_batch(path: str) -> dict | None:
+    """The batch record (``fingerprint``, ``shot``, ...) a chunk clip or an assembled output stores in its
+    ``customLayerData``; None when the file is missing, unreadable or no batch wrote it."""
     if not os.path.isfile(path):
         return None
     from pxr import Sdf, Tf
@@ -89,8 +90,14 @@ def _recorded_fingerprint(path: str) -> str | None:
         return None
     if layer is None:
         return None
-    data = layer.customLayerData.get(_BATCH_KEY, {})
-    return data.get("fingerprint") if isinstance(data, dict) else None
+    data = layer.customLayerData.get(_BATCH_KEY)
+    return dict(data) if isinstance(data, dict) else None
+
+
+def _recorded_fingerprint(path: str) -> str | None:
+    """The fingerprint :func:`recorded_batch` finds, or None."""
+    record = recorded_batch(path)
+    return record.get("fingerprint") if record else None
 
 
 def _worker() -> str:
@@ -220,7 +227,7 @@ def _write_output(plan: ShotPlan, paths: list[str], fingerprint: str) -> None:
     from warpdeform.usd.stage import SkelStage
 
     shot = plan.shot
-    check_output_path(shot.input, shot.output, force=True)
+    check_output_path(shot.input, shot.output, force=True)  # the folder exists by now: the chunks made it
     source = SkelStage(shot.input)
     folder = clip_folder(shot.output)
     tag = fingerprint[:16]
