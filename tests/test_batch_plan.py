@@ -90,15 +90,16 @@ def test_openjd_template_validates_and_is_written_atomically(arm_folder):
     template = openjd_template(manifest, plans, 4)
     validate_template(template)
     names = [step["name"] for step in template["steps"]]
-    assert names == ["Bake a", "Assemble a", "Bake b", "Assemble b"]
-    assert template["steps"][1]["dependencies"] == [{"dependsOn": "Bake a"}]
-    chunk_range = template["steps"][0]["parameterSpace"]["taskParameterDefinitions"][0]["range"]
+    assert names == ["Bind a", "Bake a", "Assemble a", "Bind b", "Bake b", "Assemble b"]  # attach shots bind
+    assert template["steps"][1]["dependencies"] == [{"dependsOn": "Bind a"}]
+    assert template["steps"][2]["dependencies"] == [{"dependsOn": "Bake a"}]
+    chunk_range = template["steps"][1]["parameterSpace"]["taskParameterDefinitions"][0]["range"]
     assert chunk_range == f"0-{len(plans[0].chunks) - 1}"
     written = write_openjd(manifest, plans, 4, str(arm_folder / "farm"))
     assert sorted(os.listdir(arm_folder / "farm")) == ["params.json", "template.json"]
     assert json.loads((arm_folder / "farm" / "params.json").read_text()) == {"Manifest": manifest.path}
     assert json.loads((arm_folder / "farm" / "template.json").read_text()) == template
-    assert written["steps"] == 4
-    broken = dict(template, steps=[dict(template["steps"][0], name="")])
+    assert written["steps"] == 6
+    broken = dict(template, steps=[dict(template["steps"][1], name="")])
     with pytest.raises(InputError, match="does not validate"):
         validate_template(broken)

@@ -251,7 +251,7 @@ def test_openjd_run_of_the_template_gives_the_same_layers(shots, tmp_path):
 
 
 @pytest.mark.parametrize("argv,expected", [
-    (["--chunk", "1"], "--chunk and --assemble need --shot NAME"),
+    (["--chunk", "1"], "--chunk, --assemble and --bind-only need --shot NAME"),
     (["--gpus-per-worker", "1"], "--gpus-per-worker describes the workers --local starts"),
     (["--shot", "nope"], "no shot named 'nope'"),
     (["--shot", "a", "--chunk", "99"], "--chunk 99: shot a has chunks 0-9"),

@@ -426,6 +426,8 @@ def build_parser() -> argparse.ArgumentParser:
     task = batch.add_mutually_exclusive_group()
     task.add_argument("--chunk", metavar="K", type=int, help="with --shot: bake chunk K only (0-based)")
     task.add_argument("--assemble", action="store_true", help="with --shot: stitch its chunks into its output only")
+    task.add_argument("--bind-only", action="store_true",
+                      help="with --shot: bind its meshes once for its chunks only (a farm's first task)")
     batch.add_argument("--force", action="store_true",
                        help="replace outputs that exist and no batch wrote (a batch's own are always replaced or reused)")
     batch.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
@@ -476,8 +478,8 @@ def _batch(args) -> int:
     from warpdeform.batch import load_manifest
 
     manifest = load_manifest(args.manifest)
-    if (args.chunk is not None or args.assemble) and args.shot is None:
-        raise InputError("--chunk and --assemble need --shot NAME")
+    if (args.chunk is not None or args.assemble or args.bind_only) and args.shot is None:
+        raise InputError("--chunk, --assemble and --bind-only need --shot NAME")
     if args.gpus_per_worker and args.local is None:
         raise InputError("--gpus-per-worker describes the workers --local starts; a --scheduler's workers declare their own")
     if args.emit_openjd is not None:
@@ -494,9 +496,9 @@ def _batch(args) -> int:
         return 0
     from warpdeform.batch.run import batch, run_farm_task
 
-    if args.chunk is not None or args.assemble:
+    if args.chunk is not None or args.assemble or args.bind_only:
         result = run_farm_task(manifest, args.shot, chunk=args.chunk, chunk_frames=args.chunk_frames,
-                               device=args.device, force=args.force)
+                               device=args.device, force=args.force, bind_only=args.bind_only)
         if args.json:
             print(json.dumps(result, indent=2, default=float))
         elif not args.quiet:

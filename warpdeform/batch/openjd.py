@@ -1,9 +1,10 @@
 """Open Job Description job templates for a batch, so a render farm that runs OpenJD runs the same chunks.
 
-:func:`openjd_template` builds a ``jobtemplate-2023-09`` template with, per shot, a ``Bake <shot>`` step
-whose task parameter ``Chunk`` ranges over the shot's chunks (each task runs ``warpdeform batch MANIFEST
---shot NAME --chunk K``, which bakes that chunk's clip, skipping it when its fingerprint matches) and an
-``Assemble <shot>`` step depending on it (``--shot NAME --assemble`` stitches the clips into the shot's
+:func:`openjd_template` builds a ``jobtemplate-2023-09`` template with, per shot, a ``Bind <shot>`` step
+when its meshes are bound (``--bind-only``: once, before any chunk), a ``Bake <shot>`` step depending on
+it whose task parameter ``Chunk`` ranges over the shot's chunks (each task runs ``warpdeform batch
+MANIFEST --shot NAME --chunk K``, which bakes that chunk's clip, skipping it when its fingerprint
+matches) and an ``Assemble <shot>`` step depending on that (``--shot NAME --assemble`` stitches the clips into the shot's
 output). The manifest is the job parameter ``Manifest`` (PATH, so a farm's path mapping applies); OpenJD
 refuses an absolute default, so :func:`write_openjd` also writes ``params.json`` holding it:
 
@@ -49,14 +50,23 @@ def openjd_template(manifest: Manifest, plans: list[ShotPlan], chunk_frames: int
     for plan in plans:
         name = plan.shot.name
         count = len(plan.chunks)
-        steps.append({
+        bake = {
             "name": f"Bake {name}",
             "description": f"{plan.shot.input} -> {plan.shot.output}: {len(plan.times)} time samples in {count} chunks",
             "parameterSpace": {"taskParameterDefinitions": [
                 {"name": "Chunk", "type": "INT", "range": f"0-{count - 1}" if count > 1 else "0"}]},
             "script": {"actions": {"onRun": _command(python, "{{Param.Manifest}}", name, chunk_frames,
                                                       ["--chunk", "{{Task.Param.Chunk}}"])}},
-        })
+        }
+        if plan.bind_mode is not None:
+            # One task binds the meshes before the chunks start, instead of every chunk task racing to.
+            steps.append({
+                "name": f"Bind {name}",
+                "description": f"bind {plan.shot.input} once ({plan.bind_mode}) for every chunk",
+                "script": {"actions": {"onRun": _command(python, "{{Param.Manifest}}", name, chunk_frames, ["--bind-only"])}},
+            })
+            bake["dependencies"] = [{"dependsOn": f"Bind {name}"}]
+        steps.append(bake)
         steps.append({
             "name": f"Assemble {name}",
             "dependencies": [{"dependsOn": f"Bake {name}"}],

@@ -270,10 +270,10 @@ def _run(plans: list[ShotPlan], client, *, device, retries: int, gpu: bool, prog
 
 
 def run_farm_task(manifest: Manifest, shot_name: str, *, chunk: int | None = None, chunk_frames: int | None = None,
-                  device: str | None = None, force: bool = False) -> dict:
-    """One task of a farm job (:mod:`warpdeform.batch.openjd`): bake chunk ``chunk`` of the shot, or, with
-    ``chunk`` None, assemble the shot from the clips its chunk tasks wrote. Returns the task's record with
-    ``status`` and a one-line ``summary``.
+                  device: str | None = None, force: bool = False, bind_only: bool = False) -> dict:
+    """One task of a farm job (:mod:`warpdeform.batch.openjd`): bind the shot's meshes (``bind_only``), bake
+    chunk ``chunk`` of the shot, or, with ``chunk`` None, assemble the shot from the clips its chunk tasks
+    wrote. Returns the task's record with ``status`` and a one-line ``summary``.
 
     Raises:
         InputError: no such shot or chunk; the shot's input is bad (the farm task fails with the line).
@@ -283,6 +283,13 @@ def run_farm_task(manifest: Manifest, shot_name: str, *, chunk: int | None = Non
     if failed:
         raise InputError(failed[0]["reason"])
     (plan,) = plans
+    if bind_only:
+        record = bind_shot(plan, device)
+        if record["status"] != "done":
+            raise InputError(record["reason"])
+        record["summary"] = (f"shot {plan.shot.name}: " + ("no binding needed" if record["path"] is None else
+                             ("binding reused" if record["skipped"] else f"bound in {record['seconds']:.2f} s")))
+        return record
     if chunk is None:
         record = assemble_shot(plan)
         record["summary"] = (f"shot {plan.shot.name}: {record['status']}"
