@@ -307,3 +307,16 @@ def test_outputs_no_batch_wrote_are_kept_unless_forced(shots, capsys):
     (b,) = batch(manifest, only_shot="b").shots
     assert b["status"] == "failed" and "b.baked.abc: the output must end in .usda, .usdc, .usd" in b["reason"]
     capsys.readouterr()
+
+
+def test_an_output_folder_that_cannot_be_made_fails_its_shot_alone(shots):
+    """A shot whose output folder cannot be created (a file is in the way: root could write a read-only
+    folder) fails with the reason; the other shots are baked."""
+    folder, manifest = shots
+    (folder / "blocker").write_text("not a folder")
+    manifest.write_text(manifest.read_text().replace("out/a.baked.usdc", "blocker/deep/a.baked.usdc"))
+    report = batch(manifest)
+    by_name = {s["name"]: s for s in report.shots}
+    assert by_name["a"]["status"] == "failed" and "cannot write" in by_name["a"]["reason"], by_name["a"]["reason"]
+    assert by_name["b"]["status"] == "done" and (folder / "out" / "b.baked.usda").exists()
+    assert (folder / "blocker").read_text() == "not a folder"

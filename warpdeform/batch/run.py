@@ -234,12 +234,16 @@ def _run(plans: list[ShotPlan], client, *, device, retries: int, gpu: bool, prog
     with progress_bar(progress, total, "batch", "task") as bar:
         if client is None:
             for plan in plans:
-                binding = bind_shot(plan, device)
-                chunks = []
-                for chunk in plan.chunks:
-                    chunks.append(run_chunk(plan, chunk.index, device, binding))
-                    bar.update(1)
-                records.append(assemble_shot(plan, *chunks, binding=binding))
+                try:
+                    binding = bind_shot(plan, device)
+                    chunks = []
+                    for chunk in plan.chunks:
+                        chunks.append(run_chunk(plan, chunk.index, device, binding))
+                        bar.update(1)
+                    records.append(assemble_shot(plan, *chunks, binding=binding))
+                except Exception as error:  # a bug or an OS failure: this shot fails, the others go on
+                    records.append(_shot_record(plan.shot, status="failed",
+                                                reason=f"{type(error).__name__}: {error}".splitlines()[0]))
                 bar.update(1)
             return records
         from distributed import as_completed

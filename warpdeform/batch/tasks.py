@@ -73,6 +73,9 @@ def bind_shot(plan: ShotPlan, device: str | None = None) -> dict:
             bind_layer(plan.shot.input, path, mode=plan.bind_mode, device=_device(device), force=True)
         except InputError as error:
             record.update(status="failed", reason=f"shot {plan.shot.name}: {error}")
+        except OSError as error:
+            record.update(status="failed", reason=f"shot {plan.shot.name}: {os.path.dirname(path)}: cannot write "
+                                                  f"there ({error.strerror})")
     record["seconds"] = _time.perf_counter() - started
     return record
 
@@ -141,14 +144,20 @@ def run_chunk(plan: ShotPlan, index: int, device: str | None = None, binding: di
         record["skipped"] = True
         record["seconds"] = _time.perf_counter() - started
         return record
-    os.makedirs(os.path.dirname(path), exist_ok=True)
     # One line per attempt beside the clip: how many times the task ran (a worker that died mid-task had
     # it rescheduled), removed with the chunk's other leftovers by the assemble task.
     attempts = path + ".attempts"
-    with open(attempts, "a", encoding="utf-8") as stream:
-        stream.write(f"{record['worker']}\n")
-    with open(attempts, encoding="utf-8") as stream:
-        record["attempts"] = sum(1 for _ in stream)
+    try:
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(attempts, "a", encoding="utf-8") as stream:
+            stream.write(f"{record['worker']}\n")
+        with open(attempts, encoding="utf-8") as stream:
+            record["attempts"] = sum(1 for _ in stream)
+    except OSError as error:
+        record.update(status="failed", reason=f"shot {shot.name}: {os.path.dirname(path)}: cannot write the clips "
+                                              f"there ({error.strerror})")
+        record["seconds"] = _time.perf_counter() - started
+        return record
     if binding is None and plan.bind_mode is not None:
         binding = bind_shot(plan, device)
     if binding is not None and binding["status"] != "done":
