@@ -121,6 +121,19 @@ def add_writer_args(parser: argparse.ArgumentParser, output: str, *, quiet: str,
     parser.add_argument("--json", action="store_true", help=json)
 
 
+def add_stroke_job_args(parser: argparse.ArgumentParser, suffix: str, *, time: str, mode: str, json: str) -> None:
+    """INPUT, --strokes, -o, --time, --mode, the device options and the writer options of a command that
+    evaluates a stroke document into ``INPUT_STEM.<suffix>.usda``."""
+    parser.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
+    parser.add_argument("--strokes", metavar="DOC.json", required=True, type=_nonempty, help="the stroke document")
+    parser.add_argument("-o", "--output", metavar="OUTPUT", type=_nonempty,
+                        help=f"layer to write (.usda, .usdc or .usd); default: INPUT_STEM.{suffix}.usda beside INPUT")
+    parser.add_argument("--time", type=_finite_float, default=None, metavar="T", help=time)
+    parser.add_argument("--mode", choices=["key", "additive"], default=None, help=mode)
+    add_device_args(parser)
+    add_writer_args(parser, "OUTPUT", quiet="no summary line", json=json)
+
+
 def add_frames_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames",
@@ -354,20 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
         "rotations (and translations where bones stretch). INPUT is never modified.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    pose.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
-    pose.add_argument("--strokes", metavar="DOC.json", required=True, type=_nonempty, help="the stroke document")
-    pose.add_argument("-o", "--output", metavar="OUTPUT", type=_nonempty,
-                      help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.posed.usda beside INPUT")
-    pose.add_argument("--time", type=_finite_float, default=None, metavar="T",
-                      help="time code to solve and key at; default: the document's time")
-    pose.add_argument("--mode", choices=["key", "additive"], default=None,
-                      help="key: samples at the time; additive: the solved offset over every sample; default: "
-                      "the operations' options.output (key)")
-    add_device_args(pose)
-    pose.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
-    pose.add_argument("--quiet", action="store_true", help="no summary line")
-    pose.add_argument("--json", action="store_true",
-                      help="print a JSON report (residual per joint in pixels, iterations, times) instead of the summary")
+    add_stroke_job_args(pose, "posed", time="time code to solve and key at; default: the document's time",
+                        mode="key: samples at the time; additive: the solved offset over every sample; default: "
+                        "the operations' options.output (key)",
+                        json="print a JSON report (residual per joint in pixels, iterations, times) instead of the summary")
 
     sculpt = sub.add_parser(
         "sculpt",
@@ -379,23 +382,13 @@ def build_parser() -> argparse.ArgumentParser:
         "and any pose. INPUT is never modified.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    sculpt.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
-    sculpt.add_argument("--strokes", metavar="DOC.json", required=True, type=_nonempty, help="the stroke document")
-    sculpt.add_argument("-o", "--output", metavar="OUTPUT", type=_nonempty,
-                        help="layer to write (.usda, .usdc or .usd); default: INPUT_STEM.sculpted.usda beside INPUT")
-    sculpt.add_argument("--time", type=_finite_float, default=None, metavar="T",
-                        help="time code to sketch at; default: the document's time")
+    add_stroke_job_args(sculpt, "sculpted", time="time code to sketch at; default: the document's time",
+                        mode="how the document's pose operations are written (as warpdeform pose --mode)",
+                        json="print a JSON report (stroke-to-silhouette distance in pixels, ROI size, iterations, "
+                        "times per operation) instead of the summary")
     sculpt.add_argument("--method", choices=["attach", "lbs", "dqs"], default="attach",
                         help="the deformer the strokes are drawn over; its vertex frames store the edits (bake "
                         "with the same method)")
-    sculpt.add_argument("--mode", choices=["key", "additive"], default=None,
-                        help="how the document's pose operations are written (as warpdeform pose --mode)")
-    add_device_args(sculpt)
-    sculpt.add_argument("--force", action="store_true", help="replace OUTPUT if it exists")
-    sculpt.add_argument("--quiet", action="store_true", help="no summary line")
-    sculpt.add_argument("--json", action="store_true",
-                        help="print a JSON report (stroke-to-silhouette distance in pixels, ROI size, iterations, "
-                        "times per operation) instead of the summary")
 
     batch = sub.add_parser(
         "batch",
