@@ -320,3 +320,19 @@ def test_an_output_folder_that_cannot_be_made_fails_its_shot_alone(shots):
     assert by_name["a"]["status"] == "failed" and "cannot write" in by_name["a"]["reason"], by_name["a"]["reason"]
     assert by_name["b"]["status"] == "done" and (folder / "out" / "b.baked.usda").exists()
     assert (folder / "blocker").read_text() == "not a folder"
+
+
+@pytest.mark.parametrize("asset,method", [("CesiumMan.usdz", "attach"), ("CesiumMan.usdz", "dqs"),
+                                          ("RiggedFigure.usdz", "attach"), ("RiggedSimple.usdz", "lbs")])
+def test_batch_of_the_shared_assets_equals_their_bakes(tmp_path, asset, method):
+    """Third-party characters (glTF conversions: usdz packages, split seams, their own time ranges) batched
+    in chunks of 7 samples compose to their one-process bakes exactly."""
+    from shared_assets import asset_path
+
+    path = asset_path(asset)
+    (tmp_path / "batch.toml").write_text(f"[[shots]]\ninput = '{path}'\noutput = 'out.usdc'\nmethod = '{method}'\n")
+    report = batch(tmp_path / "batch.toml", chunk_frames=7)
+    assert not report.failed, report.failed
+    assert len(report.shots[0]["chunks"]) > 1
+    bake(path, str(tmp_path / "single.usdc"), method=method, device="cpu")
+    assert assert_same_samples(tmp_path / "out.usdc", tmp_path / "single.usdc") >= 3
