@@ -32,6 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import machine
 
 import warpdeform as wd
+from warpdeform.cli import example_path
 from warpdeform.device import init_warp
 
 
@@ -48,8 +49,9 @@ def peer_bake(asset: str, output: str):
     return stage
 
 
-def dense_arm(folder: str, points: int) -> str:
-    """The packaged arm's skeleton and animation around one dense tube (no normals), written to ``folder``."""
+def dense_arm(folder: str, points: int, *, frames: int | None = None, name: str = "dense_arm") -> str:
+    """The packaged arm's skeleton and animation around one dense tube (no normals), written to ``folder``;
+    with ``frames``, the animation stretched over that many frames (the range 1 to ``frames``)."""
     import numpy as np
 
     from warpdeform.rigs import tube_mesh, twisting_arm
@@ -70,40 +72,63 @@ def dense_arm(folder: str, points: int) -> str:
     }]
     spec["skeleton_xform"] = None
     spec.pop("comment")
-    path = os.path.join(folder, "dense_arm.usdc")
+    if frames is not None:
+        first, last = spec["time_range"]
+        animation = spec["animation"]
+        animation["times"] = 1.0 + (np.asarray(animation["times"], float) - first) * (frames - 1) / (last - first)
+        spec["time_range"] = (1.0, float(frames))
+    path = os.path.join(folder, f"{name}.usdc")
     author_skinned_stage(path, **spec)
     return path
+
+
+def _discard(path: str) -> None:
+    """Remove a measured bake's output (and its clip folder): a 1 M-point x 500-frame layer is 6 GB."""
+    import shutil
+
+    shutil.rmtree(path + ".clips", ignore_errors=True)
+    if os.path.exists(path):
+        os.remove(path)
 
 
 def run_case(name: str, asset: str, scratch: str, args) -> None:
     results: dict[str, list[float]] = {"usdskel_bake": []}
     methods = ("attach", "lbs", "dqs")
+    # Warm-up (kernel modules, caches): on the asset itself, or for the heavy cases on the packaged example
+    # (the same kernels; a 1 M x 500 warm-up would double the run).
+    warm_input = example_path() if getattr(args, "heavy", False) else asset
     for method in methods:
         results[f"warpdeform_{method}"] = []
-        wd.bake(asset, os.path.join(scratch, "warm.usdc"), method=method, device=args.device, force=True)
+        wd.bake(warm_input, os.path.join(scratch, "warm.usdc"), method=method, device=args.device, force=True)
     # A TD's second shot: the binding stored once by `warpdeform bind` (not timed), the bake reads it.
     stored = os.path.join(scratch, f"{name}.binding.usdc")
     wd.bind_layer(asset, stored, device=args.device, force=True)
     results["warpdeform_attach_stored"] = []
     # The same lbs bake written as value clips of 12 samples (issue 14): the cost of streaming the output.
     results["warpdeform_lbs_clips"] = []
-    wd.bake(asset, os.path.join(scratch, "warm_clips.usdc"), method="lbs", device=args.device, clip_frames=12,
+    wd.bake(warm_input, os.path.join(scratch, "warm_clips.usdc"), method="lbs", device=args.device, clip_frames=12,
             force=True)
+    _discard(os.path.join(scratch, "warm.usdc"))
+    _discard(os.path.join(scratch, "warm_clips.usdc"))
     reports = {}
+
+    def timed(key, run, output):
+        started = time.perf_counter()
+        result = run(output)
+        results[key].append(time.perf_counter() - started)
+        _discard(output)
+        return result
+
     for i in range(args.repeats):
-        started = time.perf_counter()
-        peer_bake(asset, os.path.join(scratch, f"{name}_peer{i}.usdc"))
-        results["usdskel_bake"].append(time.perf_counter() - started)
+        timed("usdskel_bake", lambda out: peer_bake(asset, out) and None, os.path.join(scratch, f"{name}_peer{i}.usdc"))
         for method in methods:
-            started = time.perf_counter()
-            reports[method] = wd.bake(asset, os.path.join(scratch, f"{name}_{method}{i}.usdc"), method=method, device=args.device)
-            results[f"warpdeform_{method}"].append(time.perf_counter() - started)
-        started = time.perf_counter()
-        wd.bake(stored, os.path.join(scratch, f"{name}_stored{i}.usdc"), device=args.device)
-        results["warpdeform_attach_stored"].append(time.perf_counter() - started)
-        started = time.perf_counter()
-        wd.bake(asset, os.path.join(scratch, f"{name}_clips{i}.usdc"), method="lbs", device=args.device, clip_frames=12)
-        results["warpdeform_lbs_clips"].append(time.perf_counter() - started)
+            reports[method] = timed(f"warpdeform_{method}",
+                                    lambda out, m=method: wd.bake(asset, out, method=m, device=args.device),
+                                    os.path.join(scratch, f"{name}_{method}{i}.usdc"))
+        timed("warpdeform_attach_stored", lambda out: wd.bake(stored, out, device=args.device),
+              os.path.join(scratch, f"{name}_stored{i}.usdc"))
+        timed("warpdeform_lbs_clips", lambda out: wd.bake(asset, out, method="lbs", device=args.device, clip_frames=12),
+              os.path.join(scratch, f"{name}_clips{i}.usdc"))
     methods = (*methods, "attach_stored", "lbs_clips")
     for method in ("attach", "lbs"):
         report = reports[method]
@@ -123,6 +148,12 @@ def main() -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--dense-points", type=int, default=250_000, help="0 skips the dense case")
+    parser.add_argument("--crowd", type=int, default=0,
+                        help="also a crowd stage of N references to the packaged arm (the issue's 100); 0 skips it")
+    parser.add_argument("--big-points", type=int, default=0,
+                        help="also a generated character of this many points (the issue's 1 M); 0 skips it")
+    parser.add_argument("--big-frames", type=int, default=500, help="frames of the --big-points character")
+    parser.add_argument("--heavy-repeats", type=int, default=1, help="repeats of the crowd and big cases")
     args = parser.parse_args()
     init_warp()
     print(f"# machine: {machine()}; device: {args.device}")
@@ -142,6 +173,36 @@ def run_bake_inputs(run_case, args) -> None:
             print("# CesiumMan skipped: WARPDEFORM_ASSETS does not point at the shared assets")
         if args.dense_points:
             run_case("dense_arm", dense_arm(scratch, args.dense_points), scratch, args)
+        heavy = argparse.Namespace(**{**vars(args), "repeats": getattr(args, "heavy_repeats", 1), "heavy": True})
+        if getattr(args, "crowd", 0):
+            run_case(f"crowd{args.crowd}", crowd_stage(scratch, args.crowd), scratch, heavy)
+        if getattr(args, "big_points", 0):
+            run_case(f"big{args.big_points // 1000}k_{args.big_frames}f",
+                     dense_arm(scratch, args.big_points, frames=args.big_frames, name="big_arm"), scratch, heavy)
+
+
+def crowd_stage(folder: str, count: int) -> str:
+    """A stage of ``count`` characters: references to the packaged arm, 10 units apart (each its own
+    SkelRoot, skeleton and animation), with the arm's 48-frame range."""
+    import shutil
+
+    from pxr import Gf, UsdGeom
+
+    shutil.copy(example_path(), os.path.join(folder, "crowd_arm.usda"))
+    path = os.path.join(folder, f"crowd{count}.usda")
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(48)
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetFramesPerSecond(24)
+    stage.DefinePrim("/Crowd", "Xform")
+    for i in range(count):
+        prim = stage.DefinePrim(f"/Crowd/c{i:03d}")  # untyped: the reference's SkelRoot type composes
+        prim.GetReferences().AddReference("crowd_arm.usda")
+        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="crowd").Set(Gf.Vec3d(10.0 * i, 0.0, 0.0))
+    stage.GetRootLayer().Save()
+    return path
 
 
 if __name__ == "__main__":
