@@ -102,7 +102,7 @@ def plot(path: str, sizes: list[int], table: dict[str, list[float]], title: str)
         draw.line(pts, fill=COLOURS[name], width=3)
         for px, py in pts:
             draw.ellipse([px - 4, py - 4, px + 4, py + 4], fill=COLOURS[name])
-        draw.text((width - margin - 170, margin + 10 + 16 * row), name, fill=COLOURS[name])
+        draw.text((margin + 12, margin + 10 + 16 * row), name, fill=COLOURS[name])
     draw.text((margin, 20), title, fill="black")
     draw.text((width // 2 - 40, height - 35), "points per frame", fill="black")
     image.save(path)
