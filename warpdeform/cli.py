@@ -503,10 +503,12 @@ def _batch(args) -> int:
                    progress=show_progress, only_shot=args.shot, force=args.force)
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2, default=float))
-    elif not args.quiet:
+    else:
+        # A failed shot is said even with --quiet (which silences progress and the summary only).
         for shot in report.failed:
             print(f"warpdeform: shot {shot['name']} failed: {shot['reason']}", file=sys.stderr)
-        print(report.summary())
+        if not args.quiet:
+            print(report.summary())
     return 2 if report.failed else 0
 
 
