@@ -329,7 +329,7 @@ def test_batch_of_the_shared_assets_equals_their_bakes(tmp_path, asset, method):
     in chunks of 7 samples compose to their one-process bakes exactly."""
     from shared_assets import asset_path
 
-    path = asset_path(asset)
+    path = os.path.abspath(asset_path(asset))  # the manifest's relative paths are relative to the manifest
     (tmp_path / "batch.toml").write_text(f"[[shots]]\ninput = '{path}'\noutput = 'out.usdc'\nmethod = '{method}'\n")
     report = batch(tmp_path / "batch.toml", chunk_frames=7)
     assert not report.failed, report.failed
