@@ -1,0 +1,63 @@
+"""Crowd stages (issue 14, item 3): a stage of many referenced characters bakes every mesh of every rig,
+each character as it bakes alone, in one layer and in value clips."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from pxr import Gf, Usd, UsdGeom
+
+from warpdeform.cli import example_path
+from warpdeform.jobs.bake import bake
+
+CROWD_ATOL = 1e-9
+"""Mesh-space points of a referenced character against the same character baked alone: the two stages
+differ only by the reference's parent translation, which the skeleton-to-mesh transform cancels in
+float64 (measured: at most 1.2e-15 scene units, on coordinates next to zero)."""
+
+
+def crowd(folder, count: int, spacing: float = 10.0) -> str:
+    shutil.copy(example_path(), folder / "arm.usda")
+    path = str(folder / f"crowd{count}.usda")
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(48)
+    stage.SetTimeCodesPerSecond(24)
+    stage.SetFramesPerSecond(24)
+    stage.DefinePrim("/Crowd", "Xform")
+    for i in range(count):
+        prim = stage.DefinePrim(f"/Crowd/c{i}")  # untyped: the reference's SkelRoot type composes
+        prim.GetReferences().AddReference("arm.usda")
+        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="crowd").Set(Gf.Vec3d(spacing * i, 0.5 * i, 0.0))
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("method,clip_frames", [("attach", None), ("lbs", 0), ("dqs", 7)])
+def test_a_crowd_bakes_every_mesh_of_every_character(tmp_path, method, clip_frames):
+    path = crowd(tmp_path, 5)
+    report = bake(path, str(tmp_path / "crowd.usdc"), method=method, clip_frames=clip_frames, device="cpu")
+    single = bake(str(tmp_path / "arm.usda"), str(tmp_path / "single.usdc"), method=method, device="cpu")
+    assert len(report.meshes) == 5 * len(single.meshes)
+    assert report.point_count == 5 * single.point_count and report.sample_count == single.sample_count
+    baked, alone = Usd.Stage.Open(str(tmp_path / "crowd.usdc")), Usd.Stage.Open(str(tmp_path / "single.usdc"))
+    for entry in single.meshes:
+        reference = alone.GetPrimAtPath(entry["path"]).GetAttribute("points")
+        times = reference.GetTimeSamples()
+        relative = entry["path"][len("/TwistingArm"):]
+        for i in range(5):
+            prim = baked.GetPrimAtPath(f"/Crowd/c{i}{relative}")
+            assert prim.GetRelationship("skel:skeleton").GetTargets() == []  # skinning off: never twice
+            points = prim.GetAttribute("points")
+            assert list(points.GetTimeSamples()) == list(times)
+            worst = max(np.abs(np.array(points.Get(t)) - np.array(reference.Get(t))).max() for t in times)
+            assert worst <= CROWD_ATOL, (prim.GetPath(), worst)
+    # World space: each character where its reference put it.
+    cache = UsdGeom.XformCache(Usd.TimeCode(12.0))
+    first = baked.GetPrimAtPath("/Crowd/c0/Arm")
+    last = baked.GetPrimAtPath("/Crowd/c4/Arm")
+    shift = np.array(cache.GetLocalToWorldTransform(last))[3, :3] - np.array(cache.GetLocalToWorldTransform(first))[3, :3]
+    np.testing.assert_allclose(shift, [40.0, 2.0, 0.0], atol=1e-9)
