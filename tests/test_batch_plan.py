@@ -103,3 +103,16 @@ def test_openjd_template_validates_and_is_written_atomically(arm_folder):
     broken = dict(template, steps=[dict(template["steps"][1], name="")])
     with pytest.raises(InputError, match="does not validate"):
         validate_template(broken)
+
+
+def test_openjd_python_option(arm_folder, capsys):
+    from warpdeform.cli import main
+
+    path = manifest_file(arm_folder, "[[shots]]\nname = 'a'\ninput = 'arm.usda'\noutput = 'a.usdc'\nmethod = 'lbs'\n")
+    assert main(["batch", str(path), "--emit-openjd", str(arm_folder / "farm"), "--openjd-python", "/opt/py/bin/python3",
+                 "--quiet"]) == 0
+    template = json.loads((arm_folder / "farm" / "template.json").read_text())
+    assert {step["script"]["actions"]["onRun"]["command"] for step in template["steps"]} == {"/opt/py/bin/python3"}
+    assert [step["name"] for step in template["steps"]] == ["Bake a", "Assemble a"]  # lbs: no bind step
+    assert main(["batch", str(path), "--openjd-python", "/opt/py/bin/python3"]) == 2
+    assert "--openjd-python names the interpreter of an --emit-openjd template" in capsys.readouterr().err

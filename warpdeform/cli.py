@@ -415,6 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="retries of a task that failed for a reason other than bad input")
     batch.add_argument("--emit-openjd", metavar="DIR", type=_nonempty,
                        help="write an Open Job Description template (and its params.json) into DIR instead of running")
+    batch.add_argument("--openjd-python", metavar="PATH", type=_nonempty, default=None,
+                       help="with --emit-openjd: the Python the farm's tasks run warpdeform with; default: this one")
     batch.add_argument("--shot", metavar="NAME", type=_nonempty, help="run this shot only (a farm task's entry point)")
     task = batch.add_mutually_exclusive_group()
     task.add_argument("--chunk", metavar="K", type=int, help="with --shot: bake chunk K only (0-based)")
@@ -473,6 +475,8 @@ def _batch(args) -> int:
     manifest = load_manifest(args.manifest)
     if (args.chunk is not None or args.assemble or args.bind_only) and args.shot is None:
         raise InputError("--chunk, --assemble and --bind-only need --shot NAME")
+    if args.openjd_python is not None and args.emit_openjd is None:
+        raise InputError("--openjd-python names the interpreter of an --emit-openjd template")
     if args.gpus_per_worker and args.local is None:
         raise InputError("--gpus-per-worker describes the workers --local starts; a --scheduler's workers declare their own")
     if args.emit_openjd is not None:
@@ -481,7 +485,7 @@ def _batch(args) -> int:
 
         chunk_frames = args.chunk_frames or manifest.chunk_frames or DEFAULT_CHUNK_FRAMES
         plans = [plan_shot(shot, chunk_frames) for shot in manifest.shots if args.shot in (None, shot.name)]
-        written = write_openjd(manifest, plans, chunk_frames, args.emit_openjd)
+        written = write_openjd(manifest, plans, chunk_frames, args.emit_openjd, python=args.openjd_python)
         if args.json:
             print(json.dumps(written, indent=2))
         elif not args.quiet:
