@@ -336,3 +336,21 @@ def test_batch_of_the_shared_assets_equals_their_bakes(tmp_path, asset, method):
     assert len(report.shots[0]["chunks"]) > 1
     bake(path, str(tmp_path / "single.usdc"), method=method, device="cpu")
     assert assert_same_samples(tmp_path / "out.usdc", tmp_path / "single.usdc") >= 3
+
+
+def test_assemble_removes_the_temporaries_of_killed_chunk_tasks(shots):
+    """A chunk task killed while writing leaves its temporary; the shot's assemble removes it once every
+    clip is in place (a live writer's would stay)."""
+    from warpdeform.files import temporary_path
+
+    _, manifest = shots
+    plan = plan_shot(load_manifest(manifest).shots[1], 10)
+    clips = os.path.dirname(chunk_path(plan, 0))
+    os.makedirs(clips)
+    dead = temporary_path(chunk_path(plan, 2), pid=2**22 + 12345)  # no such process
+    alive = temporary_path(chunk_path(plan, 3))  # this process: alive
+    for path in (dead, alive):
+        with open(path, "w") as stream:
+            stream.write("partial")
+    assert not batch(manifest, only_shot="b").failed
+    assert not os.path.exists(dead) and os.path.exists(alive)

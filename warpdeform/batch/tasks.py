@@ -265,10 +265,15 @@ def _write_output(plan: ShotPlan, paths: list[str], fingerprint: str) -> None:
 
 def _remove_unreferenced(plan: ShotPlan, paths: list[str], fingerprint: str) -> None:
     """Remove the clip folder's files that the new output does not use (older chunks and stitched layers,
-    attempt markers); temporaries of running writers are left to their owners."""
+    attempt markers) and the temporaries that chunk tasks killed on this host left (a task rerun
+    elsewhere never removes them itself); temporaries of running writers are left to their owners."""
+    from warpdeform.files import remove_stale_temporaries
     from warpdeform.usd.clips import clip_folder
 
     folder = clip_folder(plan.shot.output)
+    for path in [*paths, binding_path(plan)]:
+        if path is not None:
+            remove_stale_temporaries(path)
     keep = {os.path.basename(p) for p in paths}
     if binding_path(plan) is not None:
         keep.add(os.path.basename(binding_path(plan)))
