@@ -103,7 +103,7 @@ def test_batch_in_process_equals_the_single_bakes_and_a_bad_shot_fails_alone(sho
     assert by_name["a"]["status"] == by_name["b"]["status"] == "done"
     assert by_name["bad"]["status"] == "failed" and "missing.usda: no such file" in by_name["bad"]["reason"]
     assert len(by_name["a"]["chunks"]) == 10 and len(by_name["b"]["chunks"]) == 5
-    assert all(not c["skipped"] and c["attempts"] == 1 for c in by_name["a"]["chunks"])
+    assert all(not c["skipped"] and c["attempts"] == 1 and c["retries"] == 0 for c in by_name["a"]["chunks"])
     assert report["point_samples"] == sum(s["samples"] * s["points"] for s in report["shots"] if s["status"] == "done")
     single_bakes(folder)
     assert assert_same_samples(folder / "out" / "a.baked.usdc", folder / "single_a.usdc") >= 6

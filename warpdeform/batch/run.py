@@ -45,7 +45,7 @@ class BatchReport:
 
     ``shots``: per shot ``name``, ``input``, ``output``, ``status`` (``done``, ``failed``), ``reason`` (a
     failure's one line), ``samples``, ``points``, ``chunks`` (per chunk ``chunk``, ``worker``,
-    ``device``, ``seconds``, ``point_samples``, ``skipped``, ``attempts``), ``binding`` (the bind task's
+    ``device``, ``seconds``, ``point_samples``, ``skipped``, ``attempts``, ``retries``), ``binding`` (the bind task's
     ``path``, ``seconds``, ``skipped``), ``assemble`` (its worker and seconds)."""
 
     manifest: str

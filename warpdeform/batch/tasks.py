@@ -131,7 +131,8 @@ def run_chunk(plan: ShotPlan, index: int, device: str | None = None, binding: di
     """Bake chunk ``index`` of ``plan`` into its clip (or reuse the clip already there). ``binding``: the
     shot's :func:`bind_shot` record (None: the chunk makes sure of it itself, as a farm task does).
     Returns the chunk's record: ``shot``, ``chunk``, ``status`` (``done`` / ``failed``), ``reason``,
-    ``skipped``, ``worker``, ``device``, ``seconds``, ``point_samples``, ``attempts``, ``path``."""
+    ``skipped``, ``worker``, ``device``, ``seconds``, ``point_samples``, ``attempts`` (times the task ran,
+    this one included) and ``retries`` (``attempts`` - 1), ``path``."""
     from warpdeform.jobs.bake import bake
 
     started = _time.perf_counter()
@@ -139,7 +140,7 @@ def run_chunk(plan: ShotPlan, index: int, device: str | None = None, binding: di
     path = chunk_path(plan, index)
     record = {"shot": shot.name, "chunk": index, "status": "done", "reason": "", "skipped": False,
               "worker": _worker(), "device": "", "seconds": 0.0, "point_samples": plan.point_count * len(chunk.times),
-              "attempts": 1, "path": path}
+              "attempts": 1, "retries": 0, "path": path}
     if _recorded_fingerprint(path) == chunk.fingerprint:
         record["skipped"] = True
         record["seconds"] = _time.perf_counter() - started
@@ -153,6 +154,7 @@ def run_chunk(plan: ShotPlan, index: int, device: str | None = None, binding: di
             stream.write(f"{record['worker']}\n")
         with open(attempts, encoding="utf-8") as stream:
             record["attempts"] = sum(1 for _ in stream)
+        record["retries"] = record["attempts"] - 1
     except OSError as error:
         record.update(status="failed", reason=f"shot {shot.name}: {os.path.dirname(path)}: cannot write the clips "
                                               f"there ({error.strerror})")
