@@ -186,22 +186,11 @@ def crowd_stage(folder: str, count: int) -> str:
     SkelRoot, skeleton and animation), with the arm's 48-frame range."""
     import shutil
 
-    from pxr import Gf, UsdGeom
+    from warpdeform.usd import author_crowd_stage
 
     shutil.copy(example_path(), os.path.join(folder, "crowd_arm.usda"))
     path = os.path.join(folder, f"crowd{count}.usda")
-    stage = Usd.Stage.CreateNew(path)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(48)
-    stage.SetTimeCodesPerSecond(24)
-    stage.SetFramesPerSecond(24)
-    stage.DefinePrim("/Crowd", "Xform")
-    for i in range(count):
-        prim = stage.DefinePrim(f"/Crowd/c{i:03d}")  # untyped: the reference's SkelRoot type composes
-        prim.GetReferences().AddReference("crowd_arm.usda")
-        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="crowd").Set(Gf.Vec3d(10.0 * i, 0.0, 0.0))
-    stage.GetRootLayer().Save()
+    author_crowd_stage(path, "crowd_arm.usda", count)
     return path
 
 

@@ -7,10 +7,11 @@ import shutil
 
 import numpy as np
 import pytest
-from pxr import Gf, Usd, UsdGeom
+from pxr import Usd, UsdGeom
 
 from warpdeform.cli import example_path
 from warpdeform.jobs.bake import bake
+from warpdeform.usd import author_crowd_stage
 
 CROWD_ATOL = 1e-9
 """Mesh-space points of a referenced character against the same character baked alone: the two stages
@@ -18,21 +19,10 @@ differ only by the reference's parent translation, which the skeleton-to-mesh tr
 float64 (measured: at most 1.2e-15 scene units, on coordinates next to zero)."""
 
 
-def crowd(folder, count: int, spacing: float = 10.0) -> str:
+def crowd(folder, count: int) -> str:
     shutil.copy(example_path(), folder / "arm.usda")
     path = str(folder / f"crowd{count}.usda")
-    stage = Usd.Stage.CreateNew(path)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(48)
-    stage.SetTimeCodesPerSecond(24)
-    stage.SetFramesPerSecond(24)
-    stage.DefinePrim("/Crowd", "Xform")
-    for i in range(count):
-        prim = stage.DefinePrim(f"/Crowd/c{i}")  # untyped: the reference's SkelRoot type composes
-        prim.GetReferences().AddReference("arm.usda")
-        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="crowd").Set(Gf.Vec3d(spacing * i, 0.5 * i, 0.0))
-    stage.GetRootLayer().Save()
+    author_crowd_stage(path, "arm.usda", count, offset=(10.0, 0.5, 0.0))
     return path
 
 

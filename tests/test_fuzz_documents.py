@@ -25,10 +25,11 @@ import shutil
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
-from pxr import Gf, Sdf, Usd, UsdGeom
+from pxr import Usd
+from test_pose_cli import arm_files  # noqa: F401 (fixture)
 from usd_checks import file_hash
 
-from warpdeform.cli import example_path, main
+from warpdeform.cli import main
 
 pytestmark = pytest.mark.fuzz
 
@@ -41,33 +42,20 @@ ODD_VALUES = [None, "", "abc", -1, 0, 1, 2.5, -1e308, 1e308, math.nan, math.inf,
 
 
 @pytest.fixture(scope="module")
-def arm_shot(tmp_path_factory):
-    """``arm.usda`` (the packaged arm) and ``shot.usda`` over it with a Camera prim ``/Cam``; a valid stroke
-    document (a surface operation over the arm's upper contour, then a pose operation) and a valid
-    manifest."""
-    folder = tmp_path_factory.mktemp("fuzz_documents")
-    shutil.copy(example_path(), folder / "arm.usda")
-    layer = Sdf.Layer.CreateNew(str(folder / "shot.usda"))
-    layer.subLayerPaths.append("arm.usda")
-    layer.Save()
-    stage = Usd.Stage.Open(str(folder / "shot.usda"))
-    camera = UsdGeom.Camera.Define(stage, "/Cam")
-    camera.AddTranslateOp().Set(Gf.Vec3d(2.3, 12.0, 22.0))
-    camera.GetFocalLengthAttr().Set(35.0)
-    camera.GetHorizontalApertureAttr().Set(36.0)
-    camera.GetVerticalApertureAttr().Set(20.25)
-    stage.GetRootLayer().Save()
-    stroke = [[302.5, 165.0], [309.5, 164.1], [317.5, 162.5], [324.5, 162.0], [331.5, 162.5], [339.5, 165.1],
-              [346.5, 167.0]]
-    # The pose operation's strokes: the arm's joints projected at rest and at a target pose (as
-    # tests/test_pose_cli.py draws them).
+def arm_shot(arm_files):
+    """tests/test_pose_cli.py's ``arm.usda`` and ``shot.usda`` (the packaged arm under a Camera prim
+    ``/Cam``); a valid stroke document (a surface operation over the arm's upper contour, then a pose
+    operation) and a valid manifest."""
     from test_sketch_pose import ARM_ANGLES, TIME, drawn, target_pose
 
-    from warpdeform.sketch.document import SketchScene
     from warpdeform.usd import read_camera
 
-    view = read_camera(stage, "/Cam", 640, 360, time=TIME)
-    scene = SketchScene(str(folder / "arm.usda"), device="cpu")
+    folder = arm_files["folder"]
+    stroke = [[302.5, 165.0], [309.5, 164.1], [317.5, 162.5], [324.5, 162.0], [331.5, 162.5], [339.5, 165.1],
+              [346.5, 167.0]]
+    # The pose operation's strokes: the arm's joints projected at rest and at a target pose, at 640x360.
+    view = read_camera(Usd.Stage.Open(str(arm_files["shot"])), "/Cam", 640, 360, time=TIME)
+    scene = arm_files["scene"]
     rest_px, _ = view.project(scene.joint_world(scene.input_pose(TIME), TIME))
     target_px, _ = view.project(scene.joint_world(target_pose(scene, ARM_ANGLES), TIME))
     document = {

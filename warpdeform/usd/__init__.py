@@ -14,7 +14,7 @@ it), ``layers`` (the layer writers and their atomic save), ``author`` (synthetic
 ``warpdeform.sketch.camera``).
 """
 
-from warpdeform.usd.author import author_skinned_stage
+from warpdeform.usd.author import author_crowd_stage, author_skinned_stage
 from warpdeform.usd.camera import read_camera
 from warpdeform.usd.edits import EDITS_ATTRIBUTE, read_mesh_edits, read_surface_edits, write_surface_edits
 from warpdeform.usd.layers import OUTPUT_EXTENSIONS, BakeLayerWriter, BindingLayerWriter
@@ -38,6 +38,7 @@ __all__ = [
     "BindingLayerWriter",
     "SkelStage",
     "StageInfo",
+    "author_crowd_stage",
     "author_skinned_stage",
     "open_stage",
     "parse_frame_spec",

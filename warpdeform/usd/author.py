@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
-__all__ = ["author_skinned_stage"]
+__all__ = ["author_crowd_stage", "author_skinned_stage"]
 
 
 def _set_xform(prim: Usd.Prim, matrix: np.ndarray | None) -> None:
@@ -122,4 +122,26 @@ def author_skinned_stage(
         )
         geom_bind = spec.get("geom_bind", np.eye(4))
         binding.CreateGeomBindTransformAttr(Gf.Matrix4d(np.asarray(geom_bind, np.float64).tolist()))
+    stage.GetRootLayer().Save()
+
+
+def author_crowd_stage(path: str, character: str, count: int, *, offset=(10.0, 0.0, 0.0),
+                       time_range: tuple[float, float] = (1.0, 48.0), time_codes_per_second: float = 24.0,
+                       up_axis: str = "Y") -> None:
+    """Author a crowd: ``/Crowd/c<i>`` for i < ``count``, each an untyped prim referencing the default prim
+    of ``character`` (a path as the new layer should store it, e.g. relative to ``path``) and translated
+    by ``i * offset`` (so each is its own SkelRoot, skeleton and animation, where its reference puts it).
+    The stage gets ``time_range`` and ``time_codes_per_second`` (frames per second the same)."""
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, up_axis)
+    stage.SetStartTimeCode(time_range[0])
+    stage.SetEndTimeCode(time_range[1])
+    stage.SetTimeCodesPerSecond(time_codes_per_second)
+    stage.SetFramesPerSecond(time_codes_per_second)
+    stage.DefinePrim("/Crowd", "Xform")
+    width = len(str(max(count - 1, 0)))
+    for i in range(count):
+        prim = stage.DefinePrim(f"/Crowd/c{i:0{width}d}")  # untyped: the reference's SkelRoot type composes
+        prim.GetReferences().AddReference(character)
+        UsdGeom.Xformable(prim).AddTranslateOp(opSuffix="crowd").Set(Gf.Vec3d(*(float(c) * i for c in offset)))
     stage.GetRootLayer().Save()
