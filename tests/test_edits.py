@@ -145,7 +145,7 @@ def test_weighted_frames_match_numpy(method, stretch):
 @pytest.mark.parametrize("overlap", [False, True])
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
 def test_weighted_apply_kernels_match_numpy(method, overlap):
-    """Verify apply_lbs_surface_edits_kernel / apply_dqs_surface_edits_kernel (the frame blended inside the
+    """Verify make_weighted_frame_kernels' apply kernel for lbs and dqs (the frame blended inside the
     apply, through SurfaceEdits) and, for overlapping edits, the frame pass then apply_surface_edits_kernel,
     add w L (R delta) with R the float64 NumPy frame, and touch nothing else."""
     skeleton, mesh = _chain()

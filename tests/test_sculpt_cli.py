@@ -15,7 +15,7 @@ import os
 import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom
-from test_pose_cli import SKELETON, arm_document, arm_files, file_digest, write_doc  # noqa: F401 (fixture)
+from test_pose_cli import _drop, _set, arm_document, arm_files, file_digest, write_doc  # noqa: F401 (fixture)
 from test_sketch_pose import TIME
 from tolerances import EXACT, SURFACE_SILHOUETTE_MAX_PX, SURFACE_SILHOUETTE_MEAN_PX
 
@@ -190,24 +190,6 @@ def test_edits_stack_over_a_sculpted_layer(arm_files, tmp_path, capsys):
     status, out, err = run("sculpt", [first, "--strokes", doc, "-o", tmp_path / "again.usda"], capsys)
     assert status == 2 and "operations[0].options.layer.name" in err and "already holds an edit named 'bump'" in err
     assert not (tmp_path / "again.usda").exists()
-
-
-def _set(path, value):
-    def edit(doc):
-        node = doc
-        for key in path[:-1]:
-            node = node[key]
-        node[path[-1]] = value
-    return edit
-
-
-def _drop(path):
-    def edit(doc):
-        node = doc
-        for key in path[:-1]:
-            node = node[key]
-        del node[path[-1]]
-    return edit
 
 
 OPTIONS = ["operations", 0, "options"]

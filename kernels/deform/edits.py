@@ -10,12 +10,15 @@ vertex once, so every thread writes its own point; edits are launched one after 
 The frame of a weight-based deformer is a blend of its joints' rotations, without their scale/shear:
 for LBS the normalised weighted sum of the joints' rotation quaternions (``pose_joint_rotation_kernel``:
 the polar rotation of each joint's 3x3 skinning matrix, once per joint and frame), signs aligned to the
-vertex's largest-weight joint as UsdSkel's DQS aligns them (``lbs_vertex_rotation_kernel``); for DQS the
-normalised real part of its dual-quaternion blend (``dqs_vertex_rotation_kernel``). The LBS frame blends
+vertex's largest-weight joint as UsdSkel's DQS aligns them (``lbs_vertex_rotation``); for DQS the
+normalised real part of its dual-quaternion blend (``dqs_vertex_rotation``); the kernels that write
+or apply them come from :func:`make_weighted_frame_kernels`. The LBS frame blends
 quaternions rather than taking the polar rotation of each vertex's blended matrix: the same rotation for
 a vertex of one joint, within a fraction of a degree of it elsewhere, at a fifth of the cost (a Newton
 polar iteration per vertex cost 0.7x the LBS itself).
 """
+
+import functools
 
 import warp as wp
 
@@ -123,42 +126,6 @@ def lbs_vertex_rotation(
     return rotation
 
 
-@wp.kernel
-def lbs_vertex_rotation_kernel(
-    first: int,
-    vertex_ids: wp.array[wp.int32],
-    influence_joint: wp.array2d[wp.int32],
-    influence_weight: wp.array2d[float],
-    joint_rotation: wp.array[wp.quat],
-    # outputs
-    vertex_rotation: wp.array[wp.quat],
-):
-    i = vertex_ids[first + wp.tid()]
-    vertex_rotation[i] = lbs_vertex_rotation(influence_joint, influence_weight, joint_rotation, i)
-
-
-@wp.kernel
-def apply_lbs_surface_edits_kernel(
-    first_edit: int,
-    edit_vertex: wp.array[wp.int32],
-    edit_offset: wp.array[wp.vec3],
-    weight: float,
-    influence_joint: wp.array2d[wp.int32],
-    influence_weight: wp.array2d[float],
-    joint_rotation: wp.array[wp.quat],
-    output_transform: wp.mat44,
-    # outputs
-    points: wp.array[wp.vec3],
-):
-    # apply_surface_edits_kernel with the LBS frame computed in place: one pass over the edit's vertices
-    # instead of a frame pass and an apply pass (the frame costs about what the apply does).
-    k = first_edit + wp.tid()
-    v = edit_vertex[k]
-    rotation = lbs_vertex_rotation(influence_joint, influence_weight, joint_rotation, v)
-    turned = wp.quat_rotate(rotation, edit_offset[k])
-    points[v] = points[v] + weight * wp.transform_vector(output_transform, turned)
-
-
 @wp.func
 def dqs_vertex_rotation(
     influence_joint: wp.array2d[wp.int32],
@@ -189,36 +156,53 @@ def dqs_vertex_rotation(
     return rotation
 
 
-@wp.kernel
-def dqs_vertex_rotation_kernel(
-    first: int,
-    vertex_ids: wp.array[wp.int32],
-    influence_joint: wp.array2d[wp.int32],
-    influence_weight: wp.array2d[float],
-    joint_real: wp.array(dtype=FloatQuat),
-    # outputs
-    vertex_rotation: wp.array[wp.quat],
-):
-    i = vertex_ids[first + wp.tid()]
-    vertex_rotation[i] = dqs_vertex_rotation(influence_joint, influence_weight, joint_real, i)
+@functools.cache
+def make_weighted_frame_kernels(method: str):
+    """The two kernels of a weight-based deformer's edit frames, ``method`` ``"lbs"`` or ``"dqs"``
+    (module docstring): ``weighted_vertex_rotation_kernel`` writes the frames of listed vertices;
+    ``apply_weighted_surface_edits_kernel`` is ``apply_surface_edits_kernel`` with the frame blended in
+    place (one pass over an edit's vertices instead of a frame pass and an apply pass: the frame costs
+    about what the apply does). ``joints``: the LBS joints' rotations (wp.quat) or the DQS real parts
+    (FloatQuat, as the DQS deformer keeps them). Cached: each is built once."""
+    lbs = method == "lbs"
 
+    @wp.kernel(module="unique", enable_backward=False)
+    def weighted_vertex_rotation_kernel(
+        first: int,
+        vertex_ids: wp.array[wp.int32],
+        influence_joint: wp.array2d[wp.int32],
+        influence_weight: wp.array2d[float],
+        joints: wp.array(dtype=FloatQuat),
+        # outputs
+        vertex_rotation: wp.array[wp.quat],
+    ):
+        i = vertex_ids[first + wp.tid()]
+        if wp.static(lbs):
+            vertex_rotation[i] = lbs_vertex_rotation(influence_joint, influence_weight, joints, i)
+        else:
+            vertex_rotation[i] = dqs_vertex_rotation(influence_joint, influence_weight, joints, i)
 
-@wp.kernel
-def apply_dqs_surface_edits_kernel(
-    first_edit: int,
-    edit_vertex: wp.array[wp.int32],
-    edit_offset: wp.array[wp.vec3],
-    weight: float,
-    influence_joint: wp.array2d[wp.int32],
-    influence_weight: wp.array2d[float],
-    joint_real: wp.array(dtype=FloatQuat),
-    output_transform: wp.mat44,
-    # outputs
-    points: wp.array[wp.vec3],
-):
-    # apply_surface_edits_kernel with the DQS frame computed in place (see apply_lbs_surface_edits_kernel).
-    k = first_edit + wp.tid()
-    v = edit_vertex[k]
-    rotation = dqs_vertex_rotation(influence_joint, influence_weight, joint_real, v)
-    turned = wp.quat_rotate(rotation, edit_offset[k])
-    points[v] = points[v] + weight * wp.transform_vector(output_transform, turned)
+    @wp.kernel(module="unique", enable_backward=False)
+    def apply_weighted_surface_edits_kernel(
+        first_edit: int,
+        edit_vertex: wp.array[wp.int32],
+        edit_offset: wp.array[wp.vec3],
+        weight: float,
+        influence_joint: wp.array2d[wp.int32],
+        influence_weight: wp.array2d[float],
+        joints: wp.array(dtype=FloatQuat),
+        output_transform: wp.mat44,
+        # outputs
+        points: wp.array[wp.vec3],
+    ):
+        k = first_edit + wp.tid()
+        v = edit_vertex[k]
+        rotation = wp.quat_identity()
+        if wp.static(lbs):
+            rotation = lbs_vertex_rotation(influence_joint, influence_weight, joints, v)
+        else:
+            rotation = dqs_vertex_rotation(influence_joint, influence_weight, joints, v)
+        turned = wp.quat_rotate(rotation, edit_offset[k])
+        points[v] = points[v] + weight * wp.transform_vector(output_transform, turned)
+
+    return weighted_vertex_rotation_kernel, apply_weighted_surface_edits_kernel

@@ -33,11 +33,8 @@ from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeform
 from warpdeform.device import RangeLaunch, to_device, to_host, warp_mat44
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.edits import (
-    apply_dqs_surface_edits_kernel,
-    apply_lbs_surface_edits_kernel,
     apply_surface_edits_kernel,
-    dqs_vertex_rotation_kernel,
-    lbs_vertex_rotation_kernel,
+    make_weighted_frame_kernels,
     pose_joint_rotation_kernel,
 )
 
@@ -131,7 +128,7 @@ def vertex_rotation_command(deformer: Deformer, vertex_ids: wp.array) -> tuple[R
         identity = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (deformer.vertex_count, 1))
         rotations = deformer.__dict__["_edit_rotations"] = to_device(identity, wp.quat, device)
     joint_step, joints = _joint_frames(deformer)
-    kernel = lbs_vertex_rotation_kernel if isinstance(deformer, LinearBlendDeformer) else dqs_vertex_rotation_kernel
+    kernel, _ = make_weighted_frame_kernels(deformer.method)
     command = RangeLaunch(kernel, vertex_ids.shape[0],
                           inputs=[vertex_ids, deformer._influence_joint, deformer._influence_weight, joints],
                           outputs=[rotations], device=device)
@@ -243,8 +240,8 @@ class SurfaceEdits:
     union of the edited vertices, then one
     :func:`~warpdeform.kernels.deform.edits.apply_surface_edits_kernel` per layer; or, for ``lbs`` /
     ``dqs`` edits that barely overlap (:data:`FUSED_OVERLAP`, :attr:`fused`), the joints' rotations (LBS)
-    and one apply per layer that blends each vertex's frame in place (``apply_lbs_surface_edits_kernel``,
-    ``apply_dqs_surface_edits_kernel``). :meth:`apply` replays them
+    and one apply per layer that blends each vertex's frame in place
+    (:func:`~warpdeform.kernels.deform.edits.make_weighted_frame_kernels`). :meth:`apply` replays them
     with the frame's weights and transform, skipping layers of weight 0; no device allocation per frame.
     """
 
@@ -272,8 +269,7 @@ class SurfaceEdits:
         self.fused = not isinstance(deformer, AttachmentDeformer) and listed <= FUSED_OVERLAP * len(union)
         if self.fused:
             self._frames, joints = _joint_frames(deformer)
-            kernel = (apply_lbs_surface_edits_kernel if isinstance(deformer, LinearBlendDeformer)
-                      else apply_dqs_surface_edits_kernel)
+            _, kernel = make_weighted_frame_kernels(deformer.method)
             frame_inputs = [deformer._influence_joint, deformer._influence_weight, joints]
         else:
             self._union = to_device(union, wp.int32, device)
