@@ -96,25 +96,23 @@ def local_cluster(workers: int, *, gpus_per_worker: int = 0):
 
 
 def check_shot_output(shot, *, force: bool) -> None:
-    """Refuse a shot's output before any of its tasks run: a wrong extension, the input itself, a folder,
-    or an existing layer that no batch wrote (unless ``force``; a batch's own output is replaced, which
-    is how a batch resumes). The output's folder may be missing: the tasks create it.
+    """Refuse a shot's output before any of its tasks run: what the bake refuses
+    (:func:`~warpdeform.jobs.common.check_output_path`: extension, the input itself, a folder, a folder
+    not writable), or an existing layer that no batch wrote (unless ``force``; a batch's own output is
+    replaced, which is how a batch resumes). The output's folder may be missing: the tasks create it.
 
     Raises:
         InputError: naming the shot and the output.
     """
     from warpdeform.batch.tasks import recorded_batch
-    from warpdeform.usd.layers import OUTPUT_EXTENSIONS
+    from warpdeform.jobs.common import check_output_path
 
-    where = f"shot {shot.name}: {shot.output}"
-    if os.path.splitext(shot.output)[1].lower() not in OUTPUT_EXTENSIONS:
-        raise InputError(f"{where}: the output must end in {', '.join(OUTPUT_EXTENSIONS)}")
-    if os.path.exists(shot.input) and os.path.exists(shot.output) and os.path.samefile(shot.input, shot.output):
-        raise InputError(f"{where}: is the shot's input")
-    if os.path.isdir(shot.output):
-        raise InputError(f"{where}: is a folder")
+    try:
+        check_output_path(shot.input, shot.output, force=True, folder_may_be_missing=True)
+    except InputError as error:
+        raise InputError(f"shot {shot.name}: {error}") from None
     if os.path.exists(shot.output) and not force and recorded_batch(shot.output) is None:
-        raise InputError(f"{where}: exists and no batch wrote it (use --force to replace it)")
+        raise InputError(f"shot {shot.name}: {shot.output}: exists and no batch wrote it (use --force to replace it)")
 
 
 def _plan(manifest: Manifest, chunk_frames: int, only: str | None, force: bool = False

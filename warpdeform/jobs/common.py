@@ -106,7 +106,8 @@ def progress_bar(enabled: bool, total: int, description: str, unit: str):
 
 
 def check_output_path(input_path: str | None, output_path: str, *, force: bool,
-                      extensions: tuple[str, ...] = OUTPUT_EXTENSIONS, option: str | None = None) -> str:
+                      extensions: tuple[str, ...] = OUTPUT_EXTENSIONS, option: str | None = None,
+                      folder_may_be_missing: bool = False) -> str:
     """Validate where a job may write (a layer, or with ``extensions`` a picture), before any work.
     Returns the absolute output path.
 
@@ -116,6 +117,8 @@ def check_output_path(input_path: str | None, output_path: str, *, force: bool,
         force: an existing output may be replaced.
         extensions: the extensions the output may end in (lower case).
         option: the option that named the output (``--sheet``), to prefix the messages with.
+        folder_may_be_missing: a missing output folder is not refused (a job that creates it: a batch's
+            tasks); an existing one must still be writable.
 
     Raises:
         InputError: empty, wrong extension, output equals input, exists without ``force``, a folder, or
@@ -138,6 +141,8 @@ def check_output_path(input_path: str | None, output_path: str, *, force: bool,
         raise InputError(f"{named}: already exists (use --force to replace it)")
     folder = os.path.dirname(output)
     if not os.path.isdir(folder):
+        if folder_may_be_missing and not os.path.exists(folder):
+            return output
         raise InputError(f"{named}: the output folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise InputError(f"{named}: the output folder {folder} is not writable")
