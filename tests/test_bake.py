@@ -222,7 +222,7 @@ def test_cpu_extent_parts_fold_to_the_atomic_kernels_bits():
         got = MeshGeometry(mesh, device, with_normals=False).extent(on_device)
         low = wp.array(np.full((1, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
         high = wp.array(np.full((1, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
-        wp.launch(compute_extent_kernel, dim=-(-count // _EXTENT_CHUNK), inputs=[on_device, _EXTENT_CHUNK],
+        wp.launch(compute_extent_kernel, dim=(1, -(-count // _EXTENT_CHUNK)), inputs=[on_device, count, _EXTENT_CHUNK],
                   outputs=[low, high], device=device)
         expected = np.stack([low.numpy()[0], high.numpy()[0]]).astype(np.float32)
         assert got.tobytes() == expected.tobytes(), (count, got, expected)

@@ -16,7 +16,7 @@ from reference_dqs import usdskel_joint_dual_quaternions, usdskel_skin_points_dq
 from tolerances import HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, USDSKEL_PARITY_RELATIVE
 
 from warpdeform import bake, make_deformer
-from warpdeform.device import warp_mat44
+from warpdeform.device import column_matrices
 from warpdeform.kernels.deform.skinning import skin_dqs_kernel
 from warpdeform.kernels.rig.pose import pose_dual_quaternion_kernel
 from warpdeform.rig import dual_quaternion_pose
@@ -167,7 +167,7 @@ def test_pose_kernel_matches_reference(device, case):
     stretch = wp.empty(n, dtype=wp.mat33, device=device)
     flag = wp.zeros(1, dtype=wp.int32, device=device)
     wp.launch(
-        pose_dual_quaternion_kernel, dim=n,
+        pose_dual_quaternion_kernel, dim=(1, n),
         inputs=[wp.array(np.ascontiguousarray(np.swapaxes(pose, -1, -2)), dtype=wp.mat44d, device=device),
                 wp.array(np.ascontiguousarray(np.swapaxes(skeleton.joint_bind_inverse, -1, -2)), dtype=wp.mat44d,
                          device=device), 1e-6],
@@ -194,13 +194,14 @@ def test_skin_kernel_matches_reference(device, case):
     expected = usdskel_skin_points_dqs(mesh.points, xforms, mesh.joint_indices, mesh.joint_weights).astype(np.float64)
     out = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=mesh.point_count,
+        skin_dqs_kernel, dim=(1, mesh.point_count),
         inputs=[0, wp.array(mesh.points, dtype=wp.vec3, device=device),
                 wp.array(mesh.joint_indices, dtype=wp.int32, device=device),
                 wp.array(mesh.joint_weights, dtype=float, device=device),
                 wp.array(_xyzw(real), dtype=wp.quatd, device=device), wp.array(_xyzw(dual), dtype=wp.quatd, device=device),
                 wp.array(np.ascontiguousarray(np.swapaxes(scale, -1, -2)), dtype=wp.mat33, device=device),
-                wp.array([int(has_scale)], dtype=wp.int32, device=device), warp_mat44(np.eye(4))],
+                wp.array([int(has_scale)], dtype=wp.int32, device=device), len(real),
+                wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device)],
         outputs=[out], device=device,
     )
     np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)

@@ -15,7 +15,7 @@ from reference_deform import (
 from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends, skinning_matrices
 from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
 
-from warpdeform.device import column_matrices, launch_range, warp_mat44
+from warpdeform.device import column_matrices, launch_range
 from warpdeform.kernels.binding.projection import project_closest_bone_kernel
 from warpdeform.kernels.deform.attach import make_deform_attachment_kernel
 from warpdeform.kernels.deform.geometry import (
@@ -110,14 +110,15 @@ def test_project_closest_bone_kernel_ties(device):
     np.testing.assert_array_equal(t_out.numpy(), [0.0, 1.0, 1.0, 1.0])
 
 
-def _rigid_attachment_inputs(rng, n, b, device):
-    """Inputs of deform_attachment_kernel for random bones with smoothing and twist split off."""
+def _rigid_attachment_inputs(rng, n, b, device, frames=1):
+    """Inputs of deform_attachment_kernel for random bones with smoothing and twist split off, posed at
+    ``frames`` frames of a block (data's head, tail and rotation: (frames, b, ...))."""
     from warpdeform.device_model import put_binding, put_bones
     from warpdeform.kernels.deform.attach import AttachmentJoints, AttachmentOptions
     from warpdeform.types import Bones
 
-    head, tail = rng.normal(size=(b, 3)), rng.normal(size=(b, 3))
-    rotation = _random_quats(rng, b)
+    head, tail = rng.normal(size=(frames, b, 3)), rng.normal(size=(frames, b, 3))
+    rotation = _random_quats(rng, frames * b).reshape(frames, b, 4)
     data = {
         "vertex_bone": rng.integers(0, b, n).astype(np.int32),
         "vertex_t": rng.uniform(0, 1, n).astype(np.float32),
@@ -125,20 +126,23 @@ def _rigid_attachment_inputs(rng, n, b, device):
         "head": head, "tail": tail, "rotation": rotation,
     }
     # Bone k driven by joint k; unposed records, so the kernel reads these ends as the posed ones.
-    host_bones = Bones(bone_joint=np.arange(b, dtype=np.int32), bone_child=np.full(b, -1, np.int32), bone_head=head,
-                       bone_tail=tail, bone_candidate=np.ones(b, np.int32), bone_name=[f"b{k}" for k in range(b)])
+    host_bones = Bones(bone_joint=np.arange(b, dtype=np.int32), bone_child=np.full(b, -1, np.int32), bone_head=head[0],
+                       bone_tail=tail[0], bone_candidate=np.ones(b, np.int32), bone_name=[f"b{k}" for k in range(b)])
     bones = put_bones(host_bones, device, influence_fractions=(np.full(b, 0.3), np.full(b, 0.3)))
+    # The posed ends of every frame, one frame after another (the rest fields keep frame 0's).
+    bones.bone_head = wp.array(head.reshape(-1, 3), dtype=wp.vec3, device=device)
+    bones.bone_tail = wp.array(tail.reshape(-1, 3), dtype=wp.vec3, device=device)
     joints = AttachmentJoints()
     joints.joint_parent_bone = wp.array(np.full(b, -1, np.int32), dtype=wp.int32, device=device)
-    joints.joint_rotation = wp.array(rotation, dtype=wp.quat, device=device)
-    no_turn = np.tile([1.0, 0.0, 0.0, 0.0], (b, 1))  # (axis, half angle 0)
+    joints.joint_rotation = wp.array(rotation.reshape(-1, 4), dtype=wp.quat, device=device)
+    no_turn = np.tile([1.0, 0.0, 0.0, 0.0], (frames * b, 1))  # (axis, half angle 0)
     joints.joint_relative_power = wp.array(no_turn, dtype=wp.vec4, device=device)
     joints.joint_swing_power = wp.array(no_turn, dtype=wp.vec4, device=device)
-    joints.joint_twist_angle = wp.zeros(b, dtype=float, device=device)
-    joints.joint_thickness = wp.array(np.ones(b, np.float32), dtype=float, device=device)
-    joints.joint_bulge = wp.zeros(b, dtype=float, device=device)
-    joints.joint_bulge_center = wp.array(np.full(b, 0.5, np.float32), dtype=float, device=device)
-    joints.joint_bulge_width = wp.zeros(b, dtype=float, device=device)
+    joints.joint_twist_angle = wp.zeros(frames * b, dtype=float, device=device)
+    joints.joint_thickness = wp.array(np.ones(frames * b, np.float32), dtype=float, device=device)
+    joints.joint_bulge = wp.zeros(frames * b, dtype=float, device=device)
+    joints.joint_bulge_center = wp.array(np.full(frames * b, 0.5, np.float32), dtype=float, device=device)
+    joints.joint_bulge_width = wp.zeros(frames * b, dtype=float, device=device)
     options = AttachmentOptions()
     options.smoothing = 0
     options.smooth_profile = 0
@@ -157,29 +161,33 @@ def _rigid_attachment_inputs(rng, n, b, device):
 
 @pytest.mark.parametrize("kernel", [RIGID_KERNEL, GENERAL_KERNEL], ids=["rigid", "general"])
 def test_deform_attachment_kernel_rigid(device, kernel):
-    """Verify with smoothing off the kernel is v' = p' + t (c' - p') + Q s, then the output transform."""
+    """Verify with smoothing off the kernel is v' = p' + t (c' - p') + Q s, then the output transform, at
+    every frame of a 3-frame block (each frame its own bones, rotations and output transform)."""
     rng = np.random.default_rng(1)
-    data, inputs = _rigid_attachment_inputs(rng, 500, 6, device)
-    output = _random_affine(rng, 1)[0]
-    out = wp.empty(500, dtype=wp.vec3, device=device)
-    wp.launch(kernel, dim=500, inputs=[0, *inputs, warp_mat44(output)], outputs=[out], device=device)
-    expected = attachment_deform(data["vertex_bone"], data["vertex_t"], data["vertex_offset"],
-                                 data["head"].astype(np.float32).astype(float), data["tail"].astype(np.float32).astype(float),
-                                 data["rotation"], output)
-    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    frames, n = 3, 500
+    data, inputs = _rigid_attachment_inputs(rng, n, 6, device, frames=frames)
+    output = _random_affine(rng, frames)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(kernel, dim=(frames, n), inputs=[0, *inputs, wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
+              outputs=[out], device=device)
+    for f in range(frames):
+        expected = attachment_deform(data["vertex_bone"], data["vertex_t"], data["vertex_offset"],
+                                     data["head"][f].astype(np.float32).astype(float),
+                                     data["tail"][f].astype(np.float32).astype(float), data["rotation"][f], output[f])
+        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 def test_launch_split_matches_single_launch():
     """Verify a CPU launch split over threads gives exactly the single-launch result."""
     rng = np.random.default_rng(2)
     n = 200_000
-    _, inputs = _rigid_attachment_inputs(rng, n, 4, "cpu")
-    args = [*inputs, warp_mat44(np.eye(4))]
+    _, inputs = _rigid_attachment_inputs(rng, n, 4, "cpu", frames=2)
     device = wp.get_device("cpu")
-    single = wp.empty(n, dtype=wp.vec3, device=device)
-    split = wp.empty(n, dtype=wp.vec3, device=device)
-    launch_range(RIGID_KERNEL, n, args, [single], device, threads=1)
-    launch_range(RIGID_KERNEL, n, args, [split], device, threads=4)
+    args = [*inputs, wp.array(column_matrices(_random_affine(rng, 2)), dtype=wp.mat44, device=device)]
+    single = wp.empty(2 * n, dtype=wp.vec3, device=device)
+    split = wp.empty(2 * n, dtype=wp.vec3, device=device)
+    launch_range(RIGID_KERNEL, n, args, [single], device, threads=1, frames=2)
+    launch_range(RIGID_KERNEL, n, args, [split], device, threads=4, frames=2)
     np.testing.assert_array_equal(split.numpy(), single.numpy())
 
 
@@ -192,18 +200,22 @@ def test_skin_lbs_kernel(device):
     jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
     jw[:, 3] = 0.0
     jw[:50] *= 0.7  # not normalised: must not be renormalised
-    skinning = _random_affine(rng, joints, scale=True)
-    output = _random_affine(rng, 1)[0]
-    out = wp.empty(n, dtype=wp.vec3, device=device)
+    # A block of 2 frames, each its own joints (and a spare slot past them, as the deformer lays them out).
+    frames, slots = 2, joints + 1
+    skinning = np.stack([_random_affine(rng, slots, scale=True) for _ in range(frames)])
+    output = _random_affine(rng, frames)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_lbs_kernel, dim=n,
+        skin_lbs_kernel, dim=(frames, n),
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
-                wp.array(column_matrices(skinning), dtype=wp.mat44, device=device), warp_mat44(output)],
+                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
         outputs=[out], device=device,
     )
-    expected = linear_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), skinning, output)
-    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    for f in range(frames):
+        expected = linear_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), skinning[f], output[f])
+        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 @pytest.mark.parametrize("with_scale", [False, True])
@@ -215,24 +227,31 @@ def test_skin_dqs_kernel(device, with_scale):
     ji = rng.integers(0, joints, (n, k)).astype(np.int32)
     jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
     jw /= jw.sum(1, keepdims=True)
-    skinning = _random_affine(rng, joints, scale=with_scale)
-    real, dual, stretch, has_stretch = joint_dual_quaternions(skinning)
-    assert has_stretch == with_scale
-    real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
-    dual[::2] *= -1.0
-    output = _random_affine(rng, 1)[0]
-    out = wp.empty(n, dtype=wp.vec3, device=device)
+    # A block of 2 frames: the second has no stretch (the flag is per frame), each its own output transform.
+    frames = 2
+    poses = [joint_dual_quaternions(_random_affine(rng, joints, scale=with_scale)),
+             joint_dual_quaternions(_random_affine(rng, joints))]
+    assert poses[0][3] == with_scale and not poses[1][3]
+    for real, dual, _, _ in poses:
+        real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
+        dual[::2] *= -1.0
+    output = _random_affine(rng, frames)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=n,
+        skin_dqs_kernel, dim=(frames, n),
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
-                wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
-                wp.array([int(has_stretch)], dtype=wp.int32, device=device), warp_mat44(output)],
+                wp.array(jw, dtype=float, device=device),
+                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
+                wp.array([int(p[3]) for p in poses], dtype=wp.int32, device=device), joints,
+                wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
         outputs=[out], device=device,
     )
-    expected = dual_quaternion_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), real, dual, stretch,
-                                     has_stretch, output)
-    np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    for f, (real, dual, stretch, has_stretch) in enumerate(poses):
+        expected = dual_quaternion_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), real, dual, stretch,
+                                         has_stretch, output[f])
+        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 def test_dqs_of_rigid_joint_is_rigid(device):
@@ -246,11 +265,12 @@ def test_dqs_of_rigid_joint_is_rigid(device):
     jw[:, 0] = 1.0
     out = wp.empty(20, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=20,
+        skin_dqs_kernel, dim=(1, 20),
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
-                wp.array([int(has_stretch)], dtype=wp.int32, device=device), warp_mat44(np.eye(4))],
+                wp.array([int(has_stretch)], dtype=wp.int32, device=device), 2,
+                wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device)],
         outputs=[out], device=device,
     )
     expected = rest @ skinning[0, :3, :3] + skinning[0, 3, :3]
@@ -278,29 +298,37 @@ def _polygon_mesh():
 @pytest.mark.parametrize("left_handed", [False, True])
 def test_face_and_vertex_normal_kernels(device, left_handed):
     """Verify Newell face normals and gathered vertex normals against the reference, both orientations."""
-    points, counts, indices = _polygon_mesh()
+    # A block of 2 frames: the mesh and a moved copy of it, one after the other.
+    first, counts, indices = _polygon_mesh()
+    frames = [first, first @ rotation_matrix(np.array([1.0, 2.0, 0.5]), 0.7)[:3, :3] + [0.3, -1.0, 2.0]]
+    n, face_count = len(first), len(counts)
     face_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-    face_normal = wp.empty(len(counts), dtype=wp.vec3, device=device)
+    face_normal = wp.empty(2 * face_count, dtype=wp.vec3, device=device)
     wp.launch(
-        compute_face_normal_kernel, dim=len(counts),
-        inputs=[0, wp.array(points, dtype=wp.vec3, device=device), wp.array(face_start, dtype=wp.int32, device=device),
+        compute_face_normal_kernel, dim=(2, face_count),
+        inputs=[0, wp.array(np.concatenate(frames), dtype=wp.vec3, device=device), n,
+                wp.array(face_start, dtype=wp.int32, device=device),
                 wp.array(indices, dtype=wp.int32, device=device), -1.0 if left_handed else 1.0],
         outputs=[face_normal], device=device,
     )
-    np.testing.assert_allclose(face_normal.numpy(), face_normals(points, counts, indices, left_handed), rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    for f, points in enumerate(frames):
+        np.testing.assert_allclose(face_normal.numpy()[f * face_count:(f + 1) * face_count],
+                                   face_normals(points, counts, indices, left_handed), rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
     face_of_corner = np.repeat(np.arange(len(counts)), counts)
     order = np.argsort(indices, kind="stable")
-    start = np.concatenate([[0], np.cumsum(np.bincount(indices, minlength=len(points)))]).astype(np.int32)
-    normals = wp.empty(len(points), dtype=wp.vec3, device=device)
+    start = np.concatenate([[0], np.cumsum(np.bincount(indices, minlength=n))]).astype(np.int32)
+    normals = wp.empty(2 * n, dtype=wp.vec3, device=device)
     wp.launch(
-        gather_normal_kernel, dim=len(points),
-        inputs=[0, face_normal, wp.array(start, dtype=wp.int32, device=device),
+        gather_normal_kernel, dim=(2, n),
+        inputs=[0, face_normal, face_count, wp.array(start, dtype=wp.int32, device=device),
                 wp.array(face_of_corner[order].astype(np.int32), dtype=wp.int32, device=device),
-                wp.zeros(len(points), dtype=wp.vec3, device=device)],
+                wp.zeros(n, dtype=wp.vec3, device=device)],
         outputs=[normals], device=device,
     )
-    np.testing.assert_allclose(normals.numpy(), vertex_normals(points, counts, indices, left_handed), rtol=EXACT, atol=NORMAL_ATOL)
+    for f, points in enumerate(frames):
+        np.testing.assert_allclose(normals.numpy()[f * n:(f + 1) * n], vertex_normals(points, counts, indices, left_handed),
+                                   rtol=EXACT, atol=NORMAL_ATOL)
 
 
 def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
@@ -310,23 +338,26 @@ def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
     faces = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
     fallback = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
     out = wp.empty(2, dtype=wp.vec3, device=device)
-    wp.launch(gather_normal_kernel, dim=2, inputs=[0, face_normal, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
+    wp.launch(gather_normal_kernel, dim=(1, 2),
+              inputs=[0, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     np.testing.assert_array_equal(out.numpy(), fallback)
 
 
 @pytest.mark.parametrize("count", [1, 4095, 4096, 10_001])
 def test_compute_extent_kernel(device, count):
-    """Verify the chunked min/max reduction equals NumPy's, for partial and exact chunks."""
+    """Verify the chunked min/max reduction equals NumPy's, for partial and exact chunks, per frame of a
+    3-frame block."""
     rng = np.random.default_rng(count)
-    points = (rng.normal(size=(count, 3)) * 10).astype(np.float32)
-    low = wp.array(np.full((1, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
-    high = wp.array(np.full((1, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
+    points = (rng.normal(size=(3, count, 3)) * 10 * np.array([1.0, 2.0, 0.5])[:, None, None]).astype(np.float32)
+    low = wp.array(np.full((3, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
+    high = wp.array(np.full((3, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
     chunk = 4096
-    wp.launch(compute_extent_kernel, dim=(count + chunk - 1) // chunk,
-              inputs=[wp.array(points, dtype=wp.vec3, device=device), chunk], outputs=[low, high], device=device)
-    np.testing.assert_array_equal(low.numpy()[0], points.min(0))
-    np.testing.assert_array_equal(high.numpy()[0], points.max(0))
+    wp.launch(compute_extent_kernel, dim=(3, (count + chunk - 1) // chunk),
+              inputs=[wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, chunk], outputs=[low, high],
+              device=device)
+    np.testing.assert_array_equal(low.numpy(), points.min(1))
+    np.testing.assert_array_equal(high.numpy(), points.max(1))
 
 
 def test_polar_decompose_and_quaternions_match_gf():
@@ -366,7 +397,7 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     parents = wp.array(skel.joint_parent, dtype=wp.int32, device=device)
     wp.launch(pose_joint_rotations_kernel, dim=n,
               inputs=[joint_skel, inverse, parents, wp.array(splits.astype(np.int32), dtype=wp.int32, device=device),
-                      int(split_twist), 0, history[0], history[1], twist_history],
+                      int(split_twist), 0, 1, history[0], history[1], twist_history],
               outputs=[rotation, relative, swing, twist, relative_power, swing_power, history[0], history[1], twist_history],
               device=device)
     expected = joint_frames(skel, pose, splits, split_twist)
@@ -380,19 +411,67 @@ def test_pose_joint_rotations_and_bone_ends_kernels(device, split_twist):
     rebuilt = np.concatenate([power[:, :3] * np.sin(power[:, 3:]), np.cos(power[:, 3:])], axis=1)
     np.testing.assert_allclose(rebuilt, expected["relative"], rtol=EXACT, atol=KERNEL_ATOL)
 
-    heads, tails, axes = (wp.empty(bones.bone_count, dtype=wp.vec3, device=device) for _ in range(3))
-    wp.launch(pose_bone_ends_kernel, dim=bones.bone_count,
-              inputs=[joint_skel, inverse, parents, relative, wp.array(bones.bone_joint, dtype=wp.int32, device=device),
+    # Bone ends as a block of 2 frames: this pose, then the pose moved as a whole (the relative rotations,
+    # which only point bones read, stay those of the first).
+    moved = pose @ (rotation_matrix(np.array([0.3, 1.0, -0.2]), 0.9) @ translation_matrix(np.array([1.0, -2.0, 0.5])))
+    poses = [pose, moved]
+    block_skel = wp.array(column_matrices(np.concatenate(poses)), dtype=wp.mat44, device=device)
+    block_relative = wp.array(np.concatenate([relative.numpy()] * 2), dtype=wp.quat, device=device)
+    b = bones.bone_count
+    heads, tails, axes = (wp.empty(2 * b, dtype=wp.vec3, device=device) for _ in range(3))
+    wp.launch(pose_bone_ends_kernel, dim=(2, b),
+              inputs=[block_skel, inverse, parents, block_relative,
+                      wp.array(bones.bone_joint, dtype=wp.int32, device=device),
                       wp.array(bones.bone_child, dtype=wp.int32, device=device),
                       wp.array(bones.bone_tail.astype(np.float32), dtype=wp.vec3, device=device)],
               outputs=[heads, tails, axes], device=device)
-    head_ref, tail_ref, _ = pose_bone_ends(bones.bone_joint, bones.bone_child, bones.bone_tail, skel.joint_bind, pose)
-    np.testing.assert_allclose(heads.numpy(), head_ref, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(tails.numpy(), tail_ref, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    positive = np.linalg.norm(tail_ref - head_ref, axis=1) > 0
-    assert positive.any() and (bones.bone_child < 0).any()  # pair bones and a leaf bone
-    unit = (tail_ref - head_ref)[positive] / np.linalg.norm((tail_ref - head_ref)[positive], axis=1, keepdims=True)
-    np.testing.assert_allclose(axes.numpy()[positive], unit, rtol=EXACT, atol=KERNEL_ATOL)
+    for f, frame_pose in enumerate(poses):
+        head_ref, tail_ref, _ = pose_bone_ends(bones.bone_joint, bones.bone_child, bones.bone_tail, skel.joint_bind, frame_pose)
+        rows = slice(f * b, (f + 1) * b)
+        np.testing.assert_allclose(heads.numpy()[rows], head_ref, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+        np.testing.assert_allclose(tails.numpy()[rows], tail_ref, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+        positive = np.linalg.norm(tail_ref - head_ref, axis=1) > 0
+        assert positive.any() and (bones.bone_child < 0).any()  # pair bones and a leaf bone
+        unit = (tail_ref - head_ref)[positive] / np.linalg.norm((tail_ref - head_ref)[positive], axis=1, keepdims=True)
+        np.testing.assert_allclose(axes.numpy()[rows][positive], unit, rtol=EXACT, atol=KERNEL_ATOL)
+
+
+@pytest.mark.parametrize("split_twist", [False, True])
+def test_pose_joint_rotations_block_equals_frame_by_frame(device, split_twist):
+    """Verify a block of frames in one launch gives, bit for bit, what one launch per frame gives: each
+    frame continues from the one before (signs, twist unwrapping), and the history holds the last."""
+    rng = np.random.default_rng(40 + split_twist)
+    skel, bones, pose = branching_pose_case(rng, scale=False)
+    splits = wp.array(twist_split_joints(bones, skel).astype(np.int32), dtype=wp.int32, device=device)
+    n, frames = skel.joint_count, 5
+    # A twisting animation: each frame turns every joint further, past a half turn by the end.
+    poses = [np.einsum("jab,jbc->jac", np.stack([rotation_matrix(np.array([0.2, 1.0, 0.1]), 0.8 * f * (j % 3 + 1) / 3)
+                                                  for j in range(n)]), pose) for f in range(frames)]
+    inverse = wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device)
+    parents = wp.array(skel.joint_parent, dtype=wp.int32, device=device)
+
+    def run(block_poses, coherent, state):
+        count = len(block_poses) * n
+        outs = [wp.empty(count, dtype=wp.quat, device=device) for _ in range(3)]
+        outs += [wp.empty(count, dtype=float, device=device), wp.empty(count, dtype=wp.vec4, device=device),
+                 wp.empty(count, dtype=wp.vec4, device=device)]
+        wp.launch(pose_joint_rotations_kernel, dim=n,
+                  inputs=[wp.array(column_matrices(np.concatenate(block_poses)), dtype=wp.mat44, device=device), inverse,
+                          parents, splits, int(split_twist), coherent, len(block_poses), *state],
+                  outputs=[*outs, *state], device=device)
+        return [o.numpy() for o in outs]
+
+    def fresh_state():
+        return [wp.array(np.tile([0, 0, 0, 1.0], (n, 1)), dtype=wp.quat, device=device) for _ in range(2)] + [
+            wp.zeros(n, dtype=float, device=device)]
+
+    block_state, frame_state = fresh_state(), fresh_state()
+    block = run(poses, 0, block_state)
+    single = [run([p], int(f > 0), frame_state) for f, p in enumerate(poses)]
+    for k in range(6):
+        np.testing.assert_array_equal(block[k], np.concatenate([s[k] for s in single]))
+    for a, b in zip(block_state, frame_state, strict=True):
+        np.testing.assert_array_equal(a.numpy(), b.numpy())
 
 
 @pytest.mark.parametrize("scale", [False, True])
@@ -402,18 +481,23 @@ def test_pose_dual_quaternion_kernel(device, scale):
     skel, _, pose = branching_pose_case(rng, scale)
     real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
     n = skel.joint_count
-    real = wp.empty(n, dtype=wp.quat, device=device)
-    dual = wp.empty(n, dtype=wp.quat, device=device)
-    stretch = wp.empty(n, dtype=wp.mat33, device=device)
-    flag = wp.zeros(1, dtype=wp.int32, device=device)
+    # A block of 2 frames: the pose, then the bind pose (no stretch: the flag is per frame).
+    real = wp.empty(2 * n, dtype=wp.quat, device=device)
+    dual = wp.empty(2 * n, dtype=wp.quat, device=device)
+    stretch = wp.empty(2 * n, dtype=wp.mat33, device=device)
+    flag = wp.zeros(2, dtype=wp.int32, device=device)
     wp.launch(
-        pose_dual_quaternion_kernel, dim=n,
-        inputs=[wp.array(column_matrices(pose), dtype=wp.mat44, device=device),
+        pose_dual_quaternion_kernel, dim=(2, n),
+        inputs=[wp.array(column_matrices(np.concatenate([pose, skel.joint_bind])), dtype=wp.mat44, device=device),
                 wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device), 1e-6],
         outputs=[real, dual, stretch, flag], device=device,
     )
-    sign = np.where(np.sum(real.numpy() * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
-    np.testing.assert_allclose(real.numpy() * sign, real_ref, rtol=EXACT, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(dual.numpy() * sign, dual_ref, rtol=EXACT, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(stretch.numpy(), stretch_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    sign = np.where(np.sum(real.numpy()[:n] * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
+    np.testing.assert_allclose(real.numpy()[:n] * sign, real_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(dual.numpy()[:n] * sign, dual_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(stretch.numpy()[:n], stretch_ref, rtol=EXACT, atol=KERNEL_ATOL)
     assert bool(flag.numpy()[0]) == any_ref == scale
+    # The bind pose: identity rotations (up to sign), no translation, no stretch.
+    np.testing.assert_allclose(np.abs(real.numpy()[n:]), np.tile([0, 0, 0, 1.0], (n, 1)), rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(dual.numpy()[n:], 0.0, rtol=EXACT, atol=KERNEL_ATOL)
+    assert flag.numpy()[1] == 0

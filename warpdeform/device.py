@@ -188,6 +188,20 @@ class Staging(_Mirrored):
         self._copied = wp.Event(device) if device.is_cuda else None
         self._pending = False
 
+    def wait(self) -> None:
+        """Wait for the last host -> device copy (asynchronous on CUDA) before writing the host view."""
+        if self._pending:
+            wp.synchronize_event(self._copied)
+            self._pending = False
+
+    def upload_prefix(self, count: int) -> wp.array:
+        """Copy the first ``count`` elements of the host view (written after :meth:`wait`) to the device."""
+        if self.device.is_cuda:
+            wp.copy(self.array, self._host, count=int(count))
+            wp.record_event(self._copied)
+            self._pending = True
+        return self.array
+
     def upload(self, values: np.ndarray, *, count: int | None = None) -> wp.array:
         """Copy ``values`` (cast to the array's dtype) into the first ``count`` elements (default all)."""
         if self._pending:
@@ -207,12 +221,13 @@ class Staging(_Mirrored):
 class Readback(_Mirrored):
     """A device output array read back to its host mirror on demand."""
 
-    def download(self) -> np.ndarray:
-        """Host view of the array's current values. The view is reused: copy it to keep a frame."""
+    def download(self, count: int | None = None) -> np.ndarray:
+        """Host view of the array's current values (the first ``count`` elements, default all). The view
+        is reused: copy it to keep a frame."""
         if self.device.is_cuda:
-            wp.copy(self._host, self.array)
+            wp.copy(self._host, self.array, count=self.array.shape[0] if count is None else int(count))
             wp.synchronize_device(self.device)
-        return self.host_view
+        return self.host_view if count is None else self.host_view[: int(count)]
 
 
 def _split_is_safe(kernel) -> bool:
@@ -227,7 +242,9 @@ def _split_is_safe(kernel) -> bool:
 
 
 class RangeLaunch:
-    """A kernel launch over a 1-D range (vertices, faces, ...), recorded once and replayed every frame.
+    """A kernel launch over a 1-D range (vertices, faces, ...), recorded once and replayed every frame;
+    with ``frames``, a 2-D launch over (frames, range) of a block of frames (``wp.tid()`` gives the frame
+    first), whose frame count :meth:`set_frames` changes between launches.
 
     The kernel's first parameter is the offset of the range it covers (``first_vertex``, ``first_face``).
     Every thread must write only its own elements (no atomics, no tiles). On the CPU the range is split
@@ -257,13 +274,17 @@ class RangeLaunch:
     """
 
     def __init__(self, kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None,
-                 min_per_thread: int = _MIN_ELEMENTS_PER_THREAD):
+                 min_per_thread: int = _MIN_ELEMENTS_PER_THREAD, frames: int | None = None):
         self.device = device
         self.count = int(count)
+        self.frames = frames
+        # A block's frames share each chunk, so the split is decided on all of the block's elements.
+        self._bounds = self.chunk_bounds(self.count * (frames or 1), device, threads=threads, kernel=kernel,
+                                         min_per_thread=min_per_thread, scale=frames or 1)
         self._commands = [
-            wp.launch(kernel, dim=hi - lo, inputs=[lo, *inputs], outputs=outputs, device=device, record_cmd=True)
-            for lo, hi in self.chunk_bounds(self.count, device, threads=threads, kernel=kernel,
-                                            min_per_thread=min_per_thread)
+            wp.launch(kernel, dim=self._dim(lo, hi, frames), inputs=[lo, *inputs], outputs=outputs, device=device,
+                      record_cmd=True)
+            for lo, hi in self._bounds
         ]
         if len(self._commands) > 1:
             global _pool
@@ -273,22 +294,39 @@ class RangeLaunch:
             self._pool = _pool
 
     @staticmethod
+    def _dim(lo: int, hi: int, frames: int | None):
+        return hi - lo if frames is None else (frames, hi - lo)
+
+    def set_frames(self, frames: int) -> None:
+        """The frame count of the next launches (a 2-D launch's first dimension), at most any number."""
+        if self.frames is None:
+            raise ValueError("set_frames: this launch was recorded without a frame dimension")
+        frames = int(frames)
+        if frames != self.frames:
+            for command, (lo, hi) in zip(self._commands, self._bounds, strict=True):
+                command.set_dim(self._dim(lo, hi, frames))
+            self.frames = frames
+
+    @staticmethod
     def chunk_bounds(count: int, device, *, threads: int | None = None, kernel=None,
-                     min_per_thread: int = _MIN_ELEMENTS_PER_THREAD) -> list[tuple[int, int]]:
+                     min_per_thread: int = _MIN_ELEMENTS_PER_THREAD, scale: int = 1) -> list[tuple[int, int]]:
         """The ``(first, end)`` element ranges a launch of ``count`` elements on ``device`` is split into.
 
         One range on CUDA, for a ``kernel`` whose module is built in debug mode or at optimization level
         0, or below 2 x ``min_per_thread`` (default 32768) elements; otherwise up to ``threads`` (default
         :func:`cpu_thread_count`) near-equal ranges of at least ``min_per_thread`` elements each (a
         kernel whose threads each reduce thousands of points passes a smaller one). No range for
-        ``count`` 0.
+        ``count`` 0. With ``scale`` (the frames of a block), ``count`` counts the elements of all its
+        frames and the ranges split ``count // scale`` elements of one frame.
         """
         count = int(count)
         thread_count = 1
         if not device.is_cuda and (kernel is None or _split_is_safe(kernel)):
             thread_count = cpu_thread_count() if threads is None else max(1, threads)
             thread_count = min(thread_count, max(1, count // max(1, int(min_per_thread))))
-        bounds = np.linspace(0, count, thread_count + 1).astype(np.int64)
+        per_frame = count // max(1, int(scale))
+        thread_count = max(1, min(thread_count, per_frame))
+        bounds = np.linspace(0, per_frame, thread_count + 1).astype(np.int64)
         return [(int(lo), int(hi)) for lo, hi in itertools.pairwise(bounds) if hi > lo]
 
     @property
@@ -308,6 +346,7 @@ class RangeLaunch:
                 future.result()
 
 
-def launch_range(kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None):
+def launch_range(kernel, count: int, inputs: list, outputs: list, device, *, threads: int | None = None,
+                 frames: int | None = None):
     """Launch a range kernel once (see :class:`RangeLaunch`)."""
-    RangeLaunch(kernel, count, inputs, outputs, device, threads=threads).launch()
+    RangeLaunch(kernel, count, inputs, outputs, device, threads=threads, frames=frames).launch()

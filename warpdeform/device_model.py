@@ -51,6 +51,7 @@ def put_bones(
     open_end: np.ndarray | None = None,
     influence_fractions: tuple[np.ndarray, np.ndarray] | None = None,
     posed: bool = False,
+    frames: int = 1,
 ) -> DeviceBones:
     """The bones on ``device`` as the kernels read them (``kernels.records.DeviceBones``).
 
@@ -69,6 +70,8 @@ def put_bones(
         influence_fractions: (rho+, rho-) per bone (deformation). None: empty.
         posed: False (binding): ``bone_head`` / ``bone_tail`` / ``bone_axis`` are the rest arrays
             themselves. True (deformation): they are fresh buffers for the per-frame bone kernel.
+        frames: with ``posed``, the frames of a block the posed buffers hold (bone_count entries each,
+            one frame after another).
     """
     count = bones.bone_count
     record = DeviceBones()
@@ -83,9 +86,9 @@ def put_bones(
     rest_axis = np.where(rest_length > 0, rest_axis / np.maximum(rest_length, 1e-300), [1.0, 0.0, 0.0])
     record.bone_rest_axis = to_device(rest_axis, wp.vec3, device)
     if posed:
-        record.bone_head = wp.empty(count, dtype=wp.vec3, device=device)
-        record.bone_tail = wp.empty(count, dtype=wp.vec3, device=device)
-        record.bone_axis = wp.empty(count, dtype=wp.vec3, device=device)
+        record.bone_head = wp.empty(count * frames, dtype=wp.vec3, device=device)
+        record.bone_tail = wp.empty(count * frames, dtype=wp.vec3, device=device)
+        record.bone_axis = wp.empty(count * frames, dtype=wp.vec3, device=device)
     else:
         record.bone_head = record.bone_rest_head
         record.bone_tail = record.bone_rest_tail

@@ -1,9 +1,13 @@
 """Per-frame attachment deformation kernel (METHOD.md sections 3-4) and its joint and option records.
 
 The bones and the binding it reads are the shared records of ``kernels/records.py`` (``DeviceBones``,
-``VertexBinding``). It reads rest data in skeleton space and write points in the mesh's own space through
-``output_transform`` (skeleton space -> mesh space, column-vector mat44). ``first_vertex`` offsets the
-thread index so that a CPU launch can be split over several threads on disjoint vertex ranges.
+``VertexBinding``). It reads rest data in skeleton space and writes points in the mesh's own space through
+the frame's ``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44). It is a 2-D
+launch over (frames, vertices) of a block of frames: the posed joint arrays of ``AttachmentJoints`` and
+the posed bone ends of ``DeviceBones`` hold frame f's joints (bones) from entry f * joint_count
+(f * bone_count), ``vertex_out`` its points from f * vertex_count. ``first_vertex`` offsets the vertex index
+so that a CPU launch can be split over several threads on disjoint vertex ranges. The rotation kernel
+(surface edits' frames) reads frame 0, the frame of a one-frame ``deform``.
 
 Attachment deformation of a vertex on bone b = (p -> c) with parameter t and scale vector s:
 
@@ -57,12 +61,15 @@ class AttachmentOptions:
 
 
 @wp.func
-def bone_scale(bones: DeviceBones, joints: AttachmentJoints, options: AttachmentOptions, b: int) -> float:
-    """Radial factor of bone b: its driving joint's thickness, times k^-1/2 under squash (k = stretch)."""
-    scale = wp.max(joints.joint_thickness[bones.bone_joint[b]], 1.0e-3)
+def bone_scale(
+    bones: DeviceBones, joints: AttachmentJoints, options: AttachmentOptions, joint_row: int, bone_row: int, b: int
+) -> float:
+    """Radial factor of bone b: its driving joint's thickness, times k^-1/2 under squash (k = stretch), in
+    the frame whose joints and bones start at entries ``joint_row`` and ``bone_row``."""
+    scale = wp.max(joints.joint_thickness[joint_row + bones.bone_joint[b]], 1.0e-3)
     rest_length = bones.bone_rest_length[b]
     if options.squash != 0 and rest_length > 0.0:
-        stretch = wp.length(bones.bone_tail[b] - bones.bone_head[b]) / rest_length
+        stretch = wp.length(bones.bone_tail[bone_row + b] - bones.bone_head[bone_row + b]) / rest_length
         scale = scale / wp.sqrt(wp.max(stretch, 1.0e-3))
     return scale
 
@@ -85,23 +92,27 @@ def make_deform_attachment_kernel(
         bones: DeviceBones,
         joints: AttachmentJoints,
         options: AttachmentOptions,
-        output_transform: wp.mat44,
+        frame_output_transform: wp.array[wp.mat44],
         # outputs
         vertex_out: wp.array[wp.vec3],
     ):
-        i = first_vertex + wp.tid()
+        f, vertex = wp.tid()
+        i = first_vertex + vertex
+        jr = f * joints.joint_parent_bone.shape[0]  # this frame's first joint and bone entries
+        br = f * bones.bone_rest_length.shape[0]
         b = binding.vertex_bone[i]
         t = binding.vertex_t[i]
         p = bones.bone_joint[b]
         c = bones.bone_child[b]
-        head = bones.bone_head[b]
-        tail = bones.bone_tail[b]
+        head = bones.bone_head[br + b]
+        tail = bones.bone_tail[br + b]
         attach = head + t * (tail - head)
         offset = binding.vertex_offset[i]
-        base = joints.joint_rotation[p]
+        base = joints.joint_rotation[jr + p]
         if wp.static(smoothing == 0 and not split_twist and not scaled and not bulged):
             # Rigid bones (Toothman & Neff without smoothing): v' = a' + Q_b s.
-            vertex_out[i] = wp.transform_point(output_transform, attach + wp.quat_rotate(base, offset))
+            vertex_out[f * binding.vertex_bone.shape[0] + i] = wp.transform_point(
+                frame_output_transform[f], attach + wp.quat_rotate(base, offset))
             return
         parent_bone = joints.joint_parent_bone[p]
         partner = binding.vertex_partner[i]
@@ -117,40 +128,40 @@ def make_deform_attachment_kernel(
 
         # Radial scale: thickness / squash blended geometrically towards the neighbour bone across joints.
         if wp.static(scaled):
-            own_scale = bone_scale(bones, joints, options, b)
+            own_scale = bone_scale(bones, joints, options, jr, br, b)
             scale = own_scale
             if near_p > 0.0:
-                scale = scale * wp.pow(bone_scale(bones, joints, options, parent_bone) / own_scale, 0.5 * near_p)
+                scale = scale * wp.pow(bone_scale(bones, joints, options, jr, br, parent_bone) / own_scale, 0.5 * near_p)
             if near_c > 0.0 and partner >= 0:
-                scale = scale * wp.pow(bone_scale(bones, joints, options, partner) / own_scale, 0.5 * near_c)
+                scale = scale * wp.pow(bone_scale(bones, joints, options, jr, br, partner) / own_scale, 0.5 * near_c)
             offset = offset * scale
         if wp.static(bulged):
-            center = joints.joint_bulge_center[p]
-            width = wp.min(joints.joint_bulge_width[p], wp.min(center, 1.0 - center))
+            center = joints.joint_bulge_center[jr + p]
+            width = wp.min(joints.joint_bulge_width[jr + p], wp.min(center, 1.0 - center))
             if width > 0.0:
-                offset = offset * (1.0 + joints.joint_bulge[p] * smoothstep01(1.0 - wp.abs(t - center) / width))
+                offset = offset * (1.0 + joints.joint_bulge[jr + p] * smoothstep01(1.0 - wp.abs(t - center) / width))
 
         # Rotation: the bone's own (twist distributed along it when split), then the joint smoothing factors.
         if wp.static(split_twist):
             if c >= 0:
-                twist = t * joints.joint_twist_angle[c]
+                twist = t * joints.joint_twist_angle[jr + c]
                 if twist != 0.0:
-                    base = wp.quat_from_axis_angle(bones.bone_axis[b], twist) * base
+                    base = wp.quat_from_axis_angle(bones.bone_axis[br + b], twist) * base
         rotation = base
         if wp.static(smoothing == 2):
             if near_p > 0.0:
                 if wp.static(split_twist):
-                    rotation = quat_from_axis_half(joints.joint_swing_power[p], -0.5 * near_p) * rotation
+                    rotation = quat_from_axis_half(joints.joint_swing_power[jr + p], -0.5 * near_p) * rotation
                 else:
-                    rotation = quat_from_axis_half(joints.joint_relative_power[p], -0.5 * near_p) * rotation
+                    rotation = quat_from_axis_half(joints.joint_relative_power[jr + p], -0.5 * near_p) * rotation
             if near_c > 0.0:
                 if wp.static(split_twist):
-                    rotation = quat_from_axis_half(joints.joint_swing_power[c], 0.5 * near_c) * rotation
+                    rotation = quat_from_axis_half(joints.joint_swing_power[jr + c], 0.5 * near_c) * rotation
                 else:
-                    rotation = quat_from_axis_half(joints.joint_relative_power[c], 0.5 * near_c) * rotation
+                    rotation = quat_from_axis_half(joints.joint_relative_power[jr + c], 0.5 * near_c) * rotation
         if wp.static(smoothing == 1):
             if near_p > 0.0:
-                rotation = quat_from_axis_half(joints.joint_relative_power[p], -near_p) * rotation
+                rotation = quat_from_axis_half(joints.joint_relative_power[jr + p], -near_p) * rotation
         turned = wp.quat_rotate(rotation, offset)
         posed = attach + turned
 
@@ -165,8 +176,8 @@ def make_deform_attachment_kernel(
                     joint_position = head
                     other = parent_bone
                 if other >= 0:
-                    own_axis = bones.bone_axis[b]
-                    other_axis = bones.bone_axis[other]
+                    own_axis = bones.bone_axis[br + b]
+                    other_axis = bones.bone_axis[br + other]
                     parent_axis = own_axis
                     child_axis = other_axis
                     if child_side:
@@ -230,7 +241,7 @@ def make_deform_attachment_kernel(
                             if crosses and wp.abs(denominator) > 1.0e-9:
                                 keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
                                 posed = attach + keep * reach_out
-        vertex_out[i] = wp.transform_point(output_transform, posed)
+        vertex_out[f * binding.vertex_bone.shape[0] + i] = wp.transform_point(frame_output_transform[f], posed)
 
     return deform_attachment_kernel
 

@@ -1,4 +1,8 @@
-"""Mesh geometry kernels: polygon normals (Newell), gathered normals per vertex/corner/face, extent."""
+"""Mesh geometry kernels: polygon normals (Newell), gathered normals per vertex/corner/face, extent.
+
+Each is a 2-D launch over (frames, elements) of a block of frames stored one after another: frame f's
+points start at entry ``f * point_count`` of ``points``, its face normals at ``f * face_count``, its
+element normals at ``f * element_count`` and its extent parts at ``f * part_count``."""
 
 import warp as wp
 
@@ -9,6 +13,7 @@ wp.set_module_options({"enable_backward": False})
 def compute_face_normal_kernel(
     first_face: int,
     points: wp.array[wp.vec3],
+    point_count: int,
     face_start: wp.array[wp.int32],
     face_vertex_indices: wp.array[wp.int32],
     orientation_sign: float,
@@ -16,20 +21,23 @@ def compute_face_normal_kernel(
     face_normal: wp.array[wp.vec3],
 ):
     # Newell's method about the first corner: an area-weighted normal of any planar or non-planar polygon.
-    f = first_face + wp.tid()
+    frame, face = wp.tid()
+    f = first_face + face
+    row = frame * point_count
     start = face_start[f]
     end = face_start[f + 1]
-    origin = points[face_vertex_indices[start]]
+    origin = points[row + face_vertex_indices[start]]
     normal = wp.vec3(0.0, 0.0, 0.0)
     for c in range(start + 1, end - 1):
-        normal += wp.cross(points[face_vertex_indices[c]] - origin, points[face_vertex_indices[c + 1]] - origin)
-    face_normal[f] = (0.5 * orientation_sign) * normal
+        normal += wp.cross(points[row + face_vertex_indices[c]] - origin, points[row + face_vertex_indices[c + 1]] - origin)
+    face_normal[frame * (face_start.shape[0] - 1) + f] = (0.5 * orientation_sign) * normal
 
 
 @wp.kernel
 def gather_normal_kernel(
     first_element: int,
     face_normal: wp.array[wp.vec3],
+    face_count: int,
     element_face_start: wp.array[wp.int32],
     element_face: wp.array[wp.int32],
     fallback_normal: wp.array[wp.vec3],
@@ -37,42 +45,49 @@ def gather_normal_kernel(
     element_normal: wp.array[wp.vec3],
 ):
     # One thread per normal element (point, face corner or face) sums the faces of its smoothing group.
-    e = first_element + wp.tid()
+    frame, element = wp.tid()
+    e = first_element + element
+    face_row = frame * face_count
     normal = wp.vec3(0.0, 0.0, 0.0)
     for k in range(element_face_start[e], element_face_start[e + 1]):
-        normal += face_normal[element_face[k]]
+        normal += face_normal[face_row + element_face[k]]
+    out = frame * (element_face_start.shape[0] - 1) + e
     length = wp.length(normal)
     if length > 0.0:
-        element_normal[e] = normal / length
+        element_normal[out] = normal / length
     else:
-        element_normal[e] = fallback_normal[e]
+        element_normal[out] = fallback_normal[e]
 
 
 @wp.kernel
 def compute_extent_kernel(
     points: wp.array[wp.vec3],
+    point_count: int,
     chunk_size: int,
     # outputs
     extent_min: wp.array[wp.vec3],
     extent_max: wp.array[wp.vec3],
 ):
     # Each thread reduces a chunk, then one atomic per chunk: few atomics on CUDA, exact on every device.
-    chunk = wp.tid()
+    # One extent per frame.
+    frame, chunk = wp.tid()
+    row = frame * point_count
     start = chunk * chunk_size
-    end = wp.min(start + chunk_size, points.shape[0])
-    low = points[start]
-    high = points[start]
+    end = wp.min(start + chunk_size, point_count)
+    low = points[row + start]
+    high = points[row + start]
     for i in range(start + 1, end):
-        low = wp.min(low, points[i])
-        high = wp.max(high, points[i])
-    wp.atomic_min(extent_min, 0, low)
-    wp.atomic_max(extent_max, 0, high)
+        low = wp.min(low, points[row + i])
+        high = wp.max(high, points[row + i])
+    wp.atomic_min(extent_min, frame, low)
+    wp.atomic_max(extent_max, frame, high)
 
 
 @wp.kernel
 def compute_extent_part_kernel(
     first_part: int,
     points: wp.array[wp.vec3],
+    point_count: int,
     part_size: int,
     # outputs
     part_min: wp.array[wp.vec3],
@@ -81,13 +96,16 @@ def compute_extent_part_kernel(
     # compute_extent_kernel's chunk loop, each part's bounds stored instead of combined by atomics, so the
     # parts can run on several CPU threads; the host folds them in order (MeshGeometry.extent). wp.min and
     # wp.max keep the earlier operand on ties and skip NaN, so any split in order gives the same bits.
-    part = first_part + wp.tid()
+    frame, local_part = wp.tid()
+    part = first_part + local_part
+    row = frame * point_count
     start = part * part_size
-    end = wp.min(start + part_size, points.shape[0])
-    low = points[start]
-    high = points[start]
+    end = wp.min(start + part_size, point_count)
+    low = points[row + start]
+    high = points[row + start]
     for i in range(start + 1, end):
-        low = wp.min(low, points[i])
-        high = wp.max(high, points[i])
-    part_min[part] = low
-    part_max[part] = high
+        low = wp.min(low, points[row + i])
+        high = wp.max(high, points[row + i])
+    out = frame * ((point_count + part_size - 1) // part_size) + part
+    part_min[out] = low
+    part_max[out] = high

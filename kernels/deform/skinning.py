@@ -1,9 +1,11 @@
 """Per-frame weight-based skinning kernels: linear blend (``UsdSkel.SkinPointsLBS``) and dual quaternion
 (UsdSkel's dualQuaternion method), the baselines attachment deformation is measured against.
 
-Both read rest points in skeleton space and write points in the mesh's own space through
-``output_transform`` (skeleton space -> mesh space, column-vector mat44). ``first_vertex`` offsets the
-thread index so that a CPU launch can be split over several threads on disjoint vertex ranges.
+Both read rest points in skeleton space and write points in the mesh's own space through the frame's
+``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44). They run as 2-D launches
+over (frames, vertices) of a block of frames: frame f's joints are entries ``f * joint_stride`` onwards
+of the joint arrays and its points entries ``f * vertex_count`` onwards of ``vertex_out``. ``first_vertex``
+offsets the vertex index so that a CPU launch can be split over several threads on disjoint vertex ranges.
 """
 
 import warp as wp
@@ -20,19 +22,22 @@ def skin_lbs_kernel(
     influence_joint: wp.array2d[wp.int32],
     influence_weight: wp.array2d[float],
     joint_matrix: wp.array[wp.mat44],
-    output_transform: wp.mat44,
+    joint_stride: int,
+    frame_output_transform: wp.array[wp.mat44],
     # outputs
     vertex_out: wp.array[wp.vec3],
 ):
     # Same sum as UsdSkelSkinPointsLBS: zero weights are skipped, weights are not renormalised.
-    i = first_vertex + wp.tid()
+    f, vertex = wp.tid()
+    i = first_vertex + vertex
+    row = f * joint_stride
     rest = vertex_rest[i]
     posed = wp.vec3(0.0, 0.0, 0.0)
     for k in range(influence_joint.shape[1]):
         w = influence_weight[i, k]
         if w != 0.0:
-            posed += w * wp.transform_point(joint_matrix[influence_joint[i, k]], rest)
-    vertex_out[i] = wp.transform_point(output_transform, posed)
+            posed += w * wp.transform_point(joint_matrix[row + influence_joint[i, k]], rest)
+    vertex_out[f * vertex_rest.shape[0] + i] = wp.transform_point(frame_output_transform[f], posed)
 
 
 @wp.func
@@ -59,7 +64,8 @@ def skin_dqs_kernel(
     joint_dual: wp.array(dtype=FloatQuat),
     joint_stretch: wp.array[wp.mat33],
     any_stretch: wp.array[wp.int32],
-    output_transform: wp.mat44,
+    joint_stride: int,
+    frame_output_transform: wp.array[wp.mat44],
     # outputs
     vertex_out: wp.array[wp.vec3],
 ):
@@ -68,15 +74,19 @@ def skin_dqs_kernel(
     # rotation and translation are blended as dual quaternions in float64, signs aligned to the
     # largest-weight (pivot) joint, normalised by the real part's length (identity below 1e-10).
     # joint_real / joint_dual: wp.quatd (as pose_dual_quaternion_kernel writes them) or wp.quat, widened.
-    i = first_vertex + wp.tid()
+    # any_stretch: one flag per frame.
+    f, vertex = wp.tid()
+    i = first_vertex + vertex
+    row = f * joint_stride
     rest = vertex_rest[i]
     influence_count = influence_joint.shape[1]
+    stretching = any_stretch[f] != 0
 
     pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
     zero = wp.float64(0.0)
     pivot_real = wp.quatd(zero, zero, zero, zero)
     if pivot >= 0:
-        pivot_real = wp.quatd(joint_real[pivot])
+        pivot_real = wp.quatd(joint_real[row + pivot])
 
     real_sum = wp.quatd(zero, zero, zero, zero)
     dual_sum = wp.quatd(zero, zero, zero, zero)
@@ -84,15 +94,15 @@ def skin_dqs_kernel(
     for k in range(influence_count):
         w = influence_weight[i, k]
         if w != 0.0:
-            j = influence_joint[i, k]
-            if any_stretch[0] != 0:
+            j = row + influence_joint[i, k]
+            if stretching:
                 stretched += w * (joint_stretch[j] * rest)
             real = wp.quatd(joint_real[j])
             if wp.dot(real, pivot_real) < zero:
                 w = -w
             real_sum += wp.float64(w) * real
             dual_sum += wp.float64(w) * wp.quatd(joint_dual[j])
-    if any_stretch[0] == 0:
+    if not stretching:
         stretched = rest
 
     real_length = wp.length(real_sum)
@@ -101,4 +111,4 @@ def skin_dqs_kernel(
         real = real_sum / real_length
         dual = dual_sum / real_length
         posed = wp.vec3(wp.quat_rotate(real, wp.vec3d(stretched)) + dual_quat_translation(real, dual))
-    vertex_out[i] = wp.transform_point(output_transform, posed)
+    vertex_out[f * vertex_rest.shape[0] + i] = wp.transform_point(frame_output_transform[f], posed)

@@ -41,9 +41,11 @@ def pose_dual_quaternion_kernel(
     # linearly per point before it (skin_dqs_kernel). Computed in float64 like UsdSkel (joint inputs
     # wp.mat44d, or wp.mat44 widened); real/dual are written in their arrays' precision (wp.quatd for the
     # deformer), P in float32 as UsdSkel's GfMatrix3f. A singular M3 (|det| < 1e-10, where Factor fails)
-    # gets UsdSkel's zero dual quaternion and identity scale.
-    j = wp.tid()
-    skinning = wp.mat44d(joint_skel[j]) * wp.mat44d(joint_bind_inverse[j])
+    # gets UsdSkel's zero dual quaternion and identity scale. A 2-D launch over (frames, joints): frame f's
+    # joint j is entry f * slot_count + j (slot_count = len(joint_bind_inverse)); any_stretch_out per frame.
+    f, joint = wp.tid()
+    j = f * joint_bind_inverse.shape[0] + joint
+    skinning = wp.mat44d(joint_skel[j]) * wp.mat44d(joint_bind_inverse[joint])
     linear = upper_left64(skinning)
     zero = wp.float64(0.0)
     if wp.abs(wp.determinant(linear)) < wp.float64(1.0e-10):
@@ -68,12 +70,13 @@ def pose_dual_quaternion_kernel(
                 target = 1.0
             deviation = wp.max(deviation, wp.abs(wp.float64(stretch[r, c]) - wp.float64(target)))
     if deviation >= wp.float64(stretch_tolerance):
-        wp.atomic_max(any_stretch_out, 0, 1)
+        wp.atomic_max(any_stretch_out, f, 1)
 
 
 @wp.func
-def joint_rotation(joint_skel: wp.array[wp.mat44], joint_bind_inverse: wp.array[wp.mat44], j: int) -> wp.quat:
-    return wp.quat_from_matrix(polar_rotation(upper_left(joint_skel[j] * joint_bind_inverse[j])))
+def joint_rotation(joint_skel: wp.array[wp.mat44], joint_bind_inverse: wp.array[wp.mat44], row: int, j: int) -> wp.quat:
+    """Joint j's rotation in the frame whose joints start at entry ``row`` of ``joint_skel``."""
+    return wp.quat_from_matrix(polar_rotation(upper_left(joint_skel[row + j] * joint_bind_inverse[j])))
 
 
 @wp.func
@@ -96,6 +99,7 @@ def pose_joint_rotations_kernel(
     joint_splits_twist: wp.array[wp.int32],
     split_twist: int,
     coherent: int,
+    frame_count: int,
     # state in: last frame's values, read for continuity (the same arrays as the history outputs)
     joint_relative_history_in: wp.array[wp.quat],
     joint_swing_history_in: wp.array[wp.quat],
@@ -107,7 +111,7 @@ def pose_joint_rotations_kernel(
     joint_twist_angle_out: wp.array[float],
     joint_relative_power_out: wp.array[wp.vec4],
     joint_swing_power_out: wp.array[wp.vec4],
-    # state out: this frame's values for the next (each thread reads and writes only its own joint)
+    # state out: the last frame's values for the next call (each thread reads and writes only its own joint)
     joint_relative_history_out: wp.array[wp.quat],
     joint_swing_history_out: wp.array[wp.quat],
     joint_twist_angle_history_out: wp.array[float],
@@ -117,47 +121,60 @@ def pose_joint_rotations_kernel(
     # parent bone's axis (METHOD.md 3.4), kept as a signed angle. Signs follow last frame's (w >= 0 and
     # angles in (-pi, pi] on the first frame) and the twist angle is unwrapped over time, so fractional
     # rotations stay continuous through half and full turns, multi-turn twists included.
+    # A block of frame_count frames: frame f's joint j is entry f * joint_count + j of joint_skel and the
+    # outputs; the frames run in order in this thread, each continuing from the one before.
     j = wp.tid()
-    rotation = joint_rotation(joint_skel, joint_bind_inverse, j)
-    joint_rotation_out[j] = rotation
+    joint_count = joint_parent.shape[0]
     parent = joint_parent[j]
     identity = wp.quat_identity()
-    relative = identity
-    if parent >= 0:
-        relative = rotation * wp.quat_inverse(joint_rotation(joint_skel, joint_bind_inverse, parent))
-    if coherent != 0:
-        relative = keep_turning(align_sign(relative, joint_relative_history_in[j]), joint_relative_history_in[j])
-    elif relative[3] < 0.0:
-        relative = -relative
-    swing = relative
-    angle = float(0.0)
-    if split_twist != 0 and joint_splits_twist[j] != 0:
-        axis = translation_of(joint_skel[j]) - translation_of(joint_skel[parent])
-        length = wp.length(axis)
-        if length > 0.0:
-            axis = axis / length
-            along = wp.dot(wp.vec3(relative[0], relative[1], relative[2]), axis)
-            if wp.abs(along) > 0.0 or relative[3] != 0.0:
-                angle = 2.0 * wp.atan2(along, relative[3])
-                if coherent != 0:
-                    # Unwrap by the quaternion's 4 pi period towards last frame's angle.
-                    previous = joint_twist_angle_history_in[j]
-                    turns = wp.round((previous - angle) / (4.0 * wp.pi))
-                    angle = angle + 4.0 * wp.pi * turns
-                swing = relative * wp.quat_inverse(wp.quat_from_axis_angle(axis, angle))
-    if coherent != 0:
-        swing = keep_turning(align_sign(swing, joint_swing_history_in[j]), joint_swing_history_in[j])
-    elif swing[3] < 0.0:
-        swing = -swing
-    joint_relative_out[j] = relative
-    joint_swing_out[j] = swing
-    joint_twist_angle_out[j] = angle
-    # Axis and half angle, so a vertex raises these to a power with one sine and one cosine.
-    joint_relative_power_out[j] = axis_half_angle(relative)
-    joint_swing_power_out[j] = axis_half_angle(swing)
-    joint_relative_history_out[j] = relative
-    joint_swing_history_out[j] = swing
-    joint_twist_angle_history_out[j] = angle
+    previous_relative = joint_relative_history_in[j]
+    previous_swing = joint_swing_history_in[j]
+    previous_angle = joint_twist_angle_history_in[j]
+    continuing = coherent
+    for f in range(frame_count):
+        row = f * joint_count
+        rotation = joint_rotation(joint_skel, joint_bind_inverse, row, j)
+        joint_rotation_out[row + j] = rotation
+        relative = identity
+        if parent >= 0:
+            relative = rotation * wp.quat_inverse(joint_rotation(joint_skel, joint_bind_inverse, row, parent))
+        if continuing != 0:
+            relative = keep_turning(align_sign(relative, previous_relative), previous_relative)
+        elif relative[3] < 0.0:
+            relative = -relative
+        swing = relative
+        angle = float(0.0)
+        if split_twist != 0 and joint_splits_twist[j] != 0:
+            axis = translation_of(joint_skel[row + j]) - translation_of(joint_skel[row + parent])
+            length = wp.length(axis)
+            if length > 0.0:
+                axis = axis / length
+                along = wp.dot(wp.vec3(relative[0], relative[1], relative[2]), axis)
+                if wp.abs(along) > 0.0 or relative[3] != 0.0:
+                    angle = 2.0 * wp.atan2(along, relative[3])
+                    if continuing != 0:
+                        # Unwrap by the quaternion's 4 pi period towards last frame's angle.
+                        turns = wp.round((previous_angle - angle) / (4.0 * wp.pi))
+                        angle = angle + 4.0 * wp.pi * turns
+                    swing = relative * wp.quat_inverse(wp.quat_from_axis_angle(axis, angle))
+        if continuing != 0:
+            swing = keep_turning(align_sign(swing, previous_swing), previous_swing)
+        elif swing[3] < 0.0:
+            swing = -swing
+        joint_relative_out[row + j] = relative
+        joint_swing_out[row + j] = swing
+        joint_twist_angle_out[row + j] = angle
+        # Axis and half angle, so a vertex raises these to a power with one sine and one cosine.
+        joint_relative_power_out[row + j] = axis_half_angle(relative)
+        joint_swing_power_out[row + j] = axis_half_angle(swing)
+        previous_relative = relative
+        previous_swing = swing
+        previous_angle = angle
+        continuing = 1
+    if frame_count > 0:
+        joint_relative_history_out[j] = previous_relative
+        joint_swing_history_out[j] = previous_swing
+        joint_twist_angle_history_out[j] = previous_angle
 
 
 @wp.kernel
@@ -176,19 +193,22 @@ def pose_bone_ends_kernel(
 ):
     # Pair bones end at the posed joints (so they stretch with the pose); a leaf extension's tail rides
     # on its joint's skinning transform. A point bone's direction is its parent bone's, turned by the
-    # joint's relative rotation (joint_relative must be posed first).
-    b = wp.tid()
+    # joint's relative rotation (joint_relative must be posed first). A 2-D launch over (frames, bones):
+    # frame f's joints start at entry f * joint_count, its bones at f * bone_count.
+    f, b = wp.tid()
+    row = f * joint_parent.shape[0]
     j = bone_joint[b]
-    posed = joint_skel[j]
+    posed = joint_skel[row + j]
     head = translation_of(posed)
     tail = head
     child = bone_child[b]
     if child >= 0:
-        tail = translation_of(joint_skel[child])
+        tail = translation_of(joint_skel[row + child])
     else:
         tail = wp.transform_point(posed * joint_bind_inverse[j], bone_tail_rest[b])
-    bone_head_out[b] = head
-    bone_tail_out[b] = tail
+    out = f * bone_joint.shape[0] + b
+    bone_head_out[out] = head
+    bone_tail_out[out] = tail
     axis = tail - head
     if wp.length(axis) > 0.0:
         axis = wp.normalize(axis)
@@ -196,8 +216,8 @@ def pose_bone_ends_kernel(
         axis = wp.vec3(1.0, 0.0, 0.0)
         parent = joint_parent[j]
         if parent >= 0:
-            incoming = head - translation_of(joint_skel[parent])
+            incoming = head - translation_of(joint_skel[row + parent])
             if wp.length(incoming) > 0.0:
                 axis = wp.normalize(incoming)
-        axis = wp.quat_rotate(joint_relative[j], axis)
-    bone_axis_out[b] = axis
+        axis = wp.quat_rotate(joint_relative[row + j], axis)
+    bone_axis_out[out] = axis

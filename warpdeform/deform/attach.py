@@ -7,8 +7,8 @@ import numpy as np
 import warp as wp
 
 from warpdeform.binding import default_influence, distal_partners, joint_parent_bones, twist_split_joints
-from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
-from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
+from warpdeform.deform.base import Deformer, JointPoseInputs
+from warpdeform.device import RangeLaunch, Staging, to_device
 from warpdeform.device_model import put_binding, put_bones
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.attach import (
@@ -51,8 +51,10 @@ class AttachmentDeformer(Deformer):
         settings: AttachmentSettings | None = None,
         device=None,
         threads: int | None = None,
+        frames: int = 1,
     ):
-        super().__init__(skeleton, binding.vertex_count, device=device)
+        super().__init__(skeleton, binding.vertex_count, device=device, frames=frames)
+        frames = self.block_frames
         self.binding = binding
         self.settings = settings = settings or AttachmentSettings()
         _check_settings(settings)
@@ -63,14 +65,16 @@ class AttachmentDeformer(Deformer):
         rho_plus, rho_minus = bone_influence_fractions(bones, self.joint_influence)
         parent_bone = joint_parent_bones(bones, skeleton)
 
-        self._joints_in = JointPoseInputs(skeleton, device, slots=joint_count)
+        self._joints_in = JointPoseInputs(skeleton, device, slots=joint_count, frames=frames)
         joint_parent = to_device(skeleton.joint_parent.astype(np.int32), wp.int32, device)
-        joint_rotation = wp.empty(joint_count, dtype=wp.quat, device=device)
-        joint_relative = wp.empty(joint_count, dtype=wp.quat, device=device)
-        joint_swing = wp.empty(joint_count, dtype=wp.quat, device=device)
-        joint_twist_angle = wp.empty(joint_count, dtype=float, device=device)
-        joint_relative_power = wp.empty(joint_count, dtype=wp.vec4, device=device)
-        joint_swing_power = wp.empty(joint_count, dtype=wp.vec4, device=device)
+        # Posed per-joint values of every frame of a block (frame k's from entry k * joint_count).
+        block_joints = joint_count * frames
+        joint_rotation = wp.empty(block_joints, dtype=wp.quat, device=device)
+        joint_relative = wp.empty(block_joints, dtype=wp.quat, device=device)
+        joint_swing = wp.empty(block_joints, dtype=wp.quat, device=device)
+        joint_twist_angle = wp.empty(block_joints, dtype=float, device=device)
+        joint_relative_power = wp.empty(block_joints, dtype=wp.vec4, device=device)
+        joint_swing_power = wp.empty(block_joints, dtype=wp.vec4, device=device)
         identity = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]], np.float32), (joint_count, 1))
         self._relative_history = to_device(identity, wp.quat, device)
         self._swing_history = to_device(identity, wp.quat, device)
@@ -86,6 +90,7 @@ class AttachmentDeformer(Deformer):
                 to_device(twist_split_joints(bones, skeleton).astype(np.int32), wp.int32, device),
                 int(settings.split_twist),
                 0,
+                1,
                 self._relative_history,
                 self._swing_history,
                 self._twist_history,
@@ -96,10 +101,11 @@ class AttachmentDeformer(Deformer):
             record_cmd=True,
         )
         # The bones with fresh buffers for their posed ends, which the bone kernel writes every frame.
-        bone_data = put_bones(bones, device, influence_fractions=(rho_plus, rho_minus), posed=True)
+        bone_data = put_bones(bones, device, influence_fractions=(rho_plus, rho_minus), posed=True, frames=frames)
+        self._bone_count = bones.bone_count
         self._pose_bones = wp.launch(
             pose_bone_ends_kernel,
-            dim=bones.bone_count,
+            dim=(1, bones.bone_count),
             inputs=[
                 self._joints_in.joint_skel.array,
                 self._joints_in.joint_bind_inverse,
@@ -115,11 +121,14 @@ class AttachmentDeformer(Deformer):
         )
 
         self._controls = {
-            name: Staging(joint_count, float, device) for name in ("thickness", "bulge", "bulge_center", "bulge_width")
+            name: Staging(block_joints, float, device) for name in ("thickness", "bulge", "bulge_center", "bulge_width")
         }
         neutral = JointControls.neutral(joint_count)
         for name, staging in self._controls.items():
-            staging.upload(getattr(neutral, name))
+            staging.upload(np.tile(np.asarray(getattr(neutral, name), np.float32), frames))
+        self._current_controls = neutral
+        self._uniform_rows = frames  # leading frames of the staged controls that hold _current_controls
+        self._block_count = 1  # frames of the recorded joint and bone launches
         joint_data = AttachmentJoints()
         joint_data.joint_parent_bone = to_device(parent_bone, wp.int32, device)
         joint_data.joint_rotation = joint_rotation
@@ -198,25 +207,47 @@ class AttachmentDeformer(Deformer):
                 settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1],
             )
             self._commands[key] = RangeLaunch(
-                kernel, self.vertex_count, inputs=[*self._vertex_inputs, options, warp_mat44(IDENTITY)],
-                outputs=[self._output.array], device=self.device, threads=self._threads,
+                kernel, self.vertex_count, inputs=[*self._vertex_inputs, options, self._output_transform.array],
+                outputs=[self._output.array], device=self.device, threads=self._threads, frames=self.block_frames,
             )
         self._command = self._commands[key]
 
-    def _upload_controls(self, controls: JointControls) -> None:
+    def _upload_controls(self, controls: list) -> None:
+        """Stage a block's controls, frame k's in rows k * joint_count onwards (a None entry repeats the
+        frame before's, the last block's at first), and pick the kernel variant the block needs."""
+        frames = len(controls)
+        if all(c is None for c in controls) and self._uniform_rows >= frames:
+            return
+        joint_count = self.skeleton.joint_count
+        rows = {name: np.empty((frames, joint_count), np.float32) for name in self._controls}
+        current = self._current_controls
+        for k, control in enumerate(controls):
+            current = current if control is None else control
+            for name, values in rows.items():
+                values[k] = getattr(current, name)
         for name, staging in self._controls.items():
-            staging.upload(getattr(controls, name))
-        # Use the kernel variant without per-vertex scale work when no control asks for it (the common case).
-        scaled = int(self.settings.squash or bool(np.any(np.asarray(controls.thickness) != 1.0)))
-        bulged = int(bool(np.any((np.asarray(controls.bulge) != 0.0) & (np.asarray(controls.bulge_width) > 0.0))))
+            staging.wait()
+            staging.host_view[: frames * joint_count] = rows[name].ravel()
+            staging.upload_prefix(frames * joint_count)
+        uniform = all(np.array_equal(values, values[-1:].repeat(frames, 0)) for values in rows.values())
+        self._current_controls = current
+        self._uniform_rows = frames if uniform else 0
+        # Use the kernel variant without per-vertex scale work when no frame's control asks for it (the
+        # common case); a variant's extra factors are exactly 1 for frames that need none.
+        scaled = int(self.settings.squash or bool(np.any(rows["thickness"] != 1.0)))
+        bulged = int(bool(np.any((rows["bulge"] != 0.0) & (rows["bulge_width"] > 0.0))))
         if (self._options.scaled, self._options.bulged) != (scaled, bulged):
             self._options.scaled, self._options.bulged = scaled, bulged
             self._select_command()
 
-    def _stage(self, joint_skel, controls=None):
+    def _stage(self, joint_skel, controls):
+        frames = len(joint_skel)
         self._joints_in.upload(joint_skel)
-        if controls is not None:
-            self._upload_controls(controls)
+        self._upload_controls(controls)
+        if frames != self._block_count:
+            self._pose_joints.set_param_by_name("frame_count", frames)
+            self._pose_bones.set_dim((frames, self._bone_count))
+            self._block_count = frames
         self._pose_joints.set_param_by_name("coherent", int(self._coherent))
         self._pose_joints.launch()
         self._pose_bones.launch()

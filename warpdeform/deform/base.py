@@ -2,8 +2,11 @@
 
 A deformer is built once per mesh (all device buffers allocated and its launches recorded up front)
 and called every frame with the skeleton's pose; ``deform`` writes into a preallocated output and
-allocates no device memory per frame. CPU and CUDA run the same kernels; the device is chosen at
-construction.
+allocates no device memory per frame. Built with ``frames`` > 1 it also deforms a block of up to that
+many frames in one set of launches (``deform_block``: 2-D launches over frames x vertices, after the
+per-joint state that carries from frame to frame is stepped through the block's frames in order), which
+a bake uses to pay the launch and host costs once per block instead of once per frame. CPU and CUDA run
+the same kernels; the device is chosen at construction.
 
 The pose is given as joint-to-skeleton-space transforms (what ``UsdSkel.SkeletonQuery.
 ComputeJointSkelTransforms`` returns) plus the skeleton-space -> mesh-space transform of the frame,
@@ -24,7 +27,6 @@ from warpdeform.device import (
     column_matrices,
     resolve_device,
     to_device,
-    warp_mat44,
 )
 from warpdeform.types import JointControls, Skeleton
 
@@ -39,16 +41,29 @@ class Deformer:
 
     method: str = ""
 
-    def __init__(self, skeleton: Skeleton, vertex_count: int, *, device=None):
+    def __init__(self, skeleton: Skeleton, vertex_count: int, *, device=None, frames: int = 1):
         self.skeleton = skeleton
         self.device = resolve_device(device)
         self.vertex_count = int(vertex_count)
-        self._output = Readback(self.vertex_count, wp.vec3, self.device)
+        if int(frames) < 1:
+            raise ValueError(f"frames must be at least 1, got {frames}")
+        self.block_frames = int(frames)
+        """Most frames one :meth:`deform_block` call deforms."""
+        self._output = Readback(self.block_frames * self.vertex_count, wp.vec3, self.device)
+        self._points = self._output.array[: self.vertex_count]
+        self._output_transform = Staging(self.block_frames, wp.mat44, self.device)
         self._command: RangeLaunch | None = None
 
     @property
     def points(self) -> wp.array:
-        """The output array, (vertex_count,) wp.vec3 on the deformer's device, mesh space."""
+        """The output array of a one-frame :meth:`deform` (the block output's first frame),
+        (vertex_count,) wp.vec3 on the deformer's device, mesh space."""
+        return self._points
+
+    @property
+    def block_points(self) -> wp.array:
+        """The output of :meth:`deform_block`, (block_frames * vertex_count,) wp.vec3 on the device: frame
+        k's points are entries k * vertex_count onwards (frame 0's are :attr:`points`)."""
         return self._output.array
 
     def deform(
@@ -68,10 +83,50 @@ class Deformer:
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
         if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
             raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
-        self._stage(joint_skel, controls)
-        self._command.set_param("output_transform", warp_mat44(IDENTITY if skel_to_mesh is None else skel_to_mesh))
-        self._command.launch()
+        self._launch_block(joint_skel[None], None if skel_to_mesh is None else np.asarray(skel_to_mesh)[None],
+                           [controls])
+        return self._points
+
+    def deform_block(
+        self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None = None, controls=None
+    ) -> wp.array:
+        """Pose the mesh at a block of consecutive frames, as that many :meth:`deform` calls would.
+
+        Args:
+            joint_skel: (frames, joint_count, 4, 4) float64 row-vector joint-to-skeleton transforms, with
+                1 <= frames <= :attr:`block_frames`.
+            skel_to_mesh: (frames, 4, 4) row-vector skeleton -> mesh transforms; None = identity.
+            controls: a sequence of ``frames`` :class:`JointControls` or None entries (None keeps the
+                frame before's), or None for all.
+
+        Returns:
+            :attr:`block_points` (reused every call): frame k's points from entry k * vertex_count.
+        """
+        joint_skel = np.asarray(joint_skel, dtype=np.float64)
+        joint_count = self.skeleton.joint_count
+        if joint_skel.ndim != 4 or joint_skel.shape[1:] != (joint_count, 4, 4) or not 1 <= len(joint_skel) <= self.block_frames:
+            raise ValueError(f"joint_skel must have shape (1..{self.block_frames}, {joint_count}, 4, 4), "
+                             f"got {joint_skel.shape}")
+        frames = len(joint_skel)
+        if skel_to_mesh is not None:
+            skel_to_mesh = np.asarray(skel_to_mesh, dtype=np.float64)
+            if skel_to_mesh.shape != (frames, 4, 4):
+                raise ValueError(f"skel_to_mesh must have shape ({frames}, 4, 4), got {skel_to_mesh.shape}")
+        controls = [None] * frames if controls is None else list(controls)
+        if len(controls) != frames:
+            raise ValueError(f"controls: expected {frames} entries, got {len(controls)}")
+        self._launch_block(joint_skel, skel_to_mesh, controls)
         return self._output.array
+
+    def _launch_block(self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None, controls: list) -> None:
+        frames = len(joint_skel)
+        self._stage(joint_skel, controls)
+        if skel_to_mesh is None:
+            self._output_transform.upload(np.eye(4, dtype=np.float32)[None], count=frames)
+        else:
+            self._output_transform.upload(np.swapaxes(skel_to_mesh, -1, -2), count=frames)  # to column vectors
+        self._command.set_frames(frames)
+        self._command.launch()
 
     def advance(self, joint_skel: np.ndarray, controls: JointControls | None = None) -> None:
         """Pose the joints only: the per-joint state that carries from frame to frame (the attachment
@@ -81,27 +136,41 @@ class Deformer:
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
         if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
             raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
-        self._stage(joint_skel, controls)
+        self._stage(joint_skel[None], [controls])
 
     def download(self) -> np.ndarray:
-        """Host view (vertex_count, 3) float32 of the last output; reused by the next frame."""
-        return self._output.download()
+        """Host view (vertex_count, 3) float32 of the last :meth:`deform` output; reused by the next frame."""
+        return self._output.download(self.vertex_count)
 
-    def _stage(self, joint_skel: np.ndarray, controls: JointControls | None) -> None:
-        """Refresh the device inputs of the recorded launch ``self._command`` for this pose."""
+    def download_block(self, frames: int) -> np.ndarray:
+        """Host view (frames, vertex_count, 3) float32 of the last :meth:`deform_block` output's first
+        ``frames`` frames; reused by the next call."""
+        frames = int(frames)
+        return self._output.download(frames * self.vertex_count).reshape(frames, self.vertex_count, 3)
+
+    def _stage(self, joint_skel: np.ndarray, controls: list) -> None:
+        """Refresh the device inputs of the recorded launch ``self._command`` for a block of poses:
+        ``joint_skel`` (frames, joint_count, 4, 4), ``controls`` one entry (or None) per frame."""
         raise NotImplementedError
 
 
 class JointPoseInputs:
-    """Device copies of a skeleton's inverse bind transforms and, per frame, its posed joints."""
+    """Device copies of a skeleton's inverse bind transforms and, per frame of a block, its posed joints
+    (frame k's ``slots`` entries from k * slots)."""
 
-    def __init__(self, skeleton: Skeleton, device, *, slots: int):
+    def __init__(self, skeleton: Skeleton, device, *, slots: int, frames: int = 1):
         self.joint_count = skeleton.joint_count
-        self.joint_skel = Staging(slots, wp.mat44, device)
+        self.slots = slots
+        self.joint_skel = Staging(slots * frames, wp.mat44, device)
         self.joint_skel.host_view[...] = np.eye(4, dtype=np.float32)  # extra slots stay the identity
+        self._rows = self.joint_skel.host_view.reshape(frames, slots, 4, 4)
         inverse = np.repeat(np.eye(4)[None], slots, axis=0)
         inverse[: self.joint_count] = skeleton.joint_bind_inverse
         self.joint_bind_inverse = to_device(column_matrices(inverse), wp.mat44, device)
 
     def upload(self, joint_skel: np.ndarray) -> None:
-        self.joint_skel.upload(np.swapaxes(joint_skel, -1, -2), count=self.joint_count)  # to column vectors
+        """``joint_skel``: (frames, joint_count, 4, 4) row-vector transforms of a block's frames."""
+        frames = len(joint_skel)
+        self.joint_skel.wait()
+        self._rows[:frames, : self.joint_count] = np.swapaxes(joint_skel, -1, -2)  # to column vectors
+        self.joint_skel.upload_prefix(frames * self.slots)

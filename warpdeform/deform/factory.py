@@ -48,11 +48,13 @@ def make_deformer(
     settings: AttachmentSettings | None = None,
     device=None,
     threads: int | None = None,
+    frames: int = 1,
 ) -> Deformer:
     """Build the deformer of ``method`` (a :class:`~warpdeform.types.Method`: ``attach``, ``lbs`` or ``dqs``)
     for one mesh.
 
     For ``attach`` without a ``binding``, :func:`mesh_binding` chooses it (the stored one, else a default bind).
+    ``frames``: the most frames one ``deform_block`` call deforms (see :class:`~warpdeform.deform.Deformer`).
 
     Raises:
         InputError: unknown method, or the mesh cannot be deformed with it.
@@ -61,7 +63,7 @@ def make_deformer(
     if method is Method.ATTACH:
         if binding is None:
             binding, _ = mesh_binding(mesh, skeleton, device=device)
-        return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads)
+        return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads, frames=frames)
     if method is Method.LBS:
-        return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads)
-    return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads)
+        return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads, frames=frames)
+    return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads, frames=frames)

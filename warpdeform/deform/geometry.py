@@ -84,12 +84,15 @@ def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
 
 
 class MeshGeometry:
-    """Preallocated normals and extent computation for one mesh on one device."""
+    """Preallocated normals and extent computation for one mesh on one device, of one frame's points or
+    of a block of up to ``frames`` frames' (one frame after another, as ``Deformer.deform_block`` writes
+    them)."""
 
-    def __init__(self, mesh: SkinnedMesh, device, *, with_normals: bool):
+    def __init__(self, mesh: SkinnedMesh, device, *, with_normals: bool, frames: int = 1):
         self.device = device
         self.with_normals = with_normals
         self.point_count = mesh.point_count
+        self.block_frames = frames = int(frames)
         counts = mesh.face_vertex_counts.astype(np.int64)
         # Launches are recorded against this placeholder; each call passes the frame's points instead.
         self._points_in = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
@@ -107,68 +110,104 @@ class MeshGeometry:
             else:
                 fallback = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (self.element_count, 1))
             self._fallback = to_device(fallback, wp.vec3, device)
-            self._face_normal = wp.empty(self.face_count, dtype=wp.vec3, device=device)
-            self._normals = Readback(self.element_count, wp.vec3, device)
+            self._face_normal = wp.empty(self.face_count * frames, dtype=wp.vec3, device=device)
+            self._normals = Readback(self.element_count * frames, wp.vec3, device)
             self._face_command = RangeLaunch(
                 compute_face_normal_kernel,
                 self.face_count,
-                inputs=[self._points_in, self._face_start, self._face_vertex_indices, self._orientation_sign],
+                inputs=[self._points_in, mesh.point_count, self._face_start, self._face_vertex_indices,
+                        self._orientation_sign],
                 outputs=[self._face_normal],
                 device=device,
+                frames=frames,
             )
             self._gather_command = RangeLaunch(
                 gather_normal_kernel,
                 self.element_count,
-                inputs=[self._face_normal, self._element_face_start, self._element_face, self._fallback],
+                inputs=[self._face_normal, self.face_count, self._element_face_start, self._element_face,
+                        self._fallback],
                 outputs=[self._normals.array],
                 device=device,
+                frames=frames,
             )
         if not device.is_cuda:
             # The CPU: parts of _EXTENT_CHUNK points on every core, folded on the host (see _fold), with no
             # reset copies or atomics; the same bits as the one atomic launch below.
-            part_count = (mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK
-            self._part_min = Readback(part_count, wp.vec3, device)
-            self._part_max = Readback(part_count, wp.vec3, device)
+            self._part_count = part_count = (mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK
+            self._part_min = Readback(part_count * frames, wp.vec3, device)
+            self._part_max = Readback(part_count * frames, wp.vec3, device)
             self._part_command = RangeLaunch(
-                compute_extent_part_kernel, part_count, inputs=[self._points_in, _EXTENT_CHUNK],
-                outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2,
+                compute_extent_part_kernel, part_count, inputs=[self._points_in, mesh.point_count, _EXTENT_CHUNK],
+                outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2, frames=frames,
             )
             return
-        self._extent_low_start = to_device(np.full((1, 3), np.inf, np.float32), wp.vec3, device)
-        self._extent_high_start = to_device(np.full((1, 3), -np.inf, np.float32), wp.vec3, device)
-        self._extent_min = Readback(1, wp.vec3, device)
-        self._extent_max = Readback(1, wp.vec3, device)
+        self._extent_low_start = to_device(np.full((frames, 3), np.inf, np.float32), wp.vec3, device)
+        self._extent_high_start = to_device(np.full((frames, 3), -np.inf, np.float32), wp.vec3, device)
+        self._extent_min = Readback(frames, wp.vec3, device)
+        self._extent_max = Readback(frames, wp.vec3, device)
         # One launch: atomics are not thread-safe across split CPU launches.
+        self._extent_dim = (mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK
+        self._extent_frames = 1
         self._extent_command = wp.launch(
             compute_extent_kernel,
-            dim=(mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK,
-            inputs=[self._points_in, _EXTENT_CHUNK],
+            dim=(1, self._extent_dim),
+            inputs=[self._points_in, mesh.point_count, _EXTENT_CHUNK],
             outputs=[self._extent_min.array, self._extent_max.array],
             device=device,
             record_cmd=True,
         )
 
+    def _check(self, points: wp.array, frames: int) -> None:
+        if not 1 <= frames <= self.block_frames:
+            raise ValueError(f"frames must lie in 1..{self.block_frames}, got {frames}")
+        if points.shape[0] < frames * self.point_count:
+            raise ValueError(f"expected {frames} x {self.point_count} points, got {points.shape[0]}")
+
     def normals(self, points: wp.array) -> np.ndarray:
         """Normals of the posed ``points`` (mesh space), host view (element_count, 3), reused per call."""
+        if points.shape[0] != self.point_count:
+            raise ValueError(f"expected {self.point_count} points, got {points.shape[0]}")
+        return self.block_normals(points, 1)[0]
+
+    def block_normals(self, points: wp.array, frames: int) -> np.ndarray:
+        """Normals of ``frames`` frames of posed points (frame k's from entry k * point_count), host view
+        (frames, element_count, 3), reused per call."""
+        self._check(points, frames)
+        for command in (self._face_command, self._gather_command):
+            command.set_frames(frames)
         self._face_command.set_param("points", points)
         self._face_command.launch()
         self._gather_command.launch()
-        return self._normals.download()
+        return self._normals.download(frames * self.element_count).reshape(frames, self.element_count, 3)
 
     def extent(self, points: wp.array) -> np.ndarray:
         """Axis-aligned bounds [[min], [max]] of ``points``, (2, 3) float32 (a new small array)."""
         if points.shape[0] != self.point_count:
             raise ValueError(f"expected {self.point_count} points, got {points.shape[0]}")
+        return self.block_extents(points, 1)[0]
+
+    def block_extents(self, points: wp.array, frames: int) -> np.ndarray:
+        """Bounds of each of ``frames`` frames of points (laid out as for :meth:`block_normals`),
+        (frames, 2, 3) float32 (a new array)."""
+        self._check(points, frames)
         if self.point_count == 0:
-            return np.zeros((2, 3), np.float32)
+            return np.zeros((frames, 2, 3), np.float32)
         if not self.device.is_cuda:
+            self._part_command.set_frames(frames)
             self._part_command.set_param("points", points)
             self._part_command.launch()
-            low = _fold(self._part_min.download(), np.fmin, np.inf)
-            high = _fold(self._part_max.download(), np.fmax, -np.inf)
-            return np.stack([low, high]).astype(np.float32)
-        wp.copy(self._extent_min.array, self._extent_low_start)
-        wp.copy(self._extent_max.array, self._extent_high_start)
+            count = frames * self._part_count
+            part_min = self._part_min.download(count).reshape(frames, self._part_count, 3)
+            part_max = self._part_max.download(count).reshape(frames, self._part_count, 3)
+            return np.stack([np.stack([_fold(low, np.fmin, np.inf), _fold(high, np.fmax, -np.inf)])
+                             for low, high in zip(part_min, part_max, strict=True)]).astype(np.float32)
+        wp.copy(self._extent_min.array, self._extent_low_start, count=frames)
+        wp.copy(self._extent_max.array, self._extent_high_start, count=frames)
+        if frames != self._extent_frames:
+            self._extent_command.set_dim((frames, self._extent_dim))
+            self._extent_frames = frames
         self._extent_command.set_param_by_name("points", points)
         self._extent_command.launch()
-        return np.stack([self._extent_min.download()[0], self._extent_max.download()[0]]).astype(np.float32)
+        low = self._extent_min.download(frames)
+        high = self._extent_max.download(frames)
+        return np.stack([low, high], axis=1).astype(np.float32)

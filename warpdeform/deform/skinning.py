@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.deform.base import IDENTITY, Deformer
-from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
+from warpdeform.deform.base import Deformer
+from warpdeform.device import RangeLaunch, Staging, to_device
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.skinning import skin_dqs_kernel, skin_lbs_kernel
 from warpdeform.kernels.rig.pose import pose_dual_quaternion_kernel
@@ -23,8 +23,8 @@ _STRETCH_TOLERANCE = 1e-6
 class _WeightedDeformer(Deformer):
     """Shared set-up of the weight-based baselines: rest points in skeleton space and influences."""
 
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None):
-        super().__init__(skeleton, mesh.point_count, device=device)
+    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, frames: int = 1):
+        super().__init__(skeleton, mesh.point_count, device=device, frames=frames)
         if mesh.joint_indices.size == 0:
             raise InputError(f"mesh {mesh.path}: has no joint influences, so --method {self.method} cannot skin it")
         self._rest = to_device(mesh.points_skel, wp.vec3, self.device)
@@ -39,23 +39,33 @@ class LinearBlendDeformer(_WeightedDeformer):
 
     method = "lbs"
 
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh, device=device)
-        self._joint_matrix = Staging(self._slot_count, wp.mat44, self.device)
+    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None,
+                 frames: int = 1):
+        super().__init__(skeleton, mesh, device=device, frames=frames)
+        slots = self._slot_count
+        # Frame k of a block: entries k * slots onwards; each frame's extra slot stays the identity.
+        self._joint_matrix = Staging(slots * self.block_frames, wp.mat44, self.device)
         self._joint_matrix.host_view[...] = np.eye(4, dtype=np.float32)
+        self._joint_rows = self._joint_matrix.host_view.reshape(self.block_frames, slots, 4, 4)
+        self._joint_matrix.upload_prefix(slots * self.block_frames)
         self._command = RangeLaunch(
             skin_lbs_kernel,
             self.vertex_count,
-            inputs=[self._rest, self._influence_joint, self._influence_weight, self._joint_matrix.array, warp_mat44(IDENTITY)],
+            inputs=[self._rest, self._influence_joint, self._influence_weight, self._joint_matrix.array, slots,
+                    self._output_transform.array],
             outputs=[self._output.array],
             device=self.device,
             threads=threads,
+            frames=self.block_frames,
         )
 
     def _stage(self, joint_skel, controls=None):
         # Skinning transforms inv(bind) * skel in float64 on the host (a few joints), then float32 columns.
+        frames = len(joint_skel)
         skinning = self.skeleton.joint_bind_inverse @ joint_skel
-        self._joint_matrix.upload(np.swapaxes(skinning, -1, -2), count=self.skeleton.joint_count)
+        self._joint_matrix.wait()
+        self._joint_rows[:frames, : self.skeleton.joint_count] = np.swapaxes(skinning, -1, -2)
+        self._joint_matrix.upload_prefix(frames * self._slot_count)
 
 
 class DualQuaternionDeformer(_WeightedDeformer):
@@ -68,25 +78,31 @@ class DualQuaternionDeformer(_WeightedDeformer):
 
     method = "dqs"
 
-    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None):
-        super().__init__(skeleton, mesh, device=device)
+    def __init__(self, skeleton: Skeleton, mesh: SkinnedMesh, *, device=None, threads: int | None = None,
+                 frames: int = 1):
+        super().__init__(skeleton, mesh, device=device, frames=frames)
         device = self.device
         slots = self._slot_count
+        frames = self.block_frames
         # float64 joint transforms: a float32 skinning transform, or a float32 polar factor, is off by ~1e-7
         # to 1e-6 of its size, which DQS carries to every point times its distance from the origin.
-        self._joint_skel = Staging(slots, wp.mat44d, device)
-        self._joint_skel.host_view[...] = np.eye(4)  # extra slots stay the identity
+        # Frame k of a block: entries k * slots onwards; each frame's extra slot stays the identity.
+        self._joint_skel = Staging(slots * frames, wp.mat44d, device)
+        self._joint_skel.host_view[...] = np.eye(4)
+        self._joint_rows = self._joint_skel.host_view.reshape(frames, slots, 4, 4)
         inverse = np.repeat(np.eye(4)[None], slots, axis=0)
         inverse[: skeleton.joint_count] = skeleton.joint_bind_inverse
         self._joint_bind_inverse = to_device(np.swapaxes(inverse, -1, -2), wp.mat44d, device)
-        identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]]), (slots, 1))
+        identity_real = np.tile(np.array([[0.0, 0.0, 0.0, 1.0]]), (slots * frames, 1))
         self._joint_real = to_device(identity_real, wp.quatd, device)
-        self._joint_dual = wp.zeros(slots, dtype=wp.quatd, device=device)
-        self._joint_stretch = to_device(np.repeat(np.eye(3, dtype=np.float32)[None], slots, axis=0), wp.mat33, device)
-        self._any_stretch = wp.zeros(1, dtype=wp.int32, device=device)
+        self._joint_dual = wp.zeros(slots * frames, dtype=wp.quatd, device=device)
+        self._joint_stretch = to_device(np.repeat(np.eye(3, dtype=np.float32)[None], slots * frames, axis=0), wp.mat33,
+                                        device)
+        self._any_stretch = wp.zeros(frames, dtype=wp.int32, device=device)
+        self._block_count = 1
         self._pose = wp.launch(
             pose_dual_quaternion_kernel,
-            dim=skeleton.joint_count,
+            dim=(1, skeleton.joint_count),
             inputs=[self._joint_skel.array, self._joint_bind_inverse, _STRETCH_TOLERANCE],
             outputs=[self._joint_real, self._joint_dual, self._joint_stretch, self._any_stretch],
             device=device,
@@ -103,14 +119,22 @@ class DualQuaternionDeformer(_WeightedDeformer):
                 self._joint_dual,
                 self._joint_stretch,
                 self._any_stretch,
-                warp_mat44(IDENTITY),
+                slots,
+                self._output_transform.array,
             ],
             outputs=[self._output.array],
             device=device,
             threads=threads,
+            frames=frames,
         )
 
     def _stage(self, joint_skel, controls=None):
-        self._joint_skel.upload(np.swapaxes(joint_skel, -1, -2), count=self.skeleton.joint_count)  # column vectors
+        frames = len(joint_skel)
+        self._joint_skel.wait()
+        self._joint_rows[:frames, : self.skeleton.joint_count] = np.swapaxes(joint_skel, -1, -2)  # column vectors
+        self._joint_skel.upload_prefix(frames * self._slot_count)
+        if frames != self._block_count:
+            self._pose.set_dim((frames, self.skeleton.joint_count))
+            self._block_count = frames
         self._any_stretch.zero_()
         self._pose.launch()

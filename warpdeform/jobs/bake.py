@@ -185,12 +185,14 @@ def bake(
         joint_samples, control_samples, to_mesh_samples = _read_animation(source, times, setup_bar)
         setup_bar.set_description("bake set-up: binding" if method == "attach" else "bake set-up: meshes")
         jobs = []
+        block = block_frame_count([mesh for rig in source.rigs for mesh in rig.meshes], len(times))
         for r, rig in enumerate(source.rigs):
             for m, mesh in enumerate(rig.meshes):
                 binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
                                            if method == "attach" else (None, None))
-                deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device)
-                geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None)
+                deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device,
+                                         frames=block)
+                geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None, frames=block)
                 # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists.
                 layers = read_mesh_edits(source, mesh)
                 edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}") if layers else None
@@ -337,43 +339,86 @@ class _WriterThread:
         self._thread.join()
 
 
+BLOCK_BYTES = 32 << 20
+"""Bytes of points and normals (all meshes) one block of frames holds at most: frames are deformed in
+blocks (``Deformer.deform_block``, one set of launches and one download per block) of as many frames as
+fit, at most :data:`MAX_BLOCK_FRAMES`."""
+
+MAX_BLOCK_FRAMES = 64
+
+
+def block_frame_count(meshes, sample_count: int) -> int:
+    """Frames per block for a bake of ``meshes`` (:class:`~warpdeform.types.SkinnedMesh`) over
+    ``sample_count`` samples (see :data:`BLOCK_BYTES`)."""
+    frame_bytes = sum(12 * (mesh.point_count + (len(mesh.normals.rest_normals) if mesh.normals is not None else 0))
+                      for mesh in meshes)
+    return int(max(1, min(MAX_BLOCK_FRAMES, sample_count, BLOCK_BYTES // max(frame_bytes, 1))))
+
+
 def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples, control_samples,
                  bar) -> None:
     """Deform every mesh at every time, add its surface edits, and author points, normals and extents (the
-    SkelRoot's too), the authoring on a writer thread (:data:`AUTHOR_IN_THREAD`)."""
+    SkelRoot's too), the authoring on a writer thread (:data:`AUTHOR_IN_THREAD`). Meshes without edits
+    are deformed a block of frames at a time; meshes with edits a frame at a time (edits apply to one
+    frame's points)."""
     to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, *_rest) in jobs if r in root_slots}
+    block = min((deformer.block_frames for (_r, _m, _mesh, deformer, _g, _e) in jobs), default=1)
     author = _WriterThread() if AUTHOR_IN_THREAD else None
     try:
-        for ti, time_code in enumerate(times):
-            root_bounds: dict[int, list[np.ndarray]] = {}
-            samples = []
-            for slot, (r, m, _mesh, deformer, geometry, edits) in zip(mesh_slots, jobs, strict=True):
-                points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
-                if edits is not None:
-                    edits.apply(points_device, to_mesh_samples[r][m][ti], time_code)
-                normals = geometry.normals(points_device) if geometry.with_normals else None
-                extent = geometry.extent(points_device)
-                # Copied into new Vt arrays here: the host views are the next frame's buffers.
-                samples.append((slot, vec3f_array(deformer.download()), extent,
-                                vec3f_array(normals) if normals is not None else None))
-                if r in root_slots:
-                    root_bounds.setdefault(r, []).append(_transform_box(extent, to_root[r, m][ti]))
-            roots = []
-            for r, boxes in root_bounds.items():
-                corners = np.concatenate(boxes)
-                roots.append((root_slots[r], np.stack([corners.min(0), corners.max(0)])))
-            frame = functools.partial(_author_frame, writer, time_code, samples, roots)
-            if author is None:
-                frame()
-            else:
-                author.submit(frame)
-            bar.update(1)
+        for first in range(0, len(times), block):
+            span = range(first, min(first + block, len(times)))
+            # Per job, per frame of the block: (points, extent, normals) as new Vt arrays (the host views
+            # are the next block's buffers).
+            job_frames = [_deform_span(job, span, times, joint_samples, to_mesh_samples, control_samples)
+                          for job in jobs]
+            for k, ti in enumerate(span):
+                root_bounds: dict[int, list[np.ndarray]] = {}
+                samples = []
+                for slot, (r, m, *_rest), frames in zip(mesh_slots, jobs, job_frames, strict=True):
+                    points, extent, normals = frames[k]
+                    samples.append((slot, points, extent, normals))
+                    if r in root_slots:
+                        root_bounds.setdefault(r, []).append(_transform_box(extent, to_root[r, m][ti]))
+                roots = []
+                for r, boxes in root_bounds.items():
+                    corners = np.concatenate(boxes)
+                    roots.append((root_slots[r], np.stack([corners.min(0), corners.max(0)])))
+                frame = functools.partial(_author_frame, writer, times[ti], samples, roots)
+                if author is None:
+                    frame()
+                else:
+                    author.submit(frame)
+                bar.update(1)
         if author is not None:
             author.finish()
     except BaseException:
         if author is not None:
             author.stop()
         raise
+
+
+def _deform_span(job, span: range, times, joint_samples, to_mesh_samples, control_samples) -> list[tuple]:
+    """One mesh's (points, extent, normals) samples at the times of ``span`` (indices into ``times``)."""
+    r, m, _mesh, deformer, geometry, edits = job
+    if edits is None and len(span) > 1:
+        lo, hi = span.start, span.stop
+        points_device = deformer.deform_block(joint_samples[r][lo:hi], to_mesh_samples[r][m][lo:hi],
+                                              control_samples[r][lo:hi])
+        frames = hi - lo
+        normals = geometry.block_normals(points_device, frames) if geometry.with_normals else None
+        extents = geometry.block_extents(points_device, frames)
+        points = deformer.download_block(frames)
+        return [(vec3f_array(points[k]), extents[k], vec3f_array(normals[k]) if normals is not None else None)
+                for k in range(frames)]
+    samples = []
+    for ti in span:
+        points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
+        if edits is not None:
+            edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
+        normals = geometry.normals(points_device) if geometry.with_normals else None
+        extent = geometry.extent(points_device)
+        samples.append((vec3f_array(deformer.download()), extent, vec3f_array(normals) if normals is not None else None))
+    return samples
 
 
 def _author_frame(writer, time_code: float, samples, roots) -> None:
