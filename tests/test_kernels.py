@@ -21,6 +21,7 @@ from warpdeform.kernels.deform.attach import make_deform_attachment_kernel
 from warpdeform.kernels.deform.geometry import (
     compute_extent_kernel,
     compute_face_normal_kernel,
+    expand_normal_kernel,
     gather_normal_kernel,
 )
 from warpdeform.kernels.deform.skinning import skin_dqs_kernel, skin_lbs_kernel
@@ -342,6 +343,27 @@ def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
               inputs=[0, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     np.testing.assert_array_equal(out.numpy(), fallback)
+
+
+def test_expand_normal_kernel(device):
+    """Verify face corners take their smoothing group's normal per frame of a block, and their own
+    fallback where the group's normal is zero (its faces cancel)."""
+    rng = np.random.default_rng(8)
+    groups, corners, frames = 30, 100, 3
+    group_normal = rng.normal(size=(frames, groups, 3)).astype(np.float32)
+    group_normal[:, ::7] = 0.0
+    element_group = rng.integers(0, groups, corners).astype(np.int32)
+    fallback = rng.normal(size=(corners, 3)).astype(np.float32)
+    out = wp.empty(frames * corners, dtype=wp.vec3, device=device)
+    wp.launch(expand_normal_kernel, dim=(frames, corners),
+              inputs=[0, wp.array(group_normal.reshape(-1, 3), dtype=wp.vec3, device=device), groups,
+                      wp.array(element_group, dtype=wp.int32, device=device), wp.array(fallback, dtype=wp.vec3, device=device)],
+              outputs=[out], device=device)
+    expected = group_normal[:, element_group]
+    zero = ~expected.any(axis=2)
+    assert zero.any() and not zero.all()
+    expected[zero] = np.broadcast_to(fallback, expected.shape)[zero]
+    np.testing.assert_array_equal(out.numpy().reshape(frames, corners, 3), expected)
 
 
 @pytest.mark.parametrize("count", [1, 4095, 4096, 10_001])

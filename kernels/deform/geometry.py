@@ -60,6 +60,26 @@ def gather_normal_kernel(
 
 
 @wp.kernel
+def expand_normal_kernel(
+    first_element: int,
+    group_normal: wp.array[wp.vec3],
+    group_count: int,
+    element_group: wp.array[wp.int32],
+    fallback_normal: wp.array[wp.vec3],
+    # outputs
+    element_normal: wp.array[wp.vec3],
+):
+    # A face corner takes its smoothing group's normal (gather_normal_kernel's, zero where the group's
+    # faces cancel), else its own fallback.
+    frame, element = wp.tid()
+    e = first_element + element
+    normal = group_normal[frame * group_count + element_group[e]]
+    if normal == wp.vec3(0.0, 0.0, 0.0):
+        normal = fallback_normal[e]
+    element_normal[frame * element_group.shape[0] + e] = normal
+
+
+@wp.kernel
 def compute_extent_kernel(
     points: wp.array[wp.vec3],
     point_count: int,

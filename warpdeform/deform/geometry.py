@@ -6,11 +6,13 @@ interpolation the source authored, so no stale rest normals survive a bake:
 - ``vertex``/``varying``: one normal per point, summed over the faces around it;
 - ``faceVarying``: one normal per face corner, summed over the faces of the corner's *smoothing group*:
   the corners around the same point whose authored rest normals agree (to 1e-4), so authored hard
-  edges stay hard;
+  edges stay hard (summed once per group, then copied to its corners);
 - ``uniform``: one normal per face.
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 import warp as wp
@@ -20,6 +22,7 @@ from warpdeform.kernels.deform.geometry import (
     compute_extent_kernel,
     compute_extent_part_kernel,
     compute_face_normal_kernel,
+    expand_normal_kernel,
     gather_normal_kernel,
 )
 from warpdeform.types import SkinnedMesh
@@ -36,34 +39,55 @@ def _csr(element_of_entry: np.ndarray, face_of_entry: np.ndarray, element_count:
     return start, face_of_entry[order].astype(np.int32)
 
 
-def normal_groups(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray]:
-    """CSR (element_face_start, element_face) listing, per normal element, the faces it sums.
+def normal_groups(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The faces each normal sums, as CSR over *groups* (group_face_start, group_face), and each normal
+    element's group (None where every element is its own group).
 
-    Elements follow ``mesh.normals.interpolation`` (points when the mesh authors no normals).
+    Elements follow ``mesh.normals.interpolation`` (points when the mesh authors no normals): for
+    ``vertex``/``varying`` a group is a point, for ``uniform`` a face, for ``faceVarying`` a smoothing
+    group (the corners around one point whose authored rest normals agree to 1e-4), whose corners share
+    one sum. Identical meshes (a crowd's references to one character) are grouped once.
     """
+    interpolation = mesh.normals.interpolation if mesh.normals is not None else "vertex"
+    if interpolation not in ("uniform", "vertex", "varying", "faceVarying"):
+        raise ValueError(f"unsupported normals interpolation {interpolation!r}")
+    digest = hashlib.blake2b(interpolation.encode(), digest_size=20)
+    digest.update(np.int64(mesh.point_count).tobytes())
+    for values in (mesh.face_vertex_counts, mesh.face_vertex_indices):
+        digest.update(np.ascontiguousarray(values, np.int64).tobytes())
+    if interpolation == "faceVarying":
+        digest.update(np.ascontiguousarray(mesh.normals.rest_normals, np.float32).tobytes())
+    return _normal_groups(digest.digest(), mesh, interpolation)
+
+
+_GROUP_CACHE: dict[bytes, tuple] = {}
+_GROUP_CACHE_SIZE = 64
+
+
+def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
+    cached = _GROUP_CACHE.get(key)
+    if cached is not None:
+        return cached
     counts = mesh.face_vertex_counts.astype(np.int64)
     face_count = len(counts)
     face_of_corner = np.repeat(np.arange(face_count), counts)
     point_of_corner = mesh.face_vertex_indices.astype(np.int64)
-    interpolation = mesh.normals.interpolation if mesh.normals is not None else "vertex"
     if interpolation == "uniform":
-        return np.arange(face_count + 1, dtype=np.int32), np.arange(face_count, dtype=np.int32)
-    if interpolation in ("vertex", "varying"):
-        return _csr(point_of_corner, face_of_corner, mesh.point_count)
-    if interpolation != "faceVarying":
-        raise ValueError(f"unsupported normals interpolation {interpolation!r}")
-    # Smoothing group of a corner: same point, same authored normal (quantised to 1e-4).
-    key = np.round(mesh.normals.rest_normals.astype(np.float64) * 1e4).astype(np.int64)
-    rows = np.concatenate([point_of_corner[:, None], key], axis=1)
-    _, group = np.unique(rows, axis=0, return_inverse=True)
-    group = group.ravel()
-    group_count = int(group.max()) + 1 if len(group) else 0
-    group_start, group_face = _csr(group, face_of_corner, group_count)
-    # Expand to one list per corner (corners of a group share its list).
-    sizes = np.diff(group_start)[group]
-    start = np.concatenate(([0], np.cumsum(sizes))).astype(np.int32)
-    offsets = np.arange(int(sizes.sum())) - np.repeat(start[:-1], sizes) + np.repeat(group_start[group], sizes)
-    return start, group_face[offsets].astype(np.int32)
+        result = (np.arange(face_count + 1, dtype=np.int32), np.arange(face_count, dtype=np.int32), None)
+    elif interpolation in ("vertex", "varying"):
+        result = (*_csr(point_of_corner, face_of_corner, mesh.point_count), None)
+    else:
+        # Smoothing group of a corner: same point, same authored normal (quantised to 1e-4).
+        key_normal = np.round(mesh.normals.rest_normals.astype(np.float64) * 1e4).astype(np.int64)
+        rows = np.concatenate([point_of_corner[:, None], key_normal], axis=1)
+        _, group = np.unique(rows, axis=0, return_inverse=True)
+        group = group.ravel()
+        group_count = int(group.max()) + 1 if len(group) else 0
+        result = (*_csr(group, face_of_corner, group_count), group.astype(np.int32))
+    if len(_GROUP_CACHE) >= _GROUP_CACHE_SIZE:
+        _GROUP_CACHE.pop(next(iter(_GROUP_CACHE)))
+    _GROUP_CACHE[key] = result
+    return result
 
 
 def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
@@ -99,8 +123,9 @@ class MeshGeometry:
         self.face_count = len(counts)
         self._orientation_sign = -1.0 if mesh.left_handed else 1.0
         if with_normals:
-            start, faces = normal_groups(mesh)
-            self.element_count = len(start) - 1
+            start, faces, element_group = normal_groups(mesh)
+            group_count = len(start) - 1
+            self.element_count = group_count if element_group is None else len(element_group)
             self._face_start = to_device(np.concatenate(([0], np.cumsum(counts))).astype(np.int32), wp.int32, device)
             self._face_vertex_indices = to_device(mesh.face_vertex_indices.astype(np.int32), wp.int32, device)
             self._element_face_start = to_device(start, wp.int32, device)
@@ -112,6 +137,19 @@ class MeshGeometry:
             self._fallback = to_device(fallback, wp.vec3, device)
             self._face_normal = wp.empty(self.face_count * frames, dtype=wp.vec3, device=device)
             self._normals = Readback(self.element_count * frames, wp.vec3, device)
+            self._expand_command = None
+            if element_group is not None:
+                # Corners of a smoothing group share one sum: summed once per group (a zero normal where
+                # the faces cancel), then copied to the corners, each falling back to its own rest normal.
+                group_normal = wp.empty(group_count * frames, dtype=wp.vec3, device=device)
+                self._expand_command = RangeLaunch(
+                    expand_normal_kernel,
+                    self.element_count,
+                    inputs=[group_normal, group_count, to_device(element_group, wp.int32, device), self._fallback],
+                    outputs=[self._normals.array],
+                    device=device,
+                    frames=frames,
+                )
             self._face_command = RangeLaunch(
                 compute_face_normal_kernel,
                 self.face_count,
@@ -123,10 +161,10 @@ class MeshGeometry:
             )
             self._gather_command = RangeLaunch(
                 gather_normal_kernel,
-                self.element_count,
+                group_count,
                 inputs=[self._face_normal, self.face_count, self._element_face_start, self._element_face,
-                        self._fallback],
-                outputs=[self._normals.array],
+                        self._fallback if element_group is None else wp.zeros(group_count, dtype=wp.vec3, device=device)],
+                outputs=[self._normals.array if element_group is None else group_normal],
                 device=device,
                 frames=frames,
             )
@@ -173,11 +211,13 @@ class MeshGeometry:
         """Normals of ``frames`` frames of posed points (frame k's from entry k * point_count), host view
         (frames, element_count, 3), reused per call."""
         self._check(points, frames)
-        for command in (self._face_command, self._gather_command):
-            command.set_frames(frames)
+        commands = [self._face_command, self._gather_command]
+        if self._expand_command is not None:
+            commands.append(self._expand_command)
         self._face_command.set_param("points", points)
-        self._face_command.launch()
-        self._gather_command.launch()
+        for command in commands:
+            command.set_frames(frames)
+            command.launch()
         return self._normals.download(frames * self.element_count).reshape(frames, self.element_count, 3)
 
     def extent(self, points: wp.array) -> np.ndarray:
