@@ -226,6 +226,12 @@ def test_cpu_extent_parts_fold_to_the_atomic_kernels_bits():
                   outputs=[low, high], device=device)
         expected = np.stack([low.numpy()[0], high.numpy()[0]]).astype(np.float32)
         assert got.tobytes() == expected.tobytes(), (count, got, expected)
+        # As the second frame of a block (the first frame another set of points): the same bits.
+        other = rng.normal(size=(count, 3)).astype(np.float32)
+        block = wp.array(np.concatenate([other, points]), dtype=wp.vec3, device=device)
+        both = MeshGeometry(mesh, device, with_normals=False, frames=2).block_extents(block, 2)
+        alone = MeshGeometry(mesh, device, with_normals=False).extent(wp.array(other, dtype=wp.vec3, device=device))
+        assert both[1].tobytes() == expected.tobytes() and both[0].tobytes() == alone.tobytes(), count
 
 
 def test_batched_transform_reads_equal_the_per_time_reads(tmp_path):

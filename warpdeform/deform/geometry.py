@@ -91,18 +91,18 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
 
 
 def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
-    """What ``compute_extent_kernel``'s atomics leave from per-part bounds ``parts`` (P, 3), folded in
-    order from ``start`` (+inf for the minimum): Warp's CPU min/max keep the earlier operand on ties and
-    skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it is zero, the sign
-    of the first part holding a zero, and ``start`` where every part is NaN."""
-    if len(parts) == 1:  # one part (meshes below 4097 points): its bounds, NaN as ``start``
-        value = parts[0].copy()
-        if np.isnan(value).any():
-            value[np.isnan(value)] = start
-        return value
-    value = reduce.reduce(parts, axis=0)
-    for axis in np.flatnonzero(value == 0.0):
-        value[axis] = parts[np.argmax(parts[:, axis] == 0.0), axis]
+    """What ``compute_extent_kernel``'s atomics leave from per-part bounds ``parts`` (frames, P, 3),
+    folded in order from ``start`` (+inf for the minimum), per frame: Warp's CPU min/max keep the earlier
+    operand on ties and skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it
+    is zero, the sign of the first part holding a zero, and ``start`` where every part is NaN. (frames, 3)."""
+    if parts.shape[1] == 1:  # one part (meshes below 4097 points): its bounds, NaN as ``start``
+        value = parts[:, 0].copy()
+    else:
+        value = reduce.reduce(parts, axis=1)
+        zero = value == 0.0
+        if zero.any():
+            first = np.argmax(parts == 0.0, axis=1)
+            value = np.where(zero, np.take_along_axis(parts, first[:, None, :], axis=1)[:, 0], value)
     value[np.isnan(value)] = start
     return value
 
@@ -239,8 +239,8 @@ class MeshGeometry:
             count = frames * self._part_count
             part_min = self._part_min.download(count).reshape(frames, self._part_count, 3)
             part_max = self._part_max.download(count).reshape(frames, self._part_count, 3)
-            return np.stack([np.stack([_fold(low, np.fmin, np.inf), _fold(high, np.fmax, -np.inf)])
-                             for low, high in zip(part_min, part_max, strict=True)]).astype(np.float32)
+            return np.stack([_fold(part_min, np.fmin, np.inf), _fold(part_max, np.fmax, -np.inf)],
+                            axis=1).astype(np.float32)
         wp.copy(self._extent_min.array, self._extent_low_start, count=frames)
         wp.copy(self._extent_max.array, self._extent_high_start, count=frames)
         if frames != self._extent_frames:
