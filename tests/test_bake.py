@@ -194,17 +194,32 @@ def test_attach_bake_on_the_device(tmp_path, device):
 # -- per-frame host cost (issue 14): batched reads and the CPU extent give the values they replaced -----
 
 
-def test_cpu_extent_parts_fold_to_the_atomic_kernels_bits():
-    """Verify the CPU extent (parts on every core, folded on the host) has the bits of the one atomic launch,
-    signed zeros and NaN included, at sizes around the part size."""
+def _sequential_bounds(points: np.ndarray) -> np.ndarray:
+    """The obvious reference of an extent: one pass over the points in order from +-inf, keeping the
+    earlier value on ties (so the first zero's sign) and skipping NaN, as Warp's min/max do."""
+    low = np.full(3, np.inf, np.float32)
+    high = np.full(3, -np.inf, np.float32)
+    for point in points:
+        for axis, x in enumerate(point):
+            if x < low[axis]:
+                low[axis] = x
+            if x > high[axis]:
+                high[axis] = x
+    return np.stack([low, high])
+
+
+def test_extent_parts_fold_to_the_sequential_bounds(device):
+    """Verify extents (parts on every core or CUDA thread, folded on the host) have the bits of one
+    sequential pass, signed zeros and NaN included, at sizes around the part sizes, alone and as a frame
+    of a block."""
     import warp as wp
 
-    from warpdeform.deform.geometry import _EXTENT_CHUNK, MeshGeometry
-    from warpdeform.kernels.deform.geometry import compute_extent_kernel
+    from warpdeform.deform.geometry import MeshGeometry
     from warpdeform.types import SkinnedMesh
 
+    device = wp.get_device(device)
     rng = np.random.default_rng(0)
-    for trial, count in enumerate((1, 5, 4096, 4097, 3273, 70_000, 140_000, 9000, 1, 8193)):
+    for trial, count in enumerate((1, 5, 256, 257, 4096, 4097, 3273, 70_000, 9000, 1, 8193)):
         points = rng.normal(size=(count, 3)).astype(np.float32)
         if trial % 2 == 0:  # zeros of both signs at the minimum or maximum
             points = np.abs(points) * (1 if trial % 4 == 0 else -1)
@@ -212,26 +227,19 @@ def test_cpu_extent_parts_fold_to_the_atomic_kernels_bits():
             points[rng.integers(0, count, 40)] = -0.0
         if trial % 3 == 0:
             points[rng.integers(0, count, 9), rng.integers(0, 3)] = np.nan
-        if trial == 8:
+        if trial == 9:
             points[:, 1] = np.nan
         mesh = SkinnedMesh(path="/M", points=points, face_vertex_counts=np.zeros(0, np.int32),
                            face_vertex_indices=np.zeros(0, np.int32), left_handed=False, geom_bind=np.eye(4),
                            joint_indices=np.zeros((count, 1), np.int32), joint_weights=np.ones((count, 1), np.float32))
-        device = wp.get_device("cpu")
-        on_device = wp.array(points, dtype=wp.vec3, device=device)
-        got = MeshGeometry(mesh, device, with_normals=False).extent(on_device)
-        low = wp.array(np.full((1, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
-        high = wp.array(np.full((1, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
-        wp.launch(compute_extent_kernel, dim=(1, -(-count // _EXTENT_CHUNK)), inputs=[on_device, count, _EXTENT_CHUNK],
-                  outputs=[low, high], device=device)
-        expected = np.stack([low.numpy()[0], high.numpy()[0]]).astype(np.float32)
+        expected = _sequential_bounds(points)
+        got = MeshGeometry(mesh, device, with_normals=False).extent(wp.array(points, dtype=wp.vec3, device=device))
         assert got.tobytes() == expected.tobytes(), (count, got, expected)
         # As the second frame of a block (the first frame another set of points): the same bits.
         other = rng.normal(size=(count, 3)).astype(np.float32)
         block = wp.array(np.concatenate([other, points]), dtype=wp.vec3, device=device)
         both = MeshGeometry(mesh, device, with_normals=False, frames=2).block_extents(block, 2)
-        alone = MeshGeometry(mesh, device, with_normals=False).extent(wp.array(other, dtype=wp.vec3, device=device))
-        assert both[1].tobytes() == expected.tobytes() and both[0].tobytes() == alone.tobytes(), count
+        assert both[1].tobytes() == expected.tobytes() and both[0].tobytes() == _sequential_bounds(other).tobytes(), count
 
 
 def test_batched_transform_reads_equal_the_per_time_reads(tmp_path):

@@ -19,7 +19,7 @@ from warpdeform.device import column_matrices, launch_range
 from warpdeform.kernels.binding.projection import project_closest_bone_kernel
 from warpdeform.kernels.deform.attach import make_deform_attachment_kernel
 from warpdeform.kernels.deform.geometry import (
-    compute_extent_kernel,
+    compute_extent_part_kernel,
     compute_face_normal_kernel,
     expand_normal_kernel,
     gather_normal_kernel,
@@ -366,20 +366,23 @@ def test_expand_normal_kernel(device):
     np.testing.assert_array_equal(out.numpy().reshape(frames, corners, 3), expected)
 
 
-@pytest.mark.parametrize("count", [1, 4095, 4096, 10_001])
-def test_compute_extent_kernel(device, count):
-    """Verify the chunked min/max reduction equals NumPy's, for partial and exact chunks, per frame of a
-    3-frame block."""
+@pytest.mark.parametrize(("count", "part"), [(1, 4096), (4095, 4096), (4096, 4096), (10_001, 4096), (10_001, 256)])
+def test_compute_extent_part_kernel(device, count, part):
+    """Verify each part's min/max equals NumPy's over its points, for partial and exact parts, per frame of
+    a 3-frame block."""
     rng = np.random.default_rng(count)
     points = (rng.normal(size=(3, count, 3)) * 10 * np.array([1.0, 2.0, 0.5])[:, None, None]).astype(np.float32)
-    low = wp.array(np.full((3, 3), np.inf, np.float32), dtype=wp.vec3, device=device)
-    high = wp.array(np.full((3, 3), -np.inf, np.float32), dtype=wp.vec3, device=device)
-    chunk = 4096
-    wp.launch(compute_extent_kernel, dim=(3, (count + chunk - 1) // chunk),
-              inputs=[wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, chunk], outputs=[low, high],
+    parts = (count + part - 1) // part
+    low = wp.empty(3 * parts, dtype=wp.vec3, device=device)
+    high = wp.empty(3 * parts, dtype=wp.vec3, device=device)
+    wp.launch(compute_extent_part_kernel, dim=(3, parts),
+              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
               device=device)
-    np.testing.assert_array_equal(low.numpy(), points.min(1))
-    np.testing.assert_array_equal(high.numpy(), points.max(1))
+    for f in range(3):
+        for k in range(parts):
+            chunk = points[f, k * part:(k + 1) * part]
+            np.testing.assert_array_equal(low.numpy()[f * parts + k], chunk.min(0))
+            np.testing.assert_array_equal(high.numpy()[f * parts + k], chunk.max(0))
 
 
 def test_polar_decompose_and_quaternions_match_gf():

@@ -44,8 +44,8 @@ KERNELS = {
     # Kernels of every stage, by name: the installed package must define each in one of its modules,
     # whichever file of its stage holds it (a source file that lost one fails too).
     "binding": {"project_closest_bone_kernel", "smooth_attachments_kernel"},
-    "deform": {"compute_extent_kernel", "compute_face_normal_kernel", "gather_normal_kernel", "skin_dqs_kernel",
-               "skin_lbs_kernel"},
+    "deform": {"compute_extent_part_kernel", "compute_face_normal_kernel", "gather_normal_kernel",
+               "expand_normal_kernel", "skin_dqs_kernel", "skin_lbs_kernel"},
     "rig": {"pose_bone_ends_kernel", "pose_dual_quaternion_kernel", "pose_joint_rotations_kernel"},
     "rigs": {"evaluate_capsule_union_kernel"},
     "sketch": {"render_gbuffer_kernel", "query_surface_kernel", "sample_gbuffer_kernel", "find_silhouette_kernel"},

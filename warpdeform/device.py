@@ -221,12 +221,14 @@ class Staging(_Mirrored):
 class Readback(_Mirrored):
     """A device output array read back to its host mirror on demand."""
 
-    def download(self, count: int | None = None) -> np.ndarray:
+    def download(self, count: int | None = None, *, wait: bool = True) -> np.ndarray:
         """Host view of the array's current values (the first ``count`` elements, default all). The view
-        is reused: copy it to keep a frame."""
+        is reused: copy it to keep a frame. With ``wait`` False (CUDA) the copy is only queued: the view
+        holds the values once the device is synchronised (by a later download that waits)."""
         if self.device.is_cuda:
             wp.copy(self._host, self.array, count=self.array.shape[0] if count is None else int(count))
-            wp.synchronize_device(self.device)
+            if wait:
+                wp.synchronize_device(self.device)
         return self.host_view if count is None else self.host_view[: int(count)]
 
 

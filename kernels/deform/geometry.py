@@ -80,30 +80,6 @@ def expand_normal_kernel(
 
 
 @wp.kernel
-def compute_extent_kernel(
-    points: wp.array[wp.vec3],
-    point_count: int,
-    chunk_size: int,
-    # outputs
-    extent_min: wp.array[wp.vec3],
-    extent_max: wp.array[wp.vec3],
-):
-    # Each thread reduces a chunk, then one atomic per chunk: few atomics on CUDA, exact on every device.
-    # One extent per frame.
-    frame, chunk = wp.tid()
-    row = frame * point_count
-    start = chunk * chunk_size
-    end = wp.min(start + chunk_size, point_count)
-    low = points[row + start]
-    high = points[row + start]
-    for i in range(start + 1, end):
-        low = wp.min(low, points[row + i])
-        high = wp.max(high, points[row + i])
-    wp.atomic_min(extent_min, frame, low)
-    wp.atomic_max(extent_max, frame, high)
-
-
-@wp.kernel
 def compute_extent_part_kernel(
     first_part: int,
     points: wp.array[wp.vec3],
@@ -113,9 +89,10 @@ def compute_extent_part_kernel(
     part_min: wp.array[wp.vec3],
     part_max: wp.array[wp.vec3],
 ):
-    # compute_extent_kernel's chunk loop, each part's bounds stored instead of combined by atomics, so the
-    # parts can run on several CPU threads; the host folds them in order (MeshGeometry.extent). wp.min and
-    # wp.max keep the earlier operand on ties and skip NaN, so any split in order gives the same bits.
+    # Each thread reduces one part of part_size points in order and stores its bounds; the host folds the
+    # parts in order (MeshGeometry.block_extents). No atomics: parts can run on several CPU threads and on
+    # CUDA give the same bits. wp.min and wp.max keep the earlier operand on ties and skip NaN, so any split
+    # in order gives the same bits.
     frame, local_part = wp.tid()
     part = first_part + local_part
     row = frame * point_count

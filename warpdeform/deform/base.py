@@ -142,11 +142,12 @@ class Deformer:
         """Host view (vertex_count, 3) float32 of the last :meth:`deform` output; reused by the next frame."""
         return self._output.download(self.vertex_count)
 
-    def download_block(self, frames: int) -> np.ndarray:
+    def download_block(self, frames: int, *, wait: bool = True) -> np.ndarray:
         """Host view (frames, vertex_count, 3) float32 of the last :meth:`deform_block` output's first
-        ``frames`` frames; reused by the next call."""
+        ``frames`` frames; reused by the next call. With ``wait`` False (CUDA) it is filled only once the
+        device is next synchronised."""
         frames = int(frames)
-        return self._output.download(frames * self.vertex_count).reshape(frames, self.vertex_count, 3)
+        return self._output.download(frames * self.vertex_count, wait=wait).reshape(frames, self.vertex_count, 3)
 
     def _stage(self, joint_skel: np.ndarray, controls: list) -> None:
         """Refresh the device inputs of the recorded launch ``self._command`` for a block of poses:

@@ -19,7 +19,6 @@ import warp as wp
 
 from warpdeform.device import RangeLaunch, Readback, to_device
 from warpdeform.kernels.deform.geometry import (
-    compute_extent_kernel,
     compute_extent_part_kernel,
     compute_face_normal_kernel,
     expand_normal_kernel,
@@ -30,6 +29,7 @@ from warpdeform.types import SkinnedMesh
 __all__ = ["MeshGeometry", "normal_groups"]
 
 _EXTENT_CHUNK = 4096
+_EXTENT_CHUNK_CUDA = 256
 
 
 def _csr(element_of_entry: np.ndarray, face_of_entry: np.ndarray, element_count: int):
@@ -91,10 +91,10 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
 
 
 def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
-    """What ``compute_extent_kernel``'s atomics leave from per-part bounds ``parts`` (frames, P, 3),
-    folded in order from ``start`` (+inf for the minimum), per frame: Warp's CPU min/max keep the earlier
-    operand on ties and skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it
-    is zero, the sign of the first part holding a zero, and ``start`` where every part is NaN. (frames, 3)."""
+    """The bounds per frame from per-part bounds ``parts`` (frames, P, 3), as a sequential min (max) over
+    the points from ``start`` (+inf for the minimum) gives them: Warp's min/max keep the earlier operand on
+    ties and skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it is zero,
+    the sign of the first part holding a zero, and ``start`` where every part is NaN. (frames, 3)."""
     if parts.shape[1] == 1:  # one part (meshes below 4097 points): its bounds, NaN as ``start``
         value = parts[:, 0].copy()
     else:
@@ -168,31 +168,16 @@ class MeshGeometry:
                 device=device,
                 frames=frames,
             )
-        if not device.is_cuda:
-            # The CPU: parts of _EXTENT_CHUNK points on every core, folded on the host (see _fold), with no
-            # reset copies or atomics; the same bits as the one atomic launch below.
-            self._part_count = part_count = (mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK
-            self._part_min = Readback(part_count * frames, wp.vec3, device)
-            self._part_max = Readback(part_count * frames, wp.vec3, device)
-            self._part_command = RangeLaunch(
-                compute_extent_part_kernel, part_count, inputs=[self._points_in, mesh.point_count, _EXTENT_CHUNK],
-                outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2, frames=frames,
-            )
-            return
-        self._extent_low_start = to_device(np.full((frames, 3), np.inf, np.float32), wp.vec3, device)
-        self._extent_high_start = to_device(np.full((frames, 3), -np.inf, np.float32), wp.vec3, device)
-        self._extent_min = Readback(frames, wp.vec3, device)
-        self._extent_max = Readback(frames, wp.vec3, device)
-        # One launch: atomics are not thread-safe across split CPU launches.
-        self._extent_dim = (mesh.point_count + _EXTENT_CHUNK - 1) // _EXTENT_CHUNK
-        self._extent_frames = 1
-        self._extent_command = wp.launch(
-            compute_extent_kernel,
-            dim=(1, self._extent_dim),
-            inputs=[self._points_in, mesh.point_count, _EXTENT_CHUNK],
-            outputs=[self._extent_min.array, self._extent_max.array],
-            device=device,
-            record_cmd=True,
+        # Extents: per-part bounds of _EXTENT_CHUNK points (CPU: parts on every core; CUDA: more, smaller
+        # parts, so the threads cover the card), folded on the host (see _fold): no reset copies, no
+        # atomics, and the same bits on every device and for any split.
+        self._chunk = _EXTENT_CHUNK_CUDA if device.is_cuda else _EXTENT_CHUNK
+        self._part_count = part_count = (mesh.point_count + self._chunk - 1) // self._chunk
+        self._part_min = Readback(part_count * frames, wp.vec3, device)
+        self._part_max = Readback(part_count * frames, wp.vec3, device)
+        self._part_command = RangeLaunch(
+            compute_extent_part_kernel, part_count, inputs=[self._points_in, mesh.point_count, self._chunk],
+            outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2, frames=frames,
         )
 
     def _check(self, points: wp.array, frames: int) -> None:
@@ -207,9 +192,10 @@ class MeshGeometry:
             raise ValueError(f"expected {self.point_count} points, got {points.shape[0]}")
         return self.block_normals(points, 1)[0]
 
-    def block_normals(self, points: wp.array, frames: int) -> np.ndarray:
+    def block_normals(self, points: wp.array, frames: int, *, wait: bool = True) -> np.ndarray:
         """Normals of ``frames`` frames of posed points (frame k's from entry k * point_count), host view
-        (frames, element_count, 3), reused per call."""
+        (frames, element_count, 3), reused per call. With ``wait`` False (CUDA), the view is filled only
+        once the device is next synchronised (a later download's wait)."""
         self._check(points, frames)
         commands = [self._face_command, self._gather_command]
         if self._expand_command is not None:
@@ -218,7 +204,7 @@ class MeshGeometry:
         for command in commands:
             command.set_frames(frames)
             command.launch()
-        return self._normals.download(frames * self.element_count).reshape(frames, self.element_count, 3)
+        return self._normals.download(frames * self.element_count, wait=wait).reshape(frames, self.element_count, 3)
 
     def extent(self, points: wp.array) -> np.ndarray:
         """Axis-aligned bounds [[min], [max]] of ``points``, (2, 3) float32 (a new small array)."""
@@ -232,22 +218,11 @@ class MeshGeometry:
         self._check(points, frames)
         if self.point_count == 0:
             return np.zeros((frames, 2, 3), np.float32)
-        if not self.device.is_cuda:
-            self._part_command.set_frames(frames)
-            self._part_command.set_param("points", points)
-            self._part_command.launch()
-            count = frames * self._part_count
-            part_min = self._part_min.download(count).reshape(frames, self._part_count, 3)
-            part_max = self._part_max.download(count).reshape(frames, self._part_count, 3)
-            return np.stack([_fold(part_min, np.fmin, np.inf), _fold(part_max, np.fmax, -np.inf)],
-                            axis=1).astype(np.float32)
-        wp.copy(self._extent_min.array, self._extent_low_start, count=frames)
-        wp.copy(self._extent_max.array, self._extent_high_start, count=frames)
-        if frames != self._extent_frames:
-            self._extent_command.set_dim((frames, self._extent_dim))
-            self._extent_frames = frames
-        self._extent_command.set_param_by_name("points", points)
-        self._extent_command.launch()
-        low = self._extent_min.download(frames)
-        high = self._extent_max.download(frames)
-        return np.stack([low, high], axis=1).astype(np.float32)
+        self._part_command.set_frames(frames)
+        self._part_command.set_param("points", points)
+        self._part_command.launch()
+        count = frames * self._part_count
+        part_min = self._part_min.download(count, wait=False).reshape(frames, self._part_count, 3)
+        part_max = self._part_max.download(count).reshape(frames, self._part_count, 3)  # waits for both
+        return np.stack([_fold(part_min, np.fmin, np.inf), _fold(part_max, np.fmax, -np.inf)],
+                        axis=1).astype(np.float32)

@@ -339,7 +339,7 @@ class _WriterThread:
         self._thread.join()
 
 
-BLOCK_BYTES = 32 << 20
+BLOCK_BYTES = 128 << 20
 """Bytes of points and normals (all meshes) one block of frames holds at most: frames are deformed in
 blocks (``Deformer.deform_block``, one set of launches and one download per block) of as many frames as
 fit, at most :data:`MAX_BLOCK_FRAMES`."""
@@ -405,9 +405,10 @@ def _deform_span(job, span: range, times, joint_samples, to_mesh_samples, contro
         points_device = deformer.deform_block(joint_samples[r][lo:hi], to_mesh_samples[r][m][lo:hi],
                                               control_samples[r][lo:hi])
         frames = hi - lo
-        normals = geometry.block_normals(points_device, frames) if geometry.with_normals else None
+        # The copies queue behind each other on CUDA; the extents' last one waits for them all.
+        normals = geometry.block_normals(points_device, frames, wait=False) if geometry.with_normals else None
+        points = deformer.download_block(frames, wait=False)
         extents = geometry.block_extents(points_device, frames)
-        points = deformer.download_block(frames)
         return [(vec3f_array(points[k]), extents[k], vec3f_array(normals[k]) if normals is not None else None)
                 for k in range(frames)]
     samples = []
