@@ -20,6 +20,7 @@ bench_deform's first call, not here). Prints ``name.metric value`` lines and the
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import statistics
 import sys
@@ -154,9 +155,13 @@ def main() -> int:
                         help="also a generated character of this many points (the issue's 1 M); 0 skips it")
     parser.add_argument("--big-frames", type=int, default=500, help="frames of the --big-points character")
     parser.add_argument("--heavy-repeats", type=int, default=1, help="repeats of the crowd and big cases")
+    parser.add_argument("--author-thread", action="store_true",
+                        help="author on the bake's writer thread (warpdeform.jobs.bake.AUTHOR_IN_THREAD)")
     args = parser.parse_args()
     init_warp()
-    print(f"# machine: {machine()}; device: {args.device}")
+    if args.author_thread:
+        importlib.import_module("warpdeform.jobs.bake").AUTHOR_IN_THREAD = True
+    print(f"# machine: {machine()}; device: {args.device}; writer thread: {args.author_thread}")
     run_bake_inputs(run_case, args)
     return 0
 

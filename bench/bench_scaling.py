@@ -9,6 +9,13 @@ frame's time in copies of its output (``attach_over_copy``), the effective bandw
 the log-log slope of time against points above the launch floor (sizes >= 100 k; linear is 1). Writes
 the plot of every series (``--plot``, PNG, drawn with Pillow).
 
+The bake's pipeline per frame (``pipeline<n>.*``, sizes >= 100 k, ``--block`` frames a block): the packaged
+arm's skeleton and animation around one dense tube of n points (bench_bake's ``dense_arm``), the default
+attach model deformed a block of frames at a time (``deform_block``) with its vertex normals and extents
+(``compute_block_normals``, ``block_extents``: the small extent parts are read back, the points and normals
+are not), divided by the block's frames; and its effective bandwidth against the copy's (the deform kernel
+reads 24 B of binding and writes 12 B per point; normals and extent traffic not counted).
+
     python bench/bench_scaling.py [--device cpu] [--sizes 10000,100000,1000000,4000000] [--plot bench/scaling_cpu.png]
 """
 
@@ -18,6 +25,7 @@ import argparse
 import math
 import os
 import sys
+import tempfile
 
 import numpy as np
 import warp as wp
@@ -64,6 +72,35 @@ def run_size(n: int, device: str, repeats: int) -> dict[str, float]:
             lambda p: UsdSkel.SkinPointsLBS(bind, xforms, indices, weights, k, p, False), repeats=repeats, calls=calls,
             setup=lambda: Vt.Vec3fArray(rest))["median"]
     return times
+
+
+def run_pipeline(n: int, device: str, repeats: int, block: int, folder: str) -> dict[str, float]:
+    """Per frame: a block of ``block`` frames of the default attach model with normals and extents."""
+    from bench_bake import dense_arm
+
+    from warpdeform.deform import MeshGeometry
+    from warpdeform.usd import SkelStage
+
+    source = SkelStage(dense_arm(folder, n, frames=4 * block, name=f"pipeline{n}"))
+    rig = source.rigs[0]
+    mesh = rig.meshes[0]
+    joints = source.joint_transform_samples(0, [float(t) for t in range(1, 4 * block + 1)])
+    deformer = wd.make_deformer("attach", rig.skeleton, mesh, device=device, frames=block)
+    geometry = MeshGeometry(mesh, wp.get_device(device), with_normals=True, frames=block)
+    blocks = iter(range(10**9))
+
+    def one_block():
+        first = (next(blocks) % 4) * block
+        points = deformer.deform_block(joints[first:first + block])
+        geometry.compute_block_normals(points, block)
+        geometry.block_extents(points, block)
+
+    one_block()
+    calls = max(2, min(50, 4_000_000 // (n * block)))
+    per_block = measure(one_block, repeats=repeats, calls=calls, sync_device=device)["median"]
+    deform_only = measure(lambda: deformer.deform_block(joints[:block]), repeats=repeats, calls=calls,
+                          sync_device=device)["median"]
+    return {"frame": per_block / block, "deform_frame": deform_only / block}
 
 
 def slope(sizes: list[int], values: list[float]) -> float:
@@ -114,6 +151,7 @@ def main() -> int:
     parser.add_argument("--sizes", default="10000,100000,1000000,4000000")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--plot", default=None, help="PNG to write (default: none)")
+    parser.add_argument("--block", type=int, default=8, help="frames per block of the pipeline figures")
     args = parser.parse_args()
     init_warp()
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -127,6 +165,15 @@ def main() -> int:
             print(f"points{n}.{name}.ms {value * 1e3:.4f}")
         print(f"points{n}.attach_over_copy {times['attach'] / times['copy']:.1f}")
         print(f"points{n}.copy_gb_per_s {24 * n / times['copy'] / 1e9:.2f}    # 12 B read + 12 B written per point")
+        if n >= 100_000:
+            with tempfile.TemporaryDirectory() as folder:
+                pipeline = run_pipeline(n, args.device, args.repeats, args.block, folder)
+            print(f"pipeline{n}.attach_block_frame.ms {pipeline['frame'] * 1e3:.4f}    # deform + normals + extent, "
+                  f"blocks of {args.block}")
+            print(f"pipeline{n}.attach_block_deform_frame.ms {pipeline['deform_frame'] * 1e3:.4f}")
+            bandwidth = 36 * n / pipeline["deform_frame"]
+            print(f"pipeline{n}.deform_gb_per_s {bandwidth / 1e9:.2f}    # 24 B read + 12 B written per point")
+            print(f"pipeline{n}.deform_fraction_of_copy_bandwidth {bandwidth / (24 * n / times['copy']):.2f}")
         sys.stdout.flush()
     above = [i for i, n in enumerate(sizes) if n >= 100_000]
     if len(above) >= 2:

@@ -192,10 +192,9 @@ class MeshGeometry:
             raise ValueError(f"expected {self.point_count} points, got {points.shape[0]}")
         return self.block_normals(points, 1)[0]
 
-    def block_normals(self, points: wp.array, frames: int, *, wait: bool = True) -> np.ndarray:
-        """Normals of ``frames`` frames of posed points (frame k's from entry k * point_count), host view
-        (frames, element_count, 3), reused per call. With ``wait`` False (CUDA), the view is filled only
-        once the device is next synchronised (a later download's wait)."""
+    def compute_block_normals(self, points: wp.array, frames: int) -> wp.array:
+        """Launch the normals of ``frames`` frames of posed points without reading them back: the device
+        array (block_frames * element_count,) wp.vec3, frame k's from entry k * element_count."""
         self._check(points, frames)
         commands = [self._face_command, self._gather_command]
         if self._expand_command is not None:
@@ -204,6 +203,13 @@ class MeshGeometry:
         for command in commands:
             command.set_frames(frames)
             command.launch()
+        return self._normals.array
+
+    def block_normals(self, points: wp.array, frames: int, *, wait: bool = True) -> np.ndarray:
+        """Normals of ``frames`` frames of posed points (frame k's from entry k * point_count), host view
+        (frames, element_count, 3), reused per call. With ``wait`` False (CUDA), the view is filled only
+        once the device is next synchronised (a later download's wait)."""
+        self.compute_block_normals(points, frames)
         return self._normals.download(frames * self.element_count, wait=wait).reshape(frames, self.element_count, 3)
 
     def extent(self, points: wp.array) -> np.ndarray:
