@@ -90,19 +90,25 @@ def compute_extent_part_kernel(
     part_max: wp.array[wp.vec3],
 ):
     # Each thread reduces one part of part_size points in order and stores its bounds; the host folds the
-    # parts in order (MeshGeometry.block_extents). No atomics: parts can run on several CPU threads and on
-    # CUDA give the same bits. wp.min and wp.max keep the earlier operand on ties and skip NaN, so any split
-    # in order gives the same bits.
+    # parts in order (MeshGeometry.block_extents). No atomics, so parts can run on several CPU threads.
+    # Explicit comparisons, not wp.min / wp.max (whose signed-zero ties differ between the CPU and CUDA):
+    # an equal value keeps the earlier one and NaN never compares, so every device and every split gives
+    # the bits of one sequential pass from +-inf.
     frame, local_part = wp.tid()
     part = first_part + local_part
     row = frame * point_count
     start = part * part_size
     end = wp.min(start + part_size, point_count)
-    low = points[row + start]
-    high = points[row + start]
-    for i in range(start + 1, end):
-        low = wp.min(low, points[row + i])
-        high = wp.max(high, points[row + i])
+    inf = float(wp.inf)
+    low = wp.vec3(inf, inf, inf)
+    high = wp.vec3(-inf, -inf, -inf)
+    for i in range(start, end):
+        p = points[row + i]
+        for axis in range(3):
+            if p[axis] < low[axis]:
+                low[axis] = p[axis]
+            if p[axis] > high[axis]:
+                high[axis] = p[axis]
     out = frame * ((point_count + part_size - 1) // part_size) + part
     part_min[out] = low
     part_max[out] = high
