@@ -185,3 +185,14 @@ ARAP_REFERENCE_ATOL = 5e-5
 EDIT_FRAME_ATOL = 1e-5
 EDIT_BAKE_ATOL = 1e-5
 EDIT_SKIN_FRAME_ATOL = 1e-5
+
+# The interactive viewer (tests/test_viewer.py):
+# - VIEWER_CAMERA_PX: the SketchCamera the viewer derives from its VTK camera against VTK's own
+#   world -> display transform (float64 both; VTK composes the view and projection matrices in another
+#   order), pixels;
+# - VIEWER_POSE_ATOL: the viewer's solved pose against the pose `warpdeform pose` writes from the viewer's
+#   saved document: the same float64 solve on both sides, read back from the layer's float32 quaternions and
+#   translations (rounding ~6e-8 of unit quaternions), so entries of the joint-to-skeleton transforms of a
+#   7-unit arm agree to float32 rounding.
+VIEWER_CAMERA_PX = 1e-6
+VIEWER_POSE_ATOL = 1e-5

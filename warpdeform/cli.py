@@ -1,5 +1,5 @@
 """Command line: ``warpdeform bake``, ``warpdeform bind``, ``warpdeform compare``, ``warpdeform render``,
-``warpdeform pose``, ``warpdeform sculpt``, ``warpdeform batch``.
+``warpdeform pose``, ``warpdeform sculpt``, ``warpdeform batch``, ``warpdeform view``.
 
 Exit status: 0 on success, 2 on bad input or options (one line on stderr naming the file, prim,
 joint or option; nothing written), 128 + the signal's number when stopped by SIGINT (130), SIGHUP
@@ -390,6 +390,43 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the deformer the strokes are drawn over; its vertex frames store the edits (bake "
                         "with the same method)")
 
+    view = sub.add_parser(
+        "view",
+        help="the interactive viewer: the character deformed live, playback, and sketching with the mouse",
+        description="Open a window on INPUT: the character deformed live (attach, lbs or dqs) with a time slider "
+        "and looping playback, skeleton overlay, bone and metric colouring, attach joint-control sliders, and the "
+        "sketch interface (baseline, offset and surface strokes, knot handles, undo/redo; x saves the stroke "
+        "document and its pose or sculpt layer, as warpdeform pose/sculpt write them). With --screenshot it "
+        "plays --frames once, replays --strokes, writes the picture and exits (offscreen when there is no "
+        "display). Keys: README.md, 'Interactive viewer'. INPUT is never modified.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    view.add_argument("input", metavar="INPUT", type=_nonempty, help="UsdSkel file (.usd, .usda, .usdc, .usdz)")
+    add_frames_args(view)
+    view.add_argument("--time", type=_finite_float, default=None, metavar="T",
+                      help="first frame shown (default: the document's time, else the range's start)")
+    view.add_argument("--method", choices=["attach", "lbs", "dqs"], default="attach", help="the deformer shown")
+    view.add_argument("--camera", metavar="PRIM", type=_nonempty, default=None,
+                      help="a Camera prim to look and sketch through (default: a framing of the character)")
+    view.add_argument("--strokes", metavar="DOC.json", type=_nonempty, default=None,
+                      help="a stroke document to load; its operations are replayed as strokes")
+    view.add_argument("--screenshot", metavar="OUT.png", type=_nonempty, default=None,
+                      help="scripted use: write the window's picture after the replay and exit")
+    view.add_argument("--size", default="960x540", type=_nonempty, metavar="WxH",
+                      help="window size in pixels (a document's image size wins)")
+    view.add_argument("--color", default="none", type=_nonempty, metavar="MODE",
+                      help="none, bone or metric:NAME (as render); the c key steps through them")
+    view.add_argument("--save-strokes", metavar="DOC.json", type=_nonempty, default=None,
+                      help="where saving writes the stroke document (default INPUT_STEM.strokes.json); "
+                      "in scripted use, written after the replay when given")
+    view.add_argument("--save-layer", metavar="LAYER", type=_nonempty, default=None,
+                      help="where saving writes the layer (default INPUT_STEM.posed.usda, or .sculpted.usda "
+                      "with surface strokes)")
+    view.add_argument("--force", action="store_true", help="replace outputs that exist")
+    view.add_argument("--quiet", action="store_true", help="no summary line")
+    view.add_argument("--json", action="store_true", help="print a JSON report instead of the summary")
+    add_device_args(view)
+
     batch = sub.add_parser(
         "batch",
         help="bake every shot of a manifest in frame chunks, on a Dask cluster or here; or emit a farm template",
@@ -465,6 +502,19 @@ def _sculpt(args) -> int:
     elif not args.quiet:
         for warning in report.warnings:
             print(f"warning: {warning}", file=sys.stderr)
+        print(report.summary())
+    return 0
+
+
+def _view(args) -> int:
+    from warpdeform.viewer import view
+
+    report = view(args.input, device=args.device, camera=args.camera, time=args.time, method=args.method,
+                  frames=args.frames, strokes=args.strokes, screenshot=args.screenshot, size=args.size,
+                  color=args.color, save_strokes=args.save_strokes, save_layer=args.save_layer, force=args.force)
+    if args.json:
+        print(json.dumps(report.to_json_dict(), indent=2, default=float))
+    elif not args.quiet:
         print(report.summary())
     return 0
 
@@ -644,6 +694,8 @@ def main(argv: list[str] | None = None) -> int:
                 return _sculpt(args)
             if args.command == "batch":
                 return _batch(args)
+            if args.command == "view":
+                return _view(args)
             raise InputError(f"unknown command {args.command!r}")
     except InputError as error:
         print(f"warpdeform: error: {error}", file=sys.stderr)

@@ -546,13 +546,15 @@ class SketchScene:
         mesh: the skinned Mesh prim path for surface selection and edits (None: the rig's first mesh).
         device: Warp device of the deformer and the G-buffer.
         method: the deformer (``attach``, ``lbs``, ``dqs``).
+        binding: the mesh's attachment binding when the caller already has it (another scene of the same
+            mesh: the viewer keeps one scene per method); None binds on first use.
 
     Raises:
         InputError: unknown skeleton or mesh, bad stored edits, a mesh without weights for lbs/dqs.
     """
 
     def __init__(self, source, *, skeleton: str | None = None, mesh: str | None = None, device=None,
-                 method: str = "attach"):
+                 method: str = "attach", binding=None):
         from warpdeform.sketch.edits import EDIT_METHODS
         from warpdeform.usd.edits import read_mesh_edits
         from warpdeform.usd.stage import SkelStage
@@ -571,7 +573,7 @@ class SketchScene:
         self.joint_names = list(self.skeleton.joint_names)
         self.mesh_index = 0 if mesh is None else self.source.mesh_index(self.rig_index, mesh)
         self.mesh = self.rig.meshes[self.mesh_index]
-        self._binding = None
+        self._binding = binding
         self._deformer = None
         self._raster = None
         self._edit_layers = read_mesh_edits(self.source, self.mesh)
@@ -624,6 +626,12 @@ class SketchScene:
         self._edit_layers.append(layer)
         self._edits = None
 
+    def reset_edits(self) -> None:
+        """Drop the edit layers :meth:`add_edit` added; the stage's stored edits stay (a fresh evaluation
+        of a document on the same scene: the viewer re-solves after every stroke)."""
+        del self._edit_layers[self.stored_edit_count:]
+        self._edits = None
+
     def deformer(self):
         """The mesh's deformer of :attr:`method` (cached)."""
         if self._deformer is None:
@@ -637,27 +645,40 @@ class SketchScene:
         """The skeleton's authored joint controls at ``time`` (None when it has none)."""
         return self.source.joint_controls(self.rig_index, time)
 
-    def deformed_points(self, pose: JointPose, time: float) -> np.ndarray:
-        """(n, 3) float64 world positions of the mesh at ``pose`` and ``time``: the deformer, then every
-        edit layer (class docstring)."""
+    def deform_mesh(self, pose: JointPose, time: float, *, controls=None):
+        """Deform the mesh to ``pose`` at ``time`` on the scene's device: the deformer, then every edit
+        layer (class docstring). Returns the deformer's output array ((n,) ``wp.vec3``, world space,
+        reused every call). ``controls``: joint controls to use instead of the authored ones
+        (:class:`~warpdeform.types.JointControls`; the viewer's sliders)."""
         from warpdeform.sketch.edits import SurfaceEdits
 
         deformer = self.deformer()
         skel_to_world = self.skel_to_world(time)
         # The deformer's output transform takes skeleton space straight to world space.
-        deformer.deform(pose.to_skel_transforms(self.parents), skel_to_world, self.controls(time))
+        deformer.deform(pose.to_skel_transforms(self.parents), skel_to_world,
+                        self.controls(time) if controls is None else controls)
         if self._edit_layers:
             if self._edits is None:
                 self._edits = SurfaceEdits(deformer, self._edit_layers, where=f"{self.source.path}: mesh {self.mesh.path}")
             self._edits.apply(deformer.points, skel_to_world, time)
-        return deformer.download().astype(np.float64)
+        return deformer.points
+
+    def deformed_points(self, pose: JointPose, time: float, *, controls=None) -> np.ndarray:
+        """(n, 3) float64 world positions of the mesh at ``pose`` and ``time`` (:meth:`deform_mesh`, read
+        back)."""
+        self.deform_mesh(pose, time, controls=controls)
+        return self.deformer().download().astype(np.float64)
 
     def raster_query(self, pose: JointPose, time: float):
         """The :class:`RasterQuery` of :meth:`deformed_points` (refit after the first; the points are kept
         as :attr:`last_points`)."""
+        points = self.last_points = self.deformed_points(pose, time)
+        return self.refit_query(points)
+
+    def refit_query(self, points: np.ndarray):
+        """The :class:`RasterQuery` refit to ``points`` (n, 3) world positions (built on first use)."""
         from warpdeform.sketch.gbuffer import RasterQuery
 
-        points = self.last_points = self.deformed_points(pose, time)
         if self._raster is None:
             self._raster = RasterQuery(points, self.mesh.triangles(), device=self.device)
         else:
