@@ -31,6 +31,8 @@ def commands(assets: str) -> dict[str, list[str]]:
     return {
         "example_sheet": ["compare", "usd_examples/twisting_arm.usda", "--sheet", f"{PICTURES}/example_sheet.png"],
         "cesiumman_sheet": ["compare", cesium, "--sheet", f"{PICTURES}/cesiumman_sheet.png"],
+        "viewer": ["view", cesium, "--strokes", f"{PICTURES}/viewer.strokes.json", "--screenshot",
+                   f"{PICTURES}/viewer.png", "--color", "bone"],
         "cesiumman_binding": ["bind", cesium, "-o", "{tmp}/CesiumMan.binding.usda", "--report",
                               "--picture", f"{PICTURES}/cesiumman_binding.png"],
     }
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             argv_run = [item.replace("{tmp}", tmp) for item in readme_argv] + ["--force"]
             print("warpdeform " + " ".join(readme_argv), flush=True)
-            option = "--sheet" if readme_argv[0] == "compare" else "--picture"
+            option = {"compare": "--sheet", "view": "--screenshot"}.get(readme_argv[0], "--picture")
             status = cli_main(argv_run)
             path = readme_argv[readme_argv.index(option) + 1]
             if status != 0 or not os.path.exists(path):

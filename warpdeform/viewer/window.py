@@ -52,7 +52,7 @@ KNOT_PICK_PX = 8.0
 MIN_STROKE_POINTS = 2
 _CLAY_RGB = (0.80, 0.76, 0.70)
 _BONE_RGB = (0.15, 0.35, 0.85)
-_STROKE_RGB = {"baseline": (40, 90, 220), "offset": (235, 120, 20), "stroke": (20, 160, 70), "live": (90, 90, 90)}
+_STROKE_RGB = {"baseline": (0, 175, 200), "offset": (235, 120, 20), "stroke": (20, 160, 70), "live": (90, 90, 90)}
 _KNOT_RGB = (200, 30, 30)
 _OBSERVER_PRIORITY = 10.0
 """Priority of the window's mouse and timer observers (VTK's widgets observe at 0.5, pyvista at 0)."""
@@ -274,10 +274,15 @@ class ViewerWindow:
             plotter.view_vector((0.3, 0.25, 1.0) if self._up_axis() == "Y" else (0.3, -1.0, 0.25),
                                 viewup=(0, 1, 0) if self._up_axis() == "Y" else (0, 0, 1))
             plotter.reset_camera(render=False)
+            plotter.camera.zoom(1.1)
         self._sliders()
         self._events()
         self._set_color(self.color)
-        if not off_screen:
+        # The first show() arms pyvista's render() (a no-op before it) and, on a display, maps the window
+        # without entering the event loop.
+        if off_screen:
+            plotter.show(auto_close=False)
+        else:
             plotter.show(interactive_update=True, auto_close=False)
         self.show_frame()
 
@@ -662,7 +667,7 @@ class ViewerWindow:
         Raises:
             InputError: the operation does not solve (it is not added)."""
         session = self.session
-        if not session.operations:
+        if session.sketch_camera is None:  # a replayed document has set its own camera already
             session.start_sketch(self.current_camera() if self._prim_camera is None else self._prim_camera,
                                  self.time, prim=self.camera_prim)
         elif self.time != session.sketch_time:
