@@ -9,6 +9,7 @@ skipped with the reason only when neither can be had.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import shutil
@@ -52,6 +53,7 @@ def display():
     try:
         yield os.environ["DISPLAY"]
     finally:
+        gc.collect()  # windows a failed test's traceback kept: their X connections close before the server
         del os.environ["DISPLAY"]
         process.terminate()
         process.wait(timeout=10)
@@ -212,6 +214,14 @@ def test_surface_stroke_saves_the_sculpt_layer(arm_files, display, tmp_path, cap
         assert operation["type"] == "surface"
         (result,) = session.solution.results
         assert result.kind == "surface" and len(result.layer.vertices) > 0
+        edited = np.array(window.mesh.points)
+        key(window, "z")  # undo: the edit layer leaves the scene, the mesh shows without it
+        assert not session.operations and scene.edit_layers == []
+        unedited = np.array(window.mesh.points)
+        moved = np.abs(edited - unedited).max(axis=1)
+        assert moved.max() > 0.01 and np.count_nonzero(moved) <= len(result.edit.roi)
+        key(window, "y")
+        np.testing.assert_array_equal(np.array(window.mesh.points), edited)
         window.save()
     finally:
         window.close()
@@ -250,10 +260,23 @@ def test_playback_advances_frames_in_place(arm_files, display):
         key(window, "space")
         iren.InvokeEvent("TimerEvent")
         assert window.frame == 0 and not window.playing
-        key(window, "m")  # attach -> lbs: another deformer, same buffer
-        assert window.session.method == "lbs" and window.mesh.GetPoints().GetData() is data
+        # A joint-control slider (the elbow's thickness) changes the attach mesh through the widget's event.
+        key(window, "bracketright")
+        assert window.selected_joint == 1
+        plain = np.array(window.mesh.points)
+        slider = window.control_sliders["thickness"]
+        slider.GetRepresentation().SetValue(1.8)
+        slider.InvokeEvent("EndInteractionEvent")
+        assert window.control_overrides == {1: {"thickness": pytest.approx(1.8)}}
+        assert np.abs(np.array(window.mesh.points) - plain).max() > 0.05
         key(window, "c")  # bone colours
         assert window.color == "bone" and window.actor.mapper.GetScalarVisibility()
+        key(window, "c")  # edge strain: the thickened elbow stretches its edges
+        assert window.color == "metric:edge-strain"
+        strain = np.array(window.mesh.point_data["metric"])
+        assert np.all(np.isfinite(strain)) and strain.max() > 10.0  # percent
+        key(window, "m")  # attach -> lbs: another deformer, same buffer
+        assert window.session.method == "lbs" and window.mesh.GetPoints().GetData() is data
     finally:
         window.close()
 

@@ -581,6 +581,8 @@ class ViewerWindow:
         self.show_frame()
 
     def _on_control_slider(self, name: str, value: float) -> None:
+        if value == self._control_value(name):
+            return  # a slider showing the joint's value (its creation, a joint change): no override
         self.control_overrides.setdefault(self.selected_joint, {})[name] = float(value)
         if self.session.method != "attach":
             self.message = "joint controls change the attach method only (press m)"
@@ -637,7 +639,10 @@ class ViewerWindow:
             if self._timer_id is not None:
                 self.plotter.iren.interactor.DestroyTimer(self._timer_id)
                 self._timer_id = None
+            window = self.plotter.render_window
             self.plotter.close()
+            if window is not None:
+                window.Finalize()  # the X connection goes now, not whenever Python frees the window
 
     def screenshot(self) -> np.ndarray:
         """(H, W, 3) uint8 picture of the window, row 0 at the top."""
