@@ -13,7 +13,10 @@ import gc
 import json
 import os
 import shutil
+import signal
 import subprocess
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -189,8 +192,8 @@ def test_mouse_strokes_and_knot_drag_pose_like_warpdeform_pose(arm_files, displa
     stages = [Usd.Stage.Open(str(path)) for path in (layer, by_command)]  # kept alive while read
     ours, theirs = (UsdSkel.Animation(stage.GetPrimAtPath(ANIMATION)).GetRotationsAttr() for stage in stages)
     assert list(ours.GetTimeSamples()) == list(theirs.GetTimeSamples())
-    for time in ours.GetTimeSamples():
-        np.testing.assert_array_equal(np.array(ours.Get(time)), np.array(theirs.Get(time)))
+    for sample in ours.GetTimeSamples():
+        np.testing.assert_array_equal(np.array(ours.Get(sample)), np.array(theirs.Get(sample)))
     # A valid layer over the input: no validation issue the input does not already have.
     assert validation_issues(str(layer)) <= validation_issues(str(files["shot"]))
     assert Sdf.Layer.FindOrOpen(str(layer)).subLayerPaths[0].endswith("shot.usda")
@@ -277,6 +280,28 @@ def test_playback_advances_frames_in_place(arm_files, display):
         assert np.all(np.isfinite(strain)) and strain.max() > 10.0  # percent
         key(window, "m")  # attach -> lbs: another deformer, same buffer
         assert window.session.method == "lbs" and window.mesh.GetPoints().GetData() is data
+    finally:
+        window.close()
+
+
+def test_event_loop_plays_and_stops_on_sigterm(arm_files, display):
+    """In the real event loop (``run``), playback advances on VTK's repeating timer, and a SIGTERM sent
+    while the loop waits in C++ ends it and comes out as Interrupted (exit 143 at the CLI)."""
+    from warpdeform.jobs.signals import Interrupted
+
+    window = open_window(arm_files["shot"], display, frames="1:48")
+    try:
+        key(window, "space")
+        killer = threading.Timer(1.5, os.kill, (os.getpid(), signal.SIGTERM))
+        killer.start()
+        started = time.perf_counter()
+        with pytest.raises(Interrupted) as stopped:
+            window.run()
+        killer.join()
+        assert stopped.value.signum == signal.SIGTERM
+        assert time.perf_counter() - started < 5.0
+        assert window.frame >= 2  # the repeating timer stepped playback while the loop ran
+        assert signal.getsignal(signal.SIGTERM) is not None  # the handler in place before is back
     finally:
         window.close()
 

@@ -153,7 +153,7 @@ def view(
                             query_ms=float(np.median(history[:, 1])), draw_ms=float(np.median(history[:, 2])),
                             solve_ms=window.solve_ms, saved=saved)
         if interactive:
-            window.plotter.iren.interactor.Start()
+            window.run()
         return report
     finally:
         window.close()

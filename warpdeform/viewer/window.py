@@ -54,6 +54,9 @@ _CLAY_RGB = (0.80, 0.76, 0.70)
 _BONE_RGB = (0.15, 0.35, 0.85)
 _STROKE_RGB = {"baseline": (0, 175, 200), "offset": (235, 120, 20), "stroke": (20, 160, 70), "live": (90, 90, 90)}
 _KNOT_RGB = (200, 30, 30)
+HEARTBEAT_MS = 100
+"""The event loop calls into Python at least this often (milliseconds), so a Ctrl-C or SIGTERM is
+honoured."""
 _OBSERVER_PRIORITY = 10.0
 """Priority of the window's mouse and timer observers (VTK's widgets observe at 0.5, pyvista at 0)."""
 _CONTROL_SLIDERS = (("thickness", 0.25, 3.0), ("bulge", 0.0, 1.0), ("bulge_width", 0.0, 0.5))
@@ -311,7 +314,7 @@ class ViewerWindow:
         keys = {"space": self.toggle_play, "Left": lambda: self.step(-1), "Right": lambda: self.step(1),
                 "m": self.next_method, "c": self.next_color, "k": self.toggle_skeleton,
                 "bracketleft": lambda: self.select_joint(-1), "bracketright": lambda: self.select_joint(1),
-                "z": self.undo, "y": self.redo, "x": self.save, "q": self.close}
+                "z": self.undo, "y": self.redo, "x": self.save, "q": self.quit}
         for key, mode in MODE_KEYS.items():
             keys[key] = lambda m=mode: self.set_mode(m)
         for key, callback in keys.items():
@@ -547,21 +550,53 @@ class ViewerWindow:
         return sketch_camera_from_vtk(self.plotter.renderer.GetActiveCamera(), self.size)
 
     def toggle_play(self) -> None:
+        """Start / stop playback: while playing, every tick of the event loop's timer (:meth:`run`, one
+        per frame at the stage's frame rate) draws the next frame, looping."""
         self.playing = not self.playing
         self.timing.stop()
-        iren = self.plotter.iren.interactor
-        if self.playing and self._timer_id is None:
-            info = self.session.source.info
-            fps = info.frames_per_second or info.time_codes_per_second or 24.0
-            self._timer_id = iren.CreateRepeatingTimer(max(1, int(1000.0 / fps)))
-        elif not self.playing and self._timer_id is not None:
-            iren.DestroyTimer(self._timer_id)
-            self._timer_id = None
         self.show_frame()
+
+    def frame_interval_ms(self) -> int:
+        """Milliseconds between playback frames: the stage's framesPerSecond (else 24)."""
+        info = self.session.source.info
+        fps = info.frames_per_second or info.time_codes_per_second or 24.0
+        return max(1, round(1000.0 / fps))
 
     def _on_timer(self, *_args) -> None:
         if self.playing:
             self.step(1)
+
+    def run(self) -> None:
+        """Run the window's event loop until ``q`` or the window is closed. One repeating timer ticks at
+        the frame rate: it steps playback, and it calls into Python often enough for a signal to be
+        honoured (Python runs signal handlers only between bytecodes, never inside VTK's C++ loop).
+        SIGINT, SIGTERM and SIGHUP end the loop and are raised afterwards as
+        :class:`~warpdeform.jobs.signals.Interrupted`."""
+        import signal
+
+        from warpdeform.jobs.signals import TERMINATING_SIGNALS, Interrupted
+
+        iren = self.plotter.iren.interactor
+        stopped: list[int] = []
+
+        def handler(signum, _frame):
+            stopped.append(signum)
+            iren.TerminateApp()
+
+        previous = {number: signal.getsignal(number) for number in TERMINATING_SIGNALS
+                    if signal.getsignal(number) is not signal.SIG_IGN}
+        for number in previous:
+            signal.signal(number, handler)
+        self._timer_id = iren.CreateRepeatingTimer(min(self.frame_interval_ms(), HEARTBEAT_MS))
+        try:
+            iren.Start()
+        finally:
+            iren.DestroyTimer(self._timer_id)
+            self._timer_id = None
+            for number, current in previous.items():
+                signal.signal(number, current if current is not None else signal.SIG_DFL)
+        if stopped:
+            raise Interrupted(stopped[0])
 
     def step(self, count: int = 1) -> None:
         """Move ``count`` frames (looping at both ends) and draw."""
@@ -632,6 +667,11 @@ class ViewerWindow:
         self.message = f"saved {os.path.basename(strokes)} and {os.path.basename(report.output)}"
         self.refresh()
         return strokes, report
+
+    def quit(self) -> None:
+        """Leave the event loop (:func:`~warpdeform.viewer.app.view` then closes the window)."""
+        self.playing = False
+        self.plotter.iren.interactor.TerminateApp()
 
     def close(self) -> None:
         if not self._closed:
