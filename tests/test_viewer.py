@@ -306,7 +306,13 @@ def test_event_loop_plays_and_stops_on_sigterm(arm_files, display):
         window.close()
 
 
-def test_scripted_view_replays_a_document_and_writes_a_screenshot(arm_files, display, tmp_path, capsys):
+@pytest.mark.parametrize("where", ["display", "offscreen"])
+def test_scripted_view_replays_a_document_and_writes_a_screenshot(arm_files, display, tmp_path, capsys,
+                                                                   monkeypatch, where):
+    """``view --strokes --screenshot``: plays --frames, replays the document, writes the picture; on the
+    display, and offscreen (EGL) when DISPLAY is unset."""
+    if where == "offscreen":
+        monkeypatch.delenv("DISPLAY")
     files = arm_files
     camera = read_camera(Usd.Stage.Open(str(files["shot"])), "/Cam", WIDTH, HEIGHT, time=TIME)
     scene = SkelStage(str(files["shot"]))

@@ -757,8 +757,29 @@ class ViewerWindow:
         u, v = x / self.size[0], y / self.size[1]
         return any(x0 <= u <= x1 and y0 <= v <= y1 for x0, y0, x1, y1 in self._slider_areas)
 
+    def _sketch_ready(self) -> bool:
+        """Whether a stroke may start now: the window has the strokes' size and shows their frame (else
+        the frame is brought back and the HUD says why)."""
+        session = self.session
+        size = tuple(int(v) for v in self.plotter.window_size)
+        if session.sketch_camera is None:
+            self.size = size  # the first stroke fixes the image size
+            return True
+        if size != (session.sketch_camera.width, session.sketch_camera.height):
+            self.message = (f"the strokes were drawn in a {session.sketch_camera.width}x{session.sketch_camera.height}"
+                            f" window; this one is {size[0]}x{size[1]}: resize it back to draw")
+            self.refresh()
+            return False
+        if self.time != session.sketch_time:
+            self.frame = self._nearest_frame(session.sketch_time)
+            self.playing = False
+            self.message = f"strokes are drawn at frame {session.sketch_time:g}: back there, draw again"
+            self.refresh()
+            return False
+        return True
+
     def _on_press(self, *_args) -> None:
-        if self.mode == "navigate" or self._on_slider():
+        if self.mode == "navigate" or self._on_slider() or not self._sketch_ready():
             return
         pixel = self._event_pixel()
         knot = self._knot_at(pixel)
