@@ -365,3 +365,26 @@ def test_bad_input_exits_2_with_one_line_and_nothing_written(arm_files, display,
     assert len(lines) == 1 and lines[0].startswith("warpdeform: error: ")
     assert {"missing input": "missing.usda", "bad strokes": "bad.json", "bad camera": "/Nope"}[case] in lines[0]
     assert (sorted(os.listdir(tmp_path)), file_digest(files["shot"])) == before
+
+
+def test_a_stroke_that_solves_nothing_is_refused_and_changes_nothing(arm_files):
+    """The session (no window): a pose stroke in empty space is refused with the document's one-line
+    message; the operation list, the solution and the undo history stay as they were."""
+    from warpdeform.errors import InputError
+    from warpdeform.viewer import ViewerSession
+
+    session = ViewerSession(str(arm_files["shot"]), device="cpu")
+    camera = read_camera(Usd.Stage.Open(str(arm_files["shot"])), "/Cam", WIDTH, HEIGHT, time=TIME)
+    session.start_sketch(camera, TIME, prim="/Cam")
+    scene = session.scene()
+    rest_px, _ = camera.project(scene.joint_world(scene.input_pose(TIME), TIME))
+    target_px, _ = camera.project(scene.joint_world(arm_files["target"], TIME))
+    session.add_operation(session.pose_operation(drawn(rest_px), drawn(target_px)))
+    before = (json.dumps(session.operations), session.solution.pose.rotations.copy())
+    corner = np.array([[5.0, 5.0], [60.0, 8.0], [120.0, 12.0]])
+    with pytest.raises(InputError, match=r"viewer strokes: operations\[1\]"):
+        session.add_operation(session.pose_operation(corner, corner + np.array([0.0, 30.0])))
+    assert json.dumps(session.operations) == before[0]
+    np.testing.assert_array_equal(session.solution.pose.rotations, before[1])
+    assert session.undo() and not session.operations and session.solution is None
+    assert not session.undo()  # the refused stroke left no undo step
