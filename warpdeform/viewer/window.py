@@ -199,6 +199,14 @@ class ViewerWindow:
     def _make_plotter(self, off_screen: bool) -> None:
         import vtk
 
+        if not off_screen:
+            # Mesa refuses a GLX context on a thread where an EGL one is current (X error BadAccess in
+            # glXMakeCurrent, which ends the process): close the pictures' offscreen renderers first (they
+            # are made again on the next picture).
+            from warpdeform.pictures import close_renderers
+
+            close_renderers()
+
         with _window_class(off_screen):
             import pyvista as pv
 
