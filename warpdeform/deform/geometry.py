@@ -98,11 +98,14 @@ def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
     if parts.shape[1] == 1:  # one part (meshes below 4097 points): its bounds, NaN as ``start``
         value = parts[:, 0].copy()
     else:
-        value = reduce.reduce(parts, axis=1)
+        # Reduced along a contiguous last axis: NumPy's reduction over the middle axis of (F, P, 3) runs
+        # an inner loop of 3 and is ~300x slower (2.8 ms against 8 us for 8 x 3906 parts).
+        by_axis = np.ascontiguousarray(parts.transpose(0, 2, 1))
+        value = reduce.reduce(by_axis, axis=2)
         zero = value == 0.0
         if zero.any():
-            first = np.argmax(parts == 0.0, axis=1)
-            value = np.where(zero, np.take_along_axis(parts, first[:, None, :], axis=1)[:, 0], value)
+            first = np.argmax(by_axis == 0.0, axis=2)
+            value = np.where(zero, np.take_along_axis(by_axis, first[:, :, None], axis=2)[:, :, 0], value)
     value[np.isnan(value)] = start
     return value
 
