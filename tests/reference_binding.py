@@ -146,7 +146,7 @@ def envelope_score(radius, centre, open_end, b, v, a, t):
 
 def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, vertex_t, attach, bins,
                    min_samples, min_octants, roundness, min_offset, sibling_angle, bone_child=None,
-                   extend_sibling_angle=None, consistent=None):
+                   extend_sibling_angle=None, consistent=None, no_centre=()):
     """Per (bone, bin of t), the cross-section centre relative to the axis: a least-squares circle
     (x^2 + y^2 + D x + E y + F = 0, np.linalg.lstsq) through the offsets v - a of the bone's samples with
     0 < t < 1, in any orthonormal frame across the bone; zero unless no other candidate bone leaves the
@@ -155,7 +155,7 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
     ``min_offset`` radii or more off the axis. With ``consistent`` = (offset, bins, spread): on a bone
     where at least ``bins`` bins pass every other gate with an offset of ``offset`` radii or more and
     each of their centres is within ``spread`` of its radius from their mean, those bins' floor is
-    ``offset``.
+    ``offset``. Bones in ``no_centre`` (the side branches, :func:`side_branches`) fit none and take none.
 
     With ``bone_child`` and ``extend_sibling_angle``, then the extension: repeatedly, every group without a
     trusted centre on a bone that may fit one and leaves its head joint no nearer than
@@ -176,6 +176,8 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
             continue
         u = (tail[b] - head[b]) / np.linalg.norm(tail[b] - head[b])
         units[b] = u
+        if b in no_centre:
+            continue
         siblings = [k for k in range(count) if k != b and candidate[k] and bone_joint[k] == bone_joint[b]]
         if any(np.degrees(np.arccos(np.clip(u @ (tail[k] - head[k]) / np.linalg.norm(tail[k] - head[k]), -1, 1)))
                <= sibling_angle for k in siblings if np.linalg.norm(tail[k] - head[k]) > 0):
@@ -259,12 +261,10 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
             trusted[key] = True
 
 
-def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sibling_angle, cap_bins):
-    """Per bone, its envelope with the first ``cap_bins`` bins of each side branch capped at the largest
-    first-bin radius of the bones leaving its tail: a candidate bone whose head joint ends exactly one
-    candidate bone (its parent), that leaves it farther than ``sibling_angle`` from the parent's
-    direction, beside another candidate bone that continues the parent within that angle."""
-    radius = np.array(radius, float)
+def side_branches(head, tail, candidate, bone_joint, bone_child, sibling_angle):
+    """The side branches: candidate bones whose head joint ends exactly one candidate bone (their parent),
+    that leave it farther than ``sibling_angle`` degrees from the parent's direction, beside another
+    candidate bone that continues the parent within that angle. Returns a set of bone indices."""
     count = len(head)
     length = np.linalg.norm(np.asarray(tail) - np.asarray(head), axis=1)
 
@@ -274,16 +274,26 @@ def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sib
     def within(a, b):
         return np.degrees(np.arccos(np.clip(unit(a) @ unit(b), -1, 1))) <= sibling_angle
 
+    out = set()
     for b in range(count):
         if not candidate[b] or length[b] == 0:
             continue
         parents = [p for p in range(count) if candidate[p] and length[p] > 0 and bone_child[p] == bone_joint[b]]
         if len(parents) != 1 or within(b, parents[0]):
             continue
-        if not any(within(k, parents[0]) for k in range(count)
-                   if k != b and candidate[k] and length[k] > 0 and bone_joint[k] == bone_joint[b]):
-            continue
-        children = [c for c in range(count) if bone_child[b] >= 0 and candidate[c] and length[c] > 0
+        if any(within(k, parents[0]) for k in range(count)
+               if k != b and candidate[k] and length[k] > 0 and bone_joint[k] == bone_joint[b]):
+            out.add(b)
+    return out
+
+
+def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sibling_angle, cap_bins):
+    """Per bone, its envelope with the first ``cap_bins`` bins of each side branch (:func:`side_branches`)
+    capped at the largest first-bin radius of the candidate bones leaving its tail."""
+    radius = np.array(radius, float)
+    length = np.linalg.norm(np.asarray(tail) - np.asarray(head), axis=1)
+    for b in side_branches(head, tail, candidate, bone_joint, bone_child, sibling_angle):
+        children = [c for c in range(len(head)) if bone_child[b] >= 0 and candidate[c] and length[c] > 0
                     and bone_joint[c] == bone_child[b]]
         if children:
             cap = max(radius[c, 0] for c in children)

@@ -6,8 +6,8 @@ Measured with bench/binding_bodies.py (docs/BINDING.md has the tables). On the i
 vertices here) the default now moves no other limb's vertex and leaves no moved limb's vertex behind in
 either test pose and either painting. The issue's full acceptance is still open: on the randomised
 family a few inner-thigh vertices still stay with the torso when the hip flexes (2 bodies), raising an
-arm still moves chest vertices bound to the clavicle in 39 of the 50 bodies, and on every body edges at
-the connector/thigh and clavicle seams stretch past 3x. The family's bounds below are the
+arm still moves chest vertices bound to the clavicle in 33 of the 50 bodies (39 before issue 9's fourth
+session), and on every body edges at the connector/thigh and clavicle seams stretch past 3x. The family's bounds below are the
 measured values (deterministic on the CPU), not the issue's targets.
 """
 
@@ -110,8 +110,9 @@ def test_family_other_limbs_mostly_still(family):
     """Verify that across the family a hip flexion moves no other limb's vertex (9 bodies, 12 vertices
     before this session: the torso's cap now keeps the centre of the bins above it, and a spine 0.15-0.3
     torso radii off centre keeps its centre where its bins agree) and that an arm raise moves fewer torso
-    vertices in fewer bodies (48 bodies, 1327 vertices, worst 0.116 of the height before; 39, 424 and
-    0.105 now). The arm case stays open: 39 bodies."""
+    vertices in fewer bodies (48 bodies, 1327 vertices, worst 0.116 of the height before the third
+    session; 39, 424 and 0.105 after it; 33, 125 and 0.105 since the fourth, whose side branches fit no
+    centre and are capped in every bin). The arm case stays open: 33 bodies."""
     assert sum(hip.other_moved_count > 0 for hip, _ in family) <= FAMILY_HIP_MOVING_BODIES
     assert sum(hip.other_moved_count for hip, _ in family) <= FAMILY_HIP_MOVING_VERTICES
     assert sum(arm.other_moved_count > 0 for _, arm in family) <= FAMILY_ARM_MOVING_BODIES
@@ -123,24 +124,25 @@ def test_unseen_bodies_of_the_family():
     """Verify the default on ten bodies (seeds 80-89) the changes were not tuned on. Before this session /
     now: misbound worst 0.339 % / 0.335 %; hip flexion: left behind 4 / 3 vertices, other limbs' vertices
     moving 2 (body 86, whose spine sits 0.19 torso radii off centre) / 0; arm raise: 262 / 61 torso
-    vertices moving, worst 0.101 / 0.070 of the height, nothing left behind."""
+    vertices moving, worst 0.101 / 0.070 of the height, nothing left behind; since the fourth session
+    (side branches without centre, capped in every bin) 14 vertices in 5 bodies, worst 0.070."""
     rows = _family(UNSEEN_SEEDS)
     assert max(hip.misbound for hip, _ in rows) <= 0.00336
     assert sum(hip.left_behind_count for hip, _ in rows) <= 3
     assert sum(hip.other_moved_count for hip, _ in rows) == 0
-    assert sum(arm.other_moved_count for _, arm in rows) <= 61
+    assert sum(arm.other_moved_count for _, arm in rows) <= 14
     assert max(arm.other_moved_max for _, arm in rows) <= 0.0704
     assert all(arm.left_behind_count == 0 for _, arm in rows)
 
 
 # Measured values (see the tests' docstrings): the runs are deterministic on the CPU, so the bounds are
 # the figures themselves, rounded up in the last digit; each fails on the binding before this session.
-FAMILY_MISBOUND_MAX = 0.00230
+FAMILY_MISBOUND_MAX = 0.00225
 FAMILY_BEHIND_VERTICES = 2
 FAMILY_BEHIND_BODIES = 2
 FAMILY_BEHIND_MAX = 0.1387
 FAMILY_HIP_MOVING_BODIES = 0
 FAMILY_HIP_MOVING_VERTICES = 0
-FAMILY_ARM_MOVING_BODIES = 39
-FAMILY_ARM_MOVING_VERTICES = 424
+FAMILY_ARM_MOVING_BODIES = 33
+FAMILY_ARM_MOVING_VERTICES = 125
 FAMILY_ARM_OTHER_MAX = 0.1049

@@ -37,6 +37,7 @@ from warpdeform.binding import (
     bone_radius_profile,
     build_bones,
     cap_side_branches,
+    side_branch_children,
 )
 from warpdeform.binding.envelope import (
     CENTRE_CONSISTENCY,
@@ -438,18 +439,23 @@ def test_bone_centre_profile_matches_reference(device):
     vertex_bone, vertex_t, offset = state.host()
     attach = rig.points - offset
     centre = bone_centre_profile(bones, rig.points, vertex_bone, vertex_t, attach)
+    side = ref.side_branches(bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
+                             bones.bone_child, CENTRE_SIBLING_ANGLE)
+    assert len(side) == 2  # the clavicles: no centre
     expected = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
                                   CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
                                   bones.bone_child, CENTRE_EXTEND_SIBLING_ANGLE,
-                                  (CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY))
+                                  (CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY), side)
+    assert not centre[sorted(side)].any()
     assert np.abs(expected).max() > 0.05  # some bone is off-centre
     np.testing.assert_allclose(centre, expected, atol=KERNEL_ATOL)
     # The extension gave some bins a centre their own samples do not fix.
     fit_only = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
                                   CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
-                                  consistent=(CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY))
+                                  consistent=(CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY),
+                                  no_centre=side)
     extended = np.any(expected != 0, axis=2) & ~np.any(fit_only != 0, axis=2)
     assert extended.any()
 
@@ -480,9 +486,9 @@ def test_bone_centre_profile_extends_a_centre_over_partial_and_empty_bins():
 
 def test_cap_side_branches_matches_reference():
     """Verify cap_side_branches against the reference on issue 9's body (the clavicles leave the chest
-    beside the neck bone, which continues the spine): the clavicles' first SIDE_BRANCH_BINS bins are
-    capped at the upper arm's first-bin radius, every other envelope is unchanged, and R4's chest (no bone
-    continues the spine there) caps nothing."""
+    beside the neck bone, which continues the spine): every bin of the clavicles (SIDE_BRANCH_BINS, all
+    since issue 9's fourth session) is capped at the upper arm's first-bin radius, every other envelope
+    is unchanged, and R4's chest (no bone continues the spine there) caps nothing."""
     rig = issue9_body(0.12)
     bones, _ = build_bones(rig.points, rig.skeleton())
     radius = np.random.default_rng(3).uniform(0.1, 0.6, (bones.bone_count, int(RADIUS_BINS)))
@@ -494,7 +500,11 @@ def test_cap_side_branches_matches_reference():
     assert len(clavicles) == 2
     changed = np.flatnonzero((capped != radius).any(axis=1))
     assert set(changed) <= set(clavicles) and len(changed) > 0
-    assert (capped[:, SIDE_BRANCH_BINS:] == radius[:, SIDE_BRANCH_BINS:]).all()
+    assert SIDE_BRANCH_BINS == int(RADIUS_BINS)
+    arms = [b for b, name in enumerate(bones.bone_name) if name.endswith(("shoulderL/elbowL", "shoulderR/elbowR"))]
+    for clavicle, arm in zip(clavicles, arms, strict=True):
+        np.testing.assert_array_equal(capped[clavicle], np.minimum(radius[clavicle], radius[arm, 0]))
+    assert sorted(side_branch_children(bones)) == sorted(clavicles)
     r4 = armpit(spacing=0.12)
     r4_bones, _ = build_bones(r4.points, r4.skeleton())
     r4_radius = np.random.default_rng(4).uniform(0.1, 0.6, (r4_bones.bone_count, int(RADIUS_BINS)))

@@ -23,6 +23,7 @@ from warpdeform.binding.envelope import (
     bone_open_ends,
     bone_radius_profile,
     cap_side_branches,
+    side_branch_children,
 )
 from warpdeform.binding.influence import (
     INFLUENCE_PER_RADIUS,
@@ -83,5 +84,6 @@ __all__ = [
     "joint_parent_bones",
     "joint_radius",
     "project_closest",
+    "side_branch_children",
     "twist_split_joints",
 ]

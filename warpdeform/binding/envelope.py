@@ -3,8 +3,9 @@ minus the radius there and a thin limb whose axis is nearer does not take the si
 
 Owns: :func:`bone_open_ends` (where envelopes may extend past a bone's end), :func:`bone_centre_profile`
 (where the limb's cross-section centre is, when the bone is off-centre in it), :func:`bone_radius_profile`
-(the fit, sort-and-quantile kernels of ``kernels/binding/envelope.py``), :func:`cap_side_branches` (side
-branches no wider than the limb they lead to) and :data:`RADIUS_QUANTILE`.
+(the fit, sort-and-quantile kernels of ``kernels/binding/envelope.py``), :func:`side_branch_children`
+(which bones are side branches: a clavicle beside the neck), :func:`cap_side_branches` (side branches no
+wider than the limb they lead to) and :data:`RADIUS_QUANTILE`.
 Imports ``device``, ``types``, :mod:`warpdeform.binding.topology` and the kernels.
 """
 
@@ -24,7 +25,7 @@ from warpdeform.kernels.records import RADIUS_BINS
 from warpdeform.types import Bones, Skeleton
 
 __all__ = ["CENTRE_ROUNDNESS", "RADIUS_QUANTILE", "bone_centre_profile", "bone_open_ends", "bone_radius_profile",
-           "cap_side_branches"]
+           "cap_side_branches", "side_branch_children"]
 
 RADIUS_QUANTILE = 0.25
 """Quantile of a bone's vertex distances taken as its radius (low: vertices of thicker neighbours that
@@ -66,8 +67,12 @@ CENTRE_EXTEND_SIBLING_ANGLE = 60.0
 there the two limbs share their cross-sections (R5's finger connectors, 55 degrees apart; extending into
 them raised R5's gap edges from 0.68 % to 0.79 %)."""
 
-SIDE_BRANCH_BINS = 2
-"""Bins, from the head, of a side branch's envelope that :func:`cap_side_branches` narrows."""
+SIDE_BRANCH_BINS = int(RADIUS_BINS)
+"""Bins, from the head, of a side branch's envelope that :func:`cap_side_branches` narrows: all of them
+since issue 9's fourth session, when side branches also stopped fitting a centre (issue 9's third
+session capped the first 2; capping all 4 then, with the trunk's centre still on the clavicle, left 3 arm
+vertices behind in 2 bodies of the randomised family; with neither the trunk's radius nor its centre on
+the clavicle, none)."""
 
 CENTRE_MIN_SAMPLES = 12
 """Fewest samples of a (bone, t bin) for a centre fit."""
@@ -87,7 +92,11 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     that leave their head joint within :data:`CENTRE_SIBLING_ANGLE` of another candidate bone (fingers
     from a palm share one cross-section there, so each sees only a part of it: fitting them too, without
     the offset floor, raised R5's gap edges from 0.63 % to 0.78 %). A spine leaving the pelvis beside two
-    hip connectors at right angles keeps its centre: the torso's lower cap then stays with it.
+    hip connectors at right angles keeps its centre: the torso's lower cap then stays with it. Side
+    branches (:func:`side_branch_children`: a clavicle beside the neck) get none: their samples near the
+    trunk are the trunk's own, whose circle fitted across the clavicle is the torso's top and pulled the
+    chest's front onto the clavicle, inside the shoulder's smoothing zone (issue 9's randomised family:
+    raising an arm moved chest vertices in 38 of 50 bodies, 22 without it and the cap on every bin).
     Only samples with t strictly inside (0, 1) count, whose offsets are perpendicular to the bone.
     A bin that does not fix a centre itself then takes a trusted neighbour's when its samples lie on
     that circle (:func:`_extend_centres`): the bins of a limb's side the legs or arms cover, and bins
@@ -110,6 +119,7 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(count, dtype=bool)
     alongside = (sibling & (u @ u.T >= np.cos(np.radians(CENTRE_SIBLING_ANGLE)))).any(axis=1)
     fits = candidate & (length[:, 0] > 0) & ~alongside
+    fits[list(side_branch_children(bones))] = False
     keep = (vertex_bone >= 0) & (vertex_t > 0.0) & (vertex_t < 1.0)
     keep[keep] = fits[vertex_bone[keep]]
     if not keep.any():
@@ -314,15 +324,44 @@ def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits
     return trusted | fitted
 
 
+def side_branch_children(bones: Bones) -> dict[int, np.ndarray]:
+    """The side branches among the candidate bones, each with the candidate bones leaving its tail: a bone
+    leaving a joint through which its parent bone continues into another bone (within
+    :data:`CENTRE_SIBLING_ANGLE`; a clavicle leaving the chest beside the neck). A root's bones (the
+    pelvis's) and bones leaving a joint nothing continues (R4's chest) are not side branches.
+
+    Returns:
+        ``{bone: (k,) int array of the bones leaving its tail joint}`` (empty for a leaf).
+    """
+    count = bones.bone_count
+    candidate = np.asarray(bones.bone_candidate) != 0
+    axis = bones.bone_tail - bones.bone_head
+    length = np.linalg.norm(axis, axis=1)
+    u = np.divide(axis, length[:, None], out=np.zeros_like(axis), where=length[:, None] > 0)
+    joint, child = np.asarray(bones.bone_joint), np.asarray(bones.bone_child)
+    usable = candidate & (length > 0)
+    cos_limit = np.cos(np.radians(CENTRE_SIBLING_ANGLE))
+    branches = {}
+    for b in np.flatnonzero(usable):
+        parents = np.flatnonzero((child == joint[b]) & usable)
+        if len(parents) != 1 or u[b] @ u[parents[0]] >= cos_limit:
+            continue  # a root's bone, or the trunk's own continuation
+        others = np.flatnonzero((joint == joint[b]) & usable & (np.arange(count) != b))
+        if not len(others) or (u[others] @ u[parents[0]]).max() < cos_limit:
+            continue  # nothing continues the trunk through this joint (R4's chest)
+        branches[int(b)] = np.flatnonzero((joint == child[b]) & usable) if child[b] >= 0 else np.zeros(0, np.int64)
+    return branches
+
+
 def cap_side_branches(bones: Bones, radius: np.ndarray) -> np.ndarray:
-    """Narrow the envelopes of side branches: a bone leaving a joint through which its parent bone
-    continues into another bone (within :data:`CENTRE_SIBLING_ANGLE`; a clavicle leaving the chest beside
-    the neck) keeps, in its first :data:`SIDE_BRANCH_BINS` bins, a radius no larger than the largest
-    first-bin radius of the bones leaving its tail (the upper arm). Near the trunk such a bone's samples
-    are the trunk's own vertices, so its fitted radius is the trunk's and it took the chest's front,
-    inside the shoulder's smoothing zone (issue 9). Its last bins keep their radius: there it carries the
-    armpit's seam, which narrowing them too moved onto the clavicle's end from the arm's side (3 arm
-    vertices left behind by up to 0.26 units in 2 bodies of the randomised family).
+    """Narrow the envelopes of side branches (:func:`side_branch_children`: a clavicle leaving the chest
+    beside the neck): in its first :data:`SIDE_BRANCH_BINS` bins (all of them) such a bone keeps a radius
+    no larger than the largest first-bin radius of the bones leaving its tail (the upper arm). Near the
+    trunk a side branch's samples are the trunk's own vertices, so its fitted radius is the trunk's and it
+    took the chest's front, inside the shoulder's smoothing zone (issue 9). Measured on issue 9's
+    randomised family (50 bodies, spacing 0.05, an arm raised 60 degrees): capping the first two bins
+    (issue 9's third session) left 868 chest vertices moving in 38 bodies; all four bins, with side
+    branches fitting no centre (:func:`bone_centre_profile`), 190 in 22, and no arm vertex left behind.
 
     Args:
         radius: (bone_count, RADIUS_BINS) the fitted envelopes.
@@ -331,21 +370,7 @@ def cap_side_branches(bones: Bones, radius: np.ndarray) -> np.ndarray:
         A new (bone_count, RADIUS_BINS) float64 array.
     """
     radius = np.array(radius, np.float64)
-    count = bones.bone_count
-    candidate = np.asarray(bones.bone_candidate) != 0
-    axis = bones.bone_tail - bones.bone_head
-    length = np.linalg.norm(axis, axis=1)
-    u = np.divide(axis, length[:, None], out=np.zeros_like(axis), where=length[:, None] > 0)
-    joint, child = np.asarray(bones.bone_joint), np.asarray(bones.bone_child)
-    cos_limit = np.cos(np.radians(CENTRE_SIBLING_ANGLE))
-    for b in np.flatnonzero(candidate & (length > 0)):
-        parents = np.flatnonzero((child == joint[b]) & candidate & (length > 0))
-        if len(parents) != 1 or u[b] @ u[parents[0]] >= cos_limit:
-            continue  # a root's bone, or the trunk's own continuation
-        others = np.flatnonzero((joint == joint[b]) & candidate & (length > 0) & (np.arange(count) != b))
-        if not len(others) or (u[others] @ u[parents[0]]).max() < cos_limit:
-            continue  # nothing continues the trunk through this joint (R4's chest)
-        children = np.flatnonzero((joint == child[b]) & candidate & (length > 0)) if child[b] >= 0 else []
+    for b, children in side_branch_children(bones).items():
         if len(children):
             radius[b, :SIDE_BRANCH_BINS] = np.minimum(radius[b, :SIDE_BRANCH_BINS], radius[children, 0].max())
     return radius
