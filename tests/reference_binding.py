@@ -302,12 +302,13 @@ def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sib
 
 
 def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
-                    adjacent=None, centre=None):
+                    adjacent=None, centre=None, bone_joint=None, bone_child=None):
     """Per vertex (bone, t, attachment, visible, margin, ambiguous): the best-scoring visible bone among the
     ``candidate_count`` best by envelope score (ties: within the tolerance, least overshoot); none
     visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k.
     With ``adjacent`` (bone adjacency), a chosen bone that shares a joint with a hidden nearest bone (plain
-    distance, lowest index on ties) gives way to it, flagged."""
+    distance, lowest index on ties) gives way to it, flagged, when the chosen attachment lies in the
+    chosen bone's half at that shared joint (``bone_joint``/``bone_child`` given with ``adjacent``)."""
     n = len(points)
     out_bone = np.zeros(n, np.int64)
     out_t, out_margin = np.zeros(n), np.zeros(n)
@@ -355,7 +356,12 @@ def project_visible(points, head, tail, radius, open_end, candidate, candidate_c
                         # Decisions this close to the tolerance can go either way in float32.
                         out_ambiguous[i] |= abs(abs(d - plain_key[0]) - tie_tolerance) < 1e-6
                     plain, plain_key = b, (d, o)
-            if plain != best[2] and adjacent[best[2], plain]:
+            chosen, chosen_t = best[2], best[4]
+            shared_at_tail = bone_child[chosen] >= 0 and bone_child[chosen] in (bone_joint[plain], bone_child[plain])
+            shared_at_head = bone_joint[chosen] in (bone_joint[plain], bone_child[plain])
+            towards = (shared_at_tail and chosen_t >= 0.5) or (shared_at_head and chosen_t <= 0.5)
+            out_ambiguous[i] |= abs(chosen_t - 0.5) < 1e-5  # the half, decided in float32
+            if plain != best[2] and adjacent[best[2], plain] and towards:
                 a, t = closest_point_on_segment(v, head[plain], tail[plain])
                 seen, unsure = sees(a, i)
                 out_ambiguous[i] |= unsure

@@ -5,8 +5,8 @@ today, so that they cannot regress, and beside them closest projection, which th
 Measured with bench/binding_bodies.py (docs/BINDING.md has the tables). On the issue's body (10.4 k
 vertices here) the default now moves no other limb's vertex and leaves no moved limb's vertex behind in
 either test pose and either painting. The issue's full acceptance is still open: on the randomised
-family a few inner-thigh vertices still stay with the torso when the hip flexes (2 bodies), raising an
-arm still moves chest vertices bound to the clavicle in 33 of the 50 bodies (39 before issue 9's fourth
+family one inner-thigh vertex still stays with the torso when the hip flexes (1 body; 2 before issue
+9's fourth session), raising an arm still moves chest vertices bound to the clavicle in 33 of the 50 bodies (39 before issue 9's fourth
 session), and on every body edges at the connector/thigh and clavicle seams stretch past 3x. The family's bounds below are the
 measured values (deterministic on the CPU), not the issue's targets.
 """
@@ -95,10 +95,12 @@ def _family(seeds):
 def test_family_binds_every_body_to_its_limbs(family):
     """Verify, on all 50 bodies of the randomised family (random radii 0.3-1x the torso's, bone offsets,
     A/T poses, leg gaps, fingers), the default's misbinding and what a 60-degree hip flexion leaves of
-    the moved leg behind. Measured before this session / now: misbound worst 0.565 % / 0.230 %; left
-    behind 24 vertices in 12 bodies / 2 in 2 (the adjacency repair now lets the torso vertex beside an
-    inner-thigh vertex step onto the pelvis -> hip connector, both driven by the pelvis, instead of the
-    thigh vertex), worst 0.1386 of the height both; no arm left behind."""
+    the moved leg behind. Measured before issue 9's third session / after it / since the fourth:
+    misbound worst 0.565 % / 0.230 % / 0.176 %; left behind 24 vertices in 12 bodies / 2 in 2 (the
+    adjacency repair lets the torso vertex beside an inner-thigh vertex step onto the pelvis -> hip
+    connector, both driven by the pelvis, instead of the thigh vertex) / 1 in 1 (a hidden nearest bone is
+    kept across a joint only when the visible attachment lies in its half at that joint), worst 0.1386
+    / 0.1386 / 0.1240 of the height; no arm left behind."""
     assert max(hip.misbound for hip, _ in family) <= FAMILY_MISBOUND_MAX
     assert sum(hip.left_behind_count for hip, _ in family) <= FAMILY_BEHIND_VERTICES
     assert sum(hip.left_behind_count > 0 for hip, _ in family) <= FAMILY_BEHIND_BODIES
@@ -122,25 +124,47 @@ def test_family_other_limbs_mostly_still(family):
 
 def test_unseen_bodies_of_the_family():
     """Verify the default on ten bodies (seeds 80-89) the changes were not tuned on. Before this session /
-    now: misbound worst 0.339 % / 0.335 %; hip flexion: left behind 4 / 3 vertices, other limbs' vertices
+    now: misbound worst 0.339 % / 0.335 % (0.124 % since the fourth session); hip flexion: left behind 4 /
+    3 vertices (0 since the fourth session), other limbs' vertices
     moving 2 (body 86, whose spine sits 0.19 torso radii off centre) / 0; arm raise: 262 / 61 torso
     vertices moving, worst 0.101 / 0.070 of the height, nothing left behind; since the fourth session
     (side branches without centre, capped in every bin) 14 vertices in 5 bodies, worst 0.070."""
     rows = _family(UNSEEN_SEEDS)
-    assert max(hip.misbound for hip, _ in rows) <= 0.00336
-    assert sum(hip.left_behind_count for hip, _ in rows) <= 3
+    assert max(hip.misbound for hip, _ in rows) <= 0.00125
+    assert sum(hip.left_behind_count for hip, _ in rows) == 0
     assert sum(hip.other_moved_count for hip, _ in rows) == 0
     assert sum(arm.other_moved_count for _, arm in rows) <= 14
     assert max(arm.other_moved_max for _, arm in rows) <= 0.0704
     assert all(arm.left_behind_count == 0 for _, arm in rows)
 
 
+FINE_CROTCH = {13: 1, 21: 0}
+"""Bodies whose crotch failed only at the bench's finer grid (spacing 0.05), and the torso vertices a hip
+flexion moves there now (44 and 26 before issue 9's fourth session)."""
+
+
+@pytest.mark.parametrize("seed", sorted(FINE_CROTCH))
+def test_fine_grid_crotch_stays_with_the_torso(seed):
+    """Verify that on bodies 13 and 21 at spacing 0.05 a 60-degree hip flexion moves no more torso
+    vertices than pinned and leaves no leg vertex behind. Before: the bottom of the torso's cap, between the
+    legs, was hidden from the thigh it is nearest to (0.51 against 0.52 units from the pelvis -> hip
+    connector) and kept it at t 0.5-0.7, because the visible connector shares the hip joint with the
+    thigh; but the connector's attachment was at its pelvis end (t ~ 0), not beside the hip. A hidden
+    nearest bone is now kept only when the visible attachment lies in its bone's half at the shared
+    joint, so those vertices stay on the connector at the pelvis. Body 13's remaining vertex is visible
+    from the thigh and scores best there (0.066 against 0.073)."""
+    rig = random_body(seed, 0.05)
+    hip = _motion(rig, _bind(rig, "bone"), "hipL", [1, 0, 0])
+    assert hip.other_moved_count <= FINE_CROTCH[seed]
+    assert hip.left_behind_count == 0
+
+
 # Measured values (see the tests' docstrings): the runs are deterministic on the CPU, so the bounds are
 # the figures themselves, rounded up in the last digit; each fails on the binding before this session.
-FAMILY_MISBOUND_MAX = 0.00225
-FAMILY_BEHIND_VERTICES = 2
-FAMILY_BEHIND_BODIES = 2
-FAMILY_BEHIND_MAX = 0.1387
+FAMILY_MISBOUND_MAX = 0.00177
+FAMILY_BEHIND_VERTICES = 1
+FAMILY_BEHIND_BODIES = 1
+FAMILY_BEHIND_MAX = 0.1240
 FAMILY_HIP_MOVING_BODIES = 0
 FAMILY_HIP_MOVING_VERTICES = 0
 FAMILY_ARM_MOVING_BODIES = 33

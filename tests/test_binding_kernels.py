@@ -161,7 +161,7 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
                                    lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component,
                                                                 vertex_component, a, vertices[k], VISIBILITY_EPSILON),
                                    ref.bone_adjacency(bones.bone_joint, bones.bone_child) if keep_across_joint else None,
-                                   centre)
+                                   centre, bones.bone_joint, bones.bone_child)
     bone, t, attach, visible, margin, ambiguous = expected
     clear = ~ambiguous
     assert clear.mean() >= 1 - AMBIGUOUS_FRACTION

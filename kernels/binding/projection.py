@@ -78,6 +78,19 @@ def attachment_on_bone(v: wp.vec3, head: wp.vec3, tail: wp.vec3) -> wp.vec4:
     return wp.vec4(a[0], a[1], a[2], t)
 
 
+@wp.func
+def towards_shared_joint(bones: DeviceBones, b: int, other: int, t: float) -> int:
+    """1 when the attachment at ``t`` on bone ``b`` lies in the half of ``b`` at a joint it shares with
+    bone ``other`` (t >= 0.5 for a joint at b's tail, t <= 0.5 at its head), else 0."""
+    child = bones.bone_child[b]
+    head = bones.bone_joint[b]
+    if child >= 0 and (child == bones.bone_joint[other] or child == bones.bone_child[other]) and t >= 0.5:
+        return 1
+    if (head == bones.bone_joint[other] or head == bones.bone_child[other]) and t <= 0.5:
+        return 1
+    return 0
+
+
 @wp.kernel
 def project_visible_bone_kernel(
     first_vertex: int,
@@ -101,8 +114,11 @@ def project_visible_bone_kernel(
     # distance (0.5 is METHOD.md's "1.5x farther" when radii are 0; inf when only one is visible).
     # With ``keep_across_joint``, visibility decides between limbs, not across one joint: when the nearest
     # bone (plain distance) is hidden and the chosen one shares a joint with it, the vertex keeps the
-    # nearest (flagged); the joint's zone blends the two anyway, and occluders there are the limb's own
-    # folds and layers (fingers, lips, a belt over a shirt).
+    # nearest (flagged) if the chosen attachment lies in the chosen bone's half at that joint; the joint's
+    # zone blends the two anyway, and occluders there are the limb's own folds and layers (fingers, lips,
+    # a belt over a shirt). An attachment at the chosen bone's other end is not beside that joint: issue
+    # 9's crotch, where the bottom of the torso's cap is hidden from the thigh it is nearest to and sees
+    # the pelvis -> hip connector at the pelvis (t ~ 0), stays on the connector.
     i = first_vertex + wp.tid()
     v = vertex_position[i]
     previous_score = float(-3.0e38)
@@ -160,7 +176,8 @@ def project_visible_bone_kernel(
                     second_score = wp.min(second_score, pick_score)
     if keep_across_joint != 0 and best_bone >= 0:
         plain = closest_bone(v, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance)  # as closest projection
-        if plain != best_bone and bones.bone_adjacent[best_bone, plain] != 0:
+        if (plain != best_bone and bones.bone_adjacent[best_bone, plain] != 0
+                and towards_shared_joint(bones, best_bone, plain, best_t) != 0):
             found = attachment_on_bone(v, bones.bone_head[plain], bones.bone_tail[plain])
             attach = wp.vec3(found[0], found[1], found[2])
             if sees_vertex(surface, attach, v, i, epsilon) == 0:

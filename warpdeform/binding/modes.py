@@ -8,7 +8,8 @@ Modes (:class:`~warpdeform.types.BindMode`), each building on the one before up 
   sleeve or an eyeball neither hides nor is hidden), among the four nearest bones;
 - ``envelope``: bones are scored by distance minus the limb radius fitted along each bone, so a thin
   limb whose axis is nearer does not take the side of a thick torso; visibility decides between limbs
-  but not across one joint (a hidden nearest bone beside the chosen one is kept: the zone blends them);
+  but not across one joint (a hidden nearest bone beside the chosen one is kept when the chosen
+  attachment is in its half at the shared joint: the zone blends them);
 - ``repair`` (the default): envelope, then every vertex on an adjacency violation moves to a bone that
   connects its neighbours' bones, so each seam between limbs runs through the bones that join them;
 - ``smooth``: repair, then METHOD.md's B1: interleaved Laplacian smoothing of the attachment field and
