@@ -6,7 +6,7 @@ Measured with bench/binding_bodies.py (docs/BINDING.md has the tables). On the i
 vertices here) the default now moves no other limb's vertex and leaves no moved limb's vertex behind in
 either test pose and either painting. The issue's full acceptance is still open: on the randomised
 family one inner-thigh vertex still stays with the torso when the hip flexes (1 body; 2 before issue
-9's fourth session), raising an arm still moves chest vertices bound to the clavicle in 33 of the 50 bodies (39 before issue 9's fourth
+9's fourth session), raising an arm still moves chest vertices bound to the clavicle in 23 of the 50 bodies (39 before issue 9's fourth
 session), and on every body edges at the connector/thigh and clavicle seams stretch past 3x. The family's bounds below are the
 measured values (deterministic on the CPU), not the issue's targets.
 """
@@ -96,7 +96,7 @@ def test_family_binds_every_body_to_its_limbs(family):
     """Verify, on all 50 bodies of the randomised family (random radii 0.3-1x the torso's, bone offsets,
     A/T poses, leg gaps, fingers), the default's misbinding and what a 60-degree hip flexion leaves of
     the moved leg behind. Measured before issue 9's third session / after it / since the fourth:
-    misbound worst 0.565 % / 0.230 % / 0.176 %; left behind 24 vertices in 12 bodies / 2 in 2 (the
+    misbound worst 0.565 % / 0.230 % / 0.147 %; left behind 24 vertices in 12 bodies / 2 in 2 (the
     adjacency repair lets the torso vertex beside an inner-thigh vertex step onto the pelvis -> hip
     connector, both driven by the pelvis, instead of the thigh vertex) / 1 in 1 (a hidden nearest bone is
     kept across a joint only when the visible attachment lies in its half at that joint), worst 0.1386
@@ -113,8 +113,10 @@ def test_family_other_limbs_mostly_still(family):
     before this session: the torso's cap now keeps the centre of the bins above it, and a spine 0.15-0.3
     torso radii off centre keeps its centre where its bins agree) and that an arm raise moves fewer torso
     vertices in fewer bodies (48 bodies, 1327 vertices, worst 0.116 of the height before the third
-    session; 39, 424 and 0.105 after it; 33, 125 and 0.105 since the fourth, whose side branches fit no
-    centre and are capped in every bin). The arm case stays open: 33 bodies."""
+    session; 39, 424 and 0.105 after it; 23, 42 and 0.098 since the fourth: side branches fit no centre
+    and are capped in every bin (33, 125), and the envelope fit leaves out the vertices clamped past an
+    open end, the cap beyond the unweighted neck, which had shrunk the torso's top bin). The arm case
+    stays open: 23 bodies."""
     assert sum(hip.other_moved_count > 0 for hip, _ in family) <= FAMILY_HIP_MOVING_BODIES
     assert sum(hip.other_moved_count for hip, _ in family) <= FAMILY_HIP_MOVING_VERTICES
     assert sum(arm.other_moved_count > 0 for _, arm in family) <= FAMILY_ARM_MOVING_BODIES
@@ -124,16 +126,16 @@ def test_family_other_limbs_mostly_still(family):
 
 def test_unseen_bodies_of_the_family():
     """Verify the default on ten bodies (seeds 80-89) the changes were not tuned on. Before this session /
-    now: misbound worst 0.339 % / 0.335 % (0.124 % since the fourth session); hip flexion: left behind 4 /
+    now: misbound worst 0.339 % / 0.335 % (0.103 % since the fourth session); hip flexion: left behind 4 /
     3 vertices (0 since the fourth session), other limbs' vertices
     moving 2 (body 86, whose spine sits 0.19 torso radii off centre) / 0; arm raise: 262 / 61 torso
-    vertices moving, worst 0.101 / 0.070 of the height, nothing left behind; since the fourth session
-    (side branches without centre, capped in every bin) 14 vertices in 5 bodies, worst 0.070."""
+    vertices moving, worst 0.101 / 0.070 of the height, nothing left behind; since the fourth session 4
+    vertices in 1 body, worst 0.070."""
     rows = _family(UNSEEN_SEEDS)
-    assert max(hip.misbound for hip, _ in rows) <= 0.00125
+    assert max(hip.misbound for hip, _ in rows) <= 0.00104
     assert sum(hip.left_behind_count for hip, _ in rows) == 0
     assert sum(hip.other_moved_count for hip, _ in rows) == 0
-    assert sum(arm.other_moved_count for _, arm in rows) <= 14
+    assert sum(arm.other_moved_count for _, arm in rows) <= 4
     assert max(arm.other_moved_max for _, arm in rows) <= 0.0704
     assert all(arm.left_behind_count == 0 for _, arm in rows)
 
@@ -161,12 +163,12 @@ def test_fine_grid_crotch_stays_with_the_torso(seed):
 
 # Measured values (see the tests' docstrings): the runs are deterministic on the CPU, so the bounds are
 # the figures themselves, rounded up in the last digit; each fails on the binding before this session.
-FAMILY_MISBOUND_MAX = 0.00177
+FAMILY_MISBOUND_MAX = 0.00147
 FAMILY_BEHIND_VERTICES = 1
 FAMILY_BEHIND_BODIES = 1
 FAMILY_BEHIND_MAX = 0.1240
 FAMILY_HIP_MOVING_BODIES = 0
 FAMILY_HIP_MOVING_VERTICES = 0
-FAMILY_ARM_MOVING_BODIES = 33
-FAMILY_ARM_MOVING_VERTICES = 125
-FAMILY_ARM_OTHER_MAX = 0.1049
+FAMILY_ARM_MOVING_BODIES = 23
+FAMILY_ARM_MOVING_VERTICES = 42
+FAMILY_ARM_OTHER_MAX = 0.0984

@@ -520,9 +520,10 @@ def _centred_distance(centre, vertex_bone, vertex_t, offset):
 def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     """Verify the envelope fit of a binding state (centres, measure_envelope_samples_kernel, then the
     profile) equals the centres and the profile of the NumPy distances |v - a - c(t)| of the vertices
-    whose bone is still the one of the first (plain) fit, and that a vertex moved to another bone is left
-    out of both bones, the side branches' envelopes capped (cap_side_branches). Issue 9's body, so that
-    some centres are off the bones."""
+    whose bone is still the one of the first (plain) fit, less those clamped past an open end (the caps
+    beyond the leaves), and that a vertex moved to another bone is left out of both bones, the side
+    branches' envelopes capped (cap_side_branches). Issue 9's body, so that some centres are off the
+    bones."""
     rig = issue9_body(0.12)
     skeleton = rig.skeleton()
     state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
@@ -533,9 +534,15 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
                                                                       rig.points - vertex_offset), atol=KERNEL_ATOL)
     assert np.abs(state.centre_host).max() > 0.05
     distance = _centred_distance(state.centre_host, plain_bone, vertex_t, vertex_offset)
-    expected = cap_side_branches(bones, bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device))
+    open_end = state.open_end_host[plain_bone]
+    past_open = ((vertex_t <= 0) & ((open_end & 1) != 0)) | ((vertex_t >= 1) & ((open_end & 2) != 0))
+    assert past_open.any()
+    inside = np.where(past_open, -1, plain_bone)
+    expected = cap_side_branches(bones, bone_radius_profile(bones, inside, vertex_t, distance, device=device))
     assert state.radius_host.any()
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    with_caps = cap_side_branches(bones, bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device))
+    assert np.abs(state.radius_host - with_caps).max() > KERNEL_ATOL + KERNEL_RTOL * np.abs(with_caps).max()
     # Move a third of bone 0's vertices onto bone 1 (a far-away bone inflates nothing now).
     moved_bone = plain_bone.copy()
     on_first = np.flatnonzero(plain_bone == plain_bone[0])
@@ -543,7 +550,7 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     state.set_binding(moved_bone, vertex_t)
     state.fit_envelopes()
     _, _, offset = state.host()
-    sampled = np.where(moved_bone == plain_bone, moved_bone, -1)
+    sampled = np.where((moved_bone == plain_bone) & ~past_open, moved_bone, -1)
     distance = _centred_distance(state.centre_host, moved_bone, vertex_t, offset)
     expected = cap_side_branches(bones, bone_radius_profile(bones, sampled, vertex_t, distance, device=device))
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)

@@ -74,13 +74,17 @@ def measure_envelope_samples_kernel(
     vertex_t: wp.array[float],
     plain_bone: wp.array[wp.int32],
     bone_centre: wp.array2d[wp.vec3],
+    bone_open_end: wp.array[wp.int32],
     # outputs
     vertex_distance: wp.array[float],
     sample_bone: wp.array[wp.int32],
 ):
     # What an envelope fit samples: the distance from the cross-section centre (|v - a| while the centres
     # are 0) of the vertices still on the bone the plain visible projection gave them (-1 for the others:
-    # a vertex an envelope moved must not inflate its new bone's radius).
+    # a vertex an envelope moved must not inflate its new bone's radius), except those clamped past an
+    # open end: beyond a leaf (the top of the torso's cap past an unweighted neck) the distances fall
+    # towards the cap's tip and pulled the end bin's radius below the limb's (issue 9: 0.19 where the
+    # torso's top measures 0.35), so the chest's top went to the clavicle beside it.
     i = wp.tid()
     b = vertex_bone[i]
     centre = wp.vec3(0.0, 0.0, 0.0)
@@ -89,6 +93,10 @@ def measure_envelope_samples_kernel(
     vertex_distance[i] = wp.length(vertex_position[i] - attach[i] - centre)
     if b != plain_bone[i]:
         b = -1
+    if b >= 0:
+        t = vertex_t[i]
+        if (t <= 0.0 and (bone_open_end[b] & 1) != 0) or (t >= 1.0 and (bone_open_end[b] & 2) != 0):
+            b = -1
     sample_bone[i] = b
 
 

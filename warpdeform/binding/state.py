@@ -194,8 +194,11 @@ class BindingState:
 
     def fit_envelopes(self) -> None:
         """Envelope radii (:func:`bone_radius_profile`, on the device) from the vertices that are still on
-        the bone the plain visible projection gave them; the first call takes the current binding as that
-        projection. Measured: refitting from every vertex let the vertices an envelope had moved inflate
+        the bone the plain visible projection gave them, less those clamped past an open end (the cap
+        beyond a leaf: measured on issue 9's randomised family, they shrank the torso's top bin to 0.19
+        where it measures 0.35; without them an arm raise moves 20 chest vertices in 8 of 50 bodies instead
+        of 190 in 22, R5's torn edges fall from 1625 to 956); the first call takes the current binding as
+        that projection. Measured: refitting from every vertex let the vertices an envelope had moved inflate
         their new bone (CesiumMan's right clavicle went from radius 0.052 to 0.118 and took 41 neck
         vertices in the next projection)."""
         if self._plain_bone is None:
@@ -208,7 +211,7 @@ class BindingState:
                                             to_host(self.attach, np.float64)))
         wp.launch(measure_envelope_samples_kernel, dim=self.vertex_count,
                   inputs=[self.visibility.points, self.attach, self.vertex_bone, self.vertex_t, self._plain_bone,
-                          self.device_bones.bone_centre],
+                          self.device_bones.bone_centre, self.device_bones.bone_open_end],
                   outputs=[distance, sample_bone], device=self.device)
         radius = bone_radius_profile(self.bones, sample_bone, self.vertex_t, distance, device=self.device)
         self.set_radius(cap_side_branches(self.bones, radius))
