@@ -1,5 +1,6 @@
-"""Binding robustness on issue 9's capsule bodies: for every bind mode, what a 60-degree hip flexion and a
-60-degree arm raise do to the limbs (warpdeform.quality.limb_motion).
+"""Binding robustness on issue 9's capsule bodies: for every bind mode, what a 60-degree hip flexion, a
+60-degree arm raise and both limbs of opposite sides at once (hip 50, the other arm 70 degrees) do to the
+limbs (warpdeform.quality.limb_motion).
 
 Columns, as in the issue: vertices of other limbs that move (outside the moved joints' blend margins:
 max displacement, count above 1e-3 of the height), the moved limb's vertices left behind (outside the
@@ -34,7 +35,11 @@ from warpdeform.quality import limb_motion, limb_pose
 from warpdeform.rigs import issue9_body, random_body
 from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE
 
-POSES = {"hip flexed 60": ("hipL", (1, 0, 0), np.radians(-60)), "arm raised 60": ("shoulderL", (0, 0, 1), np.radians(60))}
+POSES = {"hip flexed 60": {"hipL": ((1, 0, 0), np.radians(-60))},
+         "arm raised 60": {"shoulderL": ((0, 0, 1), np.radians(60))},
+         "hip 50, arm 70": {"hipL": ((1, 0, 0), np.radians(-50)), "shoulderR": ((0, 0, 1), np.radians(-70))}}
+"""Test poses {name: {joint leaf: (axis, radians)}}: one limb, then two limbs of opposite sides at once
+(the issue's "one or several limbs by 50-70 degrees")."""
 
 
 def measure(rig, mode, painting, device):
@@ -43,8 +48,9 @@ def measure(rig, mode, painting, device):
     binding = bind(rig.points, rig.triangles, skeleton, mode=mode, driving_joints=rig.driving_joints(painting), device=device)
     seconds = time.perf_counter() - started
     out = {}
-    for name, (leaf, axis, angle) in POSES.items():
-        out[name] = limb_motion(rig, binding, limb_pose(skeleton, {rig.joint(leaf): (axis, angle)}), device=device)
+    for name, rotations in POSES.items():
+        pose = limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in rotations.items()})
+        out[name] = limb_motion(rig, binding, pose, device=device)
     return out, seconds
 
 

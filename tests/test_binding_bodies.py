@@ -44,6 +44,12 @@ def _motion(body, binding, leaf, axis):
     return limb_motion(body, binding, limb_pose(body.skeleton(), {body.joint(leaf): (axis, angle)}))
 
 
+def _two_limbs(body, binding):
+    """The bench's two-limb pose: the left hip flexed 50 degrees and the right arm raised 70 at once."""
+    return limb_motion(body, binding, limb_pose(body.skeleton(), {body.joint("hipL"): ([1, 0, 0], np.radians(-50)),
+                                                                  body.joint("shoulderR"): ([0, 0, 1], np.radians(-70))}))
+
+
 @pytest.mark.parametrize("painting", ["bone", "limb"])
 def test_default_keeps_the_crotch_on_its_limbs(body, painting):
     """Verify flexing the left hip by 60 degrees moves no torso vertex and leaves no leg vertex behind (each
@@ -79,7 +85,8 @@ def test_arm_raise_moves_no_chest_vertex(body, painting):
 
 @pytest.fixture(scope="module")
 def family():
-    """The default binding's metrics on the randomised family, per seed: (hip flex, arm raise)."""
+    """The default binding's metrics on the randomised family, per seed: (hip flex, arm raise, both a hip
+    and the other arm)."""
     return _family(FAMILY_SEEDS)
 
 
@@ -88,7 +95,8 @@ def _family(seeds):
     for seed in seeds:
         rig = random_body(seed, FAMILY_SPACING)
         binding = _bind(rig, "bone")
-        rows.append((_motion(rig, binding, "hipL", [1, 0, 0]), _motion(rig, binding, "shoulderL", [0, 0, 1])))
+        rows.append((_motion(rig, binding, "hipL", [1, 0, 0]), _motion(rig, binding, "shoulderL", [0, 0, 1]),
+                     _two_limbs(rig, binding)))
     return rows
 
 
@@ -101,11 +109,11 @@ def test_family_binds_every_body_to_its_limbs(family):
     connector, both driven by the pelvis, instead of the thigh vertex) / 1 in 1 (a hidden nearest bone is
     kept across a joint only when the visible attachment lies in its half at that joint), worst 0.1386
     / 0.1386 / 0.1240 of the height; no arm left behind."""
-    assert max(hip.misbound for hip, _ in family) <= FAMILY_MISBOUND_MAX
-    assert sum(hip.left_behind_count for hip, _ in family) <= FAMILY_BEHIND_VERTICES
-    assert sum(hip.left_behind_count > 0 for hip, _ in family) <= FAMILY_BEHIND_BODIES
-    assert max(hip.left_behind_max for hip, _ in family) <= FAMILY_BEHIND_MAX
-    assert all(arm.left_behind_count == 0 for _, arm in family)
+    assert max(hip.misbound for hip, _, _ in family) <= FAMILY_MISBOUND_MAX
+    assert sum(hip.left_behind_count for hip, _, _ in family) <= FAMILY_BEHIND_VERTICES
+    assert sum(hip.left_behind_count > 0 for hip, _, _ in family) <= FAMILY_BEHIND_BODIES
+    assert max(hip.left_behind_max for hip, _, _ in family) <= FAMILY_BEHIND_MAX
+    assert all(arm.left_behind_count == 0 for _, arm, _ in family)
 
 
 def test_family_other_limbs_mostly_still(family):
@@ -117,11 +125,26 @@ def test_family_other_limbs_mostly_still(family):
     and are capped in every bin (33, 125), and the envelope fit leaves out the vertices clamped past an
     open end, the cap beyond the unweighted neck, which had shrunk the torso's top bin). The arm case
     stays open: 23 bodies."""
-    assert sum(hip.other_moved_count > 0 for hip, _ in family) <= FAMILY_HIP_MOVING_BODIES
-    assert sum(hip.other_moved_count for hip, _ in family) <= FAMILY_HIP_MOVING_VERTICES
-    assert sum(arm.other_moved_count > 0 for _, arm in family) <= FAMILY_ARM_MOVING_BODIES
-    assert sum(arm.other_moved_count for _, arm in family) <= FAMILY_ARM_MOVING_VERTICES
-    assert max(arm.other_moved_max for _, arm in family) <= FAMILY_ARM_OTHER_MAX
+    assert sum(hip.other_moved_count > 0 for hip, _, _ in family) <= FAMILY_HIP_MOVING_BODIES
+    assert sum(hip.other_moved_count for hip, _, _ in family) <= FAMILY_HIP_MOVING_VERTICES
+    assert sum(arm.other_moved_count > 0 for _, arm, _ in family) <= FAMILY_ARM_MOVING_BODIES
+    assert sum(arm.other_moved_count for _, arm, _ in family) <= FAMILY_ARM_MOVING_VERTICES
+    assert max(arm.other_moved_max for _, arm, _ in family) <= FAMILY_ARM_OTHER_MAX
+
+
+def test_family_two_limbs_at_once(family):
+    """Verify the issue's "several limbs" case on the family: the left hip flexed 50 degrees and the right
+    arm raised 70 at once. Measured before issue 9's fourth session / now: other limbs' vertices moving
+    352 in 34 bodies / 20 in 11 (worst 0.114 / 0.106 of the height), left behind 9 in 5 bodies / 7 in 4
+    (worst 0.122 both). Open, like the single-limb cases."""
+    both = [two for _, _, two in family]
+    assert sum(m.other_moved_count for m in both) <= 20
+    assert sum(m.other_moved_count > 0 for m in both) <= 11
+    assert max(m.other_moved_max for m in both) <= 0.1064
+    assert sum(m.left_behind_count for m in both) <= 7
+    assert sum(m.left_behind_count > 0 for m in both) <= 4
+    assert max(m.left_behind_max for m in both) <= 0.1220
+    assert all(len(m.moved_limbs) == 2 for m in both)
 
 
 def test_unseen_bodies_of_the_family():
@@ -132,12 +155,12 @@ def test_unseen_bodies_of_the_family():
     vertices moving, worst 0.101 / 0.070 of the height, nothing left behind; since the fourth session 4
     vertices in 1 body, worst 0.070."""
     rows = _family(UNSEEN_SEEDS)
-    assert max(hip.misbound for hip, _ in rows) <= 0.00104
-    assert sum(hip.left_behind_count for hip, _ in rows) == 0
-    assert sum(hip.other_moved_count for hip, _ in rows) == 0
-    assert sum(arm.other_moved_count for _, arm in rows) <= 4
-    assert max(arm.other_moved_max for _, arm in rows) <= 0.0704
-    assert all(arm.left_behind_count == 0 for _, arm in rows)
+    assert max(hip.misbound for hip, _, _ in rows) <= 0.00104
+    assert sum(hip.left_behind_count for hip, _, _ in rows) == 0
+    assert sum(hip.other_moved_count for hip, _, _ in rows) == 0
+    assert sum(arm.other_moved_count for _, arm, _ in rows) <= 4
+    assert max(arm.other_moved_max for _, arm, _ in rows) <= 0.0704
+    assert all(arm.left_behind_count == 0 for _, arm, _ in rows)
 
 
 FINE_CROTCH = {13: 1, 21: 0}
