@@ -551,11 +551,26 @@ def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
 
 
 def doubtful_flags(points, attach, vertex_bone, vertex_t, rings, adjacent, head, tail, candidate, inner_end, radius,
-                   open_end, clamp_overshoot, runner_up_margin):
+                   open_end, clamp_overshoot, runner_up_margin, zones=None):
     """Per vertex the doubtful bits of flag_doubtful_vertices_kernel, one vertex and one bone at a time:
     1 t clamped at an inner end (inner_end bit 1 at t = 0, bit 2 at t = 1) and the vertex past it by more
     than clamp_overshoot |v - a|; 2 a candidate bone not adjacent to the vertex's own with envelope score
-    d - r(t) within runner_up_margin |v - a| of its own, or better; 4 a neighbour on a non-adjacent bone."""
+    d - r(t) within runner_up_margin |v - a| of its own, or better; 4 a neighbour on a non-adjacent bone;
+    with ``zones`` = (rho_plus, rho_minus, joint_parent_bone, bone_joint, bone_child), 8: the vertex or a
+    neighbour attached in a joint's smoothing zone (t < rho+ at a head joint that has a parent bone,
+    1 - t < rho- at a tail joint) and the other's bone not starting or ending at that joint."""
+    def zone_joints(b, t):
+        rho_plus, rho_minus, joint_parent_bone, bone_joint, bone_child = zones
+        out = []
+        if joint_parent_bone[bone_joint[b]] >= 0 and t < rho_plus[b]:
+            out.append(bone_joint[b])
+        if bone_child[b] >= 0 and 1 - t < rho_minus[b]:
+            out.append(bone_child[b])
+        return out
+
+    def touches(b, j):
+        return zones[3][b] == j or zones[4][b] == j
+
     flags = np.zeros(len(points), np.int32)
     for i, v in enumerate(points):
         b = int(vertex_bone[i])
@@ -574,4 +589,12 @@ def doubtful_flags(points, attach, vertex_bone, vertex_t, rings, adjacent, head,
                     flags[i] |= 2
         if any(vertex_bone[j] >= 0 and not adjacent[b, vertex_bone[j]] for j in rings[i]):
             flags[i] |= 4
+        if zones is not None:
+            for j in rings[i]:
+                o = int(vertex_bone[j])
+                if o < 0:
+                    continue
+                if any(not touches(o, z) for z in zone_joints(b, t)) or any(
+                        not touches(b, z) for z in zone_joints(o, float(vertex_t[j]))):
+                    flags[i] |= 8
     return flags

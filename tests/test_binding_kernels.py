@@ -584,8 +584,10 @@ def test_laplacian_steps_replay_equals_launching_each_step(device):
 
 def test_doubtful_flags_match_reference(device):
     """Verify flag_doubtful_vertices_kernel (clamped t at an inner end, runner-up of another limb by the
-    envelope score, neighbour on a non-adjacent bone) equals the reference on a scrambled closest binding,
-    each flag within DOUBTFUL_CUT_VERTICES vertices (float32 scores at the cuts)."""
+    envelope score, neighbour on a non-adjacent bone, a seam at a joint's smoothing zone) equals the
+    reference on a scrambled closest binding, each flag within DOUBTFUL_CUT_VERTICES vertices (float32
+    scores and t at the cuts)."""
+    from warpdeform.binding import bone_influence_fractions, joint_parent_bones
     from warpdeform.binding.report import (
         CLAMP_OVERSHOOT,
         DOUBTFUL_KINDS,
@@ -618,7 +620,9 @@ def test_doubtful_flags_match_reference(device):
     expected = ref.doubtful_flags(rig.points, attach, binding.vertex_bone, binding.vertex_t,
                                   _rings(topology, len(rig.points)), ref.bone_adjacency(bones.bone_joint, bones.bone_child),
                                   bones.bone_head, bones.bone_tail, bones.bone_candidate, inner, radius, open_end,
-                                  CLAMP_OVERSHOOT, RUNNER_UP_MARGIN)
+                                  CLAMP_OVERSHOOT, RUNNER_UP_MARGIN,
+                                  (*bone_influence_fractions(bones, binding.joint_influence),
+                                   joint_parent_bones(bones, skeleton), bones.bone_joint, bones.bone_child))
     for name, bit in DOUBTFUL_KINDS.items():
         assert (expected & bit).any(), name
         assert ((flags & bit) != (expected & bit)).sum() <= DOUBTFUL_CUT_VERTICES, name

@@ -244,4 +244,4 @@ def test_report_flags_nothing_on_a_clean_tube(mode, joints):
     binding = bind(mesh.points_skel, mesh.triangles(), skeleton, mode=mode, device="cpu")
     report = binding_report(binding, mesh.points_skel, mesh.triangles(), device="cpu")
     assert report.doubtful == 0 and report.doubtful_per_bone == {}
-    assert report.doubtful_vertices == {"clamped": [], "runner_up": [], "neighbour": []}
+    assert report.doubtful_vertices == {"clamped": [], "runner_up": [], "neighbour": [], "seam": []}

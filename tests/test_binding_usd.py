@@ -145,7 +145,8 @@ def test_bind_report_and_json(tmp_path, capsys):
     assert sum(quality["vertices_per_bone"].values()) == 544 == report["point_count"]
     assert quality["adjacency_violations"] == 0 and quality["edge_count"] > 544
     assert {"gap_fraction", "gap_max", "t_flips", "invisible"} <= set(quality)
-    assert quality["doubtful"] == 0 and quality["doubtful_vertices"] == {"clamped": [], "runner_up": [], "neighbour": []}
+    assert quality["doubtful"] == 0 and quality["doubtful_vertices"] == {"clamped": [], "runner_up": [], "neighbour": [],
+                                                                          "seam": []}
 
 
 def _write_crotch_stage(path) -> tuple[str, object]:
@@ -178,7 +179,7 @@ def test_bind_report_flags_doubtful_vertices(tmp_path, capsys):
     line = next(text for text in out.splitlines() if "doubtful vertices" in text)
     assert int(line.split()[2]) > 100
     for needle in ("clamped t at an inner joint", "runner-up of another limb", "neighbour on another limb",
-                   "vertices per bone (doubtful)", "pelvis/hipL -> pelvis/hipL/kneeL"):
+                   "seam at a joint's zone", "vertices per bone (doubtful)", "pelvis/hipL -> pelvis/hipL/kneeL"):
         assert needle in out, needle
     assert main(["bind", source, "-o", str(tmp_path / "b.usda"), "--json", "--mode", "closest", "--device", "cpu"]) == 0
     quality = json.loads(capsys.readouterr().out)["meshes"][0]["quality"]
@@ -186,7 +187,8 @@ def test_bind_report_flags_doubtful_vertices(tmp_path, capsys):
     flagged = sorted(set().union(*map(set, quality["doubtful_vertices"].values())))
     assert len(flagged) == quality["doubtful"] == sum(quality["doubtful_per_bone"].values())
     assert {name: len(index) for name, index in quality["doubtful_vertices"].items()} == {
-        "clamped": quality["doubtful_clamped"], "runner_up": quality["doubtful_runner_up"], "neighbour": quality["doubtful_neighbour"]}
+        "clamped": quality["doubtful_clamped"], "runner_up": quality["doubtful_runner_up"], "neighbour": quality["doubtful_neighbour"],
+        "seam": quality["doubtful_seam"]}
     assert np.median(rig.points[flagged, 1]) < 1.5
 
 

@@ -15,6 +15,9 @@ DOUBTFUL_RUNNER_UP = wp.constant(2)
 """Flag bit: a candidate bone not adjacent to the bound one scores nearly as well (envelope score)."""
 DOUBTFUL_NEIGHBOUR = wp.constant(4)
 """Flag bit: a mesh neighbour is bound to a bone neither equal nor adjacent (a violation endpoint)."""
+DOUBTFUL_SEAM = wp.constant(8)
+"""Flag bit: the vertex or a mesh neighbour lies in a joint's smoothing zone and the other is bound to a
+bone that joint does not touch (a seam the joint's blend cannot cross: the edge tears when it turns)."""
 INNER_HEAD = wp.constant(1)
 """``bone_inner_end`` bit: another candidate bone ends at the bone's head joint."""
 INNER_TAIL = wp.constant(2)
@@ -56,6 +59,30 @@ def measure_binding_edges_kernel(
                 edge_flip[e] = 1
 
 
+@wp.func
+def smoothing_zone_joint(bones: DeviceBones, joint_parent_bone: wp.array[wp.int32], b: int, t: float, tail: int) -> int:
+    """The joint at bone ``b``'s head (``tail`` 0) or tail (1) whose smoothing zone holds an attachment at
+    ``t`` (rho+ / rho- of the bone, as the deformer reads them; a head joint without a parent bone
+    blends nothing), or -1."""
+    if tail == 0:
+        j = bones.bone_joint[b]
+        if joint_parent_bone[j] >= 0 and t < bones.bone_rho_plus[b]:
+            return j
+        return -1
+    c = bones.bone_child[b]
+    if c >= 0 and 1.0 - t < bones.bone_rho_minus[b]:
+        return c
+    return -1
+
+
+@wp.func
+def bone_touches_joint(bones: DeviceBones, b: int, j: int) -> int:
+    """1 when joint ``j`` is bone ``b``'s head or tail joint."""
+    if bones.bone_joint[b] == j or bones.bone_child[b] == j:
+        return 1
+    return 0
+
+
 @wp.kernel
 def flag_doubtful_vertices_kernel(
     vertex_position: wp.array[wp.vec3],
@@ -63,6 +90,7 @@ def flag_doubtful_vertices_kernel(
     binding: VertexBinding,
     bones: DeviceBones,
     bone_inner_end: wp.array[wp.int32],
+    joint_parent_bone: wp.array[wp.int32],
     clamp_overshoot: float,
     runner_up_margin: float,
     # outputs
@@ -71,7 +99,9 @@ def flag_doubtful_vertices_kernel(
     # Per vertex, the bits of a doubtful binding: (1) t clamped at an inner end of its bone and the vertex
     # past that end by more than clamp_overshoot |v - a| along the axis; (2) a candidate bone not adjacent
     # to the bound one whose envelope score d - r(t) (bones.bone_radius, 0: plain distance) is within
-    # runner_up_margin |v - a| of the bound bone's, or better; (3) a neighbour on a non-adjacent bone.
+    # runner_up_margin |v - a| of the bound bone's, or better; (3) a neighbour on a non-adjacent bone;
+    # (4) a seam: the vertex, or a neighbour, is attached inside a joint's smoothing zone (the bones'
+    # rho+ / rho-) and the other's bone does not touch that joint.
     i = wp.tid()
     b = binding.vertex_bone[i]
     flags = int(0)
@@ -95,8 +125,25 @@ def flag_doubtful_vertices_kernel(
                 score = distance_to_segment(v, c_head, c_tail) - envelope_radius(bones.bone_radius, bones.bone_open_end, c, c_t)
                 if score <= reach:
                     flags = flags | DOUBTFUL_RUNNER_UP
+        own_head = smoothing_zone_joint(bones, joint_parent_bone, b, t, 0)
+        own_tail = smoothing_zone_joint(bones, joint_parent_bone, b, t, 1)
         for k in range(mesh.neighbour_start[i], mesh.neighbour_start[i + 1]):
-            other = binding.vertex_bone[mesh.neighbour[k]]
+            n = mesh.neighbour[k]
+            other = binding.vertex_bone[n]
             if other >= 0 and bones.bone_adjacent[b, other] == 0:
                 flags = flags | DOUBTFUL_NEIGHBOUR
+            if other >= 0:
+                seam = False
+                if own_head >= 0 and bone_touches_joint(bones, other, own_head) == 0:
+                    seam = True
+                if own_tail >= 0 and bone_touches_joint(bones, other, own_tail) == 0:
+                    seam = True
+                their_head = smoothing_zone_joint(bones, joint_parent_bone, other, binding.vertex_t[n], 0)
+                their_tail = smoothing_zone_joint(bones, joint_parent_bone, other, binding.vertex_t[n], 1)
+                if their_head >= 0 and bone_touches_joint(bones, b, their_head) == 0:
+                    seam = True
+                if their_tail >= 0 and bone_touches_joint(bones, b, their_tail) == 0:
+                    seam = True
+                if seam:
+                    flags = flags | DOUBTFUL_SEAM
     vertex_flags[i] = flags

@@ -28,6 +28,7 @@ from warpdeform.binding.envelope import (
 from warpdeform.binding.influence import (
     INFLUENCE_PER_RADIUS,
     TWIST_SPLIT_MAX_ANGLE,
+    bone_influence_fractions,
     default_influence,
     distal_partners,
     joint_parent_bones,
@@ -70,6 +71,7 @@ __all__ = [
     "bone_adjacency",
     "bone_centre_profile",
     "bone_hops",
+    "bone_influence_fractions",
     "bone_open_ends",
     "bone_radius_profile",
     "build_bones",

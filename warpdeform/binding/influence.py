@@ -1,8 +1,9 @@
 """Per-joint quantities derived from a binding: influence lengths, twist split and distal partners.
 
 Owns: :func:`joint_parent_bones`, :func:`twist_split_joints` (METHOD.md 3.4), :func:`default_influence`
-and :func:`joint_radius` (METHOD.md 3.3), :func:`distal_partners`, and :func:`partition_median`, the
-window median they use. Host NumPy only; imports ``types``.
+and :func:`joint_radius` (METHOD.md 3.3), :func:`bone_influence_fractions` (the share of each bone a
+joint's smoothing zone covers, which the deformer and the binding report use), :func:`distal_partners`,
+and :func:`partition_median`, the window median they use. Host NumPy only; imports ``types``.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from warpdeform.types import AttachmentBinding, Bones, Skeleton
 __all__ = [
     "INFLUENCE_PER_RADIUS",
     "TWIST_SPLIT_MAX_ANGLE",
+    "bone_influence_fractions",
     "default_influence",
     "distal_partners",
     "joint_parent_bones",
@@ -160,3 +162,18 @@ def distal_partners(binding: AttachmentBinding, skeleton: Skeleton) -> np.ndarra
             partner[vertices[closer]] = b
             best[closer] = distance[closer]
     return partner
+
+
+def bone_influence_fractions(bones, joint_influence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """rho+ and rho- per bone: the fraction of the bone each end joint's smoothing covers, in [0.05, 0.5].
+
+    rho+ = L_p / l_b from the proximal joint, rho- = L_c / l_b from the distal one; a point bone gets 0.5.
+    """
+    length = bones.bone_length
+    with np.errstate(divide="ignore", invalid="ignore"):
+        plus = np.where(length > 0, joint_influence[bones.bone_joint] / length, np.inf)
+        child_influence = joint_influence[np.maximum(bones.bone_child, 0)]
+        minus = np.where(length > 0, child_influence / length, np.inf)
+    plus = np.clip(np.nan_to_num(plus, nan=0.5, posinf=0.5), 0.05, 0.5)
+    minus = np.clip(np.nan_to_num(minus, nan=0.5, posinf=0.5), 0.05, 0.5)
+    return plus.astype(np.float32), minus.astype(np.float32)

@@ -17,6 +17,7 @@ import numpy as np
 import warp as wp
 
 from warpdeform.binding.envelope import bone_radius_profile
+from warpdeform.binding.influence import bone_influence_fractions
 from warpdeform.binding.topology import MeshTopology, bone_adjacency
 from warpdeform.binding.visibility import Visibility
 from warpdeform.device import resolve_device, to_device, to_host
@@ -25,6 +26,7 @@ from warpdeform.kernels.binding.report import (
     DOUBTFUL_CLAMPED,
     DOUBTFUL_NEIGHBOUR,
     DOUBTFUL_RUNNER_UP,
+    DOUBTFUL_SEAM,
     INNER_HEAD,
     INNER_TAIL,
     flag_doubtful_vertices_kernel,
@@ -65,7 +67,7 @@ from the binding being reported (:func:`report_envelopes`), so the flag means th
 Adjacent bones are left out: across one joint the deformation blends them, so the choice matters little."""
 
 DOUBTFUL_KINDS = {"clamped": int(DOUBTFUL_CLAMPED), "runner_up": int(DOUBTFUL_RUNNER_UP),
-                  "neighbour": int(DOUBTFUL_NEIGHBOUR)}
+                  "neighbour": int(DOUBTFUL_NEIGHBOUR), "seam": int(DOUBTFUL_SEAM)}
 """The flag bits :func:`doubtful_flags` returns, by the names the report uses."""
 
 
@@ -125,7 +127,7 @@ class BindingReport:
     """Vertices whose attachment does not see them (the segment crosses the mesh)."""
     vertices_per_bone: dict[str, int] = field(default_factory=dict)
     doubtful: int = 0
-    """Vertices whose binding is doubtful: any of the three flags below (:func:`doubtful_flags`)."""
+    """Vertices whose binding is doubtful: any of the four flags below (:func:`doubtful_flags`)."""
     doubtful_clamped: int = 0
     """Vertices whose t is clamped at an inner end of their bone (t = 0 at a joint another candidate
     bone ends at, t = 1 at a joint another candidate bone starts from), past it by more than
@@ -136,11 +138,18 @@ class BindingReport:
     doubtful_neighbour: int = 0
     """Vertices with a mesh neighbour bound to a bone neither equal nor adjacent to theirs (the
     endpoints of the adjacency violations)."""
+    doubtful_seam: int = 0
+    """Vertices on a seam a joint's blend cannot cross: the vertex, or a mesh neighbour, is attached
+    inside a joint's smoothing zone (the binding's default influence lengths) and the other is bound to
+    a bone that joint does not touch, so the edge between them stretches when the joint turns (issue 9:
+    the armpit's connectors beside the spine -> chest bone, the pelvis -> hip connector beside the
+    pelvis -> spine bone and the thigh; 17 of the 24 vertices its randomised family still counts, an end
+    of 6678 of its 8734 edges stretched past 3x, where the other three flags name 8)."""
     doubtful_per_bone: dict[str, int] = field(default_factory=dict)
     """Doubtful vertices (any flag) by the bone they are bound to, bones with none left out."""
     doubtful_vertices: dict[str, list[int]] = field(default_factory=dict)
     """Vertex indices (into the mesh's points, increasing) of each flag: keys ``clamped``,
-    ``runner_up`` and ``neighbour`` (:data:`DOUBTFUL_KINDS`); a vertex may appear under several."""
+    ``runner_up``, ``neighbour`` and ``seam`` (:data:`DOUBTFUL_KINDS`); a vertex may appear under several."""
 
 
 def binding_report(binding: AttachmentBinding, points_skel, triangles, *, device=None) -> BindingReport:
@@ -181,9 +190,29 @@ def surface_report(binding: AttachmentBinding, points: np.ndarray, topology: Mes
         doubtful_clamped=len(by_kind["clamped"]),
         doubtful_runner_up=len(by_kind["runner_up"]),
         doubtful_neighbour=len(by_kind["neighbour"]),
+        doubtful_seam=len(by_kind["seam"]),
         doubtful_per_bone={bones.bone_name[b]: int(doubtful_counts[b]) for b in range(bones.bone_count) if doubtful_counts[b]},
         doubtful_vertices={name: index.tolist() for name, index in by_kind.items()},
     )
+
+
+def _zones(binding: AttachmentBinding) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The smoothing zones the seam flag reads: rho+ and rho- per bone from the binding's influence
+    lengths (:func:`bone_influence_fractions`, as the deformer reads them; all 0, no zone, when the
+    binding has none) and, per joint, the candidate bone ending at it (-1: its zone blends nothing on its
+    own bones, as in the deformer)."""
+    bones = binding.bones
+    influence = binding.joint_influence
+    joint_count = len(influence) if influence is not None else int(max(bones.bone_joint.max(initial=-1),
+                                                                       bones.bone_child.max(initial=-1))) + 1
+    parent_bone = np.full(max(joint_count, 1), -1, np.int32)
+    for b in np.flatnonzero((bones.bone_child >= 0) & (bones.bone_candidate != 0)):
+        parent_bone[bones.bone_child[b]] = b
+    if influence is None:
+        zero = np.zeros(bones.bone_count, np.float32)
+        return zero, zero, parent_bone
+    rho_plus, rho_minus = bone_influence_fractions(bones, np.asarray(influence, np.float64))
+    return rho_plus, rho_minus, parent_bone
 
 
 def bone_inner_ends(bones: Bones) -> np.ndarray:
@@ -233,8 +262,12 @@ def doubtful_flags(binding: AttachmentBinding, points: wp.array, topology: MeshT
         scored = copy.copy(device_bones) if device_bones is not None else put_bones(bones, device, adjacent=bone_adjacency(bones))
         scored.bone_radius = to_device(radius, float, device)
         scored.bone_open_end = to_device(open_end, wp.int32, device)
+        rho_plus, rho_minus, joint_parent_bone = _zones(binding)
+        scored.bone_rho_plus = to_device(rho_plus, float, device)
+        scored.bone_rho_minus = to_device(rho_minus, float, device)
         wp.launch(flag_doubtful_vertices_kernel, dim=vertex_count,
                   inputs=[points, topology.adjacency(device), on_device, scored,
-                          to_device(bone_inner_ends(bones), wp.int32, device), CLAMP_OVERSHOOT, RUNNER_UP_MARGIN],
+                          to_device(bone_inner_ends(bones), wp.int32, device),
+                          to_device(joint_parent_bone, wp.int32, device), CLAMP_OVERSHOOT, RUNNER_UP_MARGIN],
                   outputs=[flags], device=device)
     return to_host(flags)[:vertex_count].astype(np.int32)

@@ -6,7 +6,13 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.binding import default_influence, distal_partners, joint_parent_bones, twist_split_joints
+from warpdeform.binding import (
+    bone_influence_fractions,
+    default_influence,
+    distal_partners,
+    joint_parent_bones,
+    twist_split_joints,
+)
 from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
 from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.device_model import put_binding, put_bones
@@ -256,18 +262,3 @@ def resolve_influence(skeleton: Skeleton, binding: AttachmentBinding, overrides:
                 raise InputError(f"influence of joint '{name}': {value} is not a positive length")
             influence[by_name[name]] = value
     return influence
-
-
-def bone_influence_fractions(bones, joint_influence: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """rho+ and rho- per bone: the fraction of the bone each end joint's smoothing covers, in [0.05, 0.5].
-
-    rho+ = L_p / l_b from the proximal joint, rho- = L_c / l_b from the distal one; a point bone gets 0.5.
-    """
-    length = bones.bone_length
-    with np.errstate(divide="ignore", invalid="ignore"):
-        plus = np.where(length > 0, joint_influence[bones.bone_joint] / length, np.inf)
-        child_influence = joint_influence[np.maximum(bones.bone_child, 0)]
-        minus = np.where(length > 0, child_influence / length, np.inf)
-    plus = np.clip(np.nan_to_num(plus, nan=0.5, posinf=0.5), 0.05, 0.5)
-    minus = np.clip(np.nan_to_num(minus, nan=0.5, posinf=0.5), 0.05, 0.5)
-    return plus.astype(np.float32), minus.astype(np.float32)

@@ -54,7 +54,8 @@ class BindReport:
             lines.append(f"  t-ordering flips      {q['t_flips']}")
             lines.append(f"  invisible attachments {q['invisible']}")
             lines.append(f"  doubtful vertices     {q['doubtful']}   (clamped t at an inner joint {q['doubtful_clamped']}, "
-                         f"runner-up of another limb {q['doubtful_runner_up']}, neighbour on another limb {q['doubtful_neighbour']})")
+                         f"runner-up of another limb {q['doubtful_runner_up']}, neighbour on another limb {q['doubtful_neighbour']}, "
+                         f"seam at a joint's zone {q['doubtful_seam']})")
             lines.append("  vertices per bone (doubtful):")
             width = max((len(name) for name in q["vertices_per_bone"]), default=0)
             for name, count in q["vertices_per_bone"].items():
