@@ -146,7 +146,7 @@ def envelope_score(radius, centre, open_end, b, v, a, t):
 
 def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, vertex_t, attach, bins,
                    min_samples, min_octants, roundness, min_offset, sibling_angle, bone_child=None,
-                   extend_sibling_angle=None, consistent=None):
+                   extend_sibling_angle=None, consistent=None, no_centre=()):
     """Per (bone, bin of t), the cross-section centre relative to the axis: a least-squares circle
     (x^2 + y^2 + D x + E y + F = 0, np.linalg.lstsq) through the offsets v - a of the bone's samples with
     0 < t < 1, in any orthonormal frame across the bone; zero unless no other candidate bone leaves the
@@ -155,7 +155,7 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
     ``min_offset`` radii or more off the axis. With ``consistent`` = (offset, bins, spread): on a bone
     where at least ``bins`` bins pass every other gate with an offset of ``offset`` radii or more and
     each of their centres is within ``spread`` of its radius from their mean, those bins' floor is
-    ``offset``.
+    ``offset``. Bones in ``no_centre`` (the side branches, :func:`side_branches`) fit none and take none.
 
     With ``bone_child`` and ``extend_sibling_angle``, then the extension: repeatedly, every group without a
     trusted centre on a bone that may fit one and leaves its head joint no nearer than
@@ -176,6 +176,8 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
             continue
         u = (tail[b] - head[b]) / np.linalg.norm(tail[b] - head[b])
         units[b] = u
+        if b in no_centre:
+            continue
         siblings = [k for k in range(count) if k != b and candidate[k] and bone_joint[k] == bone_joint[b]]
         if any(np.degrees(np.arccos(np.clip(u @ (tail[k] - head[k]) / np.linalg.norm(tail[k] - head[k]), -1, 1)))
                <= sibling_angle for k in siblings if np.linalg.norm(tail[k] - head[k]) > 0):
@@ -259,12 +261,10 @@ def circle_centres(points, head, tail, candidate, bone_joint, vertex_bone, verte
             trusted[key] = True
 
 
-def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sibling_angle, cap_bins):
-    """Per bone, its envelope with the first ``cap_bins`` bins of each side branch capped at the largest
-    first-bin radius of the bones leaving its tail: a candidate bone whose head joint ends exactly one
-    candidate bone (its parent), that leaves it farther than ``sibling_angle`` from the parent's
-    direction, beside another candidate bone that continues the parent within that angle."""
-    radius = np.array(radius, float)
+def side_branches(head, tail, candidate, bone_joint, bone_child, sibling_angle):
+    """The side branches: candidate bones whose head joint ends exactly one candidate bone (their parent),
+    that leave it farther than ``sibling_angle`` degrees from the parent's direction, beside another
+    candidate bone that continues the parent within that angle. Returns a set of bone indices."""
     count = len(head)
     length = np.linalg.norm(np.asarray(tail) - np.asarray(head), axis=1)
 
@@ -274,16 +274,26 @@ def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sib
     def within(a, b):
         return np.degrees(np.arccos(np.clip(unit(a) @ unit(b), -1, 1))) <= sibling_angle
 
+    out = set()
     for b in range(count):
         if not candidate[b] or length[b] == 0:
             continue
         parents = [p for p in range(count) if candidate[p] and length[p] > 0 and bone_child[p] == bone_joint[b]]
         if len(parents) != 1 or within(b, parents[0]):
             continue
-        if not any(within(k, parents[0]) for k in range(count)
-                   if k != b and candidate[k] and length[k] > 0 and bone_joint[k] == bone_joint[b]):
-            continue
-        children = [c for c in range(count) if bone_child[b] >= 0 and candidate[c] and length[c] > 0
+        if any(within(k, parents[0]) for k in range(count)
+               if k != b and candidate[k] and length[k] > 0 and bone_joint[k] == bone_joint[b]):
+            out.add(b)
+    return out
+
+
+def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sibling_angle, cap_bins):
+    """Per bone, its envelope with the first ``cap_bins`` bins of each side branch (:func:`side_branches`)
+    capped at the largest first-bin radius of the candidate bones leaving its tail."""
+    radius = np.array(radius, float)
+    length = np.linalg.norm(np.asarray(tail) - np.asarray(head), axis=1)
+    for b in side_branches(head, tail, candidate, bone_joint, bone_child, sibling_angle):
+        children = [c for c in range(len(head)) if bone_child[b] >= 0 and candidate[c] and length[c] > 0
                     and bone_joint[c] == bone_child[b]]
         if children:
             cap = max(radius[c, 0] for c in children)
@@ -292,12 +302,13 @@ def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sib
 
 
 def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
-                    adjacent=None, centre=None):
+                    adjacent=None, centre=None, bone_joint=None, bone_child=None):
     """Per vertex (bone, t, attachment, visible, margin, ambiguous): the best-scoring visible bone among the
     ``candidate_count`` best by envelope score (ties: within the tolerance, least overshoot); none
     visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k.
     With ``adjacent`` (bone adjacency), a chosen bone that shares a joint with a hidden nearest bone (plain
-    distance, lowest index on ties) gives way to it, flagged."""
+    distance, lowest index on ties) gives way to it, flagged, when the chosen attachment lies in the
+    chosen bone's half at that shared joint (``bone_joint``/``bone_child`` given with ``adjacent``)."""
     n = len(points)
     out_bone = np.zeros(n, np.int64)
     out_t, out_margin = np.zeros(n), np.zeros(n)
@@ -345,7 +356,12 @@ def project_visible(points, head, tail, radius, open_end, candidate, candidate_c
                         # Decisions this close to the tolerance can go either way in float32.
                         out_ambiguous[i] |= abs(abs(d - plain_key[0]) - tie_tolerance) < 1e-6
                     plain, plain_key = b, (d, o)
-            if plain != best[2] and adjacent[best[2], plain]:
+            chosen, chosen_t = best[2], best[4]
+            shared_at_tail = bone_child[chosen] >= 0 and bone_child[chosen] in (bone_joint[plain], bone_child[plain])
+            shared_at_head = bone_joint[chosen] in (bone_joint[plain], bone_child[plain])
+            towards = (shared_at_tail and chosen_t >= 0.5) or (shared_at_head and chosen_t <= 0.5)
+            out_ambiguous[i] |= abs(chosen_t - 0.5) < 1e-5  # the half, decided in float32
+            if plain != best[2] and adjacent[best[2], plain] and towards:
                 a, t = closest_point_on_segment(v, head[plain], tail[plain])
                 seen, unsure = sees(a, i)
                 out_ambiguous[i] |= unsure
@@ -535,11 +551,26 @@ def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
 
 
 def doubtful_flags(points, attach, vertex_bone, vertex_t, rings, adjacent, head, tail, candidate, inner_end, radius,
-                   open_end, clamp_overshoot, runner_up_margin):
+                   open_end, clamp_overshoot, runner_up_margin, zones=None):
     """Per vertex the doubtful bits of flag_doubtful_vertices_kernel, one vertex and one bone at a time:
     1 t clamped at an inner end (inner_end bit 1 at t = 0, bit 2 at t = 1) and the vertex past it by more
     than clamp_overshoot |v - a|; 2 a candidate bone not adjacent to the vertex's own with envelope score
-    d - r(t) within runner_up_margin |v - a| of its own, or better; 4 a neighbour on a non-adjacent bone."""
+    d - r(t) within runner_up_margin |v - a| of its own, or better; 4 a neighbour on a non-adjacent bone;
+    with ``zones`` = (rho_plus, rho_minus, joint_parent_bone, bone_joint, bone_child), 8: the vertex or a
+    neighbour attached in a joint's smoothing zone (t < rho+ at a head joint that has a parent bone,
+    1 - t < rho- at a tail joint) and the other's bone not starting or ending at that joint."""
+    def zone_joints(b, t):
+        rho_plus, rho_minus, joint_parent_bone, bone_joint, bone_child = zones
+        out = []
+        if joint_parent_bone[bone_joint[b]] >= 0 and t < rho_plus[b]:
+            out.append(bone_joint[b])
+        if bone_child[b] >= 0 and 1 - t < rho_minus[b]:
+            out.append(bone_child[b])
+        return out
+
+    def touches(b, j):
+        return zones[3][b] == j or zones[4][b] == j
+
     flags = np.zeros(len(points), np.int32)
     for i, v in enumerate(points):
         b = int(vertex_bone[i])
@@ -558,4 +589,12 @@ def doubtful_flags(points, attach, vertex_bone, vertex_t, rings, adjacent, head,
                     flags[i] |= 2
         if any(vertex_bone[j] >= 0 and not adjacent[b, vertex_bone[j]] for j in rings[i]):
             flags[i] |= 4
+        if zones is not None:
+            for j in rings[i]:
+                o = int(vertex_bone[j])
+                if o < 0:
+                    continue
+                if any(not touches(o, z) for z in zone_joints(b, t)) or any(
+                        not touches(b, z) for z in zone_joints(o, float(vertex_t[j]))):
+                    flags[i] |= 8
     return flags

@@ -37,6 +37,7 @@ from warpdeform.binding import (
     bone_radius_profile,
     build_bones,
     cap_side_branches,
+    side_branch_children,
 )
 from warpdeform.binding.envelope import (
     CENTRE_CONSISTENCY,
@@ -160,7 +161,7 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
                                    lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component,
                                                                 vertex_component, a, vertices[k], VISIBILITY_EPSILON),
                                    ref.bone_adjacency(bones.bone_joint, bones.bone_child) if keep_across_joint else None,
-                                   centre)
+                                   centre, bones.bone_joint, bones.bone_child)
     bone, t, attach, visible, margin, ambiguous = expected
     clear = ~ambiguous
     assert clear.mean() >= 1 - AMBIGUOUS_FRACTION
@@ -438,18 +439,23 @@ def test_bone_centre_profile_matches_reference(device):
     vertex_bone, vertex_t, offset = state.host()
     attach = rig.points - offset
     centre = bone_centre_profile(bones, rig.points, vertex_bone, vertex_t, attach)
+    side = ref.side_branches(bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
+                             bones.bone_child, CENTRE_SIBLING_ANGLE)
+    assert len(side) == 2  # the clavicles: no centre
     expected = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
                                   CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
                                   bones.bone_child, CENTRE_EXTEND_SIBLING_ANGLE,
-                                  (CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY))
+                                  (CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY), side)
+    assert not centre[sorted(side)].any()
     assert np.abs(expected).max() > 0.05  # some bone is off-centre
     np.testing.assert_allclose(centre, expected, atol=KERNEL_ATOL)
     # The extension gave some bins a centre their own samples do not fix.
     fit_only = ref.circle_centres(rig.points, bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint,
                                   vertex_bone, vertex_t, attach, int(RADIUS_BINS), CENTRE_MIN_SAMPLES,
                                   CENTRE_MIN_OCTANTS, CENTRE_ROUNDNESS, CENTRE_MIN_OFFSET, CENTRE_SIBLING_ANGLE,
-                                  consistent=(CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY))
+                                  consistent=(CENTRE_CONSISTENT_OFFSET, CENTRE_CONSISTENT_BINS, CENTRE_CONSISTENCY),
+                                  no_centre=side)
     extended = np.any(expected != 0, axis=2) & ~np.any(fit_only != 0, axis=2)
     assert extended.any()
 
@@ -480,9 +486,9 @@ def test_bone_centre_profile_extends_a_centre_over_partial_and_empty_bins():
 
 def test_cap_side_branches_matches_reference():
     """Verify cap_side_branches against the reference on issue 9's body (the clavicles leave the chest
-    beside the neck bone, which continues the spine): the clavicles' first SIDE_BRANCH_BINS bins are
-    capped at the upper arm's first-bin radius, every other envelope is unchanged, and R4's chest (no bone
-    continues the spine there) caps nothing."""
+    beside the neck bone, which continues the spine): every bin of the clavicles (SIDE_BRANCH_BINS, all
+    since issue 9's fourth session) is capped at the upper arm's first-bin radius, every other envelope
+    is unchanged, and R4's chest (no bone continues the spine there) caps nothing."""
     rig = issue9_body(0.12)
     bones, _ = build_bones(rig.points, rig.skeleton())
     radius = np.random.default_rng(3).uniform(0.1, 0.6, (bones.bone_count, int(RADIUS_BINS)))
@@ -494,7 +500,11 @@ def test_cap_side_branches_matches_reference():
     assert len(clavicles) == 2
     changed = np.flatnonzero((capped != radius).any(axis=1))
     assert set(changed) <= set(clavicles) and len(changed) > 0
-    assert (capped[:, SIDE_BRANCH_BINS:] == radius[:, SIDE_BRANCH_BINS:]).all()
+    assert SIDE_BRANCH_BINS == int(RADIUS_BINS)
+    arms = [b for b, name in enumerate(bones.bone_name) if name.endswith(("shoulderL/elbowL", "shoulderR/elbowR"))]
+    for clavicle, arm in zip(clavicles, arms, strict=True):
+        np.testing.assert_array_equal(capped[clavicle], np.minimum(radius[clavicle], radius[arm, 0]))
+    assert sorted(side_branch_children(bones)) == sorted(clavicles)
     r4 = armpit(spacing=0.12)
     r4_bones, _ = build_bones(r4.points, r4.skeleton())
     r4_radius = np.random.default_rng(4).uniform(0.1, 0.6, (r4_bones.bone_count, int(RADIUS_BINS)))
@@ -510,9 +520,10 @@ def _centred_distance(centre, vertex_bone, vertex_t, offset):
 def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     """Verify the envelope fit of a binding state (centres, measure_envelope_samples_kernel, then the
     profile) equals the centres and the profile of the NumPy distances |v - a - c(t)| of the vertices
-    whose bone is still the one of the first (plain) fit, and that a vertex moved to another bone is left
-    out of both bones, the side branches' envelopes capped (cap_side_branches). Issue 9's body, so that
-    some centres are off the bones."""
+    whose bone is still the one of the first (plain) fit, less those clamped past an open end (the caps
+    beyond the leaves), and that a vertex moved to another bone is left out of both bones, the side
+    branches' envelopes capped (cap_side_branches). Issue 9's body, so that some centres are off the
+    bones."""
     rig = issue9_body(0.12)
     skeleton = rig.skeleton()
     state, bones, _ = _state(rig, skeleton, MeshTopology.build(len(rig.points), rig.triangles, device), device)
@@ -523,9 +534,15 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
                                                                       rig.points - vertex_offset), atol=KERNEL_ATOL)
     assert np.abs(state.centre_host).max() > 0.05
     distance = _centred_distance(state.centre_host, plain_bone, vertex_t, vertex_offset)
-    expected = cap_side_branches(bones, bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device))
+    open_end = state.open_end_host[plain_bone]
+    past_open = ((vertex_t <= 0) & ((open_end & 1) != 0)) | ((vertex_t >= 1) & ((open_end & 2) != 0))
+    assert past_open.any()
+    inside = np.where(past_open, -1, plain_bone)
+    expected = cap_side_branches(bones, bone_radius_profile(bones, inside, vertex_t, distance, device=device))
     assert state.radius_host.any()
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    with_caps = cap_side_branches(bones, bone_radius_profile(bones, plain_bone, vertex_t, distance, device=device))
+    assert np.abs(state.radius_host - with_caps).max() > KERNEL_ATOL + KERNEL_RTOL * np.abs(with_caps).max()
     # Move a third of bone 0's vertices onto bone 1 (a far-away bone inflates nothing now).
     moved_bone = plain_bone.copy()
     on_first = np.flatnonzero(plain_bone == plain_bone[0])
@@ -533,7 +550,7 @@ def test_fit_envelopes_samples_vertices_on_their_plain_bone(device):
     state.set_binding(moved_bone, vertex_t)
     state.fit_envelopes()
     _, _, offset = state.host()
-    sampled = np.where(moved_bone == plain_bone, moved_bone, -1)
+    sampled = np.where((moved_bone == plain_bone) & ~past_open, moved_bone, -1)
     distance = _centred_distance(state.centre_host, moved_bone, vertex_t, offset)
     expected = cap_side_branches(bones, bone_radius_profile(bones, sampled, vertex_t, distance, device=device))
     np.testing.assert_allclose(state.radius_host, expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
@@ -567,8 +584,10 @@ def test_laplacian_steps_replay_equals_launching_each_step(device):
 
 def test_doubtful_flags_match_reference(device):
     """Verify flag_doubtful_vertices_kernel (clamped t at an inner end, runner-up of another limb by the
-    envelope score, neighbour on a non-adjacent bone) equals the reference on a scrambled closest binding,
-    each flag within DOUBTFUL_CUT_VERTICES vertices (float32 scores at the cuts)."""
+    envelope score, neighbour on a non-adjacent bone, a seam at a joint's smoothing zone) equals the
+    reference on a scrambled closest binding, each flag within DOUBTFUL_CUT_VERTICES vertices (float32
+    scores and t at the cuts)."""
+    from warpdeform.binding import bone_influence_fractions, joint_parent_bones
     from warpdeform.binding.report import (
         CLAMP_OVERSHOOT,
         DOUBTFUL_KINDS,
@@ -601,7 +620,9 @@ def test_doubtful_flags_match_reference(device):
     expected = ref.doubtful_flags(rig.points, attach, binding.vertex_bone, binding.vertex_t,
                                   _rings(topology, len(rig.points)), ref.bone_adjacency(bones.bone_joint, bones.bone_child),
                                   bones.bone_head, bones.bone_tail, bones.bone_candidate, inner, radius, open_end,
-                                  CLAMP_OVERSHOOT, RUNNER_UP_MARGIN)
+                                  CLAMP_OVERSHOOT, RUNNER_UP_MARGIN,
+                                  (*bone_influence_fractions(bones, binding.joint_influence),
+                                   joint_parent_bones(bones, skeleton), bones.bone_joint, bones.bone_child))
     for name, bit in DOUBTFUL_KINDS.items():
         assert (expected & bit).any(), name
         assert ((flags & bit) != (expected & bit)).sum() <= DOUBTFUL_CUT_VERTICES, name

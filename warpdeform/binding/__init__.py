@@ -23,10 +23,12 @@ from warpdeform.binding.envelope import (
     bone_open_ends,
     bone_radius_profile,
     cap_side_branches,
+    side_branch_children,
 )
 from warpdeform.binding.influence import (
     INFLUENCE_PER_RADIUS,
     TWIST_SPLIT_MAX_ANGLE,
+    bone_influence_fractions,
     default_influence,
     distal_partners,
     joint_parent_bones,
@@ -69,6 +71,7 @@ __all__ = [
     "bone_adjacency",
     "bone_centre_profile",
     "bone_hops",
+    "bone_influence_fractions",
     "bone_open_ends",
     "bone_radius_profile",
     "build_bones",
@@ -83,5 +86,6 @@ __all__ = [
     "joint_parent_bones",
     "joint_radius",
     "project_closest",
+    "side_branch_children",
     "twist_split_joints",
 ]
