@@ -42,20 +42,8 @@ def frames_for(points: int) -> int:
 
 
 def drag(window, pixels, on_release=None) -> None:
-    """Mouse press at the first document pixel, moves through the rest, release at the last
-    (``on_release`` is called just before the release event)."""
-    iren = window.plotter.iren.interactor
-    height = window.size[1]
-    positions = [(int(np.floor(p[0])), int(height - 1 - np.floor(p[1]))) for p in pixels]
-    iren.SetEventInformation(*positions[0], 0, 0)
-    iren.InvokeEvent("LeftButtonPressEvent")
-    for position in positions[1:]:
-        iren.SetEventInformation(*position, 0, 0)
-        iren.InvokeEvent("MouseMoveEvent")
-    iren.SetEventInformation(*positions[-1], 0, 0)
-    if on_release is not None:
-        on_release()
-    iren.InvokeEvent("LeftButtonReleaseEvent")
+    """A mouse drag through document ``pixels`` (``ViewerWindow.inject_drag``)."""
+    window.inject_drag(pixels, on_release=on_release)
 
 
 def along(pixels: np.ndarray, per_bone: int = 12) -> np.ndarray:

@@ -78,22 +78,9 @@ def key(window, keysym: str) -> None:
     iren.InvokeEvent("CharEvent")
 
 
-def to_display(pixel) -> tuple[int, int]:
-    """The display position (bottom-left origin, integer) of the pixel containing document pixel ``pixel``."""
-    return int(np.floor(pixel[0])), int(HEIGHT - 1 - np.floor(pixel[1]))
-
-
 def drag(window, pixels) -> None:
     """Press at the first document pixel, move through the others, release at the last."""
-    iren = window.plotter.iren.interactor
-    positions = [to_display(p) for p in pixels]
-    iren.SetEventInformation(*positions[0], 0, 0)
-    iren.InvokeEvent("LeftButtonPressEvent")
-    for position in positions[1:]:
-        iren.SetEventInformation(*position, 0, 0)
-        iren.InvokeEvent("MouseMoveEvent")
-    iren.SetEventInformation(*positions[-1], 0, 0)
-    iren.InvokeEvent("LeftButtonReleaseEvent")
+    window.inject_drag(pixels)
 
 
 def skel_transforms(path, time) -> np.ndarray:

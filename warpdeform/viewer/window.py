@@ -681,6 +681,23 @@ class ViewerWindow:
         self.playing = False
         self.plotter.iren.interactor.TerminateApp()
 
+    def inject_drag(self, pixels, *, on_release=None) -> None:
+        """Drive the window as a mouse drag would, for scripts, tests and benchmarks: a left-button press
+        at the first of ``pixels`` ((n, 2) document pixels, top-left origin), moves through the rest and a
+        release at the last, as interactor events (``on_release`` is called just before the release)."""
+        interactor = self.plotter.iren.interactor
+        height = self.size[1]
+        positions = [(int(np.floor(p[0])), int(height - 1 - np.floor(p[1]))) for p in pixels]
+        interactor.SetEventInformation(*positions[0], 0, 0)
+        interactor.InvokeEvent("LeftButtonPressEvent")
+        for position in positions[1:]:
+            interactor.SetEventInformation(*position, 0, 0)
+            interactor.InvokeEvent("MouseMoveEvent")
+        interactor.SetEventInformation(*positions[-1], 0, 0)
+        if on_release is not None:
+            on_release()
+        interactor.InvokeEvent("LeftButtonReleaseEvent")
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
