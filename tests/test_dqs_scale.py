@@ -194,8 +194,8 @@ def test_skin_kernel_matches_reference(device, case):
     expected = usdskel_skin_points_dqs(mesh.points, xforms, mesh.joint_indices, mesh.joint_weights).astype(np.float64)
     out = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=(1, mesh.point_count),
-        inputs=[0, wp.array(mesh.points, dtype=wp.vec3, device=device),
+        skin_dqs_kernel, dim=mesh.point_count,
+        inputs=[0, 1, wp.array(mesh.points, dtype=wp.vec3, device=device),
                 wp.array(mesh.joint_indices, dtype=wp.int32, device=device),
                 wp.array(mesh.joint_weights, dtype=float, device=device),
                 wp.array(_xyzw(real), dtype=wp.quatd, device=device), wp.array(_xyzw(dual), dtype=wp.quatd, device=device),

@@ -169,7 +169,7 @@ def test_deform_attachment_kernel_rigid(device, kernel):
     data, inputs = _rigid_attachment_inputs(rng, n, 6, device, frames=frames)
     output = _random_affine(rng, frames)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(kernel, dim=(frames, n), inputs=[0, *inputs, wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
+    wp.launch(kernel, dim=n, inputs=[0, frames, *inputs, wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
               outputs=[out], device=device)
     for f in range(frames):
         expected = attachment_deform(data["vertex_bone"], data["vertex_t"], data["vertex_offset"],
@@ -207,8 +207,8 @@ def test_skin_lbs_kernel(device):
     output = _random_affine(rng, frames)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_lbs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+        skin_lbs_kernel, dim=n,
+        inputs=[0, frames, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
                 wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
@@ -239,8 +239,8 @@ def test_skin_dqs_kernel(device, with_scale):
     output = _random_affine(rng, frames)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+        skin_dqs_kernel, dim=n,
+        inputs=[0, frames, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
                 wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
@@ -266,8 +266,8 @@ def test_dqs_of_rigid_joint_is_rigid(device):
     jw[:, 0] = 1.0
     out = wp.empty(20, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=(1, 20),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+        skin_dqs_kernel, dim=20,
+        inputs=[0, 1, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
                 wp.array([int(has_stretch)], dtype=wp.int32, device=device), 2,
@@ -306,8 +306,8 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     face_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     face_normal = wp.empty(2 * face_count, dtype=wp.vec3, device=device)
     wp.launch(
-        compute_face_normal_kernel, dim=(2, face_count),
-        inputs=[0, wp.array(np.concatenate(frames), dtype=wp.vec3, device=device), n,
+        compute_face_normal_kernel, dim=face_count,
+        inputs=[0, 2, wp.array(np.concatenate(frames), dtype=wp.vec3, device=device), n,
                 wp.array(face_start, dtype=wp.int32, device=device),
                 wp.array(indices, dtype=wp.int32, device=device), -1.0 if left_handed else 1.0],
         outputs=[face_normal], device=device,
@@ -321,8 +321,8 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     start = np.concatenate([[0], np.cumsum(np.bincount(indices, minlength=n))]).astype(np.int32)
     normals = wp.empty(2 * n, dtype=wp.vec3, device=device)
     wp.launch(
-        gather_normal_kernel, dim=(2, n),
-        inputs=[0, face_normal, face_count, wp.array(start, dtype=wp.int32, device=device),
+        gather_normal_kernel, dim=n,
+        inputs=[0, 2, face_normal, face_count, wp.array(start, dtype=wp.int32, device=device),
                 wp.array(face_of_corner[order].astype(np.int32), dtype=wp.int32, device=device),
                 wp.zeros(n, dtype=wp.vec3, device=device)],
         outputs=[normals], device=device,
@@ -339,8 +339,8 @@ def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
     faces = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
     fallback = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
     out = wp.empty(2, dtype=wp.vec3, device=device)
-    wp.launch(gather_normal_kernel, dim=(1, 2),
-              inputs=[0, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
+    wp.launch(gather_normal_kernel, dim=2,
+              inputs=[0, 1, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     np.testing.assert_array_equal(out.numpy(), fallback)
 
@@ -355,8 +355,8 @@ def test_expand_normal_kernel(device):
     element_group = rng.integers(0, groups, corners).astype(np.int32)
     fallback = rng.normal(size=(corners, 3)).astype(np.float32)
     out = wp.empty(frames * corners, dtype=wp.vec3, device=device)
-    wp.launch(expand_normal_kernel, dim=(frames, corners),
-              inputs=[0, wp.array(group_normal.reshape(-1, 3), dtype=wp.vec3, device=device), groups,
+    wp.launch(expand_normal_kernel, dim=corners,
+              inputs=[0, frames, wp.array(group_normal.reshape(-1, 3), dtype=wp.vec3, device=device), groups,
                       wp.array(element_group, dtype=wp.int32, device=device), wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     expected = group_normal[:, element_group]
@@ -375,8 +375,8 @@ def test_compute_extent_part_kernel(device, count, part):
     parts = (count + part - 1) // part
     low = wp.empty(3 * parts, dtype=wp.vec3, device=device)
     high = wp.empty(3 * parts, dtype=wp.vec3, device=device)
-    wp.launch(compute_extent_part_kernel, dim=(3, parts),
-              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
+    wp.launch(compute_extent_part_kernel, dim=parts,
+              inputs=[0, 3, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
               device=device)
     for f in range(3):
         for k in range(parts):

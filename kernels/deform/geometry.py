@@ -1,8 +1,9 @@
 """Mesh geometry kernels: polygon normals (Newell), gathered normals per vertex/corner/face, extent.
 
-Each is a 2-D launch over (frames, elements) of a block of frames stored one after another: frame f's
-points start at entry ``f * point_count`` of ``points``, its face normals at ``f * face_count``, its
-element normals at ``f * element_count`` and its extent parts at ``f * part_count``."""
+Each runs one thread per element (face, normal element, extent part) looping over a block of
+``frame_count`` frames stored one after another: frame f's points start at entry ``f * point_count`` of
+``points``, its face normals at ``f * face_count``, its element normals at ``f * element_count`` and its
+extent parts at ``f * part_count``."""
 
 import warp as wp
 
@@ -12,6 +13,7 @@ wp.set_module_options({"enable_backward": False})
 @wp.kernel
 def compute_face_normal_kernel(
     first_face: int,
+    frame_count: int,
     points: wp.array[wp.vec3],
     point_count: int,
     face_start: wp.array[wp.int32],
@@ -21,21 +23,24 @@ def compute_face_normal_kernel(
     face_normal: wp.array[wp.vec3],
 ):
     # Newell's method about the first corner: an area-weighted normal of any planar or non-planar polygon.
-    frame, face = wp.tid()
-    f = first_face + face
-    row = frame * point_count
+    f = first_face + wp.tid()
     start = face_start[f]
     end = face_start[f + 1]
-    origin = points[row + face_vertex_indices[start]]
-    normal = wp.vec3(0.0, 0.0, 0.0)
-    for c in range(start + 1, end - 1):
-        normal += wp.cross(points[row + face_vertex_indices[c]] - origin, points[row + face_vertex_indices[c + 1]] - origin)
-    face_normal[frame * (face_start.shape[0] - 1) + f] = (0.5 * orientation_sign) * normal
+    face_count = face_start.shape[0] - 1
+    for frame in range(frame_count):
+        row = frame * point_count
+        origin = points[row + face_vertex_indices[start]]
+        normal = wp.vec3(0.0, 0.0, 0.0)
+        for c in range(start + 1, end - 1):
+            normal += wp.cross(points[row + face_vertex_indices[c]] - origin,
+                               points[row + face_vertex_indices[c + 1]] - origin)
+        face_normal[frame * face_count + f] = (0.5 * orientation_sign) * normal
 
 
 @wp.kernel
 def gather_normal_kernel(
     first_element: int,
+    frame_count: int,
     face_normal: wp.array[wp.vec3],
     face_count: int,
     element_face_start: wp.array[wp.int32],
@@ -45,23 +50,25 @@ def gather_normal_kernel(
     element_normal: wp.array[wp.vec3],
 ):
     # One thread per normal element (point, face corner or face) sums the faces of its smoothing group.
-    frame, element = wp.tid()
-    e = first_element + element
-    face_row = frame * face_count
-    normal = wp.vec3(0.0, 0.0, 0.0)
-    for k in range(element_face_start[e], element_face_start[e + 1]):
-        normal += face_normal[face_row + element_face[k]]
-    out = frame * (element_face_start.shape[0] - 1) + e
-    length = wp.length(normal)
-    if length > 0.0:
-        element_normal[out] = normal / length
-    else:
-        element_normal[out] = fallback_normal[e]
+    e = first_element + wp.tid()
+    element_count = element_face_start.shape[0] - 1
+    for frame in range(frame_count):
+        face_row = frame * face_count
+        normal = wp.vec3(0.0, 0.0, 0.0)
+        for k in range(element_face_start[e], element_face_start[e + 1]):
+            normal += face_normal[face_row + element_face[k]]
+        out = frame * element_count + e
+        length = wp.length(normal)
+        if length > 0.0:
+            element_normal[out] = normal / length
+        else:
+            element_normal[out] = fallback_normal[e]
 
 
 @wp.kernel
 def expand_normal_kernel(
     first_element: int,
+    frame_count: int,
     group_normal: wp.array[wp.vec3],
     group_count: int,
     element_group: wp.array[wp.int32],
@@ -71,17 +78,19 @@ def expand_normal_kernel(
 ):
     # A face corner takes its smoothing group's normal (gather_normal_kernel's, zero where the group's
     # faces cancel), else its own fallback.
-    frame, element = wp.tid()
-    e = first_element + element
-    normal = group_normal[frame * group_count + element_group[e]]
-    if normal == wp.vec3(0.0, 0.0, 0.0):
-        normal = fallback_normal[e]
-    element_normal[frame * element_group.shape[0] + e] = normal
+    e = first_element + wp.tid()
+    group = element_group[e]
+    for frame in range(frame_count):
+        normal = group_normal[frame * group_count + group]
+        if normal == wp.vec3(0.0, 0.0, 0.0):
+            normal = fallback_normal[e]
+        element_normal[frame * element_group.shape[0] + e] = normal
 
 
 @wp.kernel
 def compute_extent_part_kernel(
     first_part: int,
+    frame_count: int,
     points: wp.array[wp.vec3],
     point_count: int,
     part_size: int,
@@ -94,21 +103,21 @@ def compute_extent_part_kernel(
     # Explicit comparisons, not wp.min / wp.max (whose signed-zero ties differ between the CPU and CUDA):
     # an equal value keeps the earlier one and NaN never compares, so every device and every split gives
     # the bits of one sequential pass from +-inf.
-    frame, local_part = wp.tid()
-    part = first_part + local_part
-    row = frame * point_count
+    part = first_part + wp.tid()
     start = part * part_size
     end = wp.min(start + part_size, point_count)
+    part_count = (point_count + part_size - 1) // part_size
     inf = float(wp.inf)
-    low = wp.vec3(inf, inf, inf)
-    high = wp.vec3(-inf, -inf, -inf)
-    for i in range(start, end):
-        p = points[row + i]
-        for axis in range(3):
-            if p[axis] < low[axis]:
-                low[axis] = p[axis]
-            if p[axis] > high[axis]:
-                high[axis] = p[axis]
-    out = frame * ((point_count + part_size - 1) // part_size) + part
-    part_min[out] = low
-    part_max[out] = high
+    for frame in range(frame_count):
+        row = frame * point_count
+        low = wp.vec3(inf, inf, inf)
+        high = wp.vec3(-inf, -inf, -inf)
+        for i in range(start, end):
+            p = points[row + i]
+            for axis in range(3):
+                if p[axis] < low[axis]:
+                    low[axis] = p[axis]
+                if p[axis] > high[axis]:
+                    high[axis] = p[axis]
+        part_min[frame * part_count + part] = low
+        part_max[frame * part_count + part] = high
