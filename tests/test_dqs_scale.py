@@ -16,8 +16,8 @@ from reference_dqs import usdskel_joint_dual_quaternions, usdskel_skin_points_dq
 from tolerances import HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, USDSKEL_PARITY_RELATIVE
 
 from warpdeform import bake, make_deformer
-from warpdeform.device import column_matrices
-from warpdeform.kernels.deform.skinning import skin_dqs_kernel
+from warpdeform.device import column_matrices, warp_mat44
+from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel
 from warpdeform.kernels.rig.pose import pose_dual_quaternion_kernel
 from warpdeform.rig import dual_quaternion_pose
 from warpdeform.types import Skeleton, SkinnedMesh
@@ -194,14 +194,14 @@ def test_skin_kernel_matches_reference(device, case):
     expected = usdskel_skin_points_dqs(mesh.points, xforms, mesh.joint_indices, mesh.joint_weights).astype(np.float64)
     out = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=mesh.point_count,
-        inputs=[0, 1, wp.array(mesh.points, dtype=wp.vec3, device=device),
+        make_skin_dqs_kernel(False), dim=mesh.point_count,
+        inputs=[0, wp.array(mesh.points, dtype=wp.vec3, device=device),
                 wp.array(mesh.joint_indices, dtype=wp.int32, device=device),
                 wp.array(mesh.joint_weights, dtype=float, device=device),
                 wp.array(_xyzw(real), dtype=wp.quatd, device=device), wp.array(_xyzw(dual), dtype=wp.quatd, device=device),
                 wp.array(np.ascontiguousarray(np.swapaxes(scale, -1, -2)), dtype=wp.mat33, device=device),
                 wp.array([int(has_scale)], dtype=wp.int32, device=device), len(real),
-                wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device)],
+                wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
     np.testing.assert_allclose(out.numpy(), expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)

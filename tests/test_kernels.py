@@ -15,7 +15,7 @@ from reference_deform import (
 from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends, skinning_matrices
 from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
 
-from warpdeform.device import column_matrices, launch_range
+from warpdeform.device import column_matrices, launch_range, warp_mat44
 from warpdeform.kernels.binding.projection import project_closest_bone_kernel
 from warpdeform.kernels.deform.attach import make_deform_attachment_kernel
 from warpdeform.kernels.deform.geometry import (
@@ -24,7 +24,7 @@ from warpdeform.kernels.deform.geometry import (
     expand_normal_kernel,
     gather_normal_kernel,
 )
-from warpdeform.kernels.deform.skinning import skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.deform.skinning import make_skin_lbs_kernel, skin_dqs_kernel, skin_lbs_kernel
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
 from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
@@ -169,13 +169,20 @@ def test_deform_attachment_kernel_rigid(device, kernel):
     data, inputs = _rigid_attachment_inputs(rng, n, 6, device, frames=frames)
     output = _random_affine(rng, frames)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(kernel, dim=n, inputs=[0, frames, *inputs, wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
-              outputs=[out], device=device)
+    wp.launch(kernel, dim=(frames, n), inputs=[0, *inputs, wp.array(column_matrices(output), dtype=wp.mat44, device=device),
+                                               warp_mat44(np.eye(4))], outputs=[out], device=device)
     for f in range(frames):
         expected = attachment_deform(data["vertex_bone"], data["vertex_t"], data["vertex_offset"],
                                      data["head"][f].astype(np.float32).astype(float),
                                      data["tail"][f].astype(np.float32).astype(float), data["rotation"][f], output[f])
         np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    # The one-frame form (a 1-D launch, frame 0, the transform as a parameter): frame 0's bits.
+    one_frame = make_deform_attachment_kernel(0, 0, kernel is GENERAL_KERNEL, True, True, kernel is GENERAL_KERNEL,
+                                              kernel is GENERAL_KERNEL, kernel is GENERAL_KERNEL, False)
+    single = wp.empty(n, dtype=wp.vec3, device=device)
+    wp.launch(one_frame, dim=n, inputs=[0, *inputs, wp.array(column_matrices(output), dtype=wp.mat44, device=device),
+                                        warp_mat44(output[0])], outputs=[single], device=device)
+    np.testing.assert_array_equal(single.numpy(), out.numpy()[:n])
 
 
 def test_launch_split_matches_single_launch():
@@ -184,7 +191,7 @@ def test_launch_split_matches_single_launch():
     n = 200_000
     _, inputs = _rigid_attachment_inputs(rng, n, 4, "cpu", frames=2)
     device = wp.get_device("cpu")
-    args = [*inputs, wp.array(column_matrices(_random_affine(rng, 2)), dtype=wp.mat44, device=device)]
+    args = [*inputs, wp.array(column_matrices(_random_affine(rng, 2)), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))]
     single = wp.empty(2 * n, dtype=wp.vec3, device=device)
     split = wp.empty(2 * n, dtype=wp.vec3, device=device)
     launch_range(RIGID_KERNEL, n, args, [single], device, threads=1, frames=2)
@@ -207,16 +214,24 @@ def test_skin_lbs_kernel(device):
     output = _random_affine(rng, frames)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_lbs_kernel, dim=n,
-        inputs=[0, frames, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+        skin_lbs_kernel, dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
-                wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
+                wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
     for f in range(frames):
         expected = linear_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), skinning[f], output[f])
         np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    single = wp.empty(n, dtype=wp.vec3, device=device)
+    wp.launch(make_skin_lbs_kernel(False), dim=n,
+              inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                      wp.array(jw, dtype=float, device=device),
+                      wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                      wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(output[0])],
+              outputs=[single], device=device)
+    np.testing.assert_array_equal(single.numpy(), out.numpy()[:n])  # the one-frame form: frame 0's bits
 
 
 @pytest.mark.parametrize("with_scale", [False, True])
@@ -239,14 +254,14 @@ def test_skin_dqs_kernel(device, with_scale):
     output = _random_affine(rng, frames)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=n,
-        inputs=[0, frames, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+        skin_dqs_kernel, dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
                 wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
                 wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
                 wp.array([int(p[3]) for p in poses], dtype=wp.int32, device=device), joints,
-                wp.array(column_matrices(output), dtype=wp.mat44, device=device)],
+                wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
     for f, (real, dual, stretch, has_stretch) in enumerate(poses):
@@ -266,12 +281,12 @@ def test_dqs_of_rigid_joint_is_rigid(device):
     jw[:, 0] = 1.0
     out = wp.empty(20, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=20,
-        inputs=[0, 1, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+        skin_dqs_kernel, dim=(1, 20),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
                 wp.array([int(has_stretch)], dtype=wp.int32, device=device), 2,
-                wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device)],
+                wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
     expected = rest @ skinning[0, :3, :3] + skinning[0, 3, :3]
@@ -306,8 +321,8 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     face_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
     face_normal = wp.empty(2 * face_count, dtype=wp.vec3, device=device)
     wp.launch(
-        compute_face_normal_kernel, dim=face_count,
-        inputs=[0, 2, wp.array(np.concatenate(frames), dtype=wp.vec3, device=device), n,
+        compute_face_normal_kernel, dim=(2, face_count),
+        inputs=[0, wp.array(np.concatenate(frames), dtype=wp.vec3, device=device), n,
                 wp.array(face_start, dtype=wp.int32, device=device),
                 wp.array(indices, dtype=wp.int32, device=device), -1.0 if left_handed else 1.0],
         outputs=[face_normal], device=device,
@@ -321,8 +336,8 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     start = np.concatenate([[0], np.cumsum(np.bincount(indices, minlength=n))]).astype(np.int32)
     normals = wp.empty(2 * n, dtype=wp.vec3, device=device)
     wp.launch(
-        gather_normal_kernel, dim=n,
-        inputs=[0, 2, face_normal, face_count, wp.array(start, dtype=wp.int32, device=device),
+        gather_normal_kernel, dim=(2, n),
+        inputs=[0, face_normal, face_count, wp.array(start, dtype=wp.int32, device=device),
                 wp.array(face_of_corner[order].astype(np.int32), dtype=wp.int32, device=device),
                 wp.zeros(n, dtype=wp.vec3, device=device)],
         outputs=[normals], device=device,
@@ -339,8 +354,8 @@ def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
     faces = wp.array(np.array([0, 1], np.int32), dtype=wp.int32, device=device)
     fallback = np.array([[1, 0, 0], [0, 1, 0]], np.float32)
     out = wp.empty(2, dtype=wp.vec3, device=device)
-    wp.launch(gather_normal_kernel, dim=2,
-              inputs=[0, 1, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
+    wp.launch(gather_normal_kernel, dim=(1, 2),
+              inputs=[0, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     np.testing.assert_array_equal(out.numpy(), fallback)
 
@@ -355,8 +370,8 @@ def test_expand_normal_kernel(device):
     element_group = rng.integers(0, groups, corners).astype(np.int32)
     fallback = rng.normal(size=(corners, 3)).astype(np.float32)
     out = wp.empty(frames * corners, dtype=wp.vec3, device=device)
-    wp.launch(expand_normal_kernel, dim=corners,
-              inputs=[0, frames, wp.array(group_normal.reshape(-1, 3), dtype=wp.vec3, device=device), groups,
+    wp.launch(expand_normal_kernel, dim=(frames, corners),
+              inputs=[0, wp.array(group_normal.reshape(-1, 3), dtype=wp.vec3, device=device), groups,
                       wp.array(element_group, dtype=wp.int32, device=device), wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     expected = group_normal[:, element_group]
@@ -375,8 +390,8 @@ def test_compute_extent_part_kernel(device, count, part):
     parts = (count + part - 1) // part
     low = wp.empty(3 * parts, dtype=wp.vec3, device=device)
     high = wp.empty(3 * parts, dtype=wp.vec3, device=device)
-    wp.launch(compute_extent_part_kernel, dim=parts,
-              inputs=[0, 3, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
+    wp.launch(compute_extent_part_kernel, dim=(3, parts),
+              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
               device=device)
     for f in range(3):
         for k in range(parts):

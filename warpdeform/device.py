@@ -245,8 +245,8 @@ def _split_is_safe(kernel) -> bool:
 
 class RangeLaunch:
     """A kernel launch over a 1-D range (vertices, faces, ...), recorded once and replayed every frame;
-    with ``frames``, of a kernel whose second parameter ``frame_count`` makes each thread loop over a block
-    of frames (at most ``frames``; :meth:`set_frames` sets it between launches).
+    with ``frames``, a 2-D launch over (frames, range) of a block of frames (``wp.tid()`` gives the frame
+    first), whose frame count :meth:`set_frames` changes between launches.
 
     The kernel's first parameter is the offset of the range it covers (``first_vertex``, ``first_face``).
     Every thread must write only its own elements (no atomics, no tiles). On the CPU the range is split
@@ -283,9 +283,8 @@ class RangeLaunch:
         # A block's frames share each chunk, so the split is decided on all of the block's elements.
         self._bounds = self.chunk_bounds(self.count * (frames or 1), device, threads=threads, kernel=kernel,
                                          min_per_thread=min_per_thread, scale=frames or 1)
-        frame_count = [] if frames is None else [int(frames)]
         self._commands = [
-            wp.launch(kernel, dim=hi - lo, inputs=[lo, *frame_count, *inputs], outputs=outputs, device=device,
+            wp.launch(kernel, dim=self._dim(lo, hi, frames), inputs=[lo, *inputs], outputs=outputs, device=device,
                       record_cmd=True)
             for lo, hi in self._bounds
         ]
@@ -296,13 +295,20 @@ class RangeLaunch:
                     _pool = ThreadPoolExecutor(max_workers=len(self._commands), thread_name_prefix="warpdeform-cpu")
             self._pool = _pool
 
+    @staticmethod
+    def _dim(lo: int, hi: int, frames: int | None):
+        return hi - lo if frames is None else (frames, hi - lo)
+
     def set_frames(self, frames: int) -> None:
-        """The frame count of the next launches (the kernel's ``frame_count``)."""
-        if self.frames is None:
-            raise ValueError("set_frames: this launch was recorded without a frame count")
+        """The frame count of the next launches (a 2-D launch's first dimension), at most any number."""
         frames = int(frames)
+        if self.frames is None:  # a one-frame (1-D) launch
+            if frames != 1:
+                raise ValueError(f"set_frames({frames}): this launch was recorded for one frame")
+            return
         if frames != self.frames:
-            self.set_param("frame_count", frames)
+            for command, (lo, hi) in zip(self._commands, self._bounds, strict=True):
+                command.set_dim(self._dim(lo, hi, frames))
             self.frames = frames
 
     @staticmethod

@@ -2,12 +2,11 @@
 
 The bones and the binding it reads are the shared records of ``kernels/records.py`` (``DeviceBones``,
 ``VertexBinding``). It reads rest data in skeleton space and writes points in the mesh's own space through
-the frame's ``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44), for a block of
-frames: the posed joint arrays of ``AttachmentJoints`` and
+the frame's ``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44). For a block of
+frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see the factory's ``block``): the posed joint arrays of ``AttachmentJoints`` and
 the posed bone ends of ``DeviceBones`` hold frame f's joints (bones) from entry f * joint_count
-(f * bone_count), ``vertex_out`` its points from f * vertex_count; one thread per vertex loops over the
-block's ``frame_count`` frames. ``first_vertex`` offsets the vertex index so that a CPU launch can be split
-over several threads on disjoint vertex ranges. The rotation kernel
+(f * bone_count), ``vertex_out`` its points from f * vertex_count. ``first_vertex`` offsets the vertex index
+so that a CPU launch can be split over several threads on disjoint vertex ranges. The rotation kernel
 (surface edits' frames) reads frame 0, the frame of a one-frame ``deform``.
 
 Attachment deformation of a vertex on bone b = (p -> c) with parameter t and scale vector s:
@@ -78,9 +77,10 @@ def bone_scale(
 @functools.cache
 def make_deform_attachment_kernel(
     smoothing: int, smooth_profile: int, split_twist: bool, length_adjust: bool, crease: bool,
-    concave_clamp: bool, scaled: bool, bulged: bool,
+    concave_clamp: bool, scaled: bool, bulged: bool, block: bool = True,
 ):
-    """The attachment kernel specialised at code-generation time for a set of options.
+    """The attachment kernel specialised at code-generation time for a set of options, for a block of
+    frames (``block``: a 2-D launch over (frames, vertices)) or one frame (frame 0, a 1-D launch).
 
     Branches for options that are off compile away; the runtime ``options`` struct still carries the
     crease width and squash. Cached, so each combination is built (and compiled) once.
@@ -89,26 +89,41 @@ def make_deform_attachment_kernel(
     @wp.kernel(module="unique", enable_backward=False)
     def deform_attachment_kernel(
         first_vertex: int,
-        frame_count: int,
         binding: VertexBinding,
         bones: DeviceBones,
         joints: AttachmentJoints,
         options: AttachmentOptions,
         frame_output_transform: wp.array[wp.mat44],
+        output_transform: wp.mat44,
         # outputs
         vertex_out: wp.array[wp.vec3],
     ):
-        # One thread per vertex, looping over the block's frames: what depends only on the binding (the
-        # bone, t, the zone weights) is read and computed once for all of them.
-        i = first_vertex + wp.tid()
-        vertex_count = binding.vertex_bone.shape[0]
-        joint_count = joints.joint_parent_bone.shape[0]
-        bone_count = bones.bone_rest_length.shape[0]
+        # One frame: the output transform is a launch parameter (a per-vertex read of an array that the
+        # output might alias cost the rigid kernel 10-15 % on the CPU).
+        if wp.static(block):
+            f, vertex = wp.tid()
+            to_mesh = frame_output_transform[f]
+        else:
+            vertex = wp.tid()
+            f = 0
+            to_mesh = output_transform
+        i = first_vertex + vertex
+        jr = f * joints.joint_parent_bone.shape[0]  # this frame's first joint and bone entries
+        br = f * bones.bone_rest_length.shape[0]
         b = binding.vertex_bone[i]
         t = binding.vertex_t[i]
         p = bones.bone_joint[b]
         c = bones.bone_child[b]
-        rest_offset = binding.vertex_offset[i]
+        head = bones.bone_head[br + b]
+        tail = bones.bone_tail[br + b]
+        attach = head + t * (tail - head)
+        offset = binding.vertex_offset[i]
+        base = joints.joint_rotation[jr + p]
+        if wp.static(smoothing == 0 and not split_twist and not scaled and not bulged):
+            # Rigid bones (Toothman & Neff without smoothing): v' = a' + Q_b s.
+            vertex_out[f * binding.vertex_bone.shape[0] + i] = wp.transform_point(
+                to_mesh, attach + wp.quat_rotate(base, offset))
+            return
         parent_bone = joints.joint_parent_bone[p]
         partner = binding.vertex_partner[i]
 
@@ -121,136 +136,122 @@ def make_deform_attachment_kernel(
             if c >= 0:
                 near_c = 1.0 - zone_profile((1.0 - t) / bones.bone_rho_minus[b], wp.static(smooth_profile))
 
-        for f in range(frame_count):
-            jr = f * joint_count  # this frame's first joint and bone entries
-            br = f * bone_count
-            head = bones.bone_head[br + b]
-            tail = bones.bone_tail[br + b]
-            attach = head + t * (tail - head)
-            offset = rest_offset
-            base = joints.joint_rotation[jr + p]
-            if wp.static(smoothing == 0 and not split_twist and not scaled and not bulged):
-                # Rigid bones (Toothman & Neff without smoothing): v' = a' + Q_b s.
-                vertex_out[f * vertex_count + i] = wp.transform_point(
-                    frame_output_transform[f], attach + wp.quat_rotate(base, offset))
-                continue
+        # Radial scale: thickness / squash blended geometrically towards the neighbour bone across joints.
+        if wp.static(scaled):
+            own_scale = bone_scale(bones, joints, options, jr, br, b)
+            scale = own_scale
+            if near_p > 0.0:
+                scale = scale * wp.pow(bone_scale(bones, joints, options, jr, br, parent_bone) / own_scale, 0.5 * near_p)
+            if near_c > 0.0 and partner >= 0:
+                scale = scale * wp.pow(bone_scale(bones, joints, options, jr, br, partner) / own_scale, 0.5 * near_c)
+            offset = offset * scale
+        if wp.static(bulged):
+            center = joints.joint_bulge_center[jr + p]
+            width = wp.min(joints.joint_bulge_width[jr + p], wp.min(center, 1.0 - center))
+            if width > 0.0:
+                offset = offset * (1.0 + joints.joint_bulge[jr + p] * smoothstep01(1.0 - wp.abs(t - center) / width))
 
-            # Radial scale: thickness / squash blended geometrically towards the neighbour bone across joints.
-            if wp.static(scaled):
-                own_scale = bone_scale(bones, joints, options, jr, br, b)
-                scale = own_scale
-                if near_p > 0.0:
-                    scale = scale * wp.pow(bone_scale(bones, joints, options, jr, br, parent_bone) / own_scale, 0.5 * near_p)
-                if near_c > 0.0 and partner >= 0:
-                    scale = scale * wp.pow(bone_scale(bones, joints, options, jr, br, partner) / own_scale, 0.5 * near_c)
-                offset = offset * scale
-            if wp.static(bulged):
-                center = joints.joint_bulge_center[jr + p]
-                width = wp.min(joints.joint_bulge_width[jr + p], wp.min(center, 1.0 - center))
-                if width > 0.0:
-                    offset = offset * (1.0 + joints.joint_bulge[jr + p] * smoothstep01(1.0 - wp.abs(t - center) / width))
+        # Rotation: the bone's own (twist distributed along it when split), then the joint smoothing factors.
+        if wp.static(split_twist):
+            if c >= 0:
+                twist = t * joints.joint_twist_angle[jr + c]
+                if twist != 0.0:
+                    base = wp.quat_from_axis_angle(bones.bone_axis[br + b], twist) * base
+        rotation = base
+        if wp.static(smoothing == 2):
+            if near_p > 0.0:
+                if wp.static(split_twist):
+                    rotation = quat_from_axis_half(joints.joint_swing_power[jr + p], -0.5 * near_p) * rotation
+                else:
+                    rotation = quat_from_axis_half(joints.joint_relative_power[jr + p], -0.5 * near_p) * rotation
+            if near_c > 0.0:
+                if wp.static(split_twist):
+                    rotation = quat_from_axis_half(joints.joint_swing_power[jr + c], 0.5 * near_c) * rotation
+                else:
+                    rotation = quat_from_axis_half(joints.joint_relative_power[jr + c], 0.5 * near_c) * rotation
+        if wp.static(smoothing == 1):
+            if near_p > 0.0:
+                rotation = quat_from_axis_half(joints.joint_relative_power[jr + p], -near_p) * rotation
+        turned = wp.quat_rotate(rotation, offset)
+        posed = attach + turned
 
-            # Rotation: the bone's own (twist distributed along it when split), then the joint smoothing factors.
-            if wp.static(split_twist):
-                if c >= 0:
-                    twist = t * joints.joint_twist_angle[jr + c]
-                    if twist != 0.0:
-                        base = wp.quat_from_axis_angle(bones.bone_axis[br + b], twist) * base
-            rotation = base
-            if wp.static(smoothing == 2):
-                if near_p > 0.0:
-                    if wp.static(split_twist):
-                        rotation = quat_from_axis_half(joints.joint_swing_power[jr + p], -0.5 * near_p) * rotation
-                    else:
-                        rotation = quat_from_axis_half(joints.joint_relative_power[jr + p], -0.5 * near_p) * rotation
-                if near_c > 0.0:
-                    if wp.static(split_twist):
-                        rotation = quat_from_axis_half(joints.joint_swing_power[jr + c], 0.5 * near_c) * rotation
-                    else:
-                        rotation = quat_from_axis_half(joints.joint_relative_power[jr + c], 0.5 * near_c) * rotation
-            if wp.static(smoothing == 1):
-                if near_p > 0.0:
-                    rotation = quat_from_axis_half(joints.joint_relative_power[jr + p], -near_p) * rotation
-            turned = wp.quat_rotate(rotation, offset)
-            posed = attach + turned
-
-            # Length adjustment and crease rigidity, against the joint of the zone the vertex is nearest to.
-            if wp.static(smoothing != 0 and (length_adjust or crease or concave_clamp)):
-                weight = wp.max(near_p, near_c)
-                if weight > 0.0:
-                    child_side = near_p >= near_c
-                    joint_position = tail
-                    other = partner
+        # Length adjustment and crease rigidity, against the joint of the zone the vertex is nearest to.
+        if wp.static(smoothing != 0 and (length_adjust or crease or concave_clamp)):
+            weight = wp.max(near_p, near_c)
+            if weight > 0.0:
+                child_side = near_p >= near_c
+                joint_position = tail
+                other = partner
+                if child_side:
+                    joint_position = head
+                    other = parent_bone
+                if other >= 0:
+                    own_axis = bones.bone_axis[br + b]
+                    other_axis = bones.bone_axis[br + other]
+                    parent_axis = own_axis
+                    child_axis = other_axis
                     if child_side:
-                        joint_position = head
-                        other = parent_bone
-                    if other >= 0:
-                        own_axis = bones.bone_axis[br + b]
-                        other_axis = bones.bone_axis[br + other]
-                        parent_axis = own_axis
-                        child_axis = other_axis
-                        if child_side:
-                            parent_axis = other_axis
-                            child_axis = own_axis
-                        difference = parent_axis - child_axis
-                        reach_now = wp.length(turned)
-                        if wp.length(difference) > 1.0e-6 and reach_now > 0.0:
-                            outward = wp.normalize(difference)
-                            direction = turned / reach_now
-                            side = wp.dot(direction, outward)
-                            if wp.static(length_adjust):
-                                if side > 0.0:
-                                    # Convex side: back to the rest distance from the own bone, or from the joint
-                                    # past its end. Both are rest distances of the vertex itself, so a scale
-                                    # vector with an axial part (a smoothed binding) is left as it is at rest.
-                                    rest_axis = bones.bone_rest_axis[b]
-                                    axial = wp.dot(offset, rest_axis)
-                                    rest_across = wp.length(offset - axial * rest_axis)
-                                    across = direction - wp.dot(direction, own_axis) * own_axis
-                                    reach = reach_now
-                                    if wp.length(across) > 1.0e-3:  # else it points along the bone: nothing to restore
-                                        reach = rest_across / wp.length(across)
-                                    probe = attach + reach * direction
-                                    along = wp.dot(probe - head, tail - head)
-                                    length_sq = wp.dot(tail - head, tail - head)
-                                    past = False
-                                    if child_side:
-                                        past = along < 0.0
-                                    elif length_sq > 0.0:
-                                        past = along > length_sq
-                                    if past:
-                                        # Round the joint: a sphere about it of the vertex's rest distance from the
-                                        # bone, or, for a vertex already past the end at rest, from the joint.
-                                        rest_length = rest_across
-                                        to_joint = t * bones.bone_rest_length[b]
-                                        if not child_side:
-                                            to_joint = to_joint - bones.bone_rest_length[b]
-                                        if (child_side and to_joint + axial < 0.0) or (not child_side and to_joint + axial > 0.0):
-                                            rest_length = wp.length(offset + to_joint * rest_axis)
-                                        w = attach - joint_position
-                                        sw = wp.dot(direction, w)
-                                        reach = -sw + wp.sqrt(wp.max(sw * sw - wp.dot(w, w) + rest_length * rest_length, 0.0))
-                                    posed = attach + reach * direction
-                            if wp.static(crease):
-                                if side < 0.0:
-                                    # Concave side: towards the unsmoothed position, except in the band next to
-                                    # the joint.
-                                    band = options.crease_width
-                                    rigid = (1.0 - smoothstep01((weight - (1.0 - band)) / band)) * smoothstep01(-2.0 * side)
-                                    if rigid > 0.0:
-                                        posed = posed + rigid * (wp.quat_rotate(base, offset) - turned)
-                            if wp.static(concave_clamp):
-                                normal = wp.normalize(parent_axis + child_axis)
-                                reach_out = posed - attach
-                                crossing = wp.dot(normal, posed - joint_position)
-                                crosses = crossing < 0.0
-                                if not child_side:
-                                    crosses = crossing > 0.0
-                                denominator = wp.dot(normal, reach_out)
-                                if crosses and wp.abs(denominator) > 1.0e-9:
-                                    keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
-                                    posed = attach + keep * reach_out
-            vertex_out[f * vertex_count + i] = wp.transform_point(frame_output_transform[f], posed)
+                        parent_axis = other_axis
+                        child_axis = own_axis
+                    difference = parent_axis - child_axis
+                    reach_now = wp.length(turned)
+                    if wp.length(difference) > 1.0e-6 and reach_now > 0.0:
+                        outward = wp.normalize(difference)
+                        direction = turned / reach_now
+                        side = wp.dot(direction, outward)
+                        if wp.static(length_adjust):
+                            if side > 0.0:
+                                # Convex side: back to the rest distance from the own bone, or from the joint
+                                # past its end. Both are rest distances of the vertex itself, so a scale
+                                # vector with an axial part (a smoothed binding) is left as it is at rest.
+                                rest_axis = bones.bone_rest_axis[b]
+                                axial = wp.dot(offset, rest_axis)
+                                rest_across = wp.length(offset - axial * rest_axis)
+                                across = direction - wp.dot(direction, own_axis) * own_axis
+                                reach = reach_now
+                                if wp.length(across) > 1.0e-3:  # else it points along the bone: nothing to restore
+                                    reach = rest_across / wp.length(across)
+                                probe = attach + reach * direction
+                                along = wp.dot(probe - head, tail - head)
+                                length_sq = wp.dot(tail - head, tail - head)
+                                past = False
+                                if child_side:
+                                    past = along < 0.0
+                                elif length_sq > 0.0:
+                                    past = along > length_sq
+                                if past:
+                                    # Round the joint: a sphere about it of the vertex's rest distance from the
+                                    # bone, or, for a vertex already past the end at rest, from the joint.
+                                    rest_length = rest_across
+                                    to_joint = t * bones.bone_rest_length[b]
+                                    if not child_side:
+                                        to_joint = to_joint - bones.bone_rest_length[b]
+                                    if (child_side and to_joint + axial < 0.0) or (not child_side and to_joint + axial > 0.0):
+                                        rest_length = wp.length(offset + to_joint * rest_axis)
+                                    w = attach - joint_position
+                                    sw = wp.dot(direction, w)
+                                    reach = -sw + wp.sqrt(wp.max(sw * sw - wp.dot(w, w) + rest_length * rest_length, 0.0))
+                                posed = attach + reach * direction
+                        if wp.static(crease):
+                            if side < 0.0:
+                                # Concave side: towards the unsmoothed position, except in the band next to
+                                # the joint.
+                                band = options.crease_width
+                                rigid = (1.0 - smoothstep01((weight - (1.0 - band)) / band)) * smoothstep01(-2.0 * side)
+                                if rigid > 0.0:
+                                    posed = posed + rigid * (wp.quat_rotate(base, offset) - turned)
+                        if wp.static(concave_clamp):
+                            normal = wp.normalize(parent_axis + child_axis)
+                            reach_out = posed - attach
+                            crossing = wp.dot(normal, posed - joint_position)
+                            crosses = crossing < 0.0
+                            if not child_side:
+                                crosses = crossing > 0.0
+                            denominator = wp.dot(normal, reach_out)
+                            if crosses and wp.abs(denominator) > 1.0e-9:
+                                keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
+                                posed = attach + keep * reach_out
+        vertex_out[f * binding.vertex_bone.shape[0] + i] = wp.transform_point(to_mesh, posed)
 
     return deform_attachment_kernel
 

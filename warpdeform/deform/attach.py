@@ -13,8 +13,8 @@ from warpdeform.binding import (
     joint_parent_bones,
     twist_split_joints,
 )
-from warpdeform.deform.base import Deformer, JointPoseInputs
-from warpdeform.device import RangeLaunch, Staging, to_device
+from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
+from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.device_model import put_binding, put_bones
 from warpdeform.errors import InputError
 from warpdeform.kernels.deform.attach import (
@@ -208,13 +208,16 @@ class AttachmentDeformer(Deformer):
         settings, options = self.settings, self._options
         key = (bool(options.scaled), bool(options.bulged))
         if key not in self._commands:
+            block = self.block_frames > 1  # else the one-frame (1-D) kernel
             kernel = make_deform_attachment_kernel(
                 options.smoothing, options.smooth_profile, settings.split_twist, settings.length_adjust,
-                settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1],
+                settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1], block,
             )
             self._commands[key] = RangeLaunch(
-                kernel, self.vertex_count, inputs=[*self._vertex_inputs, options, self._output_transform.array],
-                outputs=[self._output.array], device=self.device, threads=self._threads, frames=self.block_frames,
+                kernel, self.vertex_count,
+                inputs=[*self._vertex_inputs, options, self._output_transform.array, warp_mat44(IDENTITY)],
+                outputs=[self._output.array], device=self.device, threads=self._threads,
+                frames=self.block_frames if block else None,
             )
         self._command = self._commands[key]
 

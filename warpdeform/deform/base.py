@@ -27,6 +27,7 @@ from warpdeform.device import (
     column_matrices,
     resolve_device,
     to_device,
+    warp_mat44,
 )
 from warpdeform.types import JointControls, Skeleton
 
@@ -121,7 +122,9 @@ class Deformer:
     def _launch_block(self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None, controls: list) -> None:
         frames = len(joint_skel)
         self._stage(joint_skel, controls)
-        if skel_to_mesh is None:
+        if self.block_frames == 1:  # the one-frame kernels take the transform as a launch parameter
+            self._command.set_param("output_transform", warp_mat44(IDENTITY if skel_to_mesh is None else skel_to_mesh[0]))
+        elif skel_to_mesh is None:
             self._output_transform.upload(np.eye(4, dtype=np.float32)[None], count=frames)
         else:
             self._output_transform.upload(np.swapaxes(skel_to_mesh, -1, -2), count=frames)  # to column vectors

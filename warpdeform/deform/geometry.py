@@ -19,10 +19,10 @@ import warp as wp
 
 from warpdeform.device import RangeLaunch, Readback, to_device
 from warpdeform.kernels.deform.geometry import (
-    compute_extent_part_kernel,
-    compute_face_normal_kernel,
-    expand_normal_kernel,
-    gather_normal_kernel,
+    make_compute_extent_part_kernel,
+    make_compute_face_normal_kernel,
+    make_expand_normal_kernel,
+    make_gather_normal_kernel,
 )
 from warpdeform.types import SkinnedMesh
 
@@ -120,6 +120,8 @@ class MeshGeometry:
         self.with_normals = with_normals
         self.point_count = mesh.point_count
         self.block_frames = frames = int(frames)
+        block = frames > 1  # else the one-frame (1-D) kernels
+        launch_frames = frames if block else None
         counts = mesh.face_vertex_counts.astype(np.int64)
         # Launches are recorded against this placeholder; each call passes the frame's points instead.
         self._points_in = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
@@ -146,30 +148,30 @@ class MeshGeometry:
                 # the faces cancel), then copied to the corners, each falling back to its own rest normal.
                 group_normal = wp.empty(group_count * frames, dtype=wp.vec3, device=device)
                 self._expand_command = RangeLaunch(
-                    expand_normal_kernel,
+                    make_expand_normal_kernel(block),
                     self.element_count,
                     inputs=[group_normal, group_count, to_device(element_group, wp.int32, device), self._fallback],
                     outputs=[self._normals.array],
                     device=device,
-                    frames=frames,
+                    frames=launch_frames,
                 )
             self._face_command = RangeLaunch(
-                compute_face_normal_kernel,
+                make_compute_face_normal_kernel(block),
                 self.face_count,
                 inputs=[self._points_in, mesh.point_count, self._face_start, self._face_vertex_indices,
                         self._orientation_sign],
                 outputs=[self._face_normal],
                 device=device,
-                frames=frames,
+                frames=launch_frames,
             )
             self._gather_command = RangeLaunch(
-                gather_normal_kernel,
+                make_gather_normal_kernel(block),
                 group_count,
                 inputs=[self._face_normal, self.face_count, self._element_face_start, self._element_face,
                         self._fallback if element_group is None else wp.zeros(group_count, dtype=wp.vec3, device=device)],
                 outputs=[self._normals.array if element_group is None else group_normal],
                 device=device,
-                frames=frames,
+                frames=launch_frames,
             )
         # Extents: per-part bounds of _EXTENT_CHUNK points (CPU: parts on every core; CUDA: more, smaller
         # parts, so the threads cover the card), folded on the host (see _fold): no reset copies, no
@@ -179,8 +181,8 @@ class MeshGeometry:
         self._part_min = Readback(part_count * frames, wp.vec3, device)
         self._part_max = Readback(part_count * frames, wp.vec3, device)
         self._part_command = RangeLaunch(
-            compute_extent_part_kernel, part_count, inputs=[self._points_in, mesh.point_count, self._chunk],
-            outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2, frames=frames,
+            make_compute_extent_part_kernel(block), part_count, inputs=[self._points_in, mesh.point_count, self._chunk],
+            outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2, frames=launch_frames,
         )
 
     def _check(self, points: wp.array, frames: int) -> None:

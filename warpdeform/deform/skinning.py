@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.deform.base import Deformer
-from warpdeform.device import RangeLaunch, Staging, to_device
+from warpdeform.deform.base import IDENTITY, Deformer
+from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.errors import InputError
-from warpdeform.kernels.deform.skinning import skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel
 from warpdeform.kernels.rig.pose import pose_dual_quaternion_kernel
 from warpdeform.types import Skeleton, SkinnedMesh
 
@@ -48,15 +48,16 @@ class LinearBlendDeformer(_WeightedDeformer):
         self._joint_matrix.host_view[...] = np.eye(4, dtype=np.float32)
         self._joint_rows = self._joint_matrix.host_view.reshape(self.block_frames, slots, 4, 4)
         self._joint_matrix.upload_prefix(slots * self.block_frames)
+        block = self.block_frames > 1  # else the one-frame (1-D) kernel
         self._command = RangeLaunch(
-            skin_lbs_kernel,
+            make_skin_lbs_kernel(block),
             self.vertex_count,
             inputs=[self._rest, self._influence_joint, self._influence_weight, self._joint_matrix.array, slots,
-                    self._output_transform.array],
+                    self._output_transform.array, warp_mat44(IDENTITY)],
             outputs=[self._output.array],
             device=self.device,
             threads=threads,
-            frames=self.block_frames,
+            frames=self.block_frames if block else None,
         )
 
     def _stage(self, joint_skel, controls=None):
@@ -108,8 +109,9 @@ class DualQuaternionDeformer(_WeightedDeformer):
             device=device,
             record_cmd=True,
         )
+        block = frames > 1  # else the one-frame (1-D) kernel
         self._command = RangeLaunch(
-            skin_dqs_kernel,
+            make_skin_dqs_kernel(block),
             self.vertex_count,
             inputs=[
                 self._rest,
@@ -121,11 +123,12 @@ class DualQuaternionDeformer(_WeightedDeformer):
                 self._any_stretch,
                 slots,
                 self._output_transform.array,
+                warp_mat44(IDENTITY),
             ],
             outputs=[self._output.array],
             device=device,
             threads=threads,
-            frames=frames,
+            frames=frames if block else None,
         )
 
     def _stage(self, joint_skel, controls=None):
