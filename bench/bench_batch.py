@@ -11,7 +11,11 @@ started before the clock, as a TD's long-lived one would be).
 Scheduler cost per task: (wall time - summed task time / workers) / tasks on the batch, and the round
 trip of 400 empty tasks on the same cluster (``client.map`` then ``gather``).
 
-    python bench/bench_batch.py [--shots 20] [--points 20000] [--chunk-frames 12]
+    python bench/bench_batch.py [--shots 20] [--points 20000] [--chunk-frames 12] [--workers 1,2]
+                                [--gpu-workers N] [--device cuda:0]
+
+``--gpu-workers N``: a local cluster of N workers with one GPU each (``CUDA_VISIBLE_DEVICES``, a ``GPU``
+resource; their tasks run on ``cuda:0``), as ``warpdeform batch --local N --gpus-per-worker 1``.
 """
 
 from __future__ import annotations
@@ -49,11 +53,11 @@ def _noop(x):
     return x
 
 
-def run(label: str, path: str, client=None, workers: int = 1) -> None:
+def run(label: str, path: str, client=None, workers: int = 1, device: str | None = None) -> None:
     folder = os.path.join(os.path.dirname(path), "out")
     shutil.rmtree(folder, ignore_errors=True)
     started = time.perf_counter()
-    report = batch(load_manifest(path), client=client)
+    report = batch(load_manifest(path), client=client, device=device)
     wall = time.perf_counter() - started
     assert not report.failed, report.failed
     tasks = [c for s in report.shots for c in s["chunks"]]
@@ -77,6 +81,10 @@ def main() -> int:
     parser.add_argument("--shots", type=int, default=20)
     parser.add_argument("--points", type=int, default=20_000)
     parser.add_argument("--chunk-frames", type=int, default=12)
+    parser.add_argument("--workers", default="1,2", help="comma list of local CPU worker counts")
+    parser.add_argument("--gpu-workers", type=int, default=0,
+                        help="also a local cluster of this many workers with one GPU each (tasks on cuda:0)")
+    parser.add_argument("--device", default=None, help="Warp device of the in-process run (default cpu)")
     args = parser.parse_args()
     print(f"# machine: {machine()}; {args.shots} shots (dense arm of {args.points} points / packaged arm), "
           f"chunks of {args.chunk_frames}")
@@ -84,11 +92,14 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as scratch:
         path = manifest(scratch, args.shots, args.points, args.chunk_frames)
-        batch(load_manifest(path), only_shot="shot00")  # warm-up: kernel cache
-        run("in_process", path)
-        for workers in (1, 2):
+        batch(load_manifest(path), only_shot="shot00", device=args.device)  # warm-up: kernel cache
+        run("in_process", path, device=args.device)
+        for workers in (int(w) for w in args.workers.split(",") if w):
             with local_cluster(workers) as cluster, Client(cluster) as client:
                 run(f"local{workers}", path, client, workers)
+        if args.gpu_workers:
+            with local_cluster(args.gpu_workers, gpus_per_worker=1) as cluster, Client(cluster) as client:
+                run(f"gpu{args.gpu_workers}", path, client, args.gpu_workers)
     return 0
 
 
