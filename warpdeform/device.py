@@ -281,8 +281,8 @@ class RangeLaunch:
         self.count = int(count)
         self.frames = frames
         # A block's frames share each chunk, so the split is decided on all of the block's elements.
-        self._bounds = self.chunk_bounds(self.count * (frames or 1), device, threads=threads, kernel=kernel,
-                                         min_per_thread=min_per_thread, scale=frames or 1)
+        self._bounds = self.chunk_bounds(self.count, device, threads=threads, kernel=kernel,
+                                         min_per_thread=min_per_thread, frames=frames or 1)
         self._commands = [
             wp.launch(kernel, dim=self._dim(lo, hi, frames), inputs=[lo, *inputs], outputs=outputs, device=device,
                       record_cmd=True)
@@ -300,7 +300,7 @@ class RangeLaunch:
         return hi - lo if frames is None else (frames, hi - lo)
 
     def set_frames(self, frames: int) -> None:
-        """The frame count of the next launches (a 2-D launch's first dimension), at most any number."""
+        """The frame count of the next launches (a 2-D launch's first dimension; 1 for a one-frame launch)."""
         frames = int(frames)
         if self.frames is None:  # a one-frame (1-D) launch
             if frames != 1:
@@ -313,24 +313,22 @@ class RangeLaunch:
 
     @staticmethod
     def chunk_bounds(count: int, device, *, threads: int | None = None, kernel=None,
-                     min_per_thread: int = _MIN_ELEMENTS_PER_THREAD, scale: int = 1) -> list[tuple[int, int]]:
+                     min_per_thread: int = _MIN_ELEMENTS_PER_THREAD, frames: int = 1) -> list[tuple[int, int]]:
         """The ``(first, end)`` element ranges a launch of ``count`` elements on ``device`` is split into.
 
         One range on CUDA, for a ``kernel`` whose module is built in debug mode or at optimization level
         0, or below 2 x ``min_per_thread`` (default 32768) elements; otherwise up to ``threads`` (default
         :func:`cpu_thread_count`) near-equal ranges of at least ``min_per_thread`` elements each (a
         kernel whose threads each reduce thousands of points passes a smaller one). No range for
-        ``count`` 0. With ``scale`` (the frames of a block), ``count`` counts the elements of all its
-        frames and the ranges split ``count // scale`` elements of one frame.
+        ``count`` 0. With ``frames`` (a block's), the thread count is decided on ``count x frames``
+        elements, each range covering its elements in every frame.
         """
         count = int(count)
         thread_count = 1
         if not device.is_cuda and (kernel is None or _split_is_safe(kernel)):
             thread_count = cpu_thread_count() if threads is None else max(1, threads)
-            thread_count = min(thread_count, max(1, count // max(1, int(min_per_thread))))
-        per_frame = count // max(1, int(scale))
-        thread_count = max(1, min(thread_count, per_frame))
-        bounds = np.linspace(0, per_frame, thread_count + 1).astype(np.int64)
+            thread_count = min(thread_count, count, max(1, count * int(frames) // max(1, int(min_per_thread))))
+        bounds = np.linspace(0, count, max(1, thread_count) + 1).astype(np.int64)
         return [(int(lo), int(hi)) for lo, hi in itertools.pairwise(bounds) if hi > lo]
 
     @property

@@ -190,11 +190,13 @@ def bake(
             for m, mesh in enumerate(rig.meshes):
                 binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
                                            if method == "attach" else (None, None))
-                deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device,
-                                         frames=block)
-                geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None, frames=block)
-                # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists.
+                # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists. A mesh with
+                # edits deforms a frame at a time (edits apply to one frame's points).
                 layers = read_mesh_edits(source, mesh)
+                frames = 1 if layers else block
+                deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device,
+                                         frames=frames)
+                geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None, frames=frames)
                 edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}") if layers else None
                 report.warnings += [f"mesh {mesh.path}: edit '{layer.name}' was made in {layer.method} frames; "
                                     f"baked in {method} frames (bake with --method {layer.method} to keep its shape)"
@@ -362,7 +364,7 @@ def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samp
     are deformed a block of frames at a time; meshes with edits a frame at a time (edits apply to one
     frame's points)."""
     to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, *_rest) in jobs if r in root_slots}
-    block = min((deformer.block_frames for (_r, _m, _mesh, deformer, _g, _e) in jobs), default=1)
+    block = max((deformer.block_frames for (_r, _m, _mesh, deformer, _g, _e) in jobs), default=1)
     author = _WriterThread() if AUTHOR_IN_THREAD else None
     try:
         for first in range(0, len(times), block):
@@ -400,7 +402,7 @@ def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samp
 def _deform_span(job, span: range, times, joint_samples, to_mesh_samples, control_samples) -> list[tuple]:
     """One mesh's (points, extent, normals) samples at the times of ``span`` (indices into ``times``)."""
     r, m, _mesh, deformer, geometry, edits = job
-    if edits is None and len(span) > 1:
+    if edits is None:
         lo, hi = span.start, span.stop
         points_device = deformer.deform_block(joint_samples[r][lo:hi], to_mesh_samples[r][m][lo:hi],
                                               control_samples[r][lo:hi])
@@ -414,8 +416,7 @@ def _deform_span(job, span: range, times, joint_samples, to_mesh_samples, contro
     samples = []
     for ti in span:
         points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
-        if edits is not None:
-            edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
+        edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
         normals = geometry.normals(points_device) if geometry.with_normals else None
         extent = geometry.extent(points_device)
         samples.append((vec3f_array(deformer.download()), extent, vec3f_array(normals) if normals is not None else None))

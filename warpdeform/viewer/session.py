@@ -341,19 +341,18 @@ class ViewerSession:
 
     def undo(self) -> bool:
         """Undo the last operation change; False when there is nothing to undo."""
-        if not self._undo:
-            return False
-        self._redo.append(self._snapshot())
-        self._restore(self._undo.pop())
-        self.solve()
-        return True
+        return self._step(self._undo, self._redo)
 
     def redo(self) -> bool:
         """Redo the last undone change; False when there is nothing to redo."""
-        if not self._redo:
+        return self._step(self._redo, self._undo)
+
+    def _step(self, source: list, target: list) -> bool:
+        """Restore the newest snapshot of ``source``, keeping the present one on ``target``, and re-solve."""
+        if not source:
             return False
-        self._undo.append(self._snapshot())
-        self._restore(self._redo.pop())
+        target.append(self._snapshot())
+        self._restore(source.pop())
         self.solve()
         return True
 
