@@ -90,23 +90,19 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
     return result
 
 
-def _fold(parts: np.ndarray, reduce, start: float) -> np.ndarray:
-    """The bounds per frame from per-part bounds ``parts`` (frames, P, 3), as a sequential min (max) over
-    the points from ``start`` (+inf for the minimum) gives them: Warp's min/max keep the earlier operand on
-    ties and skip NaN, so the result is the value of ``reduce`` (np.fmin/np.fmax) with, where it is zero,
-    the sign of the first part holding a zero, and ``start`` where every part is NaN. (frames, 3)."""
-    if parts.shape[1] == 1:  # one part (meshes below 4097 points): its bounds, NaN as ``start``
-        value = parts[:, 0].copy()
-    else:
-        # Reduced along a contiguous last axis: NumPy's reduction over the middle axis of (F, P, 3) runs
-        # an inner loop of 3 and is ~300x slower (2.8 ms against 8 us for 8 x 3906 parts).
-        by_axis = np.ascontiguousarray(parts.transpose(0, 2, 1))
-        value = reduce.reduce(by_axis, axis=2)
-        zero = value == 0.0
-        if zero.any():
-            first = np.argmax(by_axis == 0.0, axis=2)
-            value = np.where(zero, np.take_along_axis(by_axis, first[:, :, None], axis=2)[:, :, 0], value)
-    value[np.isnan(value)] = start
+def _fold(parts: np.ndarray, reduce) -> np.ndarray:
+    """The bounds per frame, (frames, 3), from per-part bounds ``parts`` (frames, P, 3) as
+    ``compute_extent_part_kernel`` leaves them (never NaN: +-inf for a part without a number), equal to
+    one sequential pass: the value of ``reduce`` (np.minimum / np.maximum) with, where it is zero, the sign
+    of the first part holding a zero (an equal value keeps the earlier one)."""
+    # Reduced along a contiguous last axis: NumPy's reduction over the middle axis of (F, P, 3) runs an
+    # inner loop of 3 and is ~300x slower (2.8 ms against 8 us for 8 x 3906 parts).
+    by_axis = np.ascontiguousarray(parts.transpose(0, 2, 1))
+    value = reduce.reduce(by_axis, axis=2)
+    zero = value == 0.0
+    if zero.any():
+        first = np.argmax(by_axis == 0.0, axis=2)
+        value = np.where(zero, np.take_along_axis(by_axis, first[:, :, None], axis=2)[:, :, 0], value)
     return value
 
 
@@ -235,5 +231,5 @@ class MeshGeometry:
         count = frames * self._part_count
         part_min = self._part_min.download(count, wait=False).reshape(frames, self._part_count, 3)
         part_max = self._part_max.download(count).reshape(frames, self._part_count, 3)  # waits for both
-        return np.stack([_fold(part_min, np.fmin, np.inf), _fold(part_max, np.fmax, -np.inf)],
+        return np.stack([_fold(part_min, np.minimum), _fold(part_max, np.maximum)],
                         axis=1).astype(np.float32)
