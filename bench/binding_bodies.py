@@ -5,7 +5,9 @@ limbs (warpdeform.quality.limb_motion).
 Columns, as in the issue: vertices of other limbs that move (outside the moved joints' blend margins:
 max displacement, count above 1e-3 of the height), the moved limb's vertices left behind (outside the
 margins: max distance from the rigid motion of the limb's root joint, count), worst edge stretch (posed /
-rest length), misbound (labelled vertices outside every limb root's margin bound to another limb's
+rest length) beside its floor (the least worst stretch that any deformation meeting both motion
+tolerances can have, ``LimbMotion.stretch_floor``: above 3x the issue's three criteria contradict each
+other at that pose), misbound (labelled vertices outside every limb root's margin bound to another limb's
 bones). The issue's body (``issue9_body``, 3.9 tall) is bound with its two skin-weight paintings' driving
 joints (one joint per bone, one joint per limb); the randomised family (``random_body``) with one joint
 per bone, aggregated over seeds as worst / median, lengths relative to each body's height.
@@ -82,14 +84,14 @@ def measure_body(args, modes) -> None:
     rig = issue9_body(args.spacing)
     print(f"## Issue 9's body: {len(rig.points)} vertices, height {rig.height:.2f}, spacing {args.spacing}\n")
     print("| painting | mode | pose | other limbs' vertices that move (units, count) | moved limb's vertices left behind "
-          "(units, count) | worst edge stretch | misbound | bind s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+          "(units, count) | worst edge stretch | stretch floor | misbound | bind s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for painting, label in (("bone", "one joint per bone"), ("limb", "one joint per limb")):
         for mode in modes:
             results, seconds = measure(rig, mode, painting, args.device)
             for pose, m in results.items():
                 print(f"| {label} | {mode} | {pose} | {m.other_moved_max * m.height:.3f} ({m.other_moved_count}) | "
-                      f"{m.left_behind_max * m.height:.3f} ({m.left_behind_count}) | {m.worst_stretch:.1f}x | "
+                      f"{m.left_behind_max * m.height:.3f} ({m.left_behind_count}) | {m.worst_stretch:.1f}x | {m.stretch_floor:.2f}x | "
                       f"{100 * m.misbound:.2f} % | {seconds:.2f} |")
     sys.stdout.flush()
 
@@ -104,15 +106,15 @@ def measure_family(args, modes) -> None:
           f"counts: worst / median (total); failing = bodies with any count > 0 or stretch > 3x (in brackets: "
           f"with a count > 0)\n")
     print("| mode | pose | other limbs move (max / height) | count | left behind (max / height) | count | "
-          "worst edge stretch | misbound | failing bodies |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "worst edge stretch | stretch floor (bodies > 3x) | misbound | failing bodies |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for mode in modes:
         rows = {pose: [] for pose in POSES}
         for b in bodies:
             results, _ = measure(b, mode, "bone", args.device)
             for pose, m in results.items():
                 rows[pose].append((m.other_moved_max, m.other_moved_count, m.left_behind_max, m.left_behind_count,
-                                   m.worst_stretch, m.misbound))
+                                   m.worst_stretch, m.misbound, m.stretch_floor))
         for pose, values in rows.items():
             v = np.array(values)
             counted = (v[:, 1] > 0) | (v[:, 3] > 0)
@@ -121,7 +123,9 @@ def measure_family(args, modes) -> None:
             for k in (1, 3):
                 cells[k] += f" ({int(v[:, k].sum())})"
             print(f"| {mode} | {pose} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} | "
-                  f"{v[:, 4].max():.1f}x / {np.median(v[:, 4]):.1f}x | {100 * v[:, 5].max():.2f} % / {100 * np.median(v[:, 5]):.2f} % | "
+                  f"{v[:, 4].max():.1f}x / {np.median(v[:, 4]):.1f}x | "
+                  f"{v[:, 6].max():.2f}x / {np.median(v[:, 6]):.2f}x ({int((v[:, 6] > 3.0).sum())}) | "
+                  f"{100 * v[:, 5].max():.2f} % / {100 * np.median(v[:, 5]):.2f} % | "
                   f"{failing} / {len(bodies)} ({int(counted.sum())}) |")
         sys.stdout.flush()
     print(f"\nfamily: {time.perf_counter() - started:.0f} s")

@@ -195,3 +195,36 @@ FAMILY_HIP_MOVING_VERTICES = 0
 FAMILY_ARM_MOVING_BODIES = 23
 FAMILY_ARM_MOVING_VERTICES = 42
 FAMILY_ARM_OTHER_MAX = 0.0984
+
+
+FAMILY_FLOOR_ABOVE_3X = (1, 6, 7)
+"""Bodies of the family (tests' grid) on which the stretch floor passes the issue's 3x, per pose (hip
+flexion, arm raise, both): seeds 38; 4, 15, 23, 41, 42, 45; 7, 15, 23, 25, 38, 41, 42 (measured
+2026-12-21, deterministic on the CPU)."""
+
+
+def test_family_stretch_floor(family):
+    """Verify the stretch floor (LimbMotion.stretch_floor, quality.stretch_lower_bound) on all 150 poses of
+    the family: wherever the default's deformation meets both motion tolerances its worst stretch is at
+    least the floor (the floor holds for every deformation), and on the pinned bodies the floor is above
+    3x, so there no deformer and no binding meets the issue's three criteria at once with the default
+    influence lengths as the margins (medians 1.59x / 1.41x / 1.90x; the worst stretches measured are
+    8-65x)."""
+    for k, expected in enumerate(FAMILY_FLOOR_ABOVE_3X):
+        motions = [row[k] for row in family]
+        assert sum(m.stretch_floor > 3.0 for m in motions) == expected
+        for m in motions:
+            assert m.stretch_floor >= 1.0
+            if m.other_moved_count == 0 and m.left_behind_count == 0:
+                assert m.worst_stretch >= m.stretch_floor
+
+
+@pytest.mark.parametrize("painting", ["bone", "limb"])
+def test_issue_body_hip_floor_is_past_3x(body, painting):
+    """Verify that on the issue's own body (10.4 k vertices here; 3.62x at the bench's 25.8 k) a 60-degree
+    hip flexion forces a stretch past 3x on any deformation that keeps the torso still and the leg rigid
+    outside the hip's margins: a still torso vertex of the cap between the legs and a rigid inner-thigh
+    vertex lie 0.14 units apart over the surface (0.12 at 25.8 k), and the thigh vertex moves 0.56."""
+    motion = _motion(body, _bind(body, painting), "hipL", [1, 0, 0])
+    assert motion.stretch_floor > 3.0
+    assert motion.worst_stretch > motion.stretch_floor

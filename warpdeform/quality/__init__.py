@@ -12,10 +12,13 @@ from .compare import (
 )
 from .limbs import (
     LimbMotion,
+    StretchBound,
     limb_bones,
     limb_motion,
     limb_pose,
     limb_roots,
+    limb_stretch_bound,
+    stretch_lower_bound,
 )
 from .pose import (
     PoseMeasure,
@@ -44,6 +47,7 @@ __all__ = [
     "MethodSummary",
     "PoseMeasure",
     "PoseMetrics",
+    "StretchBound",
     "SurfaceMesh",
     "ZoneMetrics",
     "cast_rays",
@@ -57,10 +61,12 @@ __all__ = [
     "limb_motion",
     "limb_pose",
     "limb_roots",
+    "limb_stretch_bound",
     "measure_pose",
     "self_intersections",
     "signed_volume",
     "smoothing_zone_mask",
+    "stretch_lower_bound",
     "summarise",
     "triangle_volumes",
     "turning_angles",

@@ -7,6 +7,10 @@ The blend margins are the smoothing zones (:func:`warpdeform.quality.smoothing_z
 attached where they belong: each labelled vertex projected onto the nearest bone of its own limb, with the
 deformer's influence lengths. They do not depend on the binding under test, so a vertex the binding puts
 on the wrong limb near a joint is still measured.
+
+The three criteria can contradict each other: where a still vertex and a rigidly moved one lie close
+together over the surface, every path between them must stretch. :func:`stretch_lower_bound` measures
+how much at least, for any deformation (``LimbMotion.stretch_floor``).
 """
 
 from __future__ import annotations
@@ -17,9 +21,10 @@ import numpy as np
 
 from warpdeform.quality.zones import smoothing_zone_mask
 from warpdeform.rigs.shapes import rotation_matrix
-from warpdeform.types import AttachmentBinding, Skeleton
+from warpdeform.types import AttachmentBinding, AttachmentSettings, Skeleton
 
-__all__ = ["LimbMotion", "limb_bones", "limb_motion", "limb_pose", "limb_roots"]
+__all__ = ["LimbMotion", "StretchBound", "limb_bones", "limb_motion", "limb_pose", "limb_roots", "limb_stretch_bound",
+           "stretch_lower_bound"]
 
 RIGID_EPSILON = 1e-9
 """A limb whose root joint's skinning transform differs from the identity by more than this moved."""
@@ -41,6 +46,9 @@ class LimbMotion:
     left_behind_count: int
     worst_stretch: float
     """Largest posed / rest edge length over the whole mesh."""
+    stretch_floor: float
+    """The least worst edge stretch any deformation meeting both motion tolerances can have at this pose
+    (:func:`limb_stretch_bound`; 1 when they force none)."""
     misbound: float
     """Fraction of the labelled vertices outside every limb root's margin bound to another limb's bones."""
     tolerance: float
@@ -125,13 +133,11 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
         height = float(getattr(rig, "height", 0.0) or np.ptp(rest[:, 1]))
     limb = np.asarray(rig.vertex_limb)
     roots = limb_roots(rig)
-    skinning = np.einsum("jab,jbc->jac", np.linalg.inv(skeleton.joint_bind), pose)
-    moved = [k for k, r in enumerate(roots) if r >= 0 and np.abs(skinning[r] - np.eye(4)).max() > RIGID_EPSILON]
+    skinning, moved = _moved_limbs(skeleton, roots, pose)
 
-    bone, t = limb_bones(rig, binding.bones)
-    truth = replace(binding, vertex_bone=np.maximum(bone, 0), vertex_t=t, joint_influence=deformer.joint_influence)
-    labelled = bone >= 0
-    margin = smoothing_zone_mask(truth, [roots[k] for k in moved]) & labelled
+    margin, labelled = _moved_margin(rig, binding, deformer.joint_influence, [roots[k] for k in moved])
+    floor = stretch_lower_bound(rest, rig.triangles, _motion_groups(rig, rest, roots, skinning, moved, margin, labelled),
+                                tolerance * height)
     displacement = np.linalg.norm(posed - rest, axis=1)
     still = labelled & ~np.isin(limb, moved) & ~margin
     other = displacement[still]
@@ -149,7 +155,8 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
     keep = rest_length > 0
     stretch = float((posed_length[keep] / rest_length[keep]).max()) if keep.any() else 1.0
 
-    every_root = smoothing_zone_mask(truth, [r for r in roots if r >= 0 and skeleton.joint_parent[r] >= 0])
+    every_root, _ = _moved_margin(rig, binding, deformer.joint_influence,
+                                  [r for r in roots if r >= 0 and skeleton.joint_parent[r] >= 0])
     outside = labelled & ~every_root
     bound_limb = np.asarray(rig.joint_limb)[binding.bones.bone_joint[binding.vertex_bone]]
     misbound = float((bound_limb[outside] != limb[outside]).sum() / max(int(outside.sum()), 1))
@@ -158,5 +165,124 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
         moved_limbs=moved, height=height,
         other_moved_max=float(other.max() / height) if len(other) else 0.0, other_moved_count=int((other > cut).sum()),
         left_behind_max=float(behind.max() / height) if len(behind) else 0.0, left_behind_count=int((behind > cut).sum()),
-        worst_stretch=stretch, misbound=misbound, tolerance=tolerance, margin=margin, posed=posed,
+        worst_stretch=stretch, stretch_floor=floor.stretch, misbound=misbound, tolerance=tolerance, margin=margin, posed=posed,
     )
+
+
+def _moved_limbs(skeleton: Skeleton, roots: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """The joints' skinning transforms (joint_count, 4, 4) at ``pose`` and the limbs whose root moved."""
+    skinning = np.einsum("jab,jbc->jac", np.linalg.inv(skeleton.joint_bind), pose)
+    moved = [k for k, r in enumerate(roots) if r >= 0 and np.abs(skinning[r] - np.eye(4)).max() > RIGID_EPSILON]
+    return skinning, moved
+
+
+def _moved_margin(rig, binding: AttachmentBinding, joint_influence: np.ndarray, joints) -> tuple[np.ndarray, np.ndarray]:
+    """(margin, labelled), both (n,) bool: the blend margins of ``joints`` on the labelled vertices attached
+    where they belong (see the module's docstring), and which vertices are labelled."""
+    bone, t = limb_bones(rig, binding.bones)
+    truth = replace(binding, vertex_bone=np.maximum(bone, 0), vertex_t=t, joint_influence=joint_influence)
+    labelled = bone >= 0
+    return smoothing_zone_mask(truth, joints) & labelled, labelled
+
+
+@dataclass
+class StretchBound:
+    """What the motion tolerances alone force on the worst edge stretch (:func:`stretch_lower_bound`)."""
+
+    stretch: float
+    """No deformation within the tolerances stretches every edge less than this (>= 1)."""
+    gradient: float
+    """Largest (displacement difference - 2 tolerance) / surface distance over the pairs measured."""
+    vertex: int
+    """The constrained vertex of the pair that gives ``gradient`` (-1 when nothing is constrained)."""
+    source: int
+    """The other vertex of that pair, nearest to ``vertex`` over the surface among its group."""
+    distance: float
+    """Their distance over the mesh's edges."""
+
+
+def stretch_lower_bound(points, triangles, groups, tolerance: float) -> StretchBound:
+    """A lower bound on the worst edge stretch (posed / rest length) of any deformation that moves each
+    constrained vertex to within ``tolerance`` of its target.
+
+    Why it holds: take constrained vertices i and j and the shortest path between them along the mesh's
+    edges, of length D. Their displacements differ by at least |u*_i - u*_j| - 2 tolerance, so some edge e
+    of the path changes its vector by at least that times |e| / D, and its posed length is at least that
+    change less |e|: its stretch is at least (|u*_i - u*_j| - 2 tolerance) / D - 1. Every pair gives a
+    valid bound; this measures each vertex against the nearest vertex of every other group (exact for a
+    group whose targets are all equal, such as vertices that must stay still).
+
+    Args:
+        points: (n, 3) rest positions.
+        triangles: (m, 3) vertex indices.
+        groups: sequence of ``(vertex_ids (k,) int, target_displacement (k, 3))``; vertices of one group are
+            compared only with the other groups' vertices.
+        tolerance: how far each constrained vertex may miss its target (length).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    points = np.asarray(points, np.float64)
+    tris = np.asarray(triangles, np.int64)
+    edges = np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
+    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    n = len(points)
+    graph = coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                       shape=(n, n)).tocsr()
+    target = np.full((n, 3), np.nan)
+    for ids, displacement in groups:
+        target[np.asarray(ids, np.int64)] = np.asarray(displacement, np.float64)
+    best = StretchBound(1.0, 0.0, -1, -1, 0.0)
+    for g, (sources, _) in enumerate(groups):
+        sources = np.asarray(sources, np.int64)
+        others = np.concatenate([np.asarray(ids, np.int64) for h, (ids, _) in enumerate(groups) if h != g] or [np.zeros(0, np.int64)])
+        if len(sources) == 0 or len(others) == 0:
+            continue
+        distance, _, nearest = dijkstra(graph, directed=False, indices=sources, min_only=True, return_predecessors=True)
+        reached = others[np.isfinite(distance[others]) & (distance[others] > 0)]
+        if len(reached) == 0:
+            continue
+        gap = np.linalg.norm(target[reached] - target[nearest[reached]], axis=1) - 2.0 * tolerance
+        gradient = gap / distance[reached]
+        k = int(np.argmax(gradient))
+        if gradient[k] > best.gradient:
+            best = StretchBound(max(1.0, float(gradient[k]) - 1.0), float(gradient[k]), int(reached[k]),
+                                int(nearest[reached[k]]), float(distance[reached[k]]))
+    return best
+
+
+def limb_stretch_bound(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: float | None = None,
+                       tolerance: float = 1e-3, settings: AttachmentSettings | None = None) -> StretchBound:
+    """:func:`stretch_lower_bound` for :func:`limb_motion`'s tolerances: the other limbs' vertices outside
+    the moved joints' margins stay within ``tolerance`` x height of rest, each moved limb's within it of
+    its root joint's rigid motion; unlabelled vertices and the margins are free. A bound above the issue's
+    3x says that no deformer (and no binding) meets all three of the issue's criteria at that pose.
+
+    Args: as :func:`limb_motion` (``settings`` for the influence lengths the margins use).
+    """
+    from warpdeform.deform.attach import resolve_influence
+
+    skeleton = rig.skeleton()
+    pose = np.asarray(pose, np.float64)
+    rest = np.asarray(rig.points, np.float64)
+    if height is None:
+        height = float(getattr(rig, "height", 0.0) or np.ptp(rest[:, 1]))
+    influence = resolve_influence(skeleton, binding, (settings or AttachmentSettings()).influence)
+    roots = limb_roots(rig)
+    skinning, moved = _moved_limbs(skeleton, roots, pose)
+    margin, labelled = _moved_margin(rig, binding, influence, [roots[k] for k in moved])
+    groups = _motion_groups(rig, rest, roots, skinning, moved, margin, labelled)
+    return stretch_lower_bound(rest, rig.triangles, groups, tolerance * height)
+
+
+def _motion_groups(rig, rest, roots, skinning, moved, margin, labelled) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`stretch_lower_bound`'s groups for :func:`limb_motion`'s tolerances: the other limbs' vertices
+    outside the margins (target: no motion), then each moved limb's (target: its root joint's rigid motion)."""
+    limb = np.asarray(rig.vertex_limb)
+    still = np.nonzero(labelled & ~np.isin(limb, moved) & ~margin)[0]
+    groups = [(still, np.zeros((len(still), 3)))]
+    homogeneous = np.concatenate([rest, np.ones((len(rest), 1))], axis=1)
+    for k in moved:
+        members = np.nonzero((limb == k) & ~margin)[0]
+        groups.append((members, (homogeneous[members] @ skinning[roots[k]])[:, :3] - rest[members]))
+    return groups
