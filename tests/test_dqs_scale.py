@@ -170,7 +170,7 @@ def test_pose_kernel_matches_reference(device, case):
         pose_dual_quaternion_kernel, dim=(1, n),
         inputs=[wp.array(np.ascontiguousarray(np.swapaxes(pose, -1, -2)), dtype=wp.mat44d, device=device),
                 wp.array(np.ascontiguousarray(np.swapaxes(skeleton.joint_bind_inverse, -1, -2)), dtype=wp.mat44d,
-                         device=device), 1e-6],
+                         device=device), wp.zeros(n, dtype=wp.int32, device=device), 1, 1e-6],
         outputs=[real, dual, stretch, flag], device=device,
     )
     host = dual_quaternion_pose(xforms)
@@ -201,6 +201,7 @@ def test_skin_kernel_matches_reference(device, case):
                 wp.array(_xyzw(real), dtype=wp.quatd, device=device), wp.array(_xyzw(dual), dtype=wp.quatd, device=device),
                 wp.array(np.ascontiguousarray(np.swapaxes(scale, -1, -2)), dtype=wp.mat33, device=device),
                 wp.array([int(has_scale)], dtype=wp.int32, device=device), len(real),
+                wp.zeros(mesh.point_count, dtype=wp.int32, device=device), 1,
                 wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )

@@ -156,7 +156,7 @@ def _rigid_attachment_inputs(rng, n, b, device, frames=1):
     options.bulged = 0
     binding = put_binding(host_bones, data["vertex_bone"], data["vertex_t"], device, vertex_offset=data["vertex_offset"],
                           vertex_partner=np.full(n, -1, np.int32), attach=False)
-    arrays = [binding, bones, joints, options]
+    arrays = [binding, bones, joints, options, wp.zeros(n, dtype=wp.int32, device=device), 1]  # one mesh
     return data, arrays
 
 
@@ -218,6 +218,7 @@ def test_skin_lbs_kernel(device):
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                wp.zeros(n, dtype=wp.int32, device=device), 1,
                 wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
@@ -229,6 +230,7 @@ def test_skin_lbs_kernel(device):
               inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                       wp.array(jw, dtype=float, device=device),
                       wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                      wp.zeros(n, dtype=wp.int32, device=device), 1,
                       wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(output[0])],
               outputs=[single], device=device)
     np.testing.assert_array_equal(single.numpy(), out.numpy()[:n])  # the one-frame form: frame 0's bits
@@ -261,6 +263,7 @@ def test_skin_dqs_kernel(device, with_scale):
                 wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
                 wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
                 wp.array([int(p[3]) for p in poses], dtype=wp.int32, device=device), joints,
+                wp.zeros(n, dtype=wp.int32, device=device), 1,
                 wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
@@ -286,6 +289,7 @@ def test_dqs_of_rigid_joint_is_rigid(device):
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
                 wp.array([int(has_stretch)], dtype=wp.int32, device=device), 2,
+                wp.zeros(20, dtype=wp.int32, device=device), 1,
                 wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
@@ -391,7 +395,9 @@ def test_compute_extent_part_kernel(device, count, part):
     low = wp.empty(3 * parts, dtype=wp.vec3, device=device)
     high = wp.empty(3 * parts, dtype=wp.vec3, device=device)
     wp.launch(compute_extent_part_kernel, dim=(3, parts),
-              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
+              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count,
+                      wp.array(np.append(np.arange(0, count, part), count).astype(np.int32), dtype=wp.int32, device=device)],
+              outputs=[low, high],
               device=device)
     for f in range(3):
         for k in range(parts):
@@ -529,7 +535,8 @@ def test_pose_dual_quaternion_kernel(device, scale):
     wp.launch(
         pose_dual_quaternion_kernel, dim=(2, n),
         inputs=[wp.array(column_matrices(np.concatenate([pose, skel.joint_bind])), dtype=wp.mat44, device=device),
-                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device), 1e-6],
+                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device),
+                wp.zeros(n, dtype=wp.int32, device=device), 1, 1e-6],
         outputs=[real, dual, stretch, flag], device=device,
     )
     sign = np.where(np.sum(real.numpy()[:n] * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]

@@ -5,7 +5,10 @@ The bones and the binding it reads are the shared records of ``kernels/records.p
 the frame's ``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44). For a block of
 frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see the factory's ``block``): the posed joint arrays of ``AttachmentJoints`` and
 the posed bone ends of ``DeviceBones`` hold frame f's joints (bones) from entry f * joint_count
-(f * bone_count), ``vertex_out`` its points from f * vertex_count. ``first_vertex`` offsets the vertex index
+(f * bone_count), ``vertex_out`` its points from f * vertex_count. The vertices, joints and bones may be
+several meshes' one after another (a bake's group of meshes, ``warpdeform.deform``; indices between them
+already offset): the block form moves vertex i by ``frame_output_transform[f * mesh_count +
+vertex_mesh[i]]``, its mesh's transform (the one-frame form, one mesh only, by ``output_transform``). ``first_vertex`` offsets the vertex index
 so that a CPU launch can be split over several threads on disjoint vertex ranges. The rotation kernel
 (surface edits' frames) reads frame 0, the frame of a one-frame ``deform``.
 
@@ -93,21 +96,25 @@ def make_deform_attachment_kernel(
         bones: DeviceBones,
         joints: AttachmentJoints,
         options: AttachmentOptions,
+        vertex_mesh: wp.array[wp.int32],
+        mesh_count: int,
         frame_output_transform: wp.array[wp.mat44],
         output_transform: wp.mat44,
         # outputs
         vertex_out: wp.array[wp.vec3],
     ):
         # One frame: the output transform is a launch parameter (a per-vertex read of an array that the
-        # output might alias cost the rigid kernel 10-15 % on the CPU).
+        # output might alias cost the rigid kernel 10-15 % on the CPU). A block: mesh vertex_mesh[i]'s
+        # transform of frame f (a group of meshes, see the module's docstring).
         if wp.static(block):
             f, vertex = wp.tid()
-            to_mesh = frame_output_transform[f]
+            i = first_vertex + vertex
+            to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
         else:
             vertex = wp.tid()
             f = 0
+            i = first_vertex + vertex
             to_mesh = output_transform
-        i = first_vertex + vertex
         jr = f * joints.joint_parent_bone.shape[0]  # this frame's first joint and bone entries
         br = f * bones.bone_rest_length.shape[0]
         b = binding.vertex_bone[i]

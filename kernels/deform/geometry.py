@@ -3,7 +3,10 @@
 Each is a 2-D launch over (frames, elements) of a block of frames stored one after another (the
 ``make_*`` factories also build a one-frame, 1-D form): frame f's
 points start at entry ``f * point_count`` of ``points``, its face normals at ``f * face_count``, its
-element normals at ``f * element_count`` and its extent parts at ``f * part_count``."""
+element normals at ``f * element_count`` and its extent parts at ``f * part_count``. The elements may be
+several meshes' one after another (a bake's group of meshes): their indices (corners' points, groups'
+faces, corners' groups) are then offset into the concatenated arrays, and extent parts end at mesh
+boundaries (``part_start``)."""
 
 import functools
 
@@ -137,13 +140,15 @@ def make_compute_extent_part_kernel(block: bool):
         first_part: int,
         points: wp.array[wp.vec3],
         point_count: int,
-        part_size: int,
+        part_start: wp.array[wp.int32],
         # outputs
         part_min: wp.array[wp.vec3],
         part_max: wp.array[wp.vec3],
     ):
-        # Each thread reduces one part of part_size points in order and stores its bounds; the host folds the
-        # parts in order (MeshGeometry.block_extents). No atomics, so parts can run on several CPU threads.
+        # Each thread reduces one part, points part_start[part] to part_start[part + 1] (of one frame's
+        # point_count), in order and stores its bounds; the host folds each mesh's parts in order
+        # (MeshGeometry.block_extents), so a part never spans two meshes of a group. No atomics, so parts
+        # can run on several CPU threads.
         # Explicit comparisons, not wp.min / wp.max (whose signed-zero ties differ between the CPU and CUDA):
         # an equal value keeps the earlier one and NaN never compares, so every device and every split gives
         # the bits of one sequential pass from +-inf.
@@ -154,8 +159,8 @@ def make_compute_extent_part_kernel(block: bool):
             frame = 0
         part = first_part + local_part
         row = frame * point_count
-        start = part * part_size
-        end = wp.min(start + part_size, point_count)
+        start = part_start[part]
+        end = part_start[part + 1]
         inf = float(wp.inf)
         low = wp.vec3(inf, inf, inf)
         high = wp.vec3(-inf, -inf, -inf)
@@ -166,7 +171,7 @@ def make_compute_extent_part_kernel(block: bool):
                     low[axis] = p[axis]
                 if p[axis] > high[axis]:
                     high[axis] = p[axis]
-        out = frame * ((point_count + part_size - 1) // part_size) + part
+        out = frame * (part_start.shape[0] - 1) + part
         part_min[out] = low
         part_max[out] = high
 

@@ -30,6 +30,8 @@ def make_skin_lbs_kernel(block: bool):
         influence_weight: wp.array2d[float],
         joint_matrix: wp.array[wp.mat44],
         joint_stride: int,
+        vertex_mesh: wp.array[wp.int32],
+        mesh_count: int,
         frame_output_transform: wp.array[wp.mat44],
         output_transform: wp.mat44,
         # outputs
@@ -38,12 +40,13 @@ def make_skin_lbs_kernel(block: bool):
         # Same sum as UsdSkelSkinPointsLBS: zero weights are skipped, weights are not renormalised.
         if wp.static(block):
             f, vertex = wp.tid()
-            to_mesh = frame_output_transform[f]
+            i = first_vertex + vertex
+            to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
         else:  # one frame: the transform as a launch parameter, as in attach's kernel
             vertex = wp.tid()
             f = 0
+            i = first_vertex + vertex
             to_mesh = output_transform
-        i = first_vertex + vertex
         row = f * joint_stride
         rest = vertex_rest[i]
         posed = wp.vec3(0.0, 0.0, 0.0)
@@ -90,6 +93,8 @@ def make_skin_dqs_kernel(block: bool):
         joint_stretch: wp.array[wp.mat33],
         any_stretch: wp.array[wp.int32],
         joint_stride: int,
+        vertex_mesh: wp.array[wp.int32],
+        mesh_count: int,
         frame_output_transform: wp.array[wp.mat44],
         output_transform: wp.mat44,
         # outputs
@@ -100,19 +105,20 @@ def make_skin_dqs_kernel(block: bool):
         # rotation and translation are blended as dual quaternions in float64, signs aligned to the
         # largest-weight (pivot) joint, normalised by the real part's length (identity below 1e-10).
         # joint_real / joint_dual: wp.quatd (as pose_dual_quaternion_kernel writes them) or wp.quat, widened.
-        # any_stretch: one flag per frame.
+        # any_stretch: one flag per frame and mesh (UsdSkel decides it per mesh), entry f * mesh_count + mesh.
         if wp.static(block):
             f, vertex = wp.tid()
-            to_mesh = frame_output_transform[f]
+            i = first_vertex + vertex
+            to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
         else:  # one frame: the transform as a launch parameter, as in attach's kernel
             vertex = wp.tid()
             f = 0
+            i = first_vertex + vertex
             to_mesh = output_transform
-        i = first_vertex + vertex
         row = f * joint_stride
         rest = vertex_rest[i]
         influence_count = influence_joint.shape[1]
-        stretching = any_stretch[f] != 0
+        stretching = any_stretch[f * mesh_count + vertex_mesh[i]] != 0
 
         pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
         zero = wp.float64(0.0)

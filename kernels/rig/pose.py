@@ -28,6 +28,8 @@ wp.set_module_options({"enable_backward": False})
 def pose_dual_quaternion_kernel(
     joint_skel: wp.array(dtype=FloatMat44),
     joint_bind_inverse: wp.array(dtype=FloatMat44),
+    joint_mesh: wp.array[wp.int32],
+    mesh_count: int,
     stretch_tolerance: float,
     # outputs
     joint_real_out: wp.array(dtype=FloatQuat),
@@ -42,7 +44,9 @@ def pose_dual_quaternion_kernel(
     # wp.mat44d, or wp.mat44 widened); real/dual are written in their arrays' precision (wp.quatd for the
     # deformer), P in float32 as UsdSkel's GfMatrix3f. A singular M3 (|det| < 1e-10, where Factor fails)
     # gets UsdSkel's zero dual quaternion and identity scale. A 2-D launch over (frames, joints): frame f's
-    # joint j is entry f * slot_count + j (slot_count = len(joint_bind_inverse)); any_stretch_out per frame.
+    # joint j is entry f * slot_count + j (slot_count = len(joint_bind_inverse)). The joints may be several
+    # meshes' (a bake's group, joint j of mesh joint_mesh[j]): any_stretch_out holds one flag per frame and
+    # mesh, entry f * mesh_count + mesh, since UsdSkel decides the scale blend per mesh.
     f, joint = wp.tid()
     j = f * joint_bind_inverse.shape[0] + joint
     skinning = wp.mat44d(joint_skel[j]) * wp.mat44d(joint_bind_inverse[joint])
@@ -70,7 +74,7 @@ def pose_dual_quaternion_kernel(
                 target = 1.0
             deviation = wp.max(deviation, wp.abs(wp.float64(stretch[r, c]) - wp.float64(target)))
     if deviation >= wp.float64(stretch_tolerance):
-        wp.atomic_max(any_stretch_out, f, 1)
+        wp.atomic_max(any_stretch_out, f * mesh_count + joint_mesh[joint], 1)
 
 
 @wp.func

@@ -3,10 +3,10 @@ extents of deformed frames. Imports ``binding`` (to bind a mesh that has no bind
 ``types``, ``errors`` and ``warpdeform.kernels.deform`` / ``warpdeform.kernels.rig``.
 """
 
-from .attach import AttachmentDeformer, bone_influence_fractions, resolve_influence
-from .base import IDENTITY, Deformer, JointPoseInputs
-from .factory import make_deformer, mesh_binding
-from .geometry import MeshGeometry, normal_groups
+from .attach import AttachmentDeformer, GroupBinding, bone_influence_fractions, resolve_influence
+from .base import IDENTITY, Deformer, JointPoseInputs, MeshRanges
+from .factory import group_key, make_deformer, mesh_binding
+from .geometry import MeshGeometry, geometry_key, normal_groups
 from .skinning import DualQuaternionDeformer, LinearBlendDeformer
 
 __all__ = [
@@ -14,10 +14,14 @@ __all__ = [
     "AttachmentDeformer",
     "Deformer",
     "DualQuaternionDeformer",
+    "GroupBinding",
     "JointPoseInputs",
     "LinearBlendDeformer",
     "MeshGeometry",
+    "MeshRanges",
     "bone_influence_fractions",
+    "geometry_key",
+    "group_key",
     "make_deformer",
     "mesh_binding",
     "normal_groups",

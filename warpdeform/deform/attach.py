@@ -3,6 +3,8 @@ influence lengths and fractions it reads."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import warp as wp
 
@@ -13,7 +15,7 @@ from warpdeform.binding import (
     joint_parent_bones,
     twist_split_joints,
 )
-from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs
+from warpdeform.deform.base import IDENTITY, Deformer, JointPoseInputs, MeshRanges, as_members
 from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.device_model import put_binding, put_bones
 from warpdeform.errors import InputError
@@ -27,13 +29,14 @@ from warpdeform.kernels.rig.pose import pose_bone_ends_kernel, pose_joint_rotati
 from warpdeform.types import (
     AttachmentBinding,
     AttachmentSettings,
+    Bones,
     JointControls,
     Profile,
     Skeleton,
     Smoothing,
 )
 
-__all__ = ["AttachmentDeformer", "bone_influence_fractions", "resolve_influence"]
+__all__ = ["AttachmentDeformer", "GroupBinding", "bone_influence_fractions", "resolve_influence"]
 
 
 class AttachmentDeformer(Deformer):
@@ -45,34 +48,42 @@ class AttachmentDeformer(Deformer):
     bone ends; the vertex kernel applies smoothing, twist distribution, length adjustment, crease
     rigidity and thickness controls (``kernels/deform/attach.py``). Call :meth:`reset_history` before
     jumping to an unrelated frame.
+
+    A group (``skeleton`` and ``binding`` sequences, one skeleton per binding; see
+    :class:`~warpdeform.deform.Deformer`) derives each mesh's per-joint and per-bone values (influences,
+    zone fractions, parent bones, twist split, distal partners) from its own skeleton and binding, as a
+    one-mesh deformer does, and concatenates them with their indices offset (:class:`GroupBinding`).
+    Its joint controls are every mesh's skeleton's, concatenated the same way.
     """
 
     method = "attach"
 
     def __init__(
         self,
-        skeleton: Skeleton,
-        binding: AttachmentBinding,
+        skeleton: Skeleton | Sequence[Skeleton],
+        binding: AttachmentBinding | Sequence[AttachmentBinding],
         *,
         settings: AttachmentSettings | None = None,
         device=None,
         threads: int | None = None,
         frames: int = 1,
     ):
-        super().__init__(skeleton, binding.vertex_count, device=device, frames=frames)
+        skeletons, bindings = as_members(skeleton, binding)
+        super().__init__(skeletons, [b.vertex_count for b in bindings], device=device, frames=frames)
         frames = self.block_frames
-        self.binding = binding
         self.settings = settings = settings or AttachmentSettings()
         _check_settings(settings)
-        bones = binding.bones
         device = self.device
-        joint_count = skeleton.joint_count
-        self.joint_influence = resolve_influence(skeleton, binding, settings.influence)
-        rho_plus, rho_minus = bone_influence_fractions(bones, self.joint_influence)
-        parent_bone = joint_parent_bones(bones, skeleton)
+        joint_count = self.joint_count
+        group = GroupBinding(skeletons, bindings, settings.influence)
+        self.binding = bindings[0] if len(bindings) == 1 else group.binding
+        """The binding deformed (a group's: every mesh's, concatenated)."""
+        bones = group.binding.bones
+        self.joint_influence = group.joint_influence
+        rho_plus, rho_minus = group.rho_plus, group.rho_minus
 
-        self._joints_in = JointPoseInputs(skeleton, device, slots=joint_count, frames=frames)
-        joint_parent = to_device(skeleton.joint_parent.astype(np.int32), wp.int32, device)
+        self._joints_in = JointPoseInputs(self._joint_bind_inverse, device, slots=joint_count, frames=frames)
+        joint_parent = to_device(group.joint_parent, wp.int32, device)
         # Posed per-joint values of every frame of a block (frame k's from entry k * joint_count).
         block_joints = joint_count * frames
         joint_rotation = wp.empty(block_joints, dtype=wp.quat, device=device)
@@ -93,7 +104,7 @@ class AttachmentDeformer(Deformer):
                 self._joints_in.joint_skel.array,
                 self._joints_in.joint_bind_inverse,
                 joint_parent,
-                to_device(twist_split_joints(bones, skeleton).astype(np.int32), wp.int32, device),
+                to_device(group.joint_splits_twist, wp.int32, device),
                 int(settings.split_twist),
                 0,
                 1,
@@ -136,7 +147,7 @@ class AttachmentDeformer(Deformer):
         self._uniform_rows = frames  # leading frames of the staged controls that hold _current_controls
         self._block_count = 1  # frames of the recorded joint and bone launches
         joint_data = AttachmentJoints()
-        joint_data.joint_parent_bone = to_device(parent_bone, wp.int32, device)
+        joint_data.joint_parent_bone = to_device(group.joint_parent_bone, wp.int32, device)
         joint_data.joint_rotation = joint_rotation
         joint_data.joint_relative_power = joint_relative_power
         joint_data.joint_swing_power = joint_swing_power
@@ -156,8 +167,9 @@ class AttachmentDeformer(Deformer):
         options.scaled = int(settings.squash)
         options.bulged = 0
         self._options = options
-        vertex_data = put_binding(bones, binding.vertex_bone, binding.vertex_t, device, vertex_offset=binding.vertex_offset,
-                                  vertex_partner=distal_partners(binding, skeleton), attach=False)
+        vertex_data = put_binding(bones, group.binding.vertex_bone, group.binding.vertex_t, device,
+                                  vertex_offset=group.binding.vertex_offset, vertex_partner=group.vertex_partner,
+                                  attach=False)
         self._vertex_inputs = [vertex_data, bone_data, joint_data]
         self._threads = threads
         self._commands: dict[tuple[bool, bool], RangeLaunch] = {}
@@ -208,14 +220,15 @@ class AttachmentDeformer(Deformer):
         settings, options = self.settings, self._options
         key = (bool(options.scaled), bool(options.bulged))
         if key not in self._commands:
-            block = self.block_frames > 1  # else the one-frame (1-D) kernel
+            block = self._block_kernels  # else the one-frame (1-D) kernel
             kernel = make_deform_attachment_kernel(
                 options.smoothing, options.smooth_profile, settings.split_twist, settings.length_adjust,
                 settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1], block,
             )
             self._commands[key] = RangeLaunch(
                 kernel, self.vertex_count,
-                inputs=[*self._vertex_inputs, options, self._output_transform.array, warp_mat44(IDENTITY)],
+                inputs=[*self._vertex_inputs, options, self._vertex_mesh, self.mesh_count, self._output_transform.array,
+                        warp_mat44(IDENTITY)],
                 outputs=[self._output.array], device=self.device, threads=self._threads,
                 frames=self.block_frames if block else None,
             )
@@ -227,7 +240,7 @@ class AttachmentDeformer(Deformer):
         frames = len(controls)
         if all(c is None for c in controls) and self._uniform_rows >= frames:
             return
-        joint_count = self.skeleton.joint_count
+        joint_count = self.joint_count
         rows = {name: np.empty((frames, joint_count), np.float32) for name in self._controls}
         current = self._current_controls
         for k, control in enumerate(controls):
@@ -261,6 +274,53 @@ class AttachmentDeformer(Deformer):
         self._pose_joints.launch()
         self._pose_bones.launch()
         self._coherent = True
+
+
+class GroupBinding:
+    """The bindings of a group's meshes concatenated, with the per-joint and per-bone values each mesh's
+    own skeleton and binding give it, concatenated the same way: a mesh's joints and bones come after
+    the meshes' before it and every index into them is offset (-1, none, stays -1). For one mesh, its
+    own values."""
+
+    def __init__(self, skeletons: list[Skeleton], bindings: list[AttachmentBinding], overrides: dict[str, float]):
+        joints = MeshRanges([s.joint_count for s in skeletons])
+        bone_rows = MeshRanges([b.bones.bone_count for b in bindings])
+        columns: dict[str, list[np.ndarray]] = {}
+
+        def add(**values):
+            for name, value in values.items():
+                columns.setdefault(name, []).append(np.asarray(value))
+
+        for m, (skeleton, binding) in enumerate(zip(skeletons, bindings, strict=True)):
+            bones = binding.bones
+            influence = resolve_influence(skeleton, binding, overrides)
+            rho_plus, rho_minus = bone_influence_fractions(bones, influence)
+            add(joint_influence=influence, rho_plus=rho_plus, rho_minus=rho_minus,
+                joint_parent=joints.offset(m, skeleton.joint_parent),
+                joint_parent_bone=bone_rows.offset(m, joint_parent_bones(bones, skeleton)),
+                joint_splits_twist=twist_split_joints(bones, skeleton),
+                vertex_partner=bone_rows.offset(m, distal_partners(binding, skeleton)),
+                bone_joint=joints.offset(m, bones.bone_joint), bone_child=joints.offset(m, bones.bone_child),
+                bone_head=bones.bone_head, bone_tail=bones.bone_tail, bone_candidate=bones.bone_candidate,
+                vertex_bone=bone_rows.offset(m, binding.vertex_bone), vertex_t=binding.vertex_t,
+                vertex_offset=binding.vertex_offset)
+        column = {name: np.concatenate(parts) for name, parts in columns.items()}
+        self.joint_influence = column["joint_influence"]
+        """(joint_count,) float64 influence lengths (:func:`resolve_influence`)."""
+        self.rho_plus, self.rho_minus = column["rho_plus"], column["rho_minus"]
+        """(bone_count,) float32 zone fractions (:func:`bone_influence_fractions`)."""
+        self.joint_parent = column["joint_parent"].astype(np.int32)
+        self.joint_parent_bone = column["joint_parent_bone"].astype(np.int32)
+        self.joint_splits_twist = column["joint_splits_twist"].astype(np.int32)
+        """(joint_count,) int32 each."""
+        self.vertex_partner = column["vertex_partner"].astype(np.int32)
+        """(vertex_count,) int32 distal partner bones."""
+        bones = Bones(bone_joint=column["bone_joint"], bone_child=column["bone_child"], bone_head=column["bone_head"],
+                      bone_tail=column["bone_tail"], bone_candidate=column["bone_candidate"],
+                      bone_name=[name for b in bindings for name in b.bones.bone_name])
+        self.binding = AttachmentBinding(bones=bones, vertex_bone=column["vertex_bone"], vertex_t=column["vertex_t"],
+                                         vertex_offset=column["vertex_offset"], joint_influence=self.joint_influence)
+        """Every mesh's binding and bones, one after another."""
 
 
 def _check_settings(settings: AttachmentSettings) -> None:

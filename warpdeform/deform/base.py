@@ -8,6 +8,13 @@ per-joint state that carries from frame to frame is stepped through the block's 
 a bake uses to pay the launch and host costs once per block instead of once per frame. CPU and CUDA run
 the same kernels; the device is chosen at construction.
 
+A deformer may also deform a *group* of meshes at once (a bake's meshes that share a method): built
+with one skeleton per mesh and the meshes (or bindings) as sequences, it holds every mesh's vertices one
+after another and a copy of each mesh's skeleton's joints one after another (:class:`MeshRanges`), so a
+block of frames costs the same few launches, one upload and one download for any number of meshes, and
+each mesh's points come out as its own deformer would give them. Its poses are the meshes' joint
+transforms concatenated in that order, and one skeleton -> mesh transform per mesh.
+
 The pose is given as joint-to-skeleton-space transforms (what ``UsdSkel.SkeletonQuery.
 ComputeJointSkelTransforms`` returns) plus the skeleton-space -> mesh-space transform of the frame,
 so the output is in the mesh's own space, ready to author as its ``points``. Per frame the host only
@@ -31,10 +38,51 @@ from warpdeform.device import (
 )
 from warpdeform.types import JointControls, Skeleton
 
-__all__ = ["IDENTITY", "Deformer", "JointPoseInputs"]
+__all__ = ["IDENTITY", "Deformer", "JointPoseInputs", "MeshRanges", "as_members"]
 
 IDENTITY = np.eye(4)
 """The identity row-vector transform (a frame's default skeleton -> mesh transform)."""
+
+
+class MeshRanges:
+    """Where each mesh of a group lies in rows concatenated mesh after mesh (vertices, joints, bones,
+    faces, ...): mesh m's rows are ``starts[m]`` to ``starts[m + 1]``."""
+
+    def __init__(self, counts):
+        self.starts = np.concatenate(([0], np.cumsum(np.asarray(counts, np.int64)))).astype(np.int64)
+        """(mesh_count + 1,) int64."""
+
+    @property
+    def mesh_count(self) -> int:
+        return len(self.starts) - 1
+
+    @property
+    def total(self) -> int:
+        return int(self.starts[-1])
+
+    def rows(self, m: int) -> slice:
+        """Mesh m's rows."""
+        return slice(int(self.starts[m]), int(self.starts[m + 1]))
+
+    def owner(self) -> np.ndarray:
+        """The mesh of every row, (total,) int32."""
+        return np.repeat(np.arange(self.mesh_count, dtype=np.int32), np.diff(self.starts))
+
+    def offset(self, m: int, indices: np.ndarray) -> np.ndarray:
+        """Mesh m's own row ``indices`` as rows of the concatenation; negative entries (none: -1) stay."""
+        indices = np.asarray(indices)
+        return np.where(indices >= 0, indices + self.starts[m], indices).astype(indices.dtype)
+
+
+def as_members(skeleton, items) -> tuple[list[Skeleton], list]:
+    """A deformer's meshes (or bindings) and one skeleton each, as lists: one mesh with its skeleton, or
+    a group (sequences of equal length)."""
+    if isinstance(skeleton, Skeleton):
+        return [skeleton], [items]
+    skeletons, items = list(skeleton), list(items)
+    if not skeletons or len(skeletons) != len(items):
+        raise ValueError(f"a group needs one skeleton per mesh, got {len(skeletons)} for {len(items)}")
+    return skeletons, items
 
 
 class Deformer:
@@ -42,17 +90,33 @@ class Deformer:
 
     method: str = ""
 
-    def __init__(self, skeleton: Skeleton, vertex_count: int, *, device=None, frames: int = 1):
-        self.skeleton = skeleton
+    def __init__(self, skeletons: list[Skeleton], vertex_counts: list[int], *, device=None, frames: int = 1):
+        self.skeletons = skeletons
+        """One per mesh of the group (one for a one-mesh deformer)."""
+        self.skeleton = skeletons[0]
+        """The (first) mesh's skeleton."""
         self.device = resolve_device(device)
-        self.vertex_count = int(vertex_count)
+        self.vertices = MeshRanges(vertex_counts)
+        """Each mesh's vertices in the output's rows."""
+        self.joints = MeshRanges([s.joint_count for s in skeletons])
+        """Each mesh's copy of its skeleton's joints in the pose's rows."""
+        self.mesh_count = self.vertices.mesh_count
+        self.vertex_count = self.vertices.total
+        self.joint_count = self.joints.total
+        """Rows of a pose: every mesh's skeleton's joints, mesh after mesh."""
         if int(frames) < 1:
             raise ValueError(f"frames must be at least 1, got {frames}")
         self.block_frames = int(frames)
         """Most frames one :meth:`deform_block` call deforms."""
+        # The one-frame (1-D) kernels take one mesh's transform as a launch parameter; a group always
+        # launches the block (2-D) form, one frame included.
+        self._block_kernels = self.block_frames > 1 or self.mesh_count > 1
+        self._vertex_mesh = to_device(self.vertices.owner(), wp.int32, self.device)
+        self._joint_bind_inverse = np.concatenate([s.joint_bind_inverse for s in skeletons])
+        """(joint_count, 4, 4) float64 row-vector inverse bind transforms, mesh after mesh."""
         self._output = Readback(self.block_frames * self.vertex_count, wp.vec3, self.device)
         self._points = self._output.array[: self.vertex_count]
-        self._output_transform = Staging(self.block_frames, wp.mat44, self.device)
+        self._output_transform = Staging(self.block_frames * self.mesh_count, wp.mat44, self.device)
         self._command: RangeLaunch | None = None
 
     @property
@@ -74,7 +138,8 @@ class Deformer:
 
         Args:
             joint_skel: joint-to-skeleton-space transforms, (joint_count, 4, 4) float64 row-vector.
-            skel_to_mesh: skeleton space -> mesh space at this frame, (4, 4) row-vector; None = identity.
+            skel_to_mesh: skeleton space -> mesh space at this frame, (4, 4) row-vector, or (mesh_count, 4, 4)
+                for a group; None = identity.
             controls: per-joint shape controls for this frame (attachment deformation only; None keeps
                 the last ones, neutral at first).
 
@@ -82,9 +147,9 @@ class Deformer:
             The deformer's output array (reused every call), (vertex_count,) wp.vec3, mesh space.
         """
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
-        if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
-            raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
-        self._launch_block(joint_skel[None], None if skel_to_mesh is None else np.asarray(skel_to_mesh)[None],
+        if joint_skel.shape != (self.joint_count, 4, 4):
+            raise ValueError(f"joint_skel must have shape ({self.joint_count}, 4, 4), got {joint_skel.shape}")
+        self._launch_block(joint_skel[None], None if skel_to_mesh is None else self._transforms(skel_to_mesh, 1, 0),
                            [controls])
         return self._points
 
@@ -96,7 +161,8 @@ class Deformer:
         Args:
             joint_skel: (frames, joint_count, 4, 4) float64 row-vector joint-to-skeleton transforms, with
                 1 <= frames <= :attr:`block_frames`.
-            skel_to_mesh: (frames, 4, 4) row-vector skeleton -> mesh transforms; None = identity.
+            skel_to_mesh: (frames, 4, 4) row-vector skeleton -> mesh transforms, or (frames, mesh_count, 4, 4)
+                for a group; None = identity.
             controls: a sequence of ``frames`` :class:`JointControls` or None entries (None keeps the
                 frame before's), or None for all.
 
@@ -104,30 +170,43 @@ class Deformer:
             :attr:`block_points` (reused every call): frame k's points from entry k * vertex_count.
         """
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
-        joint_count = self.skeleton.joint_count
+        joint_count = self.joint_count
         if joint_skel.ndim != 4 or joint_skel.shape[1:] != (joint_count, 4, 4) or not 1 <= len(joint_skel) <= self.block_frames:
             raise ValueError(f"joint_skel must have shape (1..{self.block_frames}, {joint_count}, 4, 4), "
                              f"got {joint_skel.shape}")
         frames = len(joint_skel)
         if skel_to_mesh is not None:
-            skel_to_mesh = np.asarray(skel_to_mesh, dtype=np.float64)
-            if skel_to_mesh.shape != (frames, 4, 4):
-                raise ValueError(f"skel_to_mesh must have shape ({frames}, 4, 4), got {skel_to_mesh.shape}")
+            skel_to_mesh = self._transforms(skel_to_mesh, frames, 1)
         controls = [None] * frames if controls is None else list(controls)
         if len(controls) != frames:
             raise ValueError(f"controls: expected {frames} entries, got {len(controls)}")
         self._launch_block(joint_skel, skel_to_mesh, controls)
         return self._output.array
 
+    def _transforms(self, skel_to_mesh, frames: int, frame_axes: int) -> np.ndarray:
+        """``skel_to_mesh`` as (frames, mesh_count, 4, 4) float64: it holds ``frame_axes`` (0 or 1) leading
+        frame axes, then a (4, 4) transform (one mesh) or (mesh_count, 4, 4)."""
+        skel_to_mesh = np.asarray(skel_to_mesh, dtype=np.float64)
+        one_mesh = (frames,) * frame_axes + (4, 4)
+        if self.mesh_count == 1 and skel_to_mesh.shape == one_mesh:
+            return skel_to_mesh.reshape(frames, 1, 4, 4)
+        group = (frames,) * frame_axes + (self.mesh_count, 4, 4)
+        if skel_to_mesh.shape != group:
+            raise ValueError(f"skel_to_mesh must have shape {group if self.mesh_count > 1 else one_mesh}, "
+                             f"got {skel_to_mesh.shape}")
+        return skel_to_mesh.reshape(frames, self.mesh_count, 4, 4)
+
     def _launch_block(self, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None, controls: list) -> None:
+        """``skel_to_mesh``: (frames, mesh_count, 4, 4) or None (identity)."""
         frames = len(joint_skel)
         self._stage(joint_skel, controls)
-        if self.block_frames == 1:  # the one-frame kernels take the transform as a launch parameter
-            self._command.set_param("output_transform", warp_mat44(IDENTITY if skel_to_mesh is None else skel_to_mesh[0]))
+        count = frames * self.mesh_count
+        if not self._block_kernels:  # the one-frame kernels take the transform as a launch parameter
+            self._command.set_param("output_transform", warp_mat44(IDENTITY if skel_to_mesh is None else skel_to_mesh[0, 0]))
         elif skel_to_mesh is None:
-            self._output_transform.upload(np.eye(4, dtype=np.float32)[None], count=frames)
-        else:
-            self._output_transform.upload(np.swapaxes(skel_to_mesh, -1, -2), count=frames)  # to column vectors
+            self._output_transform.upload(np.eye(4, dtype=np.float32)[None], count=count)
+        else:  # frame f's mesh m at entry f * mesh_count + m, as column vectors
+            self._output_transform.upload(np.swapaxes(skel_to_mesh.reshape(count, 4, 4), -1, -2), count=count)
         self._command.set_frames(frames)
         self._command.launch()
 
@@ -137,8 +216,8 @@ class Deformer:
         would move it; no vertex is deformed and :attr:`points` keeps the last output. A bake that
         starts mid-animation replays the frames before it this way (``warpdeform batch`` chunks)."""
         joint_skel = np.asarray(joint_skel, dtype=np.float64)
-        if joint_skel.shape != (self.skeleton.joint_count, 4, 4):
-            raise ValueError(f"joint_skel must have shape ({self.skeleton.joint_count}, 4, 4), got {joint_skel.shape}")
+        if joint_skel.shape != (self.joint_count, 4, 4):
+            raise ValueError(f"joint_skel must have shape ({self.joint_count}, 4, 4), got {joint_skel.shape}")
         self._stage(joint_skel[None], [controls])
 
     def download(self) -> np.ndarray:
@@ -159,17 +238,18 @@ class Deformer:
 
 
 class JointPoseInputs:
-    """Device copies of a skeleton's inverse bind transforms and, per frame of a block, its posed joints
-    (frame k's ``slots`` entries from k * slots)."""
+    """Device copies of inverse bind transforms and, per frame of a block, the posed joints (frame k's
+    ``slots`` entries from k * slots)."""
 
-    def __init__(self, skeleton: Skeleton, device, *, slots: int, frames: int = 1):
-        self.joint_count = skeleton.joint_count
+    def __init__(self, joint_bind_inverse: np.ndarray, device, *, slots: int, frames: int = 1):
+        """``joint_bind_inverse``: (joint_count, 4, 4) float64 row-vector, a skeleton's or a group's."""
+        self.joint_count = len(joint_bind_inverse)
         self.slots = slots
         self.joint_skel = Staging(slots * frames, wp.mat44, device)
         self.joint_skel.host_view[...] = np.eye(4, dtype=np.float32)  # extra slots stay the identity
         self._rows = self.joint_skel.host_view.reshape(frames, slots, 4, 4)
         inverse = np.repeat(np.eye(4)[None], slots, axis=0)
-        inverse[: self.joint_count] = skeleton.joint_bind_inverse
+        inverse[: self.joint_count] = joint_bind_inverse
         self.joint_bind_inverse = to_device(column_matrices(inverse), wp.mat44, device)
 
     def upload(self, joint_skel: np.ndarray) -> None:

@@ -3,9 +3,12 @@ compare and the Python API)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from warpdeform.binding import bind_mesh
 from warpdeform.deform.attach import AttachmentDeformer
-from warpdeform.deform.base import Deformer
+from warpdeform.deform.base import Deformer, as_members
+from warpdeform.deform.geometry import geometry_key
 from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeformer
 from warpdeform.errors import InputError
 from warpdeform.types import (
@@ -17,7 +20,7 @@ from warpdeform.types import (
     SkinnedMesh,
 )
 
-__all__ = ["make_deformer", "mesh_binding"]
+__all__ = ["group_key", "make_deformer", "mesh_binding"]
 
 
 def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = None, *,
@@ -41,17 +44,18 @@ def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = 
 
 def make_deformer(
     method: Method | str,
-    skeleton: Skeleton,
-    mesh: SkinnedMesh,
+    skeleton: Skeleton | Sequence[Skeleton],
+    mesh: SkinnedMesh | Sequence[SkinnedMesh],
     *,
-    binding: AttachmentBinding | None = None,
+    binding: AttachmentBinding | Sequence[AttachmentBinding] | None = None,
     settings: AttachmentSettings | None = None,
     device=None,
     threads: int | None = None,
     frames: int = 1,
 ) -> Deformer:
     """Build the deformer of ``method`` (a :class:`~warpdeform.types.Method`: ``attach``, ``lbs`` or ``dqs``)
-    for one mesh.
+    for one mesh, or for a group of meshes deformed together (``skeleton``, ``mesh`` and, for ``attach``,
+    ``binding`` sequences, one entry per mesh; their :func:`group_key` equal).
 
     For ``attach`` without a ``binding``, :func:`mesh_binding` chooses it (the stored one, else a default bind).
     ``frames``: the most frames one ``deform_block`` call deforms (see :class:`~warpdeform.deform.Deformer`).
@@ -62,8 +66,21 @@ def make_deformer(
     method = Method.parse(method, "method")
     if method is Method.ATTACH:
         if binding is None:
-            binding, _ = mesh_binding(mesh, skeleton, device=device)
+            skeletons, meshes = as_members(skeleton, mesh)
+            bindings = [mesh_binding(m, s, device=device)[0] for s, m in zip(skeletons, meshes, strict=True)]
+            binding = bindings[0] if isinstance(skeleton, Skeleton) else bindings
         return AttachmentDeformer(skeleton, binding, settings=settings, device=device, threads=threads, frames=frames)
     if method is Method.LBS:
         return LinearBlendDeformer(skeleton, mesh, device=device, threads=threads, frames=frames)
     return DualQuaternionDeformer(skeleton, mesh, device=device, threads=threads, frames=frames)
+
+
+def group_key(method: Method | str, mesh: SkinnedMesh) -> tuple:
+    """Meshes of one bake with equal keys can share one deformer (:func:`make_deformer` of a group) and one
+    :class:`~warpdeform.deform.MeshGeometry`: the same normals and orientation (the geometry's kernels
+    take one sign and one way of gathering normals) and, for ``lbs``/``dqs``, the same influences per
+    point (the skinning kernels loop over one count; zero-weight padding would move DQS's pivot where
+    every weight of a point is negative). The method's settings are the bake's, so every mesh's."""
+    method = Method.parse(method, "method")
+    influences = None if method is Method.ATTACH else int(mesh.joint_indices.shape[1])
+    return (influences, *geometry_key(mesh))

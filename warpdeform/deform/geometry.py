@@ -13,10 +13,13 @@ interpolation the source authored, so no stale rest normals survive a bake:
 from __future__ import annotations
 
 import hashlib
+import itertools
+from collections.abc import Sequence
 
 import numpy as np
 import warp as wp
 
+from warpdeform.deform.base import MeshRanges
 from warpdeform.device import RangeLaunch, Readback, to_device
 from warpdeform.kernels.deform.geometry import (
     make_compute_extent_part_kernel,
@@ -26,7 +29,7 @@ from warpdeform.kernels.deform.geometry import (
 )
 from warpdeform.types import SkinnedMesh
 
-__all__ = ["MeshGeometry", "normal_groups"]
+__all__ = ["MeshGeometry", "geometry_key", "normal_groups"]
 
 _EXTENT_CHUNK = 4096
 _EXTENT_CHUNK_CUDA = 256
@@ -90,52 +93,91 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
     return result
 
 
-def _fold(parts: np.ndarray, reduce) -> np.ndarray:
-    """The bounds per frame, (frames, 3), from per-part bounds ``parts`` (frames, P, 3) as
-    ``compute_extent_part_kernel`` leaves them (never NaN: +-inf for a part without a number), equal to
-    one sequential pass: the value of ``reduce`` (np.minimum / np.maximum) with, where it is zero, the sign
-    of the first part holding a zero (an equal value keeps the earlier one)."""
+def _fold(parts: np.ndarray, mesh_first_part: np.ndarray, reduce) -> np.ndarray:
+    """The bounds per frame and mesh, (frames, meshes, 3), from per-part bounds ``parts`` (frames, P, 3)
+    as ``compute_extent_part_kernel`` leaves them (never NaN: +-inf for a part without a number), mesh k's
+    parts from ``mesh_first_part[k]`` (increasing, each mesh at least one part) to the next's. Equal to
+    one sequential pass over each mesh's points: the value of ``reduce`` (np.minimum / np.maximum) with,
+    where it is zero, the sign of the mesh's first part holding a zero (an equal value keeps the earlier
+    one)."""
     # Reduced along a contiguous last axis: NumPy's reduction over the middle axis of (F, P, 3) runs an
     # inner loop of 3 and is ~300x slower (2.8 ms against 8 us for 8 x 3906 parts).
     by_axis = np.ascontiguousarray(parts.transpose(0, 2, 1))
-    value = reduce.reduce(by_axis, axis=2)
+    value = reduce.reduceat(by_axis, mesh_first_part, axis=2)
     zero = value == 0.0
     if zero.any():
-        first = np.argmax(by_axis == 0.0, axis=2)
-        value = np.where(zero, np.take_along_axis(by_axis, first[:, :, None], axis=2)[:, :, 0], value)
-    return value
+        part_count = by_axis.shape[2]
+        zero_part = np.where(by_axis == 0.0, np.arange(part_count), part_count)
+        first = np.minimum(np.minimum.reduceat(zero_part, mesh_first_part, axis=2), part_count - 1)
+        value = np.where(zero, np.take_along_axis(by_axis, first, axis=2), value)
+    return value.transpose(0, 2, 1)
+
+
+def geometry_key(mesh: SkinnedMesh) -> tuple[bool, bool, bool]:
+    """Meshes with equal keys can share one :class:`MeshGeometry` of a bake (``with_normals`` where the
+    mesh authors normals): whether it authors normals, whether they are faceVarying (summed per smoothing
+    group, then copied to the corners) and whether it is left-handed."""
+    with_normals = mesh.normals is not None
+    return with_normals, with_normals and mesh.normals.interpolation == "faceVarying", bool(mesh.left_handed)
+
+
+def _fallback_normals(mesh: SkinnedMesh, element_count: int) -> np.ndarray:
+    """Each normal element's normal where its faces' sum is zero: the authored rest normal, else +z."""
+    if mesh.normals is not None and len(mesh.normals.rest_normals) == element_count:
+        return mesh.normals.rest_normals
+    return np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (element_count, 1))
 
 
 class MeshGeometry:
-    """Preallocated normals and extent computation for one mesh on one device, of one frame's points or
-    of a block of up to ``frames`` frames' (one frame after another, as ``Deformer.deform_block`` writes
-    them)."""
+    """Preallocated normals and extent computation on one device, of one frame's points or of a block of
+    up to ``frames`` frames' (one frame after another, as ``Deformer.deform_block`` writes them), for one
+    mesh or a group (``mesh`` a sequence): the meshes' points, faces and normal elements one after
+    another, as a group's deformer lays out its points (:class:`~warpdeform.deform.MeshRanges`). A
+    group's meshes all author normals in one way or none (``with_normals``, and their normals all
+    faceVarying or none) and have one orientation."""
 
-    def __init__(self, mesh: SkinnedMesh, device, *, with_normals: bool, frames: int = 1):
+    def __init__(self, mesh: SkinnedMesh | Sequence[SkinnedMesh], device, *, with_normals: bool, frames: int = 1):
+        meshes = [mesh] if isinstance(mesh, SkinnedMesh) else list(mesh)
+        if len({geometry_key(m)[1:] for m in meshes}) != 1:
+            raise ValueError("a group's meshes must share their orientation and whether their normals are faceVarying")
         self.device = device
         self.with_normals = with_normals
-        self.point_count = mesh.point_count
+        self.points = MeshRanges([m.point_count for m in meshes])
+        """Each mesh's points in a frame's rows."""
+        self.mesh_count = self.points.mesh_count
+        self.point_count = point_count = self.points.total
         self.block_frames = frames = int(frames)
-        block = frames > 1  # else the one-frame (1-D) kernels
+        block = frames > 1 or self.mesh_count > 1  # else the one-frame (1-D) kernels
         launch_frames = frames if block else None
-        counts = mesh.face_vertex_counts.astype(np.int64)
+        counts = np.concatenate([m.face_vertex_counts for m in meshes]).astype(np.int64)
         # Launches are recorded against this placeholder; each call passes the frame's points instead.
-        self._points_in = wp.empty(mesh.point_count, dtype=wp.vec3, device=device)
+        self._points_in = wp.empty(point_count, dtype=wp.vec3, device=device)
         self.face_count = len(counts)
-        self._orientation_sign = -1.0 if mesh.left_handed else 1.0
+        self._orientation_sign = -1.0 if meshes[0].left_handed else 1.0
+        self.elements = MeshRanges([0] * self.mesh_count)
+        """Each mesh's normal elements in a frame's rows (none without normals)."""
         if with_normals:
-            start, faces, element_group = normal_groups(mesh)
-            group_count = len(start) - 1
-            self.element_count = group_count if element_group is None else len(element_group)
+            groups = [normal_groups(m) for m in meshes]
+            faces = MeshRanges([len(m.face_vertex_counts) for m in meshes])
+            group_rows = MeshRanges([len(start) - 1 for start, _, _ in groups])
+            entries = MeshRanges([len(face) for _, face, _ in groups])
+            start = np.concatenate([start[:-1] + entries.starts[m] for m, (start, _, _) in enumerate(groups)]
+                                   + [[entries.total]]).astype(np.int32)
+            faces_of_groups = np.concatenate([face + faces.starts[m] for m, (_, face, _) in enumerate(groups)])
+            group_count = group_rows.total
+            expands = groups[0][2] is not None
+            element_group = (np.concatenate([element + group_rows.starts[m] for m, (_, _, element) in enumerate(groups)])
+                             if expands else None)
+            self.elements = MeshRanges([len(element) if expands else len(start) - 1 for start, _, element in groups])
+            self.element_count = self.elements.total
+            corner_points = np.concatenate([m.face_vertex_indices + self.points.starts[k] for k, m in enumerate(meshes)])
             self._face_start = to_device(np.concatenate(([0], np.cumsum(counts))).astype(np.int32), wp.int32, device)
-            self._face_vertex_indices = to_device(mesh.face_vertex_indices.astype(np.int32), wp.int32, device)
+            self._face_vertex_indices = to_device(corner_points.astype(np.int32), wp.int32, device)
             self._element_face_start = to_device(start, wp.int32, device)
-            self._element_face = to_device(faces, wp.int32, device)
-            if mesh.normals is not None and len(mesh.normals.rest_normals) == self.element_count:
-                fallback = mesh.normals.rest_normals
-            else:
-                fallback = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (self.element_count, 1))
-            self._fallback = to_device(fallback, wp.vec3, device)
+            self._element_face = to_device(faces_of_groups.astype(np.int32), wp.int32, device)
+            self._fallback = to_device(np.concatenate([_fallback_normals(m, count)
+                                                       for m, count in zip(meshes, np.diff(self.elements.starts), strict=True)]),
+                                       wp.vec3, device)
             self._face_normal = wp.empty(self.face_count * frames, dtype=wp.vec3, device=device)
             self._normals = Readback(self.element_count * frames, wp.vec3, device)
             self._expand_command = None
@@ -146,7 +188,8 @@ class MeshGeometry:
                 self._expand_command = RangeLaunch(
                     make_expand_normal_kernel(block),
                     self.element_count,
-                    inputs=[group_normal, group_count, to_device(element_group, wp.int32, device), self._fallback],
+                    inputs=[group_normal, group_count, to_device(element_group.astype(np.int32), wp.int32, device),
+                            self._fallback],
                     outputs=[self._normals.array],
                     device=device,
                     frames=launch_frames,
@@ -154,7 +197,7 @@ class MeshGeometry:
             self._face_command = RangeLaunch(
                 make_compute_face_normal_kernel(block),
                 self.face_count,
-                inputs=[self._points_in, mesh.point_count, self._face_start, self._face_vertex_indices,
+                inputs=[self._points_in, point_count, self._face_start, self._face_vertex_indices,
                         self._orientation_sign],
                 outputs=[self._face_normal],
                 device=device,
@@ -170,16 +213,24 @@ class MeshGeometry:
                 frames=launch_frames,
             )
         # Extents: per-part bounds of _EXTENT_CHUNK points (CPU: parts on every core; CUDA: more, smaller
-        # parts, so the threads cover the card), folded on the host (see _fold): no reset copies, no
-        # atomics, and the same bits on every device and for any split.
-        self._chunk = _EXTENT_CHUNK_CUDA if device.is_cuda else _EXTENT_CHUNK
-        self._part_count = part_count = (mesh.point_count + self._chunk - 1) // self._chunk
+        # parts, so the threads cover the card), each mesh's parts from its first point, folded per mesh on
+        # the host (see _fold): no reset copies, no atomics, and the same bits on every device and for any
+        # split or group.
+        chunk = _EXTENT_CHUNK_CUDA if device.is_cuda else _EXTENT_CHUNK
+        part_start = [np.arange(first, end, chunk) for first, end in itertools.pairwise(self.points.starts)]
+        self._parts = MeshRanges([len(starts) for starts in part_start])
+        """Each mesh's extent parts (none for a mesh without points)."""
+        self._part_count = part_count = self._parts.total
         self._part_min = Readback(part_count * frames, wp.vec3, device)
         self._part_max = Readback(part_count * frames, wp.vec3, device)
         self._part_command = RangeLaunch(
-            make_compute_extent_part_kernel(block), part_count, inputs=[self._points_in, mesh.point_count, self._chunk],
+            make_compute_extent_part_kernel(block), part_count,
+            inputs=[self._points_in, point_count,
+                    to_device(np.concatenate([*part_start, [point_count]]).astype(np.int32), wp.int32, device)],
             outputs=[self._part_min.array, self._part_max.array], device=device, min_per_thread=2, frames=launch_frames,
         )
+        self._parted_meshes = np.flatnonzero(np.diff(self._parts.starts) > 0)
+        """The meshes with points (and so extent parts)."""
 
     def _check(self, points: wp.array, frames: int) -> None:
         if not 1 <= frames <= self.block_frames:
@@ -220,16 +271,27 @@ class MeshGeometry:
         return self.block_extents(points, 1)[0]
 
     def block_extents(self, points: wp.array, frames: int) -> np.ndarray:
-        """Bounds of each of ``frames`` frames of points (laid out as for :meth:`block_normals`),
+        """Bounds of each of ``frames`` frames of one mesh's points (laid out as for :meth:`block_normals`),
         (frames, 2, 3) float32 (a new array)."""
+        if self.mesh_count != 1:
+            raise ValueError(f"block_extents: this geometry holds {self.mesh_count} meshes (use block_mesh_extents)")
+        return self.block_mesh_extents(points, frames)[:, 0]
+
+    def block_mesh_extents(self, points: wp.array, frames: int) -> np.ndarray:
+        """Bounds of each mesh in each of ``frames`` frames of points (laid out as for
+        :meth:`block_normals`), (frames, mesh_count, 2, 3) float32 (a new array; zeros for a mesh without
+        points)."""
         self._check(points, frames)
-        if self.point_count == 0:
-            return np.zeros((frames, 2, 3), np.float32)
+        extents = np.zeros((frames, self.mesh_count, 2, 3), np.float32)
+        if self._part_count == 0:
+            return extents
         self._part_command.set_frames(frames)
         self._part_command.set_param("points", points)
         self._part_command.launch()
         count = frames * self._part_count
         part_min = self._part_min.download(count, wait=False).reshape(frames, self._part_count, 3)
         part_max = self._part_max.download(count).reshape(frames, self._part_count, 3)  # waits for both
-        return np.stack([_fold(part_min, np.minimum), _fold(part_max, np.maximum)],
-                        axis=1).astype(np.float32)
+        first_part = self._parts.starts[self._parted_meshes]
+        extents[:, self._parted_meshes] = np.stack([_fold(part_min, first_part, np.minimum),
+                                                    _fold(part_max, first_part, np.maximum)], axis=2)
+        return extents

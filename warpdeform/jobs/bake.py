@@ -20,12 +20,12 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from warpdeform import __version__
-from warpdeform.deform import MeshGeometry, make_deformer, mesh_binding
+from warpdeform.deform import MeshGeometry, group_key, make_deformer, mesh_binding
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
 from warpdeform.sketch.edits import SurfaceEdits
-from warpdeform.types import AttachmentSettings, BindMode, Choice, Method
+from warpdeform.types import AttachmentSettings, BindMode, Choice, JointControls, Method
 from warpdeform.usd import BakeLayerWriter, read_mesh_edits
 from warpdeform.usd.clips import ClipBakeWriter, ClipFileWriter, clip_folder, remove_replaced_clips
 from warpdeform.usd.layers import vec3f_array
@@ -184,24 +184,32 @@ def bake(
                       "step") as setup_bar:
         joint_samples, control_samples, to_mesh_samples = _read_animation(source, times, setup_bar)
         setup_bar.set_description("bake set-up: binding" if method == "attach" else "bake set-up: meshes")
-        jobs = []
+        jobs = []  # per mesh, in the stage's order: (rig index, mesh index, mesh)
+        groups: list[_MeshGroup] = []
+        grouped: dict[tuple, list] = {}  # group key -> the (job, binding) of its meshes
         block = block_frame_count([mesh for rig in source.rigs for mesh in rig.meshes], len(times))
         for r, rig in enumerate(source.rigs):
             for m, mesh in enumerate(rig.meshes):
                 binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
                                            if method == "attach" else (None, None))
                 # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists. A mesh with
-                # edits deforms a frame at a time (edits apply to one frame's points).
+                # edits deforms alone and a frame at a time (edits apply to one frame's points).
                 layers = read_mesh_edits(source, mesh)
-                frames = 1 if layers else block
-                deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings, device=warp_device,
-                                         frames=frames)
-                geometry = MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None, frames=frames)
-                edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}") if layers else None
+                job = len(jobs)
+                jobs.append((r, m, mesh))
+                if layers:
+                    deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings,
+                                             device=warp_device)
+                    edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}")
+                    groups.append(_MeshGroup([job], [r], [m], deformer,
+                                             MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None),
+                                             edits))
+                else:
+                    key = group_key(method, mesh) if GROUP_MESHES else (job,)
+                    grouped.setdefault(key, []).append((job, binding))
                 report.warnings += [f"mesh {mesh.path}: edit '{layer.name}' was made in {layer.method} frames; "
                                     f"baked in {method} frames (bake with --method {layer.method} to keep its shape)"
                                     for layer in layers if layer.method not in (None, method)]
-                jobs.append((r, m, mesh, deformer, geometry, edits))
                 report.meshes.append({
                     "path": mesh.path,
                     "points": mesh.point_count,
@@ -211,6 +219,15 @@ def bake(
                 })
                 report.point_count += mesh.point_count
                 setup_bar.update(1)
+        for members in grouped.values():
+            rigs = [jobs[job][0] for job, _ in members]
+            meshes = [jobs[job][2] for job, _ in members]
+            deformer = make_deformer(method, [source.rigs[r].skeleton for r in rigs], meshes,
+                                     binding=[binding for _, binding in members] if method == "attach" else None,
+                                     settings=settings, device=warp_device, frames=block)
+            geometry = MeshGeometry(meshes, warp_device, with_normals=meshes[0].normals is not None, frames=block)
+            groups.append(_MeshGroup([job for job, _ in members], rigs, [jobs[job][1] for job, _ in members], deformer,
+                                     geometry))
 
     layer_data = {"warpdeform": {"version": __version__, "method": method,
                                  **({"settings": _layer_safe(report.settings)} if report.settings else {})}}
@@ -224,7 +241,7 @@ def bake(
                                 times=tuple(times), clip_frames=plan.clip_frames)
     report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
-        mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh, _, _, _) in jobs]
+        mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh) in jobs]
         root_slots = {
             r: writer.add_root_extent(rig.skel_root_path)
             for r, rig in enumerate(source.rigs)
@@ -234,9 +251,9 @@ def bake(
 
         frame_started = _time.perf_counter()
         if history:
-            _replay_history(source, history, jobs)
+            _replay_history(source, history, groups)
         with progress_bar(progress, len(times), "bake", "frame") as bar:
-            _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples,
+            _bake_frames(writer, source, times, jobs, groups, mesh_slots, root_slots, joint_samples, to_mesh_samples,
                          control_samples, bar)
         report.seconds_frames = _time.perf_counter() - frame_started
 
@@ -252,15 +269,61 @@ def bake(
     return report
 
 
-def _replay_history(source, history, jobs) -> None:
+GROUP_MESHES = True
+"""Deform the meshes of a bake that share a :func:`~warpdeform.deform.group_key` together (issue 14, item
+3): one deformer and one geometry over their concatenated vertices, so a block of frames costs the same
+few launches, one upload and one download for any number of meshes and characters. Off: a deformer per
+mesh (the tests' reference; each mesh's samples are the same bits either way)."""
+
+
+@dataclass
+class _MeshGroup:
+    """Meshes deformed together: ``deformer`` and ``geometry`` hold their vertices one after another, in
+    the order of ``jobs`` (indices into the bake's meshes), each of rig ``rigs[i]``, its mesh ``meshes[i]``."""
+
+    jobs: list[int]
+    rigs: list[int]
+    meshes: list[int]
+    deformer: object
+    geometry: MeshGeometry
+    edits: SurfaceEdits | None = None
+    """A mesh with stored surface edits: alone in its group, deformed a frame at a time."""
+
+
+def _group_joints(group: _MeshGroup, joint_samples) -> np.ndarray:
+    """The group's pose rows at every time of ``joint_samples`` (per rig, (times, joint_count, 4, 4)):
+    each mesh's skeleton's joints, mesh after mesh, (times, group joint_count, 4, 4)."""
+    if len(group.rigs) == 1:
+        return joint_samples[group.rigs[0]]
+    return np.concatenate([joint_samples[r] for r in group.rigs], axis=1)
+
+
+def _group_controls(group: _MeshGroup, control_samples) -> list:
+    """The group's joint controls at every time of ``control_samples`` (per rig, a list of
+    :class:`JointControls` or None): each mesh's skeleton's, mesh after mesh (neutral for a rig that
+    authors none, whose entries are all None), or None where no rig of the group authors controls."""
+    if len(group.rigs) == 1:
+        return control_samples[group.rigs[0]]
+    if all(control_samples[r][0] is None for r in group.rigs):
+        return [None] * len(control_samples[group.rigs[0]])
+    neutral = [JointControls.neutral(skeleton.joint_count) for skeleton in group.deformer.skeletons]
+    samples = []
+    for ti in range(len(control_samples[group.rigs[0]])):
+        controls = [control_samples[r][ti] if control_samples[r][ti] is not None else neutral[i]
+                    for i, r in enumerate(group.rigs)]
+        samples.append(JointControls(**{f.name: np.concatenate([getattr(c, f.name) for c in controls])
+                                        for f in fields(JointControls)}))
+    return samples
+
+
+def _replay_history(source, history, groups) -> None:
     """Pose every deformer's joints at the ``history`` times, in order, without deforming a vertex."""
-    for r in range(len(source.rigs)):
-        joints = source.joint_transform_samples(r, history)
-        controls = source.joint_control_samples(r, history)
-        for (rig_index, _m, _mesh, deformer, _geometry, _edits) in jobs:
-            if rig_index == r:
-                for ti in range(len(history)):
-                    deformer.advance(joints[ti], controls[ti])
+    joint_samples = [source.joint_transform_samples(r, history) for r in range(len(source.rigs))]
+    control_samples = [source.joint_control_samples(r, history) for r in range(len(source.rigs))]
+    for group in groups:
+        joints, controls = _group_joints(group, joint_samples), _group_controls(group, control_samples)
+        for ti in range(len(history)):
+            group.deformer.advance(joints[ti], controls[ti])
 
 
 def _read_animation(source, times, bar):
@@ -357,26 +420,31 @@ def block_frame_count(meshes, sample_count: int) -> int:
     return int(max(1, min(MAX_BLOCK_FRAMES, sample_count, BLOCK_BYTES // max(frame_bytes, 1))))
 
 
-def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samples, to_mesh_samples, control_samples,
-                 bar) -> None:
+def _bake_frames(writer, source, times, jobs, groups, mesh_slots, root_slots, joint_samples, to_mesh_samples,
+                 control_samples, bar) -> None:
     """Deform every mesh at every time, add its surface edits, and author points, normals and extents (the
-    SkelRoot's too), the authoring on a writer thread (:data:`AUTHOR_IN_THREAD`). Meshes without edits
-    are deformed a block of frames at a time; meshes with edits a frame at a time (edits apply to one
-    frame's points)."""
-    to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, *_rest) in jobs if r in root_slots}
-    block = max((deformer.block_frames for (_r, _m, _mesh, deformer, _g, _e) in jobs), default=1)
+    SkelRoot's too), the authoring on a writer thread (:data:`AUTHOR_IN_THREAD`). Each group of meshes
+    without edits is deformed a block of frames at a time; a mesh with edits a frame at a time (edits
+    apply to one frame's points). Samples are authored frame by frame, the meshes in the stage's order."""
+    to_root = {(r, m): source.mesh_to_root_samples(r, m, times) for (r, m, _mesh) in jobs if r in root_slots}
+    block = max((group.deformer.block_frames for group in groups), default=1)
+    # The groups' pose rows and controls at every time, concatenated once.
+    poses = [(_group_joints(group, joint_samples), _group_controls(group, control_samples)) for group in groups]
     author = _WriterThread() if AUTHOR_IN_THREAD else None
     try:
         for first in range(0, len(times), block):
             span = range(first, min(first + block, len(times)))
-            # Per job, per frame of the block: (points, extent, normals) as new Vt arrays (the host views
+            # Per mesh, per frame of the block: (points, extent, normals) as new Vt arrays (the host views
             # are the next block's buffers).
-            job_frames = [_deform_span(job, span, times, joint_samples, to_mesh_samples, control_samples)
-                          for job in jobs]
+            job_frames: list = [None] * len(jobs)
+            for group, (joints, controls) in zip(groups, poses, strict=True):
+                for job, frames in zip(group.jobs, _deform_span(group, span, times, joints, controls, to_mesh_samples),
+                                       strict=True):
+                    job_frames[job] = frames
             for k, ti in enumerate(span):
                 root_bounds: dict[int, list[np.ndarray]] = {}
                 samples = []
-                for slot, (r, m, *_rest), frames in zip(mesh_slots, jobs, job_frames, strict=True):
+                for slot, (r, m, _mesh), frames in zip(mesh_slots, jobs, job_frames, strict=True):
                     points, extent, normals = frames[k]
                     samples.append((slot, points, extent, normals))
                     if r in root_slots:
@@ -399,28 +467,34 @@ def _bake_frames(writer, source, times, jobs, mesh_slots, root_slots, joint_samp
         raise
 
 
-def _deform_span(job, span: range, times, joint_samples, to_mesh_samples, control_samples) -> list[tuple]:
-    """One mesh's (points, extent, normals) samples at the times of ``span`` (indices into ``times``)."""
-    r, m, _mesh, deformer, geometry, edits = job
-    if edits is None:
+def _deform_span(group: _MeshGroup, span: range, times, joints, controls, to_mesh_samples) -> list[list[tuple]]:
+    """Per mesh of ``group``, its (points, extent, normals) samples at the times of ``span`` (indices into
+    ``times``); ``joints`` and ``controls``: the group's at every time (:func:`_group_joints`,
+    :func:`_group_controls`)."""
+    deformer, geometry = group.deformer, group.geometry
+    pairs = list(zip(group.rigs, group.meshes, strict=True))
+    if group.edits is None:
         lo, hi = span.start, span.stop
-        points_device = deformer.deform_block(joint_samples[r][lo:hi], to_mesh_samples[r][m][lo:hi],
-                                              control_samples[r][lo:hi])
+        to_mesh = np.stack([to_mesh_samples[r][m][lo:hi] for r, m in pairs], axis=1)  # (frames, meshes, 4, 4)
+        points_device = deformer.deform_block(joints[lo:hi], to_mesh, controls[lo:hi])
         frames = hi - lo
         # The copies queue behind each other on CUDA; the extents' last one waits for them all.
         normals = geometry.block_normals(points_device, frames, wait=False) if geometry.with_normals else None
         points = deformer.download_block(frames, wait=False)
-        extents = geometry.block_extents(points_device, frames)
-        return [(vec3f_array(points[k]), extents[k], vec3f_array(normals[k]) if normals is not None else None)
-                for k in range(frames)]
+        extents = geometry.block_mesh_extents(points_device, frames)
+        return [[(vec3f_array(points[k, deformer.vertices.rows(i)]), extents[k, i],
+                  vec3f_array(normals[k, geometry.elements.rows(i)]) if normals is not None else None)
+                 for k in range(frames)]
+                for i in range(len(pairs))]
+    (r, m), = pairs
     samples = []
     for ti in span:
-        points_device = deformer.deform(joint_samples[r][ti], to_mesh_samples[r][m][ti], control_samples[r][ti])
-        edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
+        points_device = deformer.deform(joints[ti], to_mesh_samples[r][m][ti], controls[ti])
+        group.edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
         normals = geometry.normals(points_device) if geometry.with_normals else None
         extent = geometry.extent(points_device)
         samples.append((vec3f_array(deformer.download()), extent, vec3f_array(normals) if normals is not None else None))
-    return samples
+    return [samples]
 
 
 def _author_frame(writer, time_code: float, samples, roots) -> None:
