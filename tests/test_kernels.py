@@ -548,3 +548,153 @@ def test_pose_dual_quaternion_kernel(device, scale):
     np.testing.assert_allclose(np.abs(real.numpy()[n:]), np.tile([0, 0, 0, 1.0], (n, 1)), rtol=EXACT, atol=KERNEL_ATOL)
     np.testing.assert_allclose(dual.numpy()[n:], 0.0, rtol=EXACT, atol=KERNEL_ATOL)
     assert flag.numpy()[1] == 0
+
+
+# -- groups of meshes (issue 14, item 3): several meshes' vertices and joints one after another ----------
+
+GROUP_SIZES = (150, 250)
+"""Vertices of the two meshes of a group in the tests below (uneven, so the ranges are not symmetric)."""
+
+
+def _group_vertex_mesh(device) -> tuple[np.ndarray, wp.array]:
+    """The mesh of each vertex of a two-mesh group, host and device."""
+    vertex_mesh = np.repeat(np.arange(len(GROUP_SIZES), dtype=np.int32), GROUP_SIZES)
+    return vertex_mesh, wp.array(vertex_mesh, dtype=wp.int32, device=device)
+
+
+def test_skin_lbs_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device):
+    """Verify LBS over a two-mesh group (mesh 1's joints after mesh 0's in each frame's rows) equals the
+    reference per mesh, each mesh through its own output transform at each frame of a 2-frame block."""
+    rng = np.random.default_rng(40)
+    n, joints, k, frames = sum(GROUP_SIZES), (5, 4), 3, 2
+    vertex_mesh, vertex_mesh_device = _group_vertex_mesh(device)
+    first_joint = np.array([0, joints[0]])[vertex_mesh]
+    ji = (rng.integers(0, np.array(joints)[vertex_mesh][:, None], (n, k)) + first_joint[:, None]).astype(np.int32)
+    jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
+    rest = rng.normal(size=(n, 3))
+    slots = sum(joints) + 1
+    skinning = np.stack([_random_affine(rng, slots, scale=True) for _ in range(frames)])
+    output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)  # frame f, mesh m
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_lbs_kernel, dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                vertex_mesh_device, 2, wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
+                warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    for f in range(frames):
+        for m in range(2):
+            rows = vertex_mesh == m
+            expected = linear_blend(rest[rows].astype(np.float32).astype(float), ji[rows], jw[rows].astype(float),
+                                    skinning[f], output[f, m])
+            np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_skin_dqs_kernel_takes_each_mesh_of_a_group_its_own_stretch_flag(device):
+    """Verify DQS over a two-mesh group equals the reference per mesh with the stretch flag of its own
+    (frame, mesh) entry: frame 0 stretches mesh 0 only, frame 1 mesh 1 only."""
+    rng = np.random.default_rng(41)
+    n, joints, k, frames = sum(GROUP_SIZES), 6, 3, 2
+    vertex_mesh, vertex_mesh_device = _group_vertex_mesh(device)
+    ji = (rng.integers(0, joints, (n, k)) + np.where(vertex_mesh == 1, joints, 0)[:, None]).astype(np.int32)
+    jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
+    jw /= jw.sum(1, keepdims=True)
+    rest = rng.normal(size=(n, 3))
+    poses = [joint_dual_quaternions(_random_affine(rng, 2 * joints, scale=True)) for _ in range(frames)]
+    flags = np.array([[1, 0], [0, 1]], np.int32)  # (frame, mesh)
+    output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_dqs_kernel, dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
+                wp.array(flags.ravel(), dtype=wp.int32, device=device), 2 * joints,
+                vertex_mesh_device, 2, wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
+                warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    for f, (real, dual, stretch, _) in enumerate(poses):
+        for m in range(2):
+            rows = vertex_mesh == m
+            expected = dual_quaternion_blend(rest[rows].astype(np.float32).astype(float), ji[rows], jw[rows].astype(float),
+                                             real, dual, stretch, bool(flags[f, m]), output[f, m])
+            np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+@pytest.mark.parametrize("kernel", [RIGID_KERNEL, GENERAL_KERNEL], ids=["rigid", "general"])
+def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device, kernel):
+    """Verify the attachment kernel over a two-mesh group (its bones and joints as one record) is the
+    rigid reference per mesh, each mesh through its own output transform at each frame of a 2-frame block."""
+    rng = np.random.default_rng(42)
+    frames, n = 2, sum(GROUP_SIZES)
+    data, inputs = _rigid_attachment_inputs(rng, n, 6, device, frames=frames)
+    vertex_mesh, vertex_mesh_device = _group_vertex_mesh(device)
+    output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(kernel, dim=(frames, n),
+              inputs=[0, *inputs[:-2], vertex_mesh_device, 2,
+                      wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
+                      warp_mat44(np.eye(4))], outputs=[out], device=device)
+    for f in range(frames):
+        for m in range(2):
+            rows = vertex_mesh == m
+            expected = attachment_deform(data["vertex_bone"][rows], data["vertex_t"][rows], data["vertex_offset"][rows],
+                                         data["head"][f].astype(np.float32).astype(float),
+                                         data["tail"][f].astype(np.float32).astype(float), data["rotation"][f],
+                                         output[f, m])
+            np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_pose_dual_quaternion_kernel_flags_stretch_per_mesh(device):
+    """Verify a two-mesh group's joints (mesh 0 a stretched pose, mesh 1 its bind pose) get the reference's
+    dual quaternions and a stretch flag per (frame, mesh): mesh 0's set, mesh 1's clear."""
+    rng = np.random.default_rng(43)
+    skel, _, pose = branching_pose_case(rng, True)
+    n = skel.joint_count
+    real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
+    assert any_ref
+    joint_mesh = np.repeat(np.arange(2, dtype=np.int32), n)
+    inverse = np.concatenate([skel.joint_bind_inverse, skel.joint_bind_inverse])
+    real = wp.empty(2 * n, dtype=wp.quat, device=device)
+    dual = wp.empty(2 * n, dtype=wp.quat, device=device)
+    stretch = wp.empty(2 * n, dtype=wp.mat33, device=device)
+    flag = wp.zeros(2, dtype=wp.int32, device=device)  # one frame, two meshes
+    wp.launch(
+        pose_dual_quaternion_kernel, dim=(1, 2 * n),
+        inputs=[wp.array(column_matrices(np.concatenate([pose, skel.joint_bind])), dtype=wp.mat44, device=device),
+                wp.array(column_matrices(inverse), dtype=wp.mat44, device=device),
+                wp.array(joint_mesh, dtype=wp.int32, device=device), 2, 1e-6],
+        outputs=[real, dual, stretch, flag], device=device,
+    )
+    sign = np.where(np.sum(real.numpy()[:n] * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
+    np.testing.assert_allclose(real.numpy()[:n] * sign, real_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(dual.numpy()[:n] * sign, dual_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(stretch.numpy()[:n], stretch_ref, rtol=EXACT, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(np.abs(real.numpy()[n:]), np.tile([0, 0, 0, 1.0], (n, 1)), rtol=EXACT, atol=KERNEL_ATOL)
+    assert flag.numpy().tolist() == [1, 0]
+
+
+def test_compute_extent_part_kernel_stops_parts_at_mesh_boundaries(device):
+    """Verify parts of uneven lengths (each mesh's parts from its own first point: 7 points, 4096 + 3, a
+    single point) hold NumPy's bounds of exactly their points, per frame of a 2-frame block."""
+    rng = np.random.default_rng(44)
+    part_start = np.array([0, 7, 4103, 4106, 4107], np.int32)
+    count = int(part_start[-1])
+    points = (rng.normal(size=(2, count, 3)) * 10).astype(np.float32)
+    parts = len(part_start) - 1
+    low = wp.empty(2 * parts, dtype=wp.vec3, device=device)
+    high = wp.empty(2 * parts, dtype=wp.vec3, device=device)
+    wp.launch(compute_extent_part_kernel, dim=(2, parts),
+              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count,
+                      wp.array(part_start, dtype=wp.int32, device=device)], outputs=[low, high], device=device)
+    for f in range(2):
+        for k in range(parts):
+            chunk = points[f, part_start[k]:part_start[k + 1]]
+            np.testing.assert_array_equal(low.numpy()[f * parts + k], chunk.min(0))
+            np.testing.assert_array_equal(high.numpy()[f * parts + k], chunk.max(0))
