@@ -199,6 +199,43 @@ def test_launch_split_matches_single_launch():
     np.testing.assert_array_equal(split.numpy(), single.numpy())
 
 
+def _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output, vertex_mesh=None, mesh_count=1) -> np.ndarray:
+    """skin_lbs_kernel's block form over ``output``'s frames: (frames * n, 3). ``skinning`` (frames, slots,
+    4, 4) and ``output`` (frames * mesh_count, 4, 4) row-vector; ``vertex_mesh`` None: all mesh 0."""
+    n, frames = len(rest), len(skinning)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_lbs_kernel, dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                wp.array(np.zeros(n, np.int32) if vertex_mesh is None else vertex_mesh, dtype=wp.int32, device=device),
+                mesh_count, wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    return out.numpy()
+
+
+def _launch_skin_dqs(device, rest, ji, jw, poses, flags, stride, output, vertex_mesh=None, mesh_count=1) -> np.ndarray:
+    """skin_dqs_kernel's block form over ``poses``' frames (each joint_dual_quaternions' (real, dual,
+    stretch, _)): (frames * n, 3). ``flags``: per frame and mesh; ``output`` (frames * mesh_count, 4, 4)."""
+    n, frames = len(rest), len(poses)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(
+        skin_dqs_kernel, dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
+                wp.array(np.ravel(flags).astype(np.int32), dtype=wp.int32, device=device), stride,
+                wp.array(np.zeros(n, np.int32) if vertex_mesh is None else vertex_mesh, dtype=wp.int32, device=device),
+                mesh_count, wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    return out.numpy()
+
+
 def test_skin_lbs_kernel(device):
     """Verify LBS (zero weights skipped, no renormalisation) against the reference."""
     rng = np.random.default_rng(3)
@@ -212,19 +249,10 @@ def test_skin_lbs_kernel(device):
     frames, slots = 2, joints + 1
     skinning = np.stack([_random_affine(rng, slots, scale=True) for _ in range(frames)])
     output = _random_affine(rng, frames)
-    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        skin_lbs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device),
-                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
-                wp.zeros(n, dtype=wp.int32, device=device), 1,
-                wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
-        outputs=[out], device=device,
-    )
+    out = _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output)
     for f in range(frames):
         expected = linear_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), skinning[f], output[f])
-        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+        np.testing.assert_allclose(out[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     single = wp.empty(n, dtype=wp.vec3, device=device)
     wp.launch(make_skin_lbs_kernel(False), dim=n,
               inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
@@ -233,7 +261,7 @@ def test_skin_lbs_kernel(device):
                       wp.zeros(n, dtype=wp.int32, device=device), 1,
                       wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(output[0])],
               outputs=[single], device=device)
-    np.testing.assert_array_equal(single.numpy(), out.numpy()[:n])  # the one-frame form: frame 0's bits
+    np.testing.assert_array_equal(single.numpy(), out[:n])  # the one-frame form: frame 0's bits
 
 
 @pytest.mark.parametrize("with_scale", [False, True])
@@ -254,23 +282,11 @@ def test_skin_dqs_kernel(device, with_scale):
         real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
         dual[::2] *= -1.0
     output = _random_affine(rng, frames)
-    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        skin_dqs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device),
-                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
-                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
-                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
-                wp.array([int(p[3]) for p in poses], dtype=wp.int32, device=device), joints,
-                wp.zeros(n, dtype=wp.int32, device=device), 1,
-                wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
-        outputs=[out], device=device,
-    )
+    out = _launch_skin_dqs(device, rest, ji, jw, poses, [int(p[3]) for p in poses], joints, output)
     for f, (real, dual, stretch, has_stretch) in enumerate(poses):
         expected = dual_quaternion_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), real, dual, stretch,
                                          has_stretch, output[f])
-        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+        np.testing.assert_allclose(out[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 def test_dqs_of_rigid_joint_is_rigid(device):
@@ -520,23 +536,26 @@ def test_pose_joint_rotations_block_equals_frame_by_frame(device, split_twist):
         np.testing.assert_array_equal(a.numpy(), b.numpy())
 
 
+@pytest.mark.parametrize("layout", ["frames", "meshes"])
 @pytest.mark.parametrize("scale", [False, True])
-def test_pose_dual_quaternion_kernel(device, scale):
-    """Verify per-joint dual quaternions, stretch and the stretch flag against the SciPy reference."""
+def test_pose_dual_quaternion_kernel(device, scale, layout):
+    """Verify per-joint dual quaternions, stretch and the stretch flag against the SciPy reference: the
+    pose, then the bind pose (no stretch), as 2 frames of one mesh or as one frame of a two-mesh group
+    (mesh 1's joints after mesh 0's): one flag per frame and mesh either way."""
     rng = np.random.default_rng(30 + scale)
     skel, _, pose = branching_pose_case(rng, scale)
     real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
     n = skel.joint_count
-    # A block of 2 frames: the pose, then the bind pose (no stretch: the flag is per frame).
+    frames, meshes = (2, 1) if layout == "frames" else (1, 2)
     real = wp.empty(2 * n, dtype=wp.quat, device=device)
     dual = wp.empty(2 * n, dtype=wp.quat, device=device)
     stretch = wp.empty(2 * n, dtype=wp.mat33, device=device)
     flag = wp.zeros(2, dtype=wp.int32, device=device)
     wp.launch(
-        pose_dual_quaternion_kernel, dim=(2, n),
+        pose_dual_quaternion_kernel, dim=(frames, meshes * n),
         inputs=[wp.array(column_matrices(np.concatenate([pose, skel.joint_bind])), dtype=wp.mat44, device=device),
-                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device),
-                wp.zeros(n, dtype=wp.int32, device=device), 1, 1e-6],
+                wp.array(column_matrices(np.concatenate([skel.joint_bind_inverse] * meshes)), dtype=wp.mat44, device=device),
+                wp.array(np.repeat(np.arange(meshes, dtype=np.int32), n), dtype=wp.int32, device=device), meshes, 1e-6],
         outputs=[real, dual, stretch, flag], device=device,
     )
     sign = np.where(np.sum(real.numpy()[:n] * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
@@ -556,10 +575,9 @@ GROUP_SIZES = (150, 250)
 """Vertices of the two meshes of a group in the tests below (uneven, so the ranges are not symmetric)."""
 
 
-def _group_vertex_mesh(device) -> tuple[np.ndarray, wp.array]:
-    """The mesh of each vertex of a two-mesh group, host and device."""
-    vertex_mesh = np.repeat(np.arange(len(GROUP_SIZES), dtype=np.int32), GROUP_SIZES)
-    return vertex_mesh, wp.array(vertex_mesh, dtype=wp.int32, device=device)
+def _group_vertex_mesh() -> np.ndarray:
+    """The mesh of each vertex of a two-mesh group, (n,) int32."""
+    return np.repeat(np.arange(len(GROUP_SIZES), dtype=np.int32), GROUP_SIZES)
 
 
 def test_skin_lbs_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device):
@@ -567,7 +585,7 @@ def test_skin_lbs_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device)
     reference per mesh, each mesh through its own output transform at each frame of a 2-frame block."""
     rng = np.random.default_rng(40)
     n, joints, k, frames = sum(GROUP_SIZES), (5, 4), 3, 2
-    vertex_mesh, vertex_mesh_device = _group_vertex_mesh(device)
+    vertex_mesh = _group_vertex_mesh()
     first_joint = np.array([0, joints[0]])[vertex_mesh]
     ji = (rng.integers(0, np.array(joints)[vertex_mesh][:, None], (n, k)) + first_joint[:, None]).astype(np.int32)
     jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
@@ -575,22 +593,13 @@ def test_skin_lbs_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device)
     slots = sum(joints) + 1
     skinning = np.stack([_random_affine(rng, slots, scale=True) for _ in range(frames)])
     output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)  # frame f, mesh m
-    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        skin_lbs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device),
-                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
-                vertex_mesh_device, 2, wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
-                warp_mat44(np.eye(4))],
-        outputs=[out], device=device,
-    )
+    out = _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output.reshape(-1, 4, 4), vertex_mesh, 2)
     for f in range(frames):
         for m in range(2):
             rows = vertex_mesh == m
             expected = linear_blend(rest[rows].astype(np.float32).astype(float), ji[rows], jw[rows].astype(float),
                                     skinning[f], output[f, m])
-            np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+            np.testing.assert_allclose(out[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 def test_skin_dqs_kernel_takes_each_mesh_of_a_group_its_own_stretch_flag(device):
@@ -598,7 +607,7 @@ def test_skin_dqs_kernel_takes_each_mesh_of_a_group_its_own_stretch_flag(device)
     (frame, mesh) entry: frame 0 stretches mesh 0 only, frame 1 mesh 1 only."""
     rng = np.random.default_rng(41)
     n, joints, k, frames = sum(GROUP_SIZES), 6, 3, 2
-    vertex_mesh, vertex_mesh_device = _group_vertex_mesh(device)
+    vertex_mesh = _group_vertex_mesh()
     ji = (rng.integers(0, joints, (n, k)) + np.where(vertex_mesh == 1, joints, 0)[:, None]).astype(np.int32)
     jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
     jw /= jw.sum(1, keepdims=True)
@@ -606,25 +615,13 @@ def test_skin_dqs_kernel_takes_each_mesh_of_a_group_its_own_stretch_flag(device)
     poses = [joint_dual_quaternions(_random_affine(rng, 2 * joints, scale=True)) for _ in range(frames)]
     flags = np.array([[1, 0], [0, 1]], np.int32)  # (frame, mesh)
     output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
-    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        skin_dqs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device),
-                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
-                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
-                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
-                wp.array(flags.ravel(), dtype=wp.int32, device=device), 2 * joints,
-                vertex_mesh_device, 2, wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
-                warp_mat44(np.eye(4))],
-        outputs=[out], device=device,
-    )
+    out = _launch_skin_dqs(device, rest, ji, jw, poses, flags, 2 * joints, output.reshape(-1, 4, 4), vertex_mesh, 2)
     for f, (real, dual, stretch, _) in enumerate(poses):
         for m in range(2):
             rows = vertex_mesh == m
             expected = dual_quaternion_blend(rest[rows].astype(np.float32).astype(float), ji[rows], jw[rows].astype(float),
                                              real, dual, stretch, bool(flags[f, m]), output[f, m])
-            np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+            np.testing.assert_allclose(out[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 @pytest.mark.parametrize("kernel", [RIGID_KERNEL, GENERAL_KERNEL], ids=["rigid", "general"])
@@ -634,11 +631,11 @@ def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transfor
     rng = np.random.default_rng(42)
     frames, n = 2, sum(GROUP_SIZES)
     data, inputs = _rigid_attachment_inputs(rng, n, 6, device, frames=frames)
-    vertex_mesh, vertex_mesh_device = _group_vertex_mesh(device)
+    vertex_mesh = _group_vertex_mesh()
     output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(kernel, dim=(frames, n),
-              inputs=[0, *inputs[:-2], vertex_mesh_device, 2,
+              inputs=[0, *inputs[:-2], wp.array(vertex_mesh, dtype=wp.int32, device=device), 2,
                       wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
                       warp_mat44(np.eye(4))], outputs=[out], device=device)
     for f in range(frames):
@@ -649,35 +646,6 @@ def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transfor
                                          data["tail"][f].astype(np.float32).astype(float), data["rotation"][f],
                                          output[f, m])
             np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-
-
-def test_pose_dual_quaternion_kernel_flags_stretch_per_mesh(device):
-    """Verify a two-mesh group's joints (mesh 0 a stretched pose, mesh 1 its bind pose) get the reference's
-    dual quaternions and a stretch flag per (frame, mesh): mesh 0's set, mesh 1's clear."""
-    rng = np.random.default_rng(43)
-    skel, _, pose = branching_pose_case(rng, True)
-    n = skel.joint_count
-    real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
-    assert any_ref
-    joint_mesh = np.repeat(np.arange(2, dtype=np.int32), n)
-    inverse = np.concatenate([skel.joint_bind_inverse, skel.joint_bind_inverse])
-    real = wp.empty(2 * n, dtype=wp.quat, device=device)
-    dual = wp.empty(2 * n, dtype=wp.quat, device=device)
-    stretch = wp.empty(2 * n, dtype=wp.mat33, device=device)
-    flag = wp.zeros(2, dtype=wp.int32, device=device)  # one frame, two meshes
-    wp.launch(
-        pose_dual_quaternion_kernel, dim=(1, 2 * n),
-        inputs=[wp.array(column_matrices(np.concatenate([pose, skel.joint_bind])), dtype=wp.mat44, device=device),
-                wp.array(column_matrices(inverse), dtype=wp.mat44, device=device),
-                wp.array(joint_mesh, dtype=wp.int32, device=device), 2, 1e-6],
-        outputs=[real, dual, stretch, flag], device=device,
-    )
-    sign = np.where(np.sum(real.numpy()[:n] * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
-    np.testing.assert_allclose(real.numpy()[:n] * sign, real_ref, rtol=EXACT, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(dual.numpy()[:n] * sign, dual_ref, rtol=EXACT, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(stretch.numpy()[:n], stretch_ref, rtol=EXACT, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(np.abs(real.numpy()[n:]), np.tile([0, 0, 0, 1.0], (n, 1)), rtol=EXACT, atol=KERNEL_ATOL)
-    assert flag.numpy().tolist() == [1, 0]
 
 
 def test_compute_extent_part_kernel_stops_parts_at_mesh_boundaries(device):

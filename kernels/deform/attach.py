@@ -3,14 +3,15 @@
 The bones and the binding it reads are the shared records of ``kernels/records.py`` (``DeviceBones``,
 ``VertexBinding``). It reads rest data in skeleton space and writes points in the mesh's own space through
 the frame's ``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44). For a block of
-frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see the factory's ``block``): the posed joint arrays of ``AttachmentJoints`` and
-the posed bone ends of ``DeviceBones`` hold frame f's joints (bones) from entry f * joint_count
-(f * bone_count), ``vertex_out`` its points from f * vertex_count. The vertices, joints and bones may be
-several meshes' one after another (a bake's group of meshes, ``warpdeform.deform``; indices between them
-already offset): the block form moves vertex i by ``frame_output_transform[f * mesh_count +
-vertex_mesh[i]]``, its mesh's transform (the one-frame form, one mesh only, by ``output_transform``). ``first_vertex`` offsets the vertex index
-so that a CPU launch can be split over several threads on disjoint vertex ranges. The rotation kernel
-(surface edits' frames) reads frame 0, the frame of a one-frame ``deform``.
+frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see the factory's ``block``):
+the posed joint arrays of ``AttachmentJoints`` and the posed bone ends of ``DeviceBones`` hold frame f's
+joints (bones) from entry f * joint_count (f * bone_count), ``vertex_out`` its points from
+f * vertex_count. The vertices, joints and bones may be several meshes' one after another (a bake's group
+of meshes, ``warpdeform.deform``; the indices between them already offset): the block form moves vertex i
+by its mesh's transform, ``frame_output_transform[f * mesh_count + vertex_mesh[i]]`` (the one-frame form,
+one mesh only, by ``output_transform``). ``first_vertex`` offsets the vertex index so that a CPU launch
+can be split over several threads on disjoint vertex ranges. The rotation kernel (surface edits' frames)
+reads frame 0, the frame of a one-frame ``deform``.
 
 Attachment deformation of a vertex on bone b = (p -> c) with parameter t and scale vector s:
 

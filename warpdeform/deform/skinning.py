@@ -41,7 +41,7 @@ class _WeightedDeformer(Deformer):
         # mesh's own index joint_count).
         self._slot_count = self.joint_count + 1
         influence_joint = [np.where(m.joint_indices == s.joint_count, self.joint_count, m.joint_indices + first)
-                           for m, s, first in zip(meshes, skeletons, self.joints.starts, strict=False)]
+                           for m, s, first in zip(meshes, skeletons, self.joints.starts[:-1], strict=True)]
         self._rest = to_device(np.concatenate([m.points_skel for m in meshes]), wp.vec3, self.device)
         self._influence_joint = to_device(np.concatenate(influence_joint).astype(np.int32), wp.int32, self.device)
         self._influence_weight = to_device(np.concatenate([m.joint_weights for m in meshes]).astype(np.float32), float,

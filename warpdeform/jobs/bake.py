@@ -1,7 +1,8 @@
 """``bake``: deform every skinned mesh of a UsdSkel stage over a frame range into a new USD layer.
 
-The data's path: USD stage -> rigs (``warpdeform.usd``) -> per-mesh deformer and its binding
-(``warpdeform.deform``) -> per-frame points, normals, extent -> a layer of ``over``s beside the output
+The data's path: USD stage -> rigs (``warpdeform.usd``) -> each mesh's binding, and one deformer per group
+of meshes that deform alike (``warpdeform.deform``; :data:`GROUP_MESHES`) -> per-frame points, normals,
+extent of every mesh -> a layer of ``over``s beside the output
 (``warpdeform.usd``), renamed into place only when complete. Bad input raises
 :class:`~warpdeform.errors.InputError` before anything is written; the input file is only ever opened
 for reading.
@@ -20,7 +21,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from warpdeform import __version__
-from warpdeform.deform import MeshGeometry, group_key, make_deformer, mesh_binding
+from warpdeform.deform import Deformer, MeshGeometry, group_key, make_deformer, mesh_binding
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
@@ -284,7 +285,7 @@ class _MeshGroup:
     jobs: list[int]
     rigs: list[int]
     meshes: list[int]
-    deformer: object
+    deformer: Deformer
     geometry: MeshGeometry
     edits: SurfaceEdits | None = None
     """A mesh with stored surface edits: alone in its group, deformed a frame at a time."""
