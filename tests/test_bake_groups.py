@@ -7,6 +7,7 @@ one sample, and a batch chunk's replayed history."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import sys
 from pathlib import Path
@@ -221,3 +222,52 @@ def test_group_normals_are_each_meshs_own():
             alone = MeshGeometry(mesh, device, with_normals=True, frames=2)
             expected = alone.block_normals(wp.array(p.reshape(-1, 3), dtype=wp.vec3, device=device), 2)
             assert normals[:, geometry.elements.rows(k)].tobytes() == expected.tobytes(), k
+
+
+@pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])
+def test_a_group_deformer_gives_each_mesh_its_own_deformers_bits(tmp_path, method):
+    """Verify the API: one deformer over two characters' meshes (a 3- and a 4-joint chain, different sizes)
+    gives, per mesh, the bits of the mesh's own deformer, for a block of frames (deform_block) and for one
+    frame (deform, which a group runs as a one-frame block), each mesh through its own skel -> mesh transform."""
+    from warpdeform.usd import SkelStage
+
+    paths = [write_chain_stage(tmp_path / "a.usda", root_name="A", times=(1.0, 2.0, 3.0, 4.0)),
+             write_chain_stage(tmp_path / "b.usda", root_name="B", joint_x=(0.0, 1.0, 2.5, 3.0),
+                               times=(1.0, 2.0, 3.0, 4.0), bend=1.1)]
+    stages = [SkelStage(path) for path in paths]
+    skeletons = [stage.rigs[0].skeleton for stage in stages]
+    meshes = [stage.rigs[0].meshes[0] for stage in stages]
+    times = [1.0, 2.0, 3.0, 4.0]
+    joints = [stage.joint_transform_samples(0, times) for stage in stages]
+    shift = np.eye(4)
+    shift[3, :3] = (0.5, -2.0, 1.0)  # mesh B somewhere else than its skeleton (row-vector translation)
+    to_mesh = [stages[0].skel_to_mesh_samples(0, 0, times), stages[1].skel_to_mesh_samples(0, 0, times) @ shift]
+    group = wd.make_deformer(method, skeletons, meshes, device="cpu", frames=len(times))
+    assert group.mesh_count == 2 and group.joint_count == sum(s.joint_count for s in skeletons)
+    group.deform_block(np.concatenate(joints, axis=1), np.stack(to_mesh, axis=1))
+    grouped = group.download_block(len(times)).copy()
+    one_frame = group.deform(np.concatenate(joints, axis=1)[2], np.stack(to_mesh, axis=1)[2])
+    one_frame = one_frame.numpy().copy()
+    for k, (skeleton, mesh) in enumerate(zip(skeletons, meshes, strict=True)):
+        alone = wd.make_deformer(method, skeleton, mesh, device="cpu", frames=len(times))
+        alone.deform_block(joints[k], to_mesh[k])
+        assert grouped[:, group.vertices.rows(k)].tobytes() == alone.download_block(len(times)).tobytes(), k
+        alone.deform(joints[k][2], to_mesh[k][2])  # after the same frames (attach's joint state carries over)
+        assert one_frame[group.vertices.rows(k)].tobytes() == alone.download().tobytes(), k
+
+
+def test_a_group_refuses_meshes_it_cannot_hold(tmp_path):
+    """Verify a skinning group refuses meshes of different influence counts, and a group's pose needs one
+    skel -> mesh transform per mesh."""
+    from warpdeform.usd import SkelStage
+
+    stage = SkelStage(write_chain_stage(tmp_path / "a.usda", root_name="A"))
+    skeleton, mesh = stage.rigs[0].skeleton, stage.rigs[0].meshes[0]
+    wider = dataclasses.replace(mesh, joint_indices=np.pad(mesh.joint_indices, ((0, 0), (0, 1))),
+                                joint_weights=np.pad(mesh.joint_weights, ((0, 0), (0, 1))))
+    with pytest.raises(ValueError, match="influences per point"):
+        wd.make_deformer("lbs", [skeleton, skeleton], [mesh, wider], device="cpu")
+    group = wd.make_deformer("lbs", [skeleton, skeleton], [mesh, mesh], device="cpu", frames=2)
+    joints = stage.joint_transform_samples(0, [1.0, 2.0])
+    with pytest.raises(ValueError, match="skel_to_mesh must have shape"):
+        group.deform_block(np.concatenate([joints, joints], axis=1), np.repeat(np.eye(4)[None], 2, axis=0))

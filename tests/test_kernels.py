@@ -24,7 +24,7 @@ from warpdeform.kernels.deform.geometry import (
     expand_normal_kernel,
     gather_normal_kernel,
 )
-from warpdeform.kernels.deform.skinning import make_skin_lbs_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel, skin_dqs_kernel
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
 from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
@@ -201,11 +201,12 @@ def test_launch_split_matches_single_launch():
 
 def _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output, vertex_mesh=None, mesh_count=1) -> np.ndarray:
     """skin_lbs_kernel's block form over ``output``'s frames: (frames * n, 3). ``skinning`` (frames, slots,
-    4, 4) and ``output`` (frames * mesh_count, 4, 4) row-vector; ``vertex_mesh`` None: all mesh 0."""
+    4, 4) and ``output`` (frames * mesh_count, 4, 4) row-vector; ``vertex_mesh`` None: one mesh (the
+    kernel's one-mesh form), else the grouped form."""
     n, frames = len(rest), len(skinning)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_lbs_kernel, dim=(frames, n),
+        make_skin_lbs_kernel(True, vertex_mesh is not None), dim=(frames, n),
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
@@ -218,11 +219,12 @@ def _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output, vertex_mesh=
 
 def _launch_skin_dqs(device, rest, ji, jw, poses, flags, stride, output, vertex_mesh=None, mesh_count=1) -> np.ndarray:
     """skin_dqs_kernel's block form over ``poses``' frames (each joint_dual_quaternions' (real, dual,
-    stretch, _)): (frames * n, 3). ``flags``: per frame and mesh; ``output`` (frames * mesh_count, 4, 4)."""
+    stretch, _)): (frames * n, 3). ``flags``: per frame and mesh; ``output`` (frames * mesh_count, 4, 4);
+    ``vertex_mesh`` None: one mesh (the kernel's one-mesh form), else the grouped form."""
     n, frames = len(rest), len(poses)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
     wp.launch(
-        skin_dqs_kernel, dim=(frames, n),
+        make_skin_dqs_kernel(True, vertex_mesh is not None), dim=(frames, n),
         inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                 wp.array(jw, dtype=float, device=device),
                 wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
@@ -624,8 +626,8 @@ def test_skin_dqs_kernel_takes_each_mesh_of_a_group_its_own_stretch_flag(device)
             np.testing.assert_allclose(out[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
-@pytest.mark.parametrize("kernel", [RIGID_KERNEL, GENERAL_KERNEL], ids=["rigid", "general"])
-def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device, kernel):
+@pytest.mark.parametrize("general", [False, True], ids=["rigid", "general"])
+def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device, general):
     """Verify the attachment kernel over a two-mesh group (its bones and joints as one record) is the
     rigid reference per mesh, each mesh through its own output transform at each frame of a 2-frame block."""
     rng = np.random.default_rng(42)
@@ -634,6 +636,8 @@ def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transfor
     vertex_mesh = _group_vertex_mesh()
     output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
     out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    # The grouped forms of RIGID_KERNEL and GENERAL_KERNEL.
+    kernel = make_deform_attachment_kernel(0, 0, general, True, True, general, general, general, True, True)
     wp.launch(kernel, dim=(frames, n),
               inputs=[0, *inputs[:-2], wp.array(vertex_mesh, dtype=wp.int32, device=device), 2,
                       wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),

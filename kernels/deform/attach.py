@@ -7,11 +7,11 @@ frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see 
 the posed joint arrays of ``AttachmentJoints`` and the posed bone ends of ``DeviceBones`` hold frame f's
 joints (bones) from entry f * joint_count (f * bone_count), ``vertex_out`` its points from
 f * vertex_count. The vertices, joints and bones may be several meshes' one after another (a bake's group
-of meshes, ``warpdeform.deform``; the indices between them already offset): the block form moves vertex i
-by its mesh's transform, ``frame_output_transform[f * mesh_count + vertex_mesh[i]]`` (the one-frame form,
-one mesh only, by ``output_transform``). ``first_vertex`` offsets the vertex index so that a CPU launch
-can be split over several threads on disjoint vertex ranges. The rotation kernel (surface edits' frames)
-reads frame 0, the frame of a one-frame ``deform``.
+of meshes, ``warpdeform.deform``; the indices between them already offset; the factory's ``grouped``
+form): vertex i then moves by its mesh's transform, ``frame_output_transform[f * mesh_count +
+vertex_mesh[i]]``. ``first_vertex`` offsets the vertex index so that a CPU launch can be split over several
+threads on disjoint vertex ranges. The rotation kernel (surface edits' frames) reads frame 0, the frame of
+a one-frame ``deform``.
 
 Attachment deformation of a vertex on bone b = (p -> c) with parameter t and scale vector s:
 
@@ -81,10 +81,12 @@ def bone_scale(
 @functools.cache
 def make_deform_attachment_kernel(
     smoothing: int, smooth_profile: int, split_twist: bool, length_adjust: bool, crease: bool,
-    concave_clamp: bool, scaled: bool, bulged: bool, block: bool = True,
+    concave_clamp: bool, scaled: bool, bulged: bool, block: bool = True, grouped: bool = False,
 ):
     """The attachment kernel specialised at code-generation time for a set of options, for a block of
-    frames (``block``: a 2-D launch over (frames, vertices)) or one frame (frame 0, a 1-D launch).
+    frames (``block``: a 2-D launch over (frames, vertices)) or one frame (frame 0, a 1-D launch);
+    ``grouped`` (block form only): the vertices of a group of meshes, each moved by its own mesh's
+    transform (one mesh's kernel ignores ``vertex_mesh`` and ``mesh_count``).
 
     Branches for options that are off compile away; the runtime ``options`` struct still carries the
     crease width and squash. Cached, so each combination is built (and compiled) once.
@@ -105,17 +107,20 @@ def make_deform_attachment_kernel(
         vertex_out: wp.array[wp.vec3],
     ):
         # One frame: the output transform is a launch parameter (a per-vertex read of an array that the
-        # output might alias cost the rigid kernel 10-15 % on the CPU). A block: mesh vertex_mesh[i]'s
-        # transform of frame f (a group of meshes, see the module's docstring).
+        # output might alias cost the rigid kernel 10-15 % on the CPU). A group: the transform of frame f
+        # of the vertex's mesh (see the module's docstring); one mesh reads no per-vertex mesh (that read
+        # cost the light LBS kernel 11 % at 250 k points on the CPU).
         if wp.static(block):
             f, vertex = wp.tid()
-            i = first_vertex + vertex
-            to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
+            if wp.static(grouped):
+                to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[first_vertex + vertex]]
+            else:
+                to_mesh = frame_output_transform[f]
         else:
             vertex = wp.tid()
             f = 0
-            i = first_vertex + vertex
             to_mesh = output_transform
+        i = first_vertex + vertex
         jr = f * joints.joint_parent_bone.shape[0]  # this frame's first joint and bone entries
         br = f * bones.bone_rest_length.shape[0]
         b = binding.vertex_bone[i]

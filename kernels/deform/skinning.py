@@ -18,9 +18,11 @@ wp.set_module_options({"enable_backward": False})
 
 
 @functools.cache
-def make_skin_lbs_kernel(block: bool):
+def make_skin_lbs_kernel(block: bool, grouped: bool = False):
     """``skin_lbs_kernel`` for a block of frames (``block``: a 2-D launch over (frames, elements)) or for
-    one frame (frame 0, a 1-D launch, without the 2-D index's cost)."""
+    one frame (frame 0, a 1-D launch, without the 2-D index's cost); ``grouped`` (block form only): the
+    vertices of a group of meshes, each moved by its own mesh's transform (``vertex_mesh``, ``mesh_count``;
+    one mesh's kernel ignores them and reads no per-vertex mesh)."""
 
     @wp.kernel(module="unique", enable_backward=False)
     def skin_lbs_kernel(
@@ -40,13 +42,15 @@ def make_skin_lbs_kernel(block: bool):
         # Same sum as UsdSkelSkinPointsLBS: zero weights are skipped, weights are not renormalised.
         if wp.static(block):
             f, vertex = wp.tid()
-            i = first_vertex + vertex
-            to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
+            if wp.static(grouped):
+                to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[first_vertex + vertex]]
+            else:
+                to_mesh = frame_output_transform[f]
         else:  # one frame: the transform as a launch parameter, as in attach's kernel
             vertex = wp.tid()
             f = 0
-            i = first_vertex + vertex
             to_mesh = output_transform
+        i = first_vertex + vertex
         row = f * joint_stride
         rest = vertex_rest[i]
         posed = wp.vec3(0.0, 0.0, 0.0)
@@ -78,9 +82,11 @@ def dqs_pivot_joint(influence_joint: wp.array2d[wp.int32], influence_weight: wp.
 
 
 @functools.cache
-def make_skin_dqs_kernel(block: bool):
+def make_skin_dqs_kernel(block: bool, grouped: bool = False):
     """``skin_dqs_kernel`` for a block of frames (``block``: a 2-D launch over (frames, elements)) or for
-    one frame (frame 0, a 1-D launch, without the 2-D index's cost)."""
+    one frame (frame 0, a 1-D launch, without the 2-D index's cost); ``grouped`` (block form only): the
+    vertices of a group of meshes, each moved by its own mesh's transform (``vertex_mesh``, ``mesh_count``;
+    one mesh's kernel ignores them and reads no per-vertex mesh)."""
 
     @wp.kernel(module="unique", enable_backward=False)
     def skin_dqs_kernel(
@@ -105,20 +111,26 @@ def make_skin_dqs_kernel(block: bool):
         # rotation and translation are blended as dual quaternions in float64, signs aligned to the
         # largest-weight (pivot) joint, normalised by the real part's length (identity below 1e-10).
         # joint_real / joint_dual: wp.quatd (as pose_dual_quaternion_kernel writes them) or wp.quat, widened.
-        # any_stretch: one flag per frame and mesh (UsdSkel decides it per mesh), entry f * mesh_count + mesh.
+        # any_stretch: one flag per frame, or for a group per frame and mesh (UsdSkel decides it per mesh),
+        # entry f * mesh_count + mesh.
         if wp.static(block):
             f, vertex = wp.tid()
-            i = first_vertex + vertex
-            to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
+            if wp.static(grouped):
+                to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[first_vertex + vertex]]
+            else:
+                to_mesh = frame_output_transform[f]
         else:  # one frame: the transform as a launch parameter, as in attach's kernel
             vertex = wp.tid()
             f = 0
-            i = first_vertex + vertex
             to_mesh = output_transform
+        i = first_vertex + vertex
         row = f * joint_stride
         rest = vertex_rest[i]
         influence_count = influence_joint.shape[1]
-        stretching = any_stretch[f * mesh_count + vertex_mesh[i]] != 0
+        if wp.static(grouped):
+            stretching = any_stretch[f * mesh_count + vertex_mesh[i]] != 0
+        else:
+            stretching = any_stretch[f] != 0
 
         pivot = dqs_pivot_joint(influence_joint, influence_weight, i)
         zero = wp.float64(0.0)

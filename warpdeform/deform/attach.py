@@ -223,7 +223,7 @@ class AttachmentDeformer(Deformer):
             block = self._block_kernels  # else the one-frame (1-D) kernel
             kernel = make_deform_attachment_kernel(
                 options.smoothing, options.smooth_profile, settings.split_twist, settings.length_adjust,
-                settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1], block,
+                settings.crease_width > 0.0, settings.concave_clamp, key[0], key[1], block, self._grouped,
             )
             self._commands[key] = RangeLaunch(
                 kernel, self.vertex_count,

@@ -109,9 +109,13 @@ class Deformer:
         self.block_frames = int(frames)
         """Most frames one :meth:`deform_block` call deforms."""
         # The one-frame (1-D) kernels take one mesh's transform as a launch parameter; a group always
-        # launches the block (2-D) form, one frame included.
-        self._block_kernels = self.block_frames > 1 or self.mesh_count > 1
-        self._vertex_mesh = to_device(self.vertices.owner(), wp.int32, self.device)
+        # launches the block (2-D) form, one frame included, in its grouped variant (which reads each
+        # vertex's mesh; one mesh's kernels read none).
+        self._grouped = self.mesh_count > 1
+        self._block_kernels = self.block_frames > 1 or self._grouped
+        self._vertex_mesh = to_device(self.vertices.owner() if self._grouped else np.zeros(0, np.int32), wp.int32,
+                                      self.device)
+        """The mesh of each vertex, (vertex_count,) wp.int32, for a group; empty for one mesh."""
         self._joint_bind_inverse = np.concatenate([s.joint_bind_inverse for s in skeletons])
         """(joint_count, 4, 4) float64 row-vector inverse bind transforms, mesh after mesh."""
         self._output = Readback(self.block_frames * self.vertex_count, wp.vec3, self.device)

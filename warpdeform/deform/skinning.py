@@ -64,7 +64,7 @@ class LinearBlendDeformer(_WeightedDeformer):
         self._joint_matrix.upload_prefix(slots * self.block_frames)
         block = self._block_kernels  # else the one-frame (1-D) kernel
         self._command = RangeLaunch(
-            make_skin_lbs_kernel(block),
+            make_skin_lbs_kernel(block, self._grouped),
             self.vertex_count,
             inputs=[self._rest, self._influence_joint, self._influence_weight, self._joint_matrix.array, slots,
                     self._vertex_mesh, self.mesh_count, self._output_transform.array, warp_mat44(IDENTITY)],
@@ -126,7 +126,7 @@ class DualQuaternionDeformer(_WeightedDeformer):
         )
         block = self._block_kernels  # else the one-frame (1-D) kernel
         self._command = RangeLaunch(
-            make_skin_dqs_kernel(block),
+            make_skin_dqs_kernel(block, self._grouped),
             self.vertex_count,
             inputs=[
                 self._rest,
