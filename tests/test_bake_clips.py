@@ -317,7 +317,7 @@ def test_writer_thread_bakes_the_same_bits(tmp_path, monkeypatch, clip_frames):
     assert threaded.sample_count == inline.sample_count == 49
     assert assert_same_composed_values(str(tmp_path / "inline.usdc"), str(tmp_path / "thread.usdc")) > 0
     calls = []
-    original = bake_module.MeshGeometry.block_extents
+    original = bake_module.MeshGeometry.block_mesh_extents
 
     def stopped(self, points, frames):
         calls.append(1)
@@ -326,7 +326,7 @@ def test_writer_thread_bakes_the_same_bits(tmp_path, monkeypatch, clip_frames):
         return original(self, points, frames)
 
     monkeypatch.setattr(bake_module, "MAX_BLOCK_FRAMES", 4)
-    monkeypatch.setattr(bake_module.MeshGeometry, "block_extents", stopped)
+    monkeypatch.setattr(bake_module.MeshGeometry, "block_mesh_extents", stopped)
     listing = folder_listing(str(tmp_path))
     with pytest.raises(KeyboardInterrupt):
         bake(example_path(), str(tmp_path / "stopped.usdc"), method="lbs", clip_frames=clip_frames)
