@@ -1,5 +1,6 @@
 """Deformation per frame: the attachment, linear-blend and dual-quaternion deformers, and the normals and
-extents of deformed frames. Imports ``binding`` (to bind a mesh that has no binding), ``rig``, ``device``,
+extents of deformed frames, each of one mesh or of a group of meshes concatenated (``MeshRanges``; which
+meshes a bake groups: ``group_key``). Imports ``binding`` (to bind a mesh that has no binding), ``rig``, ``device``,
 ``types``, ``errors`` and ``warpdeform.kernels.deform`` / ``warpdeform.kernels.rig``.
 """
 

@@ -157,18 +157,19 @@ class MeshGeometry:
         self.elements = MeshRanges([0] * self.mesh_count)
         """Each mesh's normal elements in a frame's rows (none without normals)."""
         if with_normals:
-            groups = [normal_groups(m) for m in meshes]
+            # Each mesh's normal_groups, their faces, groups and elements offset into the group's rows.
+            each = [normal_groups(m) for m in meshes]
             faces = MeshRanges([len(m.face_vertex_counts) for m in meshes])
-            group_rows = MeshRanges([len(start) - 1 for start, _, _ in groups])
-            entries = MeshRanges([len(face) for _, face, _ in groups])
-            start = np.concatenate([start[:-1] + entries.starts[m] for m, (start, _, _) in enumerate(groups)]
+            group_rows = MeshRanges([len(start) - 1 for start, _, _ in each])
+            entries = MeshRanges([len(face) for _, face, _ in each])
+            start = np.concatenate([start[:-1] + entries.starts[m] for m, (start, _, _) in enumerate(each)]
                                    + [[entries.total]]).astype(np.int32)
-            faces_of_groups = np.concatenate([face + faces.starts[m] for m, (_, face, _) in enumerate(groups)])
+            faces_of_groups = np.concatenate([face + faces.starts[m] for m, (_, face, _) in enumerate(each)])
             group_count = group_rows.total
-            expands = groups[0][2] is not None
-            element_group = (np.concatenate([element + group_rows.starts[m] for m, (_, _, element) in enumerate(groups)])
+            expands = each[0][2] is not None
+            element_group = (np.concatenate([element + group_rows.starts[m] for m, (_, _, element) in enumerate(each)])
                              if expands else None)
-            self.elements = MeshRanges([len(element) if expands else len(start) - 1 for start, _, element in groups])
+            self.elements = MeshRanges([len(element) if expands else len(start) - 1 for start, _, element in each])
             self.element_count = self.elements.total
             corner_points = np.concatenate([m.face_vertex_indices + self.points.starts[k] for k, m in enumerate(meshes)])
             self._face_start = to_device(np.concatenate(([0], np.cumsum(counts))).astype(np.int32), wp.int32, device)
