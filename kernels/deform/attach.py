@@ -108,8 +108,8 @@ def make_deform_attachment_kernel(
     ):
         # One frame: the output transform is a launch parameter (a per-vertex read of an array that the
         # output might alias cost the rigid kernel 10-15 % on the CPU). A group: the transform of frame f
-        # of the vertex's mesh (see the module's docstring); one mesh reads no per-vertex mesh (that read
-        # cost the light LBS kernel 11 % at 250 k points on the CPU).
+        # of the vertex's mesh (see the module's docstring); one mesh reads no per-vertex mesh, so its
+        # kernel is the one it was before groups (bench/RESULTS.md, issue 14 item 3).
         if wp.static(block):
             f, vertex = wp.tid()
             if wp.static(grouped):
