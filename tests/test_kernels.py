@@ -24,7 +24,7 @@ from warpdeform.kernels.deform.geometry import (
     expand_normal_kernel,
     gather_normal_kernel,
 )
-from warpdeform.kernels.deform.skinning import make_skin_lbs_kernel, skin_dqs_kernel, skin_lbs_kernel
+from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel, skin_dqs_kernel
 from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
 from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
@@ -156,7 +156,7 @@ def _rigid_attachment_inputs(rng, n, b, device, frames=1):
     options.bulged = 0
     binding = put_binding(host_bones, data["vertex_bone"], data["vertex_t"], device, vertex_offset=data["vertex_offset"],
                           vertex_partner=np.full(n, -1, np.int32), attach=False)
-    arrays = [binding, bones, joints, options]
+    arrays = [binding, bones, joints, options, wp.zeros(n, dtype=wp.int32, device=device), 1]  # one mesh
     return data, arrays
 
 
@@ -199,6 +199,45 @@ def test_launch_split_matches_single_launch():
     np.testing.assert_array_equal(split.numpy(), single.numpy())
 
 
+def _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output, vertex_mesh=None, mesh_count=1) -> np.ndarray:
+    """skin_lbs_kernel's block form over ``output``'s frames: (frames * n, 3). ``skinning`` (frames, slots,
+    4, 4) and ``output`` (frames * mesh_count, 4, 4) row-vector; ``vertex_mesh`` None: one mesh (the
+    kernel's one-mesh form), else the grouped form."""
+    n, frames = len(rest), len(skinning)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(
+        make_skin_lbs_kernel(True, vertex_mesh is not None), dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                wp.array(np.zeros(n, np.int32) if vertex_mesh is None else vertex_mesh, dtype=wp.int32, device=device),
+                mesh_count, wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    return out.numpy()
+
+
+def _launch_skin_dqs(device, rest, ji, jw, poses, flags, stride, output, vertex_mesh=None, mesh_count=1) -> np.ndarray:
+    """skin_dqs_kernel's block form over ``poses``' frames (each joint_dual_quaternions' (real, dual,
+    stretch, _)): (frames * n, 3). ``flags``: per frame and mesh; ``output`` (frames * mesh_count, 4, 4);
+    ``vertex_mesh`` None: one mesh (the kernel's one-mesh form), else the grouped form."""
+    n, frames = len(rest), len(poses)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    wp.launch(
+        make_skin_dqs_kernel(True, vertex_mesh is not None), dim=(frames, n),
+        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
+                wp.array(jw, dtype=float, device=device),
+                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
+                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
+                wp.array(np.ravel(flags).astype(np.int32), dtype=wp.int32, device=device), stride,
+                wp.array(np.zeros(n, np.int32) if vertex_mesh is None else vertex_mesh, dtype=wp.int32, device=device),
+                mesh_count, wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
+        outputs=[out], device=device,
+    )
+    return out.numpy()
+
+
 def test_skin_lbs_kernel(device):
     """Verify LBS (zero weights skipped, no renormalisation) against the reference."""
     rng = np.random.default_rng(3)
@@ -212,26 +251,19 @@ def test_skin_lbs_kernel(device):
     frames, slots = 2, joints + 1
     skinning = np.stack([_random_affine(rng, slots, scale=True) for _ in range(frames)])
     output = _random_affine(rng, frames)
-    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        skin_lbs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device),
-                wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
-                wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
-        outputs=[out], device=device,
-    )
+    out = _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output)
     for f in range(frames):
         expected = linear_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), skinning[f], output[f])
-        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+        np.testing.assert_allclose(out[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     single = wp.empty(n, dtype=wp.vec3, device=device)
     wp.launch(make_skin_lbs_kernel(False), dim=n,
               inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
                       wp.array(jw, dtype=float, device=device),
                       wp.array(column_matrices(skinning.reshape(-1, 4, 4)), dtype=wp.mat44, device=device), slots,
+                      wp.zeros(n, dtype=wp.int32, device=device), 1,
                       wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(output[0])],
               outputs=[single], device=device)
-    np.testing.assert_array_equal(single.numpy(), out.numpy()[:n])  # the one-frame form: frame 0's bits
+    np.testing.assert_array_equal(single.numpy(), out[:n])  # the one-frame form: frame 0's bits
 
 
 @pytest.mark.parametrize("with_scale", [False, True])
@@ -252,22 +284,11 @@ def test_skin_dqs_kernel(device, with_scale):
         real[::2] *= -1.0  # signs are arbitrary; the kernel must align them to the pivot
         dual[::2] *= -1.0
     output = _random_affine(rng, frames)
-    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        skin_dqs_kernel, dim=(frames, n),
-        inputs=[0, wp.array(rest, dtype=wp.vec3, device=device), wp.array(ji, dtype=wp.int32, device=device),
-                wp.array(jw, dtype=float, device=device),
-                wp.array(np.concatenate([p[0] for p in poses]), dtype=wp.quat, device=device),
-                wp.array(np.concatenate([p[1] for p in poses]), dtype=wp.quat, device=device),
-                wp.array(np.concatenate([p[2] for p in poses]).astype(np.float32), dtype=wp.mat33, device=device),
-                wp.array([int(p[3]) for p in poses], dtype=wp.int32, device=device), joints,
-                wp.array(column_matrices(output), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
-        outputs=[out], device=device,
-    )
+    out = _launch_skin_dqs(device, rest, ji, jw, poses, [int(p[3]) for p in poses], joints, output)
     for f, (real, dual, stretch, has_stretch) in enumerate(poses):
         expected = dual_quaternion_blend(rest.astype(np.float32).astype(float), ji, jw.astype(float), real, dual, stretch,
                                          has_stretch, output[f])
-        np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+        np.testing.assert_allclose(out[f * n:(f + 1) * n], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
 
 
 def test_dqs_of_rigid_joint_is_rigid(device):
@@ -286,6 +307,7 @@ def test_dqs_of_rigid_joint_is_rigid(device):
                 wp.array(jw, dtype=float, device=device), wp.array(real, dtype=wp.quat, device=device),
                 wp.array(dual, dtype=wp.quat, device=device), wp.array(stretch.astype(np.float32), dtype=wp.mat33, device=device),
                 wp.array([int(has_stretch)], dtype=wp.int32, device=device), 2,
+                wp.zeros(20, dtype=wp.int32, device=device), 1,
                 wp.array(column_matrices(np.eye(4)[None]), dtype=wp.mat44, device=device), warp_mat44(np.eye(4))],
         outputs=[out], device=device,
     )
@@ -391,7 +413,9 @@ def test_compute_extent_part_kernel(device, count, part):
     low = wp.empty(3 * parts, dtype=wp.vec3, device=device)
     high = wp.empty(3 * parts, dtype=wp.vec3, device=device)
     wp.launch(compute_extent_part_kernel, dim=(3, parts),
-              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count, part], outputs=[low, high],
+              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count,
+                      wp.array(np.append(np.arange(0, count, part), count).astype(np.int32), dtype=wp.int32, device=device)],
+              outputs=[low, high],
               device=device)
     for f in range(3):
         for k in range(parts):
@@ -514,22 +538,26 @@ def test_pose_joint_rotations_block_equals_frame_by_frame(device, split_twist):
         np.testing.assert_array_equal(a.numpy(), b.numpy())
 
 
+@pytest.mark.parametrize("layout", ["frames", "meshes"])
 @pytest.mark.parametrize("scale", [False, True])
-def test_pose_dual_quaternion_kernel(device, scale):
-    """Verify per-joint dual quaternions, stretch and the stretch flag against the SciPy reference."""
+def test_pose_dual_quaternion_kernel(device, scale, layout):
+    """Verify per-joint dual quaternions, stretch and the stretch flag against the SciPy reference: the
+    pose, then the bind pose (no stretch), as 2 frames of one mesh or as one frame of a two-mesh group
+    (mesh 1's joints after mesh 0's): one flag per frame and mesh either way."""
     rng = np.random.default_rng(30 + scale)
     skel, _, pose = branching_pose_case(rng, scale)
     real_ref, dual_ref, stretch_ref, any_ref = joint_dual_quaternions(skinning_matrices(skel.joint_bind, pose))
     n = skel.joint_count
-    # A block of 2 frames: the pose, then the bind pose (no stretch: the flag is per frame).
+    frames, meshes = (2, 1) if layout == "frames" else (1, 2)
     real = wp.empty(2 * n, dtype=wp.quat, device=device)
     dual = wp.empty(2 * n, dtype=wp.quat, device=device)
     stretch = wp.empty(2 * n, dtype=wp.mat33, device=device)
     flag = wp.zeros(2, dtype=wp.int32, device=device)
     wp.launch(
-        pose_dual_quaternion_kernel, dim=(2, n),
+        pose_dual_quaternion_kernel, dim=(frames, meshes * n),
         inputs=[wp.array(column_matrices(np.concatenate([pose, skel.joint_bind])), dtype=wp.mat44, device=device),
-                wp.array(column_matrices(skel.joint_bind_inverse), dtype=wp.mat44, device=device), 1e-6],
+                wp.array(column_matrices(np.concatenate([skel.joint_bind_inverse] * meshes)), dtype=wp.mat44, device=device),
+                wp.array(np.repeat(np.arange(meshes, dtype=np.int32), n), dtype=wp.int32, device=device), meshes, 1e-6],
         outputs=[real, dual, stretch, flag], device=device,
     )
     sign = np.where(np.sum(real.numpy()[:n] * real_ref, axis=1) < 0, -1.0, 1.0)[:, None]
@@ -541,3 +569,104 @@ def test_pose_dual_quaternion_kernel(device, scale):
     np.testing.assert_allclose(np.abs(real.numpy()[n:]), np.tile([0, 0, 0, 1.0], (n, 1)), rtol=EXACT, atol=KERNEL_ATOL)
     np.testing.assert_allclose(dual.numpy()[n:], 0.0, rtol=EXACT, atol=KERNEL_ATOL)
     assert flag.numpy()[1] == 0
+
+
+# -- groups of meshes (issue 14, item 3): several meshes' vertices and joints one after another ----------
+
+GROUP_SIZES = (150, 250)
+"""Vertices of the two meshes of a group in the tests below (uneven, so the ranges are not symmetric)."""
+
+
+def _group_vertex_mesh() -> np.ndarray:
+    """The mesh of each vertex of a two-mesh group, (n,) int32."""
+    return np.repeat(np.arange(len(GROUP_SIZES), dtype=np.int32), GROUP_SIZES)
+
+
+def test_skin_lbs_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device):
+    """Verify LBS over a two-mesh group (mesh 1's joints after mesh 0's in each frame's rows) equals the
+    reference per mesh, each mesh through its own output transform at each frame of a 2-frame block."""
+    rng = np.random.default_rng(40)
+    n, joints, k, frames = sum(GROUP_SIZES), (5, 4), 3, 2
+    vertex_mesh = _group_vertex_mesh()
+    first_joint = np.array([0, joints[0]])[vertex_mesh]
+    ji = (rng.integers(0, np.array(joints)[vertex_mesh][:, None], (n, k)) + first_joint[:, None]).astype(np.int32)
+    jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
+    rest = rng.normal(size=(n, 3))
+    slots = sum(joints) + 1
+    skinning = np.stack([_random_affine(rng, slots, scale=True) for _ in range(frames)])
+    output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)  # frame f, mesh m
+    out = _launch_skin_lbs(device, rest, ji, jw, skinning, slots, output.reshape(-1, 4, 4), vertex_mesh, 2)
+    for f in range(frames):
+        for m in range(2):
+            rows = vertex_mesh == m
+            expected = linear_blend(rest[rows].astype(np.float32).astype(float), ji[rows], jw[rows].astype(float),
+                                    skinning[f], output[f, m])
+            np.testing.assert_allclose(out[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_skin_dqs_kernel_takes_each_mesh_of_a_group_its_own_stretch_flag(device):
+    """Verify DQS over a two-mesh group equals the reference per mesh with the stretch flag of its own
+    (frame, mesh) entry: frame 0 stretches mesh 0 only, frame 1 mesh 1 only."""
+    rng = np.random.default_rng(41)
+    n, joints, k, frames = sum(GROUP_SIZES), 6, 3, 2
+    vertex_mesh = _group_vertex_mesh()
+    ji = (rng.integers(0, joints, (n, k)) + np.where(vertex_mesh == 1, joints, 0)[:, None]).astype(np.int32)
+    jw = rng.uniform(0, 1, (n, k)).astype(np.float32)
+    jw /= jw.sum(1, keepdims=True)
+    rest = rng.normal(size=(n, 3))
+    poses = [joint_dual_quaternions(_random_affine(rng, 2 * joints, scale=True)) for _ in range(frames)]
+    flags = np.array([[1, 0], [0, 1]], np.int32)  # (frame, mesh)
+    output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
+    out = _launch_skin_dqs(device, rest, ji, jw, poses, flags, 2 * joints, output.reshape(-1, 4, 4), vertex_mesh, 2)
+    for f, (real, dual, stretch, _) in enumerate(poses):
+        for m in range(2):
+            rows = vertex_mesh == m
+            expected = dual_quaternion_blend(rest[rows].astype(np.float32).astype(float), ji[rows], jw[rows].astype(float),
+                                             real, dual, stretch, bool(flags[f, m]), output[f, m])
+            np.testing.assert_allclose(out[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+@pytest.mark.parametrize("general", [False, True], ids=["rigid", "general"])
+def test_deform_attachment_kernel_moves_each_mesh_of_a_group_by_its_own_transform(device, general):
+    """Verify the attachment kernel over a two-mesh group (its bones and joints as one record) is the
+    rigid reference per mesh, each mesh through its own output transform at each frame of a 2-frame block."""
+    rng = np.random.default_rng(42)
+    frames, n = 2, sum(GROUP_SIZES)
+    data, inputs = _rigid_attachment_inputs(rng, n, 6, device, frames=frames)
+    vertex_mesh = _group_vertex_mesh()
+    output = _random_affine(rng, frames * 2).reshape(frames, 2, 4, 4)
+    out = wp.empty(frames * n, dtype=wp.vec3, device=device)
+    # The grouped forms of RIGID_KERNEL and GENERAL_KERNEL.
+    kernel = make_deform_attachment_kernel(0, 0, general, True, True, general, general, general, True, True)
+    wp.launch(kernel, dim=(frames, n),
+              inputs=[0, *inputs[:-2], wp.array(vertex_mesh, dtype=wp.int32, device=device), 2,
+                      wp.array(column_matrices(output.reshape(-1, 4, 4)), dtype=wp.mat44, device=device),
+                      warp_mat44(np.eye(4))], outputs=[out], device=device)
+    for f in range(frames):
+        for m in range(2):
+            rows = vertex_mesh == m
+            expected = attachment_deform(data["vertex_bone"][rows], data["vertex_t"][rows], data["vertex_offset"][rows],
+                                         data["head"][f].astype(np.float32).astype(float),
+                                         data["tail"][f].astype(np.float32).astype(float), data["rotation"][f],
+                                         output[f, m])
+            np.testing.assert_allclose(out.numpy()[f * n:(f + 1) * n][rows], expected, rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+
+
+def test_compute_extent_part_kernel_stops_parts_at_mesh_boundaries(device):
+    """Verify parts of uneven lengths (each mesh's parts from its own first point: 7 points, 4096 + 3, a
+    single point) hold NumPy's bounds of exactly their points, per frame of a 2-frame block."""
+    rng = np.random.default_rng(44)
+    part_start = np.array([0, 7, 4103, 4106, 4107], np.int32)
+    count = int(part_start[-1])
+    points = (rng.normal(size=(2, count, 3)) * 10).astype(np.float32)
+    parts = len(part_start) - 1
+    low = wp.empty(2 * parts, dtype=wp.vec3, device=device)
+    high = wp.empty(2 * parts, dtype=wp.vec3, device=device)
+    wp.launch(compute_extent_part_kernel, dim=(2, parts),
+              inputs=[0, wp.array(points.reshape(-1, 3), dtype=wp.vec3, device=device), count,
+                      wp.array(part_start, dtype=wp.int32, device=device)], outputs=[low, high], device=device)
+    for f in range(2):
+        for k in range(parts):
+            chunk = points[f, part_start[k]:part_start[k + 1]]
+            np.testing.assert_array_equal(low.numpy()[f * parts + k], chunk.min(0))
+            np.testing.assert_array_equal(high.numpy()[f * parts + k], chunk.max(0))

@@ -3,11 +3,15 @@
 The bones and the binding it reads are the shared records of ``kernels/records.py`` (``DeviceBones``,
 ``VertexBinding``). It reads rest data in skeleton space and writes points in the mesh's own space through
 the frame's ``frame_output_transform`` (skeleton space -> mesh space, column-vector mat44). For a block of
-frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see the factory's ``block``): the posed joint arrays of ``AttachmentJoints`` and
-the posed bone ends of ``DeviceBones`` hold frame f's joints (bones) from entry f * joint_count
-(f * bone_count), ``vertex_out`` its points from f * vertex_count. ``first_vertex`` offsets the vertex index
-so that a CPU launch can be split over several threads on disjoint vertex ranges. The rotation kernel
-(surface edits' frames) reads frame 0, the frame of a one-frame ``deform``.
+frames it is a 2-D launch over (frames, vertices) (one frame: a 1-D launch, see the factory's ``block``):
+the posed joint arrays of ``AttachmentJoints`` and the posed bone ends of ``DeviceBones`` hold frame f's
+joints (bones) from entry f * joint_count (f * bone_count), ``vertex_out`` its points from
+f * vertex_count. The vertices, joints and bones may be several meshes' one after another (a bake's group
+of meshes, ``warpdeform.deform``; the indices between them already offset; the factory's ``grouped``
+form): vertex i then moves by its mesh's transform, ``frame_output_transform[f * mesh_count +
+vertex_mesh[i]]``. ``first_vertex`` offsets the vertex index so that a CPU launch can be split over several
+threads on disjoint vertex ranges. The rotation kernel (surface edits' frames) reads frame 0, the frame of
+a one-frame ``deform``.
 
 Attachment deformation of a vertex on bone b = (p -> c) with parameter t and scale vector s:
 
@@ -77,10 +81,12 @@ def bone_scale(
 @functools.cache
 def make_deform_attachment_kernel(
     smoothing: int, smooth_profile: int, split_twist: bool, length_adjust: bool, crease: bool,
-    concave_clamp: bool, scaled: bool, bulged: bool, block: bool = True,
+    concave_clamp: bool, scaled: bool, bulged: bool, block: bool = True, grouped: bool = False,
 ):
     """The attachment kernel specialised at code-generation time for a set of options, for a block of
-    frames (``block``: a 2-D launch over (frames, vertices)) or one frame (frame 0, a 1-D launch).
+    frames (``block``: a 2-D launch over (frames, vertices)) or one frame (frame 0, a 1-D launch);
+    ``grouped`` (block form only): the vertices of a group of meshes, each moved by its own mesh's
+    transform (one mesh's kernel ignores ``vertex_mesh`` and ``mesh_count``).
 
     Branches for options that are off compile away; the runtime ``options`` struct still carries the
     crease width and squash. Cached, so each combination is built (and compiled) once.
@@ -93,16 +99,23 @@ def make_deform_attachment_kernel(
         bones: DeviceBones,
         joints: AttachmentJoints,
         options: AttachmentOptions,
+        vertex_mesh: wp.array[wp.int32],
+        mesh_count: int,
         frame_output_transform: wp.array[wp.mat44],
         output_transform: wp.mat44,
         # outputs
         vertex_out: wp.array[wp.vec3],
     ):
         # One frame: the output transform is a launch parameter (a per-vertex read of an array that the
-        # output might alias cost the rigid kernel 10-15 % on the CPU).
+        # output might alias cost the rigid kernel 10-15 % on the CPU). A group: the transform of frame f
+        # of the vertex's mesh (see the module's docstring); one mesh reads no per-vertex mesh, so its
+        # kernel is the one it was before groups (bench/RESULTS.md, issue 14 item 3).
         if wp.static(block):
             f, vertex = wp.tid()
-            to_mesh = frame_output_transform[f]
+            if wp.static(grouped):
+                to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[first_vertex + vertex]]
+            else:
+                to_mesh = frame_output_transform[f]
         else:
             vertex = wp.tid()
             f = 0

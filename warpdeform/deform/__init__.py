@@ -1,12 +1,13 @@
 """Deformation per frame: the attachment, linear-blend and dual-quaternion deformers, and the normals and
-extents of deformed frames. Imports ``binding`` (to bind a mesh that has no binding), ``rig``, ``device``,
+extents of deformed frames, each of one mesh or of a group of meshes concatenated (``MeshRanges``; which
+meshes a bake groups: ``group_key``). Imports ``binding`` (to bind a mesh that has no binding), ``rig``, ``device``,
 ``types``, ``errors`` and ``warpdeform.kernels.deform`` / ``warpdeform.kernels.rig``.
 """
 
-from .attach import AttachmentDeformer, bone_influence_fractions, resolve_influence
-from .base import IDENTITY, Deformer, JointPoseInputs
-from .factory import make_deformer, mesh_binding
-from .geometry import MeshGeometry, normal_groups
+from .attach import AttachmentDeformer, GroupBinding, bone_influence_fractions, resolve_influence
+from .base import IDENTITY, Deformer, JointPoseInputs, MeshRanges
+from .factory import group_key, make_deformer, mesh_binding
+from .geometry import MeshGeometry, geometry_key, normal_groups
 from .skinning import DualQuaternionDeformer, LinearBlendDeformer
 
 __all__ = [
@@ -14,10 +15,14 @@ __all__ = [
     "AttachmentDeformer",
     "Deformer",
     "DualQuaternionDeformer",
+    "GroupBinding",
     "JointPoseInputs",
     "LinearBlendDeformer",
     "MeshGeometry",
+    "MeshRanges",
     "bone_influence_fractions",
+    "geometry_key",
+    "group_key",
     "make_deformer",
     "mesh_binding",
     "normal_groups",
