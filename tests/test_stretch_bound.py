@@ -115,3 +115,15 @@ def test_floor_never_exceeds_a_deformation_meeting_the_tolerances():
                 assert motion.worst_stretch >= motion.stretch_floor
                 checked += 1
     assert checked >= 6
+
+
+def test_malformed_groups_are_refused():
+    """Verify a clear error for displacements that do not match their vertices, an out-of-range vertex and
+    a vertex in two groups."""
+    points, triangles = _grid(4, 3)
+    with pytest.raises(ValueError, match="group 1: 2 vertices but displacements of shape"):
+        stretch_lower_bound(points, triangles, [([0], np.zeros((1, 3))), ([5, 6], np.zeros((3, 3)))], 0.0)
+    with pytest.raises(ValueError, match=r"vertex ids must lie in \[0, 12\)"):
+        stretch_lower_bound(points, triangles, [([0, 12], np.zeros((2, 3)))], 0.0)
+    with pytest.raises(ValueError, match="vertex 3 is already in group 0"):
+        stretch_lower_bound(points, triangles, [([2, 3], np.zeros((2, 3))), ([3], np.zeros((1, 3)))], 0.0)

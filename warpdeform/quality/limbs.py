@@ -218,6 +218,10 @@ def stretch_lower_bound(points, triangles, groups, tolerance: float) -> StretchB
         groups: sequence of ``(vertex_ids (k,) int, target_displacement (k, 3))``; vertices of one group are
             compared only with the other groups' vertices.
         tolerance: how far each constrained vertex may miss its target (length).
+
+    Raises:
+        ValueError: a group's displacements do not match its vertices, a vertex id is out of range, or a
+            vertex is in two groups.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
@@ -230,8 +234,17 @@ def stretch_lower_bound(points, triangles, groups, tolerance: float) -> StretchB
     graph = coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
                        shape=(n, n)).tocsr()
     target = np.full((n, 3), np.nan)
-    for ids, displacement in groups:
-        target[np.asarray(ids, np.int64)] = np.asarray(displacement, np.float64)
+    owner = np.full(n, -1)
+    for g, (ids, displacement) in enumerate(groups):
+        ids, displacement = np.asarray(ids, np.int64).reshape(-1), np.asarray(displacement, np.float64)
+        if displacement.shape != (len(ids), 3):
+            raise ValueError(f"group {g}: {len(ids)} vertices but displacements of shape {displacement.shape}")
+        if len(ids) and (ids.min() < 0 or ids.max() >= n):
+            raise ValueError(f"group {g}: vertex ids must lie in [0, {n}), got {ids.min()}..{ids.max()}")
+        if np.any(owner[ids] >= 0):
+            raise ValueError(f"group {g}: vertex {int(ids[owner[ids] >= 0][0])} is already in group {int(owner[ids][owner[ids] >= 0][0])}")
+        owner[ids] = g
+        target[ids] = displacement
     best = StretchBound(1.0, 0.0, -1, -1, 0.0)
     for g, (sources, _) in enumerate(groups):
         sources = np.asarray(sources, np.int64)
