@@ -135,28 +135,22 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
     roots = limb_roots(rig)
     skinning, moved = _moved_limbs(skeleton, roots, pose)
 
-    margin, labelled = _moved_margin(rig, binding, deformer.joint_influence, [roots[k] for k in moved])
-    floor = stretch_lower_bound(rest, rig.triangles, _motion_groups(rig, rest, roots, skinning, moved, margin, labelled),
-                                tolerance * height)
-    displacement = np.linalg.norm(posed - rest, axis=1)
-    still = labelled & ~np.isin(limb, moved) & ~margin
-    other = displacement[still]
-    behind = np.zeros(0)
-    homogeneous = np.concatenate([rest, np.ones((len(rest), 1))], axis=1)
-    for k in moved:
-        members = (limb == k) & ~margin
-        rigid = homogeneous[members] @ skinning[roots[k]]
-        behind = np.concatenate([behind, np.linalg.norm(posed[members] - rigid[:, :3], axis=1)])
+    truth, labelled = _truth_binding(rig, binding, deformer.joint_influence)
+    margin = smoothing_zone_mask(truth, [roots[k] for k in moved]) & labelled
+    groups = _motion_groups(rig, rest, roots, skinning, moved, margin, labelled)
+    floor = stretch_lower_bound(rest, rig.triangles, groups, tolerance * height)
+    displacement = posed - rest
+    still, _ = groups[0]
+    other = np.linalg.norm(displacement[still], axis=1)
+    behind = np.concatenate([np.zeros(0)] + [np.linalg.norm(displacement[ids] - target, axis=1) for ids, target in groups[1:]])
 
-    tris = np.asarray(rig.triangles, np.int64)
-    edges = np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
+    edges = _mesh_edges(rig.triangles)
     rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
     posed_length = np.linalg.norm(posed[edges[:, 0]] - posed[edges[:, 1]], axis=1)
     keep = rest_length > 0
     stretch = float((posed_length[keep] / rest_length[keep]).max()) if keep.any() else 1.0
 
-    every_root, _ = _moved_margin(rig, binding, deformer.joint_influence,
-                                  [r for r in roots if r >= 0 and skeleton.joint_parent[r] >= 0])
+    every_root = smoothing_zone_mask(truth, [r for r in roots if r >= 0 and skeleton.joint_parent[r] >= 0])
     outside = labelled & ~every_root
     bound_limb = np.asarray(rig.joint_limb)[binding.bones.bone_joint[binding.vertex_bone]]
     misbound = float((bound_limb[outside] != limb[outside]).sum() / max(int(outside.sum()), 1))
@@ -176,13 +170,19 @@ def _moved_limbs(skeleton: Skeleton, roots: np.ndarray, pose: np.ndarray) -> tup
     return skinning, moved
 
 
-def _moved_margin(rig, binding: AttachmentBinding, joint_influence: np.ndarray, joints) -> tuple[np.ndarray, np.ndarray]:
-    """(margin, labelled), both (n,) bool: the blend margins of ``joints`` on the labelled vertices attached
-    where they belong (see the module's docstring), and which vertices are labelled."""
+def _mesh_edges(triangles) -> np.ndarray:
+    """The unique edges (e, 2) int64 (smaller index first) of a triangle mesh."""
+    tris = np.asarray(triangles, np.int64)
+    return np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
+
+
+def _truth_binding(rig, binding: AttachmentBinding, joint_influence: np.ndarray) -> tuple[AttachmentBinding, np.ndarray]:
+    """``binding`` with each labelled vertex attached where it belongs (:func:`limb_bones`; see the
+    module's docstring), whose smoothing zones are the blend margins, and which vertices are labelled
+    ((n,) bool)."""
     bone, t = limb_bones(rig, binding.bones)
     truth = replace(binding, vertex_bone=np.maximum(bone, 0), vertex_t=t, joint_influence=joint_influence)
-    labelled = bone >= 0
-    return smoothing_zone_mask(truth, joints) & labelled, labelled
+    return truth, bone >= 0
 
 
 @dataclass
@@ -227,8 +227,7 @@ def stretch_lower_bound(points, triangles, groups, tolerance: float) -> StretchB
     from scipy.sparse.csgraph import dijkstra
 
     points = np.asarray(points, np.float64)
-    tris = np.asarray(triangles, np.int64)
-    edges = np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
+    edges = _mesh_edges(triangles)
     length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
     n = len(points)
     graph = coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
@@ -283,7 +282,8 @@ def limb_stretch_bound(rig, binding: AttachmentBinding, pose: np.ndarray, *, hei
     influence = resolve_influence(skeleton, binding, (settings or AttachmentSettings()).influence)
     roots = limb_roots(rig)
     skinning, moved = _moved_limbs(skeleton, roots, pose)
-    margin, labelled = _moved_margin(rig, binding, influence, [roots[k] for k in moved])
+    truth, labelled = _truth_binding(rig, binding, influence)
+    margin = smoothing_zone_mask(truth, [roots[k] for k in moved]) & labelled
     groups = _motion_groups(rig, rest, roots, skinning, moved, margin, labelled)
     return stretch_lower_bound(rest, rig.triangles, groups, tolerance * height)
 
