@@ -266,19 +266,7 @@ def measure(rig, binding, pose, blend):
     deformer.deform(pose)
     posed = deformer.download().astype(np.float64)
     rotation = quat_matrices(deformer.vertex_rotations().numpy().astype(np.float64))
-    blended = blend(posed, rotation, pose)
-
-    class Blended(AttachmentDeformer):  # limb_motion deforms through this class: hand it the blended points
-        def download(self):
-            return blended.astype(np.float32)
-
-    import warpdeform.deform as deform_module
-    original = deform_module.AttachmentDeformer
-    deform_module.AttachmentDeformer = Blended
-    try:
-        return limb_motion(rig, binding, pose)
-    finally:
-        deform_module.AttachmentDeformer = original
+    return limb_motion(rig, binding, pose, posed=blend(posed, rotation, pose))
 
 
 def main(argv=None) -> None:

@@ -127,3 +127,26 @@ def test_malformed_groups_are_refused():
         stretch_lower_bound(points, triangles, [([0, 12], np.zeros((2, 3)))], 0.0)
     with pytest.raises(ValueError, match="vertex 3 is already in group 0"):
         stretch_lower_bound(points, triangles, [([2, 3], np.zeros((2, 3))), ([3], np.zeros((1, 3)))], 0.0)
+
+
+def test_limb_motion_measures_given_points():
+    """Verify limb_motion of the attachment deformer's own points, handed in, equals its own measurement,
+    and that moving one still torso vertex by 1 % of the height is counted."""
+    from warpdeform.deform import AttachmentDeformer
+
+    rig = random_body(0, 0.08)
+    skeleton = rig.skeleton()
+    binding = bind(rig.points, rig.triangles, skeleton, driving_joints=rig.driving_joints("bone"), device="cpu")
+    pose = limb_pose(skeleton, {rig.joint("hipL"): ([1, 0, 0], np.radians(-60))})
+    own = limb_motion(rig, binding, pose)
+    deformer = AttachmentDeformer(skeleton, binding, device="cpu")
+    deformer.deform(pose)
+    posed = deformer.download().astype(np.float64)
+    given = limb_motion(rig, binding, pose, posed=posed)
+    assert (given.other_moved_count, given.left_behind_count, given.worst_stretch, given.stretch_floor) == (
+        own.other_moved_count, own.left_behind_count, own.worst_stretch, own.stretch_floor)
+    still = np.nonzero(~own.margin & (np.asarray(rig.vertex_limb) == 0))[0][0]
+    posed[still, 0] += 0.01 * given.height
+    assert limb_motion(rig, binding, pose, posed=posed).other_moved_count == own.other_moved_count + 1
+    with pytest.raises(ValueError, match="posed: expected"):
+        limb_motion(rig, binding, pose, posed=posed[:-1])

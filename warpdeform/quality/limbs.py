@@ -107,9 +107,10 @@ def limb_pose(skeleton: Skeleton, rotations: dict) -> np.ndarray:
 
 
 def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: float | None = None,
-                tolerance: float = 1e-3, settings=None, device="cpu") -> LimbMotion:
+                tolerance: float = 1e-3, settings=None, device="cpu", posed: np.ndarray | None = None) -> LimbMotion:
     """Deform ``rig`` with ``binding`` at ``pose`` (:class:`warpdeform.deform.AttachmentDeformer`) and
-    measure what moved against the rig's limb labels.
+    measure what moved against the rig's limb labels (or measure ``posed``, points some other deformer
+    gave at that pose).
 
     Args:
         rig: a :class:`warpdeform.rigs.LabelledRig` (its skeleton must be the one ``binding`` was bound to).
@@ -120,14 +121,24 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
         tolerance: the displacement the counts count, relative to the height (the issue's 1e-3).
         settings: optional :class:`warpdeform.types.AttachmentSettings`.
         device: Warp device of the deformer.
+        posed: optional (n, 3) points to measure instead of the attachment deformer's (the margins still
+            use the influence lengths ``settings`` gives that deformer).
     """
     from warpdeform.deform import AttachmentDeformer
+    from warpdeform.deform.attach import resolve_influence
 
     skeleton = rig.skeleton()
     pose = np.asarray(pose, np.float64)
-    deformer = AttachmentDeformer(skeleton, binding, settings=settings, device=device)
-    deformer.deform(pose)
-    posed = deformer.download().astype(np.float64)
+    if posed is None:
+        deformer = AttachmentDeformer(skeleton, binding, settings=settings, device=device)
+        deformer.deform(pose)
+        posed = deformer.download()
+        influence = deformer.joint_influence
+    else:
+        influence = resolve_influence(skeleton, binding, (settings or AttachmentSettings()).influence)
+    posed = np.asarray(posed, np.float64)
+    if posed.shape != (len(rig.points), 3):
+        raise ValueError(f"posed: expected ({len(rig.points)}, 3) points, got {posed.shape}")
     rest = np.asarray(rig.points, np.float64)
     if height is None:
         height = float(getattr(rig, "height", 0.0) or np.ptp(rest[:, 1]))
@@ -135,7 +146,7 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
     roots = limb_roots(rig)
     skinning, moved = _moved_limbs(skeleton, roots, pose)
 
-    truth, labelled = _truth_binding(rig, binding, deformer.joint_influence)
+    truth, labelled = _truth_binding(rig, binding, influence)
     margin = smoothing_zone_mask(truth, [roots[k] for k in moved]) & labelled
     groups = _motion_groups(rig, rest, roots, skinning, moved, margin, labelled)
     floor = stretch_lower_bound(rest, rig.triangles, groups, tolerance * height)
