@@ -15,7 +15,12 @@ past ``--threshold``. Variants:
 - ``harmonic``: per joint, the jump of each seam its probe opens (shared among the joints that open it by
   their rotation this frame) is spread harmonically (uniform Laplacian, SciPy's sparse LU) over that
   joint's smoothing zone, zero at the zone's edge;
-- ``harmonic-wide``: the same with the zone widened by the probe's jump around the seam.
+- ``harmonic-wide``: the same with the zone widened by the probe's jump around the seam;
+- ``gradient``: a gradient-domain correction (no probe). Every edge between two bones is a seam whose
+  target vector is its rest vector turned by the mean of its two vertices' rotations; the vertices in
+  the smoothing zones of the joints that turn this frame are solved so that every edge keeps the
+  deformed vector it has (seam edges: the target) in least squares (edge weights 1 / rest length), the
+  rest of the mesh held where the deformation put it. One sparse factorisation per set of turning joints.
 
 Prints, per body and pose, the worst edge stretch before and after and the counts of limb_motion (other
 limbs' vertices moving, moved limb's vertices left behind, beyond 1e-3 of the height).
@@ -45,7 +50,7 @@ from warpdeform.device import init_warp
 from warpdeform.quality import limb_motion, limb_pose, smoothing_zone_mask
 from warpdeform.rigs import random_body
 
-VARIANTS = ("nearest-zone", "nearest-both", "lbs-diffused", "harmonic", "harmonic-wide")
+VARIANTS = ("nearest-zone", "nearest-both", "lbs-diffused", "harmonic", "harmonic-wide", "gradient")
 PROBE_ANGLE = np.radians(60.0)
 
 
@@ -248,10 +253,50 @@ def harmonic_blend(rig, binding, edges, probe, influence, threshold, widen):
     return apply
 
 
+def gradient_blend(rig, binding, edges, influence):
+    rest = np.asarray(rig.points, np.float64)
+    n = len(rest)
+    skeleton = rig.skeleton()
+    rest_vector = rest[edges[:, 0]] - rest[edges[:, 1]]
+    weight = 1.0 / np.maximum(np.linalg.norm(rest_vector, axis=1), 1e-9)
+    seam = binding.vertex_bone[edges[:, 0]] != binding.vertex_bone[edges[:, 1]]
+    with_influence = replace(binding, joint_influence=influence)
+    zones = {j: smoothing_zone_mask(with_influence, [j]) for j in range(skeleton.joint_count) if skeleton.joint_parent[j] >= 0}
+    adjacency = graph(rest, edges, weight)
+    laplacian = (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
+    solvers = {}
+
+    def apply(posed, rotation, pose):
+        angle = joint_angles(skeleton, pose)
+        turning = tuple(j for j in zones if angle[j] > 1e-6)
+        if turning not in solvers:
+            free = np.zeros(n, bool)
+            for j in turning:
+                free |= zones[j]
+            members = np.nonzero(free)[0]
+            solvers[turning] = (members, spla.factorized(laplacian[members][:, members].tocsc()) if len(members) else None)
+        members, solve = solvers[turning]
+        if solve is None:
+            return posed
+        # Least squares over the free vertices of sum w |x_i - x_j - g_ij|^2 with g the deformed edge
+        # (seams: the target) is the deformation plus L_FF^-1 of the seams' mismatches.
+        target = np.einsum("nij,nj->ni", 0.5 * (rotation[edges[:, 0]] + rotation[edges[:, 1]]), rest_vector)
+        mismatch = np.where(seam[:, None], target - (posed[edges[:, 0]] - posed[edges[:, 1]]), 0.0) * weight[:, None]
+        divergence = np.zeros((n, 3))
+        np.add.at(divergence, edges[:, 0], mismatch)
+        np.add.at(divergence, edges[:, 1], -mismatch)
+        out = posed.copy()
+        out[members] += np.stack([solve(divergence[members, a]) for a in range(3)], axis=1)
+        return out
+    return apply
+
+
 def make_blend(variant, rig, binding, edges, probe, influence):
     """The blend of ``variant`` (one of :data:`VARIANTS`): a function (posed, rotations, pose) -> points."""
     if variant.startswith("nearest"):
         return nearest_blend(rig, binding, edges, probe, influence, 2.0, both_sides=variant == "nearest-both")
+    if variant == "gradient":
+        return gradient_blend(rig, binding, edges, influence)
     if variant == "lbs-diffused":
         return diffused_lbs_blend(rig, binding, edges, probe, 2.0)
     return harmonic_blend(rig, binding, edges, probe, influence, 1.5, widen=variant == "harmonic-wide")
@@ -289,7 +334,7 @@ def main(argv=None) -> None:
         binding = bind(rig.points, rig.triangles, skeleton, driving_joints=rig.driving_joints("bone"), device="cpu")
         influence = AttachmentDeformer(skeleton, binding, device="cpu").joint_influence
         edges = mesh_edges(rig.triangles)
-        probe = Probe(rig, binding, edges)
+        probe = Probe(rig, binding, edges) if any(v != "gradient" for v in variants) else None
         poses = {name: limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in rotations.items()})
                  for name, rotations in POSES.items()}
         for variant in ["none", *variants]:
