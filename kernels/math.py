@@ -145,11 +145,39 @@ def axis_half_angle(q: wp.quat) -> wp.vec4:
 
 
 @wp.func
+def sin_cos(x: float) -> wp.vec2:
+    """(sin x, cos x) in float32, inline and branch-free, for the per-vertex rotations.
+
+    The C library's ``sinf``/``cosf`` that ``wp.sin``/``wp.cos`` call on the CPU are opaque calls, about
+    11 ns a pair there (bench/RESULTS.md, issue 14 item 4). Here: Cody-Waite reduction by pi/2 in three
+    parts to r in [-pi/4, pi/4] and Cephes' ``sinf``/``cosf`` minimax polynomials, the quadrant picked
+    by selects. Error <= 2e-7 absolute for |x| <= 1e4 (``tests/test_math_kernels.py``).
+    """
+    k = wp.round(x * 0.63661977236758134)
+    r = ((x - k * 1.5703125) - k * 4.837512969970703125e-4) - k * 7.54978995489188216e-8
+    r2 = r * r
+    s = r + r * r2 * (-1.6666654611e-1 + r2 * (8.3321608736e-3 + r2 * -1.9515295891e-4))
+    c = 1.0 - 0.5 * r2 + r2 * r2 * (4.166664568298827e-2 + r2 * (-1.388731625493765e-3 + r2 * 2.443315711809948e-5))
+    quadrant = int(k) & 3
+    sine = wp.where((quadrant & 1) == 0, s, c)
+    cosine = wp.where((quadrant & 1) == 0, c, s)
+    sine = wp.where(quadrant >= 2, -sine, sine)
+    cosine = wp.where(quadrant == 1 or quadrant == 2, -cosine, cosine)
+    return wp.vec2(sine, cosine)
+
+
+@wp.func
 def quat_from_axis_half(axis_half: wp.vec4, exponent: float) -> wp.quat:
     """The rotation about axis_half's axis by ``exponent`` times its angle (quat_power, precomputed axis)."""
-    half = axis_half[3] * exponent
-    s = wp.sin(half)
-    return wp.quat(axis_half[0] * s, axis_half[1] * s, axis_half[2] * s, wp.cos(half))
+    sc = sin_cos(axis_half[3] * exponent)
+    return wp.quat(axis_half[0] * sc[0], axis_half[1] * sc[0], axis_half[2] * sc[0], sc[1])
+
+
+@wp.func
+def quat_from_axis_angle_fast(axis: wp.vec3, angle: float) -> wp.quat:
+    """``wp.quat_from_axis_angle`` for a unit axis, through :func:`sin_cos`."""
+    sc = sin_cos(0.5 * angle)
+    return wp.quat(axis[0] * sc[0], axis[1] * sc[0], axis[2] * sc[0], sc[1])
 
 
 @wp.func

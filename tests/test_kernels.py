@@ -13,7 +13,7 @@ from reference_deform import (
     vertex_normals,
 )
 from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends, skinning_matrices
-from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL
+from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL, SIN_COS_ATOL
 
 from warpdeform.device import column_matrices, launch_range, warp_mat44
 from warpdeform.kernels.binding.projection import project_closest_bone_kernel
@@ -25,7 +25,7 @@ from warpdeform.kernels.deform.geometry import (
     gather_normal_kernel,
 )
 from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel, skin_dqs_kernel
-from warpdeform.kernels.math import closest_t_on_segment, segment_overshoot
+from warpdeform.kernels.math import closest_t_on_segment, quat_from_axis_angle_fast, segment_overshoot, sin_cos
 from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
     pose_dual_quaternion_kernel,
@@ -66,6 +66,41 @@ def test_segment_funcs_from_python():
     assert segment_overshoot(wp.vec3(3.5, 1.0, 0.0), head, tail) == pytest.approx(1.5)
     assert segment_overshoot(wp.vec3(-0.25, 1.0, 0.0), head, tail) == pytest.approx(0.25)
     assert segment_overshoot(wp.vec3(1.0, 1.0, 0.0), head, tail) == 0.0
+
+
+@wp.kernel(module="unique", enable_backward=False)
+def _sin_cos_kernel(axis: wp.vec3, angle: wp.array[float], sine_cosine: wp.array[wp.vec2], rotation: wp.array[wp.quat]):
+    """A test harness for the math helpers the attach kernels inline (not product code)."""
+    i = wp.tid()
+    sine_cosine[i] = sin_cos(angle[i])
+    rotation[i] = quat_from_axis_angle_fast(axis, angle[i])
+
+
+def test_sin_cos_against_numpy(device):
+    """The inline sine/cosine pair and the axis-angle quaternion built on it, against float64 NumPy over
+    the whole reduction range: every quadrant, exact zeros, and arguments up to 1e4 (twist unwrapping
+    lets the per-vertex twist angle grow past pi)."""
+    rng = np.random.default_rng(3)
+    angle = np.concatenate([
+        np.linspace(-7.0, 7.0, 20001), rng.uniform(-1.0e4, 1.0e4, 20000),
+        np.pi / 4 * np.arange(-16, 17), [0.0, -0.0, 1e-30, -1e-30],
+    ]).astype(np.float32)
+    axis = np.array([0.48, -0.6, 0.64], np.float32)  # unit
+    sine_cosine = wp.empty(len(angle), dtype=wp.vec2, device=device)
+    rotation = wp.empty(len(angle), dtype=wp.quat, device=device)
+    wp.launch(_sin_cos_kernel, dim=len(angle), inputs=[wp.vec3(*axis), wp.array(angle, dtype=float, device=device)],
+              outputs=[sine_cosine, rotation], device=device)
+    x = angle.astype(np.float64)
+    got = sine_cosine.numpy()
+    np.testing.assert_allclose(got[:, 0], np.sin(x), rtol=EXACT, atol=SIN_COS_ATOL)
+    np.testing.assert_allclose(got[:, 1], np.cos(x), rtol=EXACT, atol=SIN_COS_ATOL)
+    # A zero angle gives the identity exactly: the attach kernels rely on it to leave vertices outside
+    # every zone untouched.
+    zero = np.flatnonzero(angle == 0.0)
+    np.testing.assert_array_equal(np.abs(got[zero]), [[0.0, 1.0]] * len(zero))
+    half = x / 2
+    expected = np.column_stack([np.outer(np.sin(half), axis), np.cos(half)])
+    np.testing.assert_allclose(rotation.numpy(), expected, rtol=EXACT, atol=SIN_COS_ATOL)
 
 
 def _project_closest(points, head, tail, candidate, device, tie_tolerance=1e-6):

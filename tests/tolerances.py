@@ -41,6 +41,10 @@ GAP_CUT_EDGES = 2
 # runner-up margin) in float32 against float64, per flag.
 DOUBTFUL_CUT_VERTICES = 2
 
+# kernels/math.py's inline sin_cos against float64 sine and cosine, arguments up to 1e4 in magnitude
+# (its docstring's bound; measured 9.2e-8).
+SIN_COS_ATOL = 2e-7
+
 # Float32 sums of a few order-1 terms against exact values: the unit cube's volume from its 12
 # triangles (FLOAT32_SUM_ATOL), one triangle's volume term (FLOAT32_ROUNDING_ATOL).
 FLOAT32_SUM_ATOL = 1e-6

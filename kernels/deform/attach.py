@@ -32,10 +32,18 @@ import functools
 
 import warp as wp
 
-from warpdeform.kernels.math import quat_from_axis_half, smoothstep01, zone_profile
+from warpdeform.kernels.math import quat_from_axis_angle_fast, quat_from_axis_half, smoothstep01, zone_profile
 from warpdeform.kernels.records import DeviceBones, VertexBinding
 
 wp.set_module_options({"enable_backward": False})
+
+# CPU builds contract a * b + c into one FMA. Warp's code generator gives every operation its own C++
+# statement, so Clang's default contraction (within one expression) never fires; the inline sine and
+# cosine of ``sin_cos`` (Cody-Waite reduction and polynomials) are FMA chains, and with them the
+# twist-split kernel runs about 25 % faster, the default model 10-15 % (bench/RESULTS.md, issue 14 item
+# 4). Results move by rounding only. The global flags are read once, at import.
+_CPU_BASE_FLAGS = wp.config.cpu_compiler_flags
+CPU_FLAGS = {"cpu_compiler_flags": ("-march=native" if _CPU_BASE_FLAGS is None else _CPU_BASE_FLAGS) + " -ffp-contract=fast"}
 
 
 @wp.struct
@@ -92,35 +100,12 @@ def make_deform_attachment_kernel(
     crease width and squash. Cached, so each combination is built (and compiled) once.
     """
 
-    @wp.kernel(module="unique", enable_backward=False)
-    def deform_attachment_kernel(
-        first_vertex: int,
-        binding: VertexBinding,
-        bones: DeviceBones,
-        joints: AttachmentJoints,
-        options: AttachmentOptions,
-        vertex_mesh: wp.array[wp.int32],
-        mesh_count: int,
-        frame_output_transform: wp.array[wp.mat44],
-        output_transform: wp.mat44,
-        # outputs
-        vertex_out: wp.array[wp.vec3],
-    ):
-        # One frame: the output transform is a launch parameter (a per-vertex read of an array that the
-        # output might alias cost the rigid kernel 10-15 % on the CPU). A group: the transform of frame f
-        # of the vertex's mesh (see the module's docstring); one mesh reads no per-vertex mesh, so its
-        # kernel is the one it was before groups (bench/RESULTS.md, issue 14 item 3).
-        if wp.static(block):
-            f, vertex = wp.tid()
-            if wp.static(grouped):
-                to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[first_vertex + vertex]]
-            else:
-                to_mesh = frame_output_transform[f]
-        else:
-            vertex = wp.tid()
-            f = 0
-            to_mesh = output_transform
-        i = first_vertex + vertex
+    @wp.func
+    def deform_vertex(
+        f: int, i: int, binding: VertexBinding, bones: DeviceBones, joints: AttachmentJoints,
+        options: AttachmentOptions, to_mesh: wp.mat44,
+    ) -> wp.vec3:
+        """Vertex i's point in frame f, in mesh space (``to_mesh``: skeleton -> mesh)."""
         jr = f * joints.joint_parent_bone.shape[0]  # this frame's first joint and bone entries
         br = f * bones.bone_rest_length.shape[0]
         b = binding.vertex_bone[i]
@@ -134,9 +119,7 @@ def make_deform_attachment_kernel(
         base = joints.joint_rotation[jr + p]
         if wp.static(smoothing == 0 and not split_twist and not scaled and not bulged):
             # Rigid bones (Toothman & Neff without smoothing): v' = a' + Q_b s.
-            vertex_out[f * binding.vertex_bone.shape[0] + i] = wp.transform_point(
-                to_mesh, attach + wp.quat_rotate(base, offset))
-            return
+            return wp.transform_point(to_mesh, attach + wp.quat_rotate(base, offset))
         parent_bone = joints.joint_parent_bone[p]
         partner = binding.vertex_partner[i]
 
@@ -169,7 +152,7 @@ def make_deform_attachment_kernel(
             if c >= 0:
                 twist = t * joints.joint_twist_angle[jr + c]
                 if twist != 0.0:
-                    base = wp.quat_from_axis_angle(bones.bone_axis[br + b], twist) * base
+                    base = quat_from_axis_angle_fast(bones.bone_axis[br + b], twist) * base
         rotation = base
         if wp.static(smoothing == 2):
             if near_p > 0.0:
@@ -264,7 +247,58 @@ def make_deform_attachment_kernel(
                             if crosses and wp.abs(denominator) > 1.0e-9:
                                 keep = wp.clamp(-wp.dot(normal, attach - joint_position) / denominator, 0.0, 1.0)
                                 posed = attach + keep * reach_out
-        vertex_out[f * binding.vertex_bone.shape[0] + i] = wp.transform_point(to_mesh, posed)
+        return wp.transform_point(to_mesh, posed)
+
+
+    # Two kernels rather than one with a static branch on wp.tid(): Warp sizes the launch bounds from
+    # every wp.tid() in the source, and only a kernel whose sole wp.tid() is 1-D gets the CPU entry
+    # that takes the task index as the vertex (no 64-bit division per vertex).
+    if block:
+
+        @wp.kernel(module="unique", enable_backward=False, module_options=CPU_FLAGS)
+        def deform_attachment_kernel(
+            first_vertex: int,
+            binding: VertexBinding,
+            bones: DeviceBones,
+            joints: AttachmentJoints,
+            options: AttachmentOptions,
+            vertex_mesh: wp.array[wp.int32],
+            mesh_count: int,
+            frame_output_transform: wp.array[wp.mat44],
+            output_transform: wp.mat44,
+            # outputs
+            vertex_out: wp.array[wp.vec3],
+        ):
+            # A group: the transform of frame f of the vertex's mesh (see the module's docstring); one
+            # mesh reads no per-vertex mesh.
+            f, vertex = wp.tid()
+            i = first_vertex + vertex
+            if wp.static(grouped):
+                to_mesh = frame_output_transform[f * mesh_count + vertex_mesh[i]]
+            else:
+                to_mesh = frame_output_transform[f]
+            vertex_out[f * binding.vertex_bone.shape[0] + i] = deform_vertex(f, i, binding, bones, joints, options, to_mesh)
+
+    else:
+
+        @wp.kernel(module="unique", enable_backward=False, module_options=CPU_FLAGS)
+        def deform_attachment_kernel(
+            first_vertex: int,
+            binding: VertexBinding,
+            bones: DeviceBones,
+            joints: AttachmentJoints,
+            options: AttachmentOptions,
+            vertex_mesh: wp.array[wp.int32],
+            mesh_count: int,
+            frame_output_transform: wp.array[wp.mat44],
+            output_transform: wp.mat44,
+            # outputs
+            vertex_out: wp.array[wp.vec3],
+        ):
+            # One frame: the output transform is a launch parameter (a per-vertex read of an array that
+            # the output might alias cost the rigid kernel 10-15 % on the CPU).
+            i = first_vertex + wp.tid()
+            vertex_out[i] = deform_vertex(0, i, binding, bones, joints, options, output_transform)
 
     return deform_attachment_kernel
 
@@ -277,13 +311,12 @@ def make_attachment_rotation_kernel(smoothing: int, smooth_profile: int, split_t
 
     Surface edits (SKETCH.md 6.6) are stored in this frame. Length adjustment, crease rigidity and the
     concave clamp move the point after the rotation and do not change the frame; thickness, bulge and
-    squash scale s and do not either. Kept as a separate kernel so the deform kernel's code, and so its
-    output, is untouched; ``tests/test_edits.py`` checks that the two agree. (Sharing the rotation code
-    through a ``wp.func`` was measured: it changed attach bakes of the examples by up to 1.8e-8 of the
-    diagonal, where they are bit-identical to every earlier revision now, so the lines are repeated.)
+    squash scale s and do not either. Kept as a separate kernel with the same lines and build flags as
+    the deform kernel's rotation part, so that the two round alike; ``tests/test_edits.py`` checks that
+    they agree.
     """
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, module_options=CPU_FLAGS)
     def attachment_rotation_kernel(
         first: int,
         vertex_ids: wp.array[wp.int32],
@@ -311,7 +344,7 @@ def make_attachment_rotation_kernel(smoothing: int, smooth_profile: int, split_t
             if c >= 0:
                 twist = t * joints.joint_twist_angle[c]
                 if twist != 0.0:
-                    base = wp.quat_from_axis_angle(bones.bone_axis[b], twist) * base
+                    base = quat_from_axis_angle_fast(bones.bone_axis[b], twist) * base
         rotation = base
         if wp.static(smoothing == 2):
             if near_p > 0.0:
