@@ -148,10 +148,12 @@ def axis_half_angle(q: wp.quat) -> wp.vec4:
 def sin_cos(x: float) -> wp.vec2:
     """(sin x, cos x) in float32, inline and branch-free, for the per-vertex rotations.
 
-    The C library's ``sinf``/``cosf`` that ``wp.sin``/``wp.cos`` call on the CPU are opaque calls, about
-    11 ns a pair there (bench/RESULTS.md, issue 14 item 4). Here: Cody-Waite reduction by pi/2 in three
-    parts to r in [-pi/4, pi/4] and Cephes' ``sinf``/``cosf`` minimax polynomials, the quadrant picked
-    by selects. Error <= 2e-7 absolute for |x| <= 1e4 (``tests/test_math_kernels.py``).
+    The C library's ``sinf``/``cosf`` that ``wp.sin``/``wp.cos`` call on the CPU are opaque calls the
+    compiler cannot inline or schedule around (bench/RESULTS.md 2026-12-24, issue 14 item 4). Here:
+    Cody-Waite reduction by pi/2 in three parts to r in [-pi/4, pi/4] and Cephes' ``sinf``/``cosf``
+    minimax polynomials, the quadrant picked by selects; an angle of 0 gives (0, 1) exactly. Error
+    <= 2e-7 absolute for |x| <= 1e4 (``tests/test_kernels.py::test_sin_cos_against_numpy``). Fast only
+    where the module contracts to FMA (``kernels/deform/attach.py``'s ``CPU_FLAGS``).
     """
     k = wp.round(x * 0.63661977236758134)
     r = ((x - k * 1.5703125) - k * 4.837512969970703125e-4) - k * 7.54978995489188216e-8

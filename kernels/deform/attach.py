@@ -39,9 +39,10 @@ wp.set_module_options({"enable_backward": False})
 
 # CPU builds contract a * b + c into one FMA. Warp's code generator gives every operation its own C++
 # statement, so Clang's default contraction (within one expression) never fires; the inline sine and
-# cosine of ``sin_cos`` (Cody-Waite reduction and polynomials) are FMA chains, and with them the
-# twist-split kernel runs about 25 % faster, the default model 10-15 % (bench/RESULTS.md, issue 14 item
-# 4). Results move by rounding only. The global flags are read once, at import.
+# cosine of ``sin_cos`` (Cody-Waite reduction and polynomials) are FMA chains; without contraction they
+# were slower than the C library's calls. With both, one thread deforms 1 M points with the twist split
+# 30 % faster and with the default model 11-16 % (bench/attach_stages.py, bench/RESULTS.md 2026-12-24).
+# Results move by rounding only. The global flags are read once, at import.
 _CPU_BASE_FLAGS = wp.config.cpu_compiler_flags
 CPU_FLAGS = {"cpu_compiler_flags": ("-march=native" if _CPU_BASE_FLAGS is None else _CPU_BASE_FLAGS) + " -ffp-contract=fast"}
 
