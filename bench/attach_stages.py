@@ -20,15 +20,11 @@ import argparse
 import os
 import sys
 
-import numpy as np
-from pxr import Gf, UsdSkel, Vt
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import fmt_ms, machine, measure, random_rigid_pose, synthetic_rig
+from common import fmt_ms, machine, measure, random_rigid_pose, synthetic_rig, usdskel_lbs_peer
 
 import warpdeform as wd
 from warpdeform.device import cpu_thread_count, init_warp
-from warpdeform.rig import skinning_transforms
 
 STAGES = {
     "rigid": dict(smoothing="none", split_twist=False, length_adjust=False, crease_width=0.0),
@@ -53,17 +49,8 @@ def main() -> int:
     name = f"synthetic{args.size // 1000}k"
 
     # The peer first and last, so that drift of the machine over the run shows in its two figures.
-    skinning = skinning_transforms(skeleton.joint_bind, poses[1])
-    xforms = Vt.Matrix4fArray([Gf.Matrix4f(m.tolist()) for m in skinning])
-    indices = Vt.IntArray.FromNumpy(mesh.joint_indices.ravel().astype(np.int32))
-    weights = Vt.FloatArray.FromNumpy(mesh.joint_weights.ravel().astype(np.float32))
-    rest = Vt.Vec3fArray.FromNumpy(mesh.points)
-    bind = Gf.Matrix4f(mesh.geom_bind.tolist())
-    influences = mesh.joint_indices.shape[1]
-
     def peer():
-        return measure(lambda p: UsdSkel.SkinPointsLBS(bind, xforms, indices, weights, influences, p, False),
-                       repeats=args.repeats, calls=calls, setup=lambda: Vt.Vec3fArray(rest))
+        return usdskel_lbs_peer(skeleton, mesh, poses[1], repeats=args.repeats, calls=calls)
 
     before = peer()
     results = {}

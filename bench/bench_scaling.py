@@ -29,14 +29,12 @@ import tempfile
 
 import numpy as np
 import warp as wp
-from pxr import Gf, UsdSkel, Vt
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from common import machine, measure, random_rigid_pose, synthetic_rig
+from common import machine, measure, random_rigid_pose, synthetic_rig, usdskel_lbs_peer
 
 import warpdeform as wd
 from warpdeform.device import init_warp
-from warpdeform.rig.pose import skinning_transforms
 
 SERIES = ("attach", "attach_rigid", "lbs", "usd_lbs_parallel", "copy")
 COLOURS = {"attach": (200, 60, 40), "attach_rigid": (230, 150, 40), "lbs": (60, 120, 200),
@@ -61,16 +59,7 @@ def run_size(n: int, device: str, repeats: int) -> dict[str, float]:
             times["copy"] = measure(lambda t=target, s=source: wp.copy(t, s), repeats=repeats, calls=calls,
                                     sync_device=device)["median"]
     if device == "cpu" or not device.startswith("cuda"):
-        skinning = skinning_transforms(skeleton.joint_bind, poses[1])
-        xforms = Vt.Matrix4fArray([Gf.Matrix4f(m.tolist()) for m in skinning])
-        indices = Vt.IntArray.FromNumpy(mesh.joint_indices.ravel().astype(np.int32))
-        weights = Vt.FloatArray.FromNumpy(mesh.joint_weights.ravel().astype(np.float32))
-        rest = Vt.Vec3fArray.FromNumpy(mesh.points)
-        bind = Gf.Matrix4f(mesh.geom_bind.tolist())
-        k = mesh.joint_indices.shape[1]
-        times["usd_lbs_parallel"] = measure(
-            lambda p: UsdSkel.SkinPointsLBS(bind, xforms, indices, weights, k, p, False), repeats=repeats, calls=calls,
-            setup=lambda: Vt.Vec3fArray(rest))["median"]
+        times["usd_lbs_parallel"] = usdskel_lbs_peer(skeleton, mesh, poses[1], repeats=repeats, calls=calls)["median"]
     return times
 
 

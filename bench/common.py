@@ -118,3 +118,22 @@ def random_rigid_pose(skeleton: Skeleton, seed: int) -> np.ndarray:
         motion = rotation_matrix(rng.normal(size=3), rng.uniform(-1.0, 1.0)) @ translation_matrix(rng.normal(scale=0.1, size=3))
         pose[j] = skeleton.joint_bind[j] @ motion
     return pose
+
+
+def usdskel_lbs_peer(skeleton, mesh, pose, *, repeats: int, calls: int, serial: bool = False) -> dict:
+    """The standard peer, ``UsdSkel.SkinPointsLBS`` with Matrix4f transforms (``inSerial`` = ``serial``),
+    on the mesh's rest points and influences at ``pose`` ((joint_count, 4, 4) joint-to-skeleton); each
+    call skins a fresh copy made outside the timed region (it skins in place). :func:`measure`'s dict."""
+    from pxr import Gf, UsdSkel, Vt
+
+    from warpdeform.rig import skinning_transforms
+
+    skinning = skinning_transforms(skeleton.joint_bind, pose)
+    xforms = Vt.Matrix4fArray([Gf.Matrix4f(m.tolist()) for m in skinning])
+    indices = Vt.IntArray.FromNumpy(mesh.joint_indices.ravel().astype(np.int32))
+    weights = Vt.FloatArray.FromNumpy(mesh.joint_weights.ravel().astype(np.float32))
+    rest = Vt.Vec3fArray.FromNumpy(mesh.points)
+    bind = Gf.Matrix4f(mesh.geom_bind.tolist())
+    influences = mesh.joint_indices.shape[1]
+    return measure(lambda p: UsdSkel.SkinPointsLBS(bind, xforms, indices, weights, influences, p, serial),
+                   repeats=repeats, calls=calls, setup=lambda: Vt.Vec3fArray(rest))
