@@ -33,6 +33,7 @@ from warpdeform.binding.influence import (
     distal_partners,
     joint_parent_bones,
     joint_radius,
+    smoothing_zone_mask,
     twist_split_joints,
 )
 from warpdeform.binding.modes import BIND_PHASES, bind, bind_mesh, bind_mesh_with_report, check_mode
@@ -87,5 +88,6 @@ __all__ = [
     "joint_radius",
     "project_closest",
     "side_branch_children",
+    "smoothing_zone_mask",
     "twist_split_joints",
 ]

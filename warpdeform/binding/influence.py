@@ -2,7 +2,8 @@
 
 Owns: :func:`joint_parent_bones`, :func:`twist_split_joints` (METHOD.md 3.4), :func:`default_influence`
 and :func:`joint_radius` (METHOD.md 3.3), :func:`bone_influence_fractions` (the share of each bone a
-joint's smoothing zone covers, which the deformer and the binding report use), :func:`distal_partners`,
+joint's smoothing zone covers, which the deformer and the binding report use), :func:`smoothing_zone_mask`
+(which vertices those zones hold), :func:`distal_partners`,
 and :func:`partition_median`, the window median they use. Host NumPy only; imports ``types``.
 """
 
@@ -21,6 +22,7 @@ __all__ = [
     "joint_parent_bones",
     "joint_radius",
     "partition_median",
+    "smoothing_zone_mask",
     "twist_split_joints",
 ]
 
@@ -177,3 +179,19 @@ def bone_influence_fractions(bones, joint_influence: np.ndarray) -> tuple[np.nda
     plus = np.clip(np.nan_to_num(plus, nan=0.5, posinf=0.5), 0.05, 0.5)
     minus = np.clip(np.nan_to_num(minus, nan=0.5, posinf=0.5), 0.05, 0.5)
     return plus.astype(np.float32), minus.astype(np.float32)
+
+
+def smoothing_zone_mask(binding: AttachmentBinding, joints) -> np.ndarray:
+    """(vertex_count,) bool: vertices within the influence length of any of ``joints`` along a bone that
+    starts or ends there (the joints' smoothing zones, before the kernel's clamp to half a bone: a
+    superset, so "outside" is conservative for leak measurements)."""
+    bones = binding.bones
+    t = binding.vertex_t.astype(np.float64)
+    length = bones.bone_length[binding.vertex_bone]
+    zone = np.zeros(len(t), bool)
+    for j in joints:
+        influence = binding.joint_influence[j]
+        outgoing = bones.bone_joint[binding.vertex_bone] == j
+        incoming = bones.bone_child[binding.vertex_bone] == j
+        zone |= (outgoing & (t * length < influence)) | (incoming & ((1 - t) * length < influence))
+    return zone

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from warpdeform.binding import default_influence, joint_parent_bones, joint_radius
+from warpdeform.binding import default_influence, joint_parent_bones, joint_radius, smoothing_zone_mask
 from warpdeform.types import AttachmentBinding, Skeleton
 
 __all__ = ["JointZone", "joint_zones", "smoothing_zone_mask"]
@@ -31,22 +31,6 @@ class JointZone:
     """Indices of the triangles whose three vertices are all in the zone."""
     parent_bone: int
     """The bone ending at the joint."""
-
-
-def smoothing_zone_mask(binding: AttachmentBinding, joints) -> np.ndarray:
-    """(vertex_count,) bool: vertices within the influence length of any of ``joints`` along a bone that
-    starts or ends there (the joints' smoothing zones, before the kernel's clamp to half a bone: a
-    superset, so "outside" is conservative for leak measurements)."""
-    bones = binding.bones
-    t = binding.vertex_t.astype(np.float64)
-    length = bones.bone_length[binding.vertex_bone]
-    zone = np.zeros(len(t), bool)
-    for j in joints:
-        influence = binding.joint_influence[j]
-        outgoing = bones.bone_joint[binding.vertex_bone] == j
-        incoming = bones.bone_child[binding.vertex_bone] == j
-        zone |= (outgoing & (t * length < influence)) | (incoming & ((1 - t) * length < influence))
-    return zone
 
 
 def joint_zones(binding: AttachmentBinding, skeleton: Skeleton, triangles, *, influence=None) -> list[JointZone]:

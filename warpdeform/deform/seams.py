@@ -1,0 +1,264 @@
+"""Seam relaxation: an opt-in post-pass of the attachment deformer that spreads the jump across bone seams
+over the turning joints' smoothing zones (issue 9 (c); measured in docs/BINDING.md).
+
+The attachment blend runs along bones, so where two neighbouring vertices hang from different bones (a
+*seam*: the thigh beside the pelvis's connector, the clavicle beside the chest) their motions can differ
+by far more than their distance, and the edge between them stretches. Each seam edge (i, k) gets a
+target, its rest vector d = r_i - r_k (skeleton space) turned by the mean of its two ends' attachment
+frames and mapped to mesh space, L (R_i + R_k) d / 2; every other edge keeps its deformed vector. The
+vertices of the joints' smoothing zones are moved, in least squares with edge weights 1 / |d|, to meet
+those targets; every other vertex stays where the deformer put it:
+
+    minimise  sum over edges  w_ik | (p_i + c_i) - (p_k + c_k) - g_ik |^2   over c of the zone vertices,
+
+whose normal equations are L_ZZ c_Z = div_Z (L the weighted graph Laplacian, div_i the weighted sum of
+i's seam mismatches g_ik - (p_i - p_k)).
+
+Each joint's zone is solved alone, its neighbouring zones held: one vertex belongs to the nearest joint
+whose zone holds it (``zone owner``), the Laplacian keeps only the edges inside one owner's zone (one
+sparse factorisation at set-up, block-diagonal), and a seam edge between two zones gives each side the
+share of the mismatch its joint's turning angle has this frame. A still joint's zone therefore gets no
+correction, and one that turns corrects its own seams: measured on the issue's body family, the
+criteria's counts are unchanged while the worst edge stretch drops (docs/BINDING.md, "Seam
+relaxation"). Solving all zones as one system lets the correction leak through still zones into still
+limbs (thousands of vertices measured), which is why the zones are separate.
+
+Per frame: the attachment frames of the seam vertices (the deformer's recorded rotation launch), the
+divergence per free seam vertex (``gather_seam_divergence_kernel``), a host solve of three right-hand
+sides (SciPy's sparse LU; the only per-frame download, k x 3 floats), and one upload and launch adding
+the correction (``add_vertex_offsets_kernel``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import warp as wp
+from scipy.sparse.csgraph import connected_components
+
+from warpdeform.deform.attach import AttachmentDeformer
+from warpdeform.deform.base import IDENTITY
+from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
+from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
+from warpdeform.types import AttachmentBinding, Skeleton
+
+__all__ = ["TURN_RAMP", "SeamRelaxation", "joint_turn_angles", "mesh_edges", "zone_owner"]
+
+TURN_RAMP = float(np.radians(10.0))
+"""A zone is relaxed in proportion to its joint's turning angle up to this angle (radians), fully beyond:
+a still joint's zone is held (relaxing it lets the correction of a turning neighbour's seams spread
+into still limbs), and the correction grows continuously as a joint starts to turn."""
+
+
+def mesh_edges(triangles: np.ndarray) -> np.ndarray:
+    """The unique undirected edges of a triangle mesh, (edge_count, 2) int64, each as (low, high)."""
+    tris = np.asarray(triangles, np.int64).reshape(-1, 3)
+    pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    return np.unique(np.sort(pairs, axis=1), axis=0)
+
+
+def zone_owner(binding: AttachmentBinding, skeleton: Skeleton, influence: np.ndarray) -> np.ndarray:
+    """Per vertex, the articulation joint (a joint with a parent) whose smoothing zone holds it, or -1.
+
+    A vertex on bone b at t is in the zone of b's proximal joint when t |b| < influence, of its distal
+    joint when (1 - t) |b| < influence (:func:`warpdeform.binding.smoothing_zone_mask`); in both, the
+    nearer one along the bone owns it (the proximal on a tie).
+
+    Args:
+        binding: the binding deformed.
+        skeleton: its skeleton.
+        influence: influence length per joint, (joint_count,) scene units (the deformer's
+            ``joint_influence``).
+
+    Returns:
+        (vertex_count,) int64 joint index or -1.
+    """
+    bones = binding.bones
+    t = binding.vertex_t.astype(np.float64)
+    length = bones.bone_length[binding.vertex_bone]
+    influence = np.asarray(influence, np.float64)
+    owner = np.full(len(t), -1, np.int64)
+    best = np.full(len(t), np.inf)
+    for end, distance in ((bones.bone_joint[binding.vertex_bone], t * length),
+                          (bones.bone_child[binding.vertex_bone], (1.0 - t) * length)):
+        end = end.astype(np.int64)
+        safe = np.maximum(end, 0)
+        articulation = (end >= 0) & (skeleton.joint_parent[safe] >= 0)
+        inside = articulation & (distance < influence[safe]) & (distance < best)
+        owner[inside] = end[inside]
+        best[inside] = distance[inside]
+    return owner
+
+
+def joint_turn_angles(skeleton: Skeleton, joint_skel: np.ndarray) -> np.ndarray:
+    """Each joint's rotation relative to its parent, against the bind pose, in radians ((joint_count,)
+    float64; 0 for roots). ``joint_skel``: (joint_count, 4, 4) row-vector joint-to-skeleton transforms.
+    Scale is divided out of each local matrix's rows (exact for uniform scale)."""
+    joint_skel = np.asarray(joint_skel, np.float64)
+    parent = np.asarray(skeleton.joint_parent)
+    child = np.nonzero(parent >= 0)[0]
+    angle = np.zeros(skeleton.joint_count)
+    if len(child) == 0:
+        return angle
+    bind = np.asarray(skeleton.joint_bind, np.float64)
+    local = joint_skel[child] @ np.linalg.inv(joint_skel[parent[child]])
+    bind_local = bind[child] @ np.linalg.inv(bind[parent[child]])
+
+    def rotation(m):
+        r = m[:, :3, :3]
+        return r / np.maximum(np.linalg.norm(r, axis=2, keepdims=True), 1e-12)
+
+    turn = rotation(local) @ np.swapaxes(rotation(bind_local), 1, 2)
+    angle[child] = np.arccos(np.clip((np.trace(turn, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0))
+    return angle
+
+
+class SeamRelaxation:
+    """The seam relaxation of one mesh's :class:`AttachmentDeformer`, applied to its output every frame.
+
+    Built once (set-up: the seam edges, the zone owners and one sparse LU of the zones' Laplacian; the
+    device lists and the recorded launches). :meth:`apply` relaxes the deformer's output in place.
+
+    Args:
+        deformer: a one-mesh attachment deformer.
+        triangles: the mesh's triangles, (triangle_count, 3) int (polygons triangulated as the geometry
+            does; only their edges are used).
+    """
+
+    def __init__(self, deformer: AttachmentDeformer, triangles: np.ndarray):
+        if not isinstance(deformer, AttachmentDeformer) or deformer.mesh_count != 1:
+            raise TypeError("seam relaxation needs a one-mesh attachment deformer")
+        self.deformer = deformer
+        device = deformer.device
+        binding, skeleton = deformer.binding, deformer.skeleton
+        n = deformer.vertex_count
+        edges = mesh_edges(triangles)
+        if len(edges) and edges.max() >= n:
+            raise ValueError(f"triangles name vertex {int(edges.max())} of a {n}-point mesh")
+        rest = binding.attachment_points() + np.asarray(binding.vertex_offset, np.float64)
+        a, b = edges[:, 0], edges[:, 1]
+        weight = 1.0 / np.maximum(np.linalg.norm(rest[a] - rest[b], axis=1), 1e-12)
+        owner = zone_owner(binding, skeleton, deformer.joint_influence)
+        self.vertex_owner = owner
+        """Per vertex, the joint whose zone it is solved in, or -1 (never moved), (vertex_count,) int64."""
+        self.zone_vertices = np.nonzero(owner >= 0)[0]
+        """The vertices the relaxation may move, (m,) int64."""
+        self.seam_edges = edges[binding.vertex_bone[a] != binding.vertex_bone[b]]
+        """Edges between two bones, (seam_count, 2) int64."""
+        self._skeleton = skeleton
+        self._transform: np.ndarray | None = None
+        members = self.zone_vertices
+        self.active = len(members) > 0 and len(self.seam_edges) > 0
+        """False where there is nothing to relax (no zone vertex or no seam): :meth:`apply` returns at once."""
+        if not self.active:
+            return
+
+        degree = np.bincount(a, weight, n) + np.bincount(b, weight, n)
+        within = (owner[a] >= 0) & (owner[a] == owner[b])
+        # A zone's block is singular where a connected part of it has no edge leaving it (a separate
+        # shell bound wholly inside one zone): such parts have nothing to be relaxed against and are held.
+        parts = sp.coo_matrix((np.ones(int(within.sum())), (a[within], b[within])), shape=(n, n))
+        _, part = connected_components(parts, directed=False)
+        leaving = np.bincount(part[a[~within]], minlength=n) + np.bincount(part[b[~within]], minlength=n)
+        owner = np.where(leaving[part] > 0, owner, -1)
+        self.vertex_owner = owner
+        members = self.zone_vertices = np.nonzero(owner >= 0)[0]
+        within = (owner[a] >= 0) & (owner[a] == owner[b])
+        self.active = len(members) > 0 and bool(np.any(owner[self.seam_edges] >= 0))
+        if not self.active:
+            return
+        row = np.full(n, -1, np.int64)
+        row[members] = np.arange(len(members))
+        m = len(members)
+        laplacian = sp.coo_matrix(
+            (np.r_[degree[members], -weight[within], -weight[within]],
+             (np.r_[np.arange(m), row[a[within]], row[b[within]]], np.r_[np.arange(m), row[b[within]], row[a[within]]])),
+            shape=(m, m)).tocsc()
+        self._solve = spla.factorized(laplacian)
+        self._row = row
+
+        # CSR over the free seam vertices of their incident seam edges (both directions).
+        seam = self.seam_edges
+        seam_weight = weight[binding.vertex_bone[a] != binding.vertex_bone[b]]
+        start_v = np.r_[seam[:, 0], seam[:, 1]]
+        other_v = np.r_[seam[:, 1], seam[:, 0]]
+        edge_w = np.r_[seam_weight, seam_weight]
+        keep = owner[start_v] >= 0
+        start_v, other_v, edge_w = start_v[keep], other_v[keep], edge_w[keep]
+        order = np.lexsort((other_v, start_v))
+        start_v, other_v, edge_w = start_v[order], other_v[order], edge_w[order]
+        seam_vertex, counts = np.unique(start_v, return_counts=True)
+        self.seam_vertices = seam_vertex
+        """Zone vertices with a seam edge: the rows of the divergence, (k,) int64."""
+        # A seam edge between two zones gives each end its owner's share of the turning: the share of
+        # the row's vertex is stored per entry as (own joint, other joint) and evaluated per frame.
+        self._entry_joints = (owner[start_v], owner[other_v])
+        self._entry_weight = edge_w
+        self._entry_rows = np.repeat(np.arange(len(seam_vertex)), counts)
+        frame_vertices = np.unique(np.r_[seam_vertex, other_v]).astype(np.int32)
+        self._frame_ids = to_device(frame_vertices, wp.int32, device)
+        self._rotations_command = deformer.vertex_rotation_command(self._frame_ids)
+        rotations = deformer._rotation_array()
+        self._weight = Staging(len(edge_w), float, device)
+        self._divergence = wp.zeros(len(seam_vertex), dtype=wp.vec3, device=device)
+        self._correction = Staging(m, wp.vec3, device)
+        self._buffers = [
+            to_device(seam_vertex.astype(np.int32), wp.int32, device),
+            to_device(np.r_[0, np.cumsum(counts)].astype(np.int32), wp.int32, device),
+            to_device(other_v.astype(np.int32), wp.int32, device),
+            to_device(rest, wp.vec3, device),
+            to_device(members.astype(np.int32), wp.int32, device),
+        ]
+        seam_ids, seam_start, seam_other, rest_points, member_ids = self._buffers
+        self._gather = RangeLaunch(
+            gather_seam_divergence_kernel, len(seam_vertex),
+            inputs=[seam_ids, seam_start, seam_other, self._weight.array, rest_points, rotations, deformer.points,
+                    warp_mat44(IDENTITY)],
+            outputs=[self._divergence], device=device)
+        self._add = RangeLaunch(add_vertex_offsets_kernel, m, inputs=[member_ids, self._correction.array],
+                                outputs=[deformer.points], device=device)
+
+    def entry_weights(self, joint_skel: np.ndarray) -> np.ndarray:
+        """Each divergence entry's weight at a pose, (entries,) float64: w_ik times the row vertex's share
+        of the edge, ramp(theta_own) (1 within a zone or against a vertex outside every zone; across two
+        zones, theta_own / (theta_own + theta_other)), where theta is a joint's turning angle
+        (:func:`joint_turn_angles`) and ramp(theta) = min(1, theta / :data:`TURN_RAMP`)."""
+        angle = joint_turn_angles(self._skeleton, joint_skel)
+        own, other = self._entry_joints
+        across = (other >= 0) & (other != own)
+        turn_own = angle[own]
+        turn_other = np.where(other >= 0, angle[np.maximum(other, 0)], 0.0)
+        total = turn_own + turn_other
+        share = np.where(across, turn_own / np.where(total > 0.0, total, 1.0), 1.0)
+        return self._entry_weight * np.minimum(turn_own / TURN_RAMP, 1.0) * share
+
+    def apply(self, points: wp.array, joint_skel: np.ndarray, skel_to_mesh: np.ndarray | None = None) -> wp.array:
+        """Relax the deformer's output of this frame in place.
+
+        Args:
+            points: ``deformer.points`` after its ``deform`` of this frame, (vertex_count,) wp.vec3, mesh space.
+            joint_skel: that frame's joint-to-skeleton transforms, (joint_count, 4, 4) row-vector.
+            skel_to_mesh: the transform that frame was deformed with, (4, 4) row-vector; None = identity.
+
+        Returns:
+            ``points``.
+        """
+        if points.ptr != self.deformer.points.ptr:
+            raise ValueError("SeamRelaxation.apply relaxes the deformer's own output array")
+        if not self.active:
+            return points
+        matrix = IDENTITY if skel_to_mesh is None else np.asarray(skel_to_mesh, np.float64)
+        if self._transform is None or not np.array_equal(matrix, self._transform):
+            self._transform = np.array(matrix)
+            self._gather.set_param("output_transform", warp_mat44(matrix))
+        self._weight.upload(self.entry_weights(joint_skel).astype(np.float32))
+        self._rotations_command.launch()
+        self._gather.launch()
+        divergence = self._divergence.numpy().astype(np.float64)
+        rhs = np.zeros((len(self.zone_vertices), 3))
+        rhs[self._row[self.seam_vertices]] = divergence
+        correction = np.stack([self._solve(rhs[:, axis]) for axis in range(3)], axis=1)
+        self._correction.upload(correction.astype(np.float32))
+        self._add.launch()
+        return points
