@@ -222,7 +222,8 @@ def joint_settings(args):
 def _refuse_unused_options(args) -> None:
     """Exit 2 on an option that would do nothing with the chosen method (it would be silently ignored)."""
     if args.command == "bake" and args.method != "attach":
-        unused = given_joint_options(args) + (["--bind"] if args.bind is not None else [])
+        unused = (given_joint_options(args) + (["--bind"] if args.bind is not None else [])
+                  + (["--seam-relax"] if args.seam_relax else []))
         if unused:
             raise InputError(f"{unused[0]} does nothing with --method {args.method} (joint options and --bind "
                              "apply to --method attach)")
@@ -279,6 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
                       "value clips (each saved in 64 MiB steps); default: a quarter of the physical memory")
     add_bind_mode_arg(bake)
     add_joint_args(bake)
+    bake.add_argument("--seam-relax", action="store_true",
+                      help="attach: after the deformation, spread the jump across bone seams (the thigh beside the "
+                      "pelvis, the clavicle beside the chest) over the turning joints' zones; a sparse solve per "
+                      "frame (docs/BINDING.md, 'Seam relaxation')")
 
     bind = sub.add_parser(
         "bind",
@@ -589,6 +594,7 @@ def _bake(args) -> int:
         max_samples=args.max_samples,
         clip_frames=args.clip_frames,
         max_memory=args.max_memory,
+        seam_relax=args.seam_relax,
     )
     if args.json:
         print(json.dumps(report.to_json_dict(), indent=2))

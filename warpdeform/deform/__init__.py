@@ -1,6 +1,7 @@
 """Deformation per frame: the attachment, linear-blend and dual-quaternion deformers, and the normals and
 extents of deformed frames, each of one mesh or of a group of meshes concatenated (``MeshRanges``; which
-meshes a bake groups: ``group_key``). Imports ``binding`` (to bind a mesh that has no binding), ``rig``, ``device``,
+meshes a bake groups: ``group_key``); the optional seam relaxation after attachment deformation
+(``SeamRelaxation``, one mesh). Imports ``binding`` (to bind a mesh that has no binding), ``rig``, ``device``,
 ``types``, ``errors`` and ``warpdeform.kernels.deform`` / ``warpdeform.kernels.rig``.
 """
 
@@ -8,6 +9,7 @@ from .attach import AttachmentDeformer, GroupBinding, bone_influence_fractions, 
 from .base import IDENTITY, Deformer, JointPoseInputs, MeshRanges
 from .factory import group_key, make_deformer, mesh_binding
 from .geometry import MeshGeometry, geometry_key, normal_groups
+from .seams import SeamRelaxation
 from .skinning import DualQuaternionDeformer, LinearBlendDeformer
 
 __all__ = [
@@ -20,6 +22,7 @@ __all__ = [
     "LinearBlendDeformer",
     "MeshGeometry",
     "MeshRanges",
+    "SeamRelaxation",
     "bone_influence_fractions",
     "geometry_key",
     "group_key",

@@ -37,6 +37,7 @@ import scipy.sparse.linalg as spla
 import warp as wp
 from scipy.sparse.csgraph import connected_components
 
+from warpdeform.binding import bone_influence_fractions
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import IDENTITY
 from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
@@ -61,9 +62,10 @@ def mesh_edges(triangles: np.ndarray) -> np.ndarray:
 def zone_owner(binding: AttachmentBinding, skeleton: Skeleton, influence: np.ndarray) -> np.ndarray:
     """Per vertex, the articulation joint (a joint with a parent) whose smoothing zone holds it, or -1.
 
-    A vertex on bone b at t is in the zone of b's proximal joint when t |b| < influence, of its distal
-    joint when (1 - t) |b| < influence (:func:`warpdeform.binding.smoothing_zone_mask`); in both, the
-    nearer one along the bone owns it (the proximal on a tie).
+    The zones are those the deformer blends over: a vertex on bone b at t is in the zone of b's proximal
+    joint when t < rho+_b, of its distal joint when 1 - t < rho-_b
+    (:func:`~warpdeform.binding.bone_influence_fractions`: influence over bone length, clamped to
+    [0.05, 0.5]); in both, the nearer end owns it (the proximal on a tie).
 
     Args:
         binding: the binding deformed.
@@ -76,16 +78,15 @@ def zone_owner(binding: AttachmentBinding, skeleton: Skeleton, influence: np.nda
     """
     bones = binding.bones
     t = binding.vertex_t.astype(np.float64)
-    length = bones.bone_length[binding.vertex_bone]
-    influence = np.asarray(influence, np.float64)
+    rho_plus, rho_minus = bone_influence_fractions(bones, np.asarray(influence, np.float64))
+    bone = binding.vertex_bone
     owner = np.full(len(t), -1, np.int64)
     best = np.full(len(t), np.inf)
-    for end, distance in ((bones.bone_joint[binding.vertex_bone], t * length),
-                          (bones.bone_child[binding.vertex_bone], (1.0 - t) * length)):
+    for end, distance, fraction in ((bones.bone_joint[bone], t, rho_plus[bone]),
+                                    (bones.bone_child[bone], 1.0 - t, rho_minus[bone])):
         end = end.astype(np.int64)
-        safe = np.maximum(end, 0)
-        articulation = (end >= 0) & (skeleton.joint_parent[safe] >= 0)
-        inside = articulation & (distance < influence[safe]) & (distance < best)
+        articulation = (end >= 0) & (skeleton.joint_parent[np.maximum(end, 0)] >= 0)
+        inside = articulation & (distance < fraction) & (distance < best)
         owner[inside] = end[inside]
         best[inside] = distance[inside]
     return owner
@@ -136,7 +137,7 @@ class SeamRelaxation:
         edges = mesh_edges(triangles)
         if len(edges) and edges.max() >= n:
             raise ValueError(f"triangles name vertex {int(edges.max())} of a {n}-point mesh")
-        rest = binding.attachment_points() + np.asarray(binding.vertex_offset, np.float64)
+        rest = binding.rest_points()
         a, b = edges[:, 0], edges[:, 1]
         weight = 1.0 / np.maximum(np.linalg.norm(rest[a] - rest[b], axis=1), 1e-12)
         owner = zone_owner(binding, skeleton, deformer.joint_influence)

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from warpdeform import __version__
-from warpdeform.deform import Deformer, MeshGeometry, group_key, make_deformer, mesh_binding
+from warpdeform.deform import Deformer, MeshGeometry, SeamRelaxation, group_key, make_deformer, mesh_binding
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
@@ -103,6 +103,7 @@ def bake(
     time_codes=None,
     history=(),
     clip_data: dict | None = None,
+    seam_relax: bool = False,
 ) -> BakeReport:
     """Bake the deformation of every skinned mesh of ``input_path`` into a new layer.
 
@@ -134,6 +135,9 @@ def bake(
             deforming: the per-joint state that carries from frame to frame (the twist's unwrapping,
             quaternion hemispheres) then equals a bake that sampled them (a batch chunk replays its shot
             from the start).
+        seam_relax: relax every mesh's bone seams after the attachment deformation
+            (:class:`~warpdeform.deform.seams.SeamRelaxation`; ``attach`` only). Such a mesh deforms alone
+            and a frame at a time, with a host solve per frame.
         clip_data: write OUTPUT as one value clip (:class:`~warpdeform.usd.clips.ClipFileWriter`) with
             this ``customLayerData`` (a batch chunk's fingerprint) instead of a layer over INPUT.
 
@@ -146,6 +150,8 @@ def bake(
     """
     started = _time.perf_counter()
     method = Method.parse(method, "--method").value
+    if seam_relax and method != "attach":
+        raise InputError(f"--seam-relax does nothing with --method {method} (it relaxes attachment deformation)")
     bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
     check_clip_frames(clip_frames)
     budget = parse_size(max_memory) if max_memory is not None else None
@@ -177,7 +183,8 @@ def bake(
         clip_frames=plan.clip_frames,
         clip_count=plan.clip_count,
         clip_folder=clip_folder(output) if plan.clip_frames is not None else None,
-        settings={f.name: _plain(getattr(settings, f.name)) for f in fields(settings)} if method == "attach" else {},
+        settings=({**{f.name: _plain(getattr(settings, f.name)) for f in fields(settings)}, "seam_relax": bool(seam_relax)}
+                  if method == "attach" else {}),
         warnings=list(source.warnings),
     )
     mesh_count = sum(len(rig.meshes) for rig in source.rigs)
@@ -194,17 +201,18 @@ def bake(
                 binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
                                            if method == "attach" else (None, None))
                 # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists. A mesh with
-                # edits deforms alone and a frame at a time (edits apply to one frame's points).
+                # edits or seam relaxation deforms alone and a frame at a time (both act on one frame's points).
                 layers = read_mesh_edits(source, mesh)
                 job = len(jobs)
                 jobs.append((r, m, mesh))
-                if layers:
+                if layers or seam_relax:
                     deformer = make_deformer(method, rig.skeleton, mesh, binding=binding, settings=settings,
                                              device=warp_device)
-                    edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}")
+                    edits = SurfaceEdits(deformer, layers, where=f"{source.path}: mesh {mesh.path}") if layers else None
+                    relax = SeamRelaxation(deformer, mesh.triangles()) if seam_relax else None
                     groups.append(_MeshGroup([job], [r], [m], deformer,
                                              MeshGeometry(mesh, warp_device, with_normals=mesh.normals is not None),
-                                             edits))
+                                             edits, relax))
                 else:
                     key = group_key(method, mesh) if GROUP_MESHES else (job,)
                     grouped.setdefault(key, []).append((job, binding))
@@ -289,6 +297,8 @@ class _MeshGroup:
     geometry: MeshGeometry
     edits: SurfaceEdits | None = None
     """A mesh with stored surface edits: alone in its group, deformed a frame at a time."""
+    relax: SeamRelaxation | None = None
+    """A mesh baked with seam relaxation: alone in its group, deformed a frame at a time."""
 
 
 def _group_joints(group: _MeshGroup, joint_samples) -> np.ndarray:
@@ -474,7 +484,7 @@ def _deform_span(group: _MeshGroup, span: range, times, joints, controls, to_mes
     :func:`_group_controls`)."""
     deformer, geometry = group.deformer, group.geometry
     pairs = list(zip(group.rigs, group.meshes, strict=True))
-    if group.edits is None:
+    if group.edits is None and group.relax is None:
         lo, hi = span.start, span.stop
         to_mesh = np.stack([to_mesh_samples[r][m][lo:hi] for r, m in pairs], axis=1)  # (frames, meshes, 4, 4)
         points_device = deformer.deform_block(joints[lo:hi], to_mesh, controls[lo:hi])
@@ -491,7 +501,10 @@ def _deform_span(group: _MeshGroup, span: range, times, joints, controls, to_mes
     samples = []
     for ti in span:
         points_device = deformer.deform(joints[ti], to_mesh_samples[r][m][ti], controls[ti])
-        group.edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
+        if group.relax is not None:
+            group.relax.apply(points_device, joints[ti], to_mesh_samples[r][m][ti])
+        if group.edits is not None:
+            group.edits.apply(points_device, to_mesh_samples[r][m][ti], times[ti])
         normals = geometry.normals(points_device) if geometry.with_normals else None
         extent = geometry.extent(points_device)
         samples.append((vec3f_array(deformer.download()), extent, vec3f_array(normals) if normals is not None else None))
