@@ -32,6 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from common import machine
 
 from warpdeform.binding import bind
+from warpdeform.deform import AttachmentDeformer, SeamRelaxation
 from warpdeform.device import init_warp
 from warpdeform.quality import limb_motion, limb_pose
 from warpdeform.rigs import issue9_body, random_body
@@ -44,15 +45,23 @@ POSES = {"hip flexed 60": {"hipL": ((1, 0, 0), np.radians(-60))},
 (the issue's "one or several limbs by 50-70 degrees")."""
 
 
-def measure(rig, mode, painting, device):
+def measure(rig, mode, painting, device, relax=False):
+    """Per pose, limb_motion of ``mode``'s binding; with ``relax``, also of the seam-relaxed deformation
+    (key ``(pose, "relax")``)."""
     skeleton = rig.skeleton()
     started = time.perf_counter()
     binding = bind(rig.points, rig.triangles, skeleton, mode=mode, driving_joints=rig.driving_joints(painting), device=device)
     seconds = time.perf_counter() - started
     out = {}
+    deformer = AttachmentDeformer(skeleton, binding, device=device) if relax else None
+    relaxation = SeamRelaxation(deformer, rig.triangles) if relax else None
     for name, rotations in POSES.items():
         pose = limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in rotations.items()})
         out[name] = limb_motion(rig, binding, pose, device=device)
+        if relax:
+            deformer.deform(pose)
+            relaxation.apply(deformer.points, pose)
+            out[name, "relax"] = limb_motion(rig, binding, pose, device=device, posed=deformer.download())
     return out, seconds
 
 
@@ -64,6 +73,8 @@ def main(argv=None) -> None:
     parser.add_argument("--skip-body", action="store_true", help="measure only the randomised family")
     parser.add_argument("--family-spacing", type=float, default=0.05)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seam-relax", action="store_true",
+                        help="also measure each mode's deformation after seam relaxation (rows MODE+relax)")
     parser.add_argument("--modes", default=",".join(BIND_MODES),
                         help="comma-separated bind modes to measure (default: every mode)")
     args = parser.parse_args(argv)
@@ -88,9 +99,10 @@ def measure_body(args, modes) -> None:
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for painting, label in (("bone", "one joint per bone"), ("limb", "one joint per limb")):
         for mode in modes:
-            results, seconds = measure(rig, mode, painting, args.device)
-            for pose, m in results.items():
-                print(f"| {label} | {mode} | {pose} | {m.other_moved_max * m.height:.3f} ({m.other_moved_count}) | "
+            results, seconds = measure(rig, mode, painting, args.device, relax=args.seam_relax)
+            for key, m in results.items():
+                pose, row_mode = (key, mode) if isinstance(key, str) else (key[0], mode + "+relax")
+                print(f"| {label} | {row_mode} | {pose} | {m.other_moved_max * m.height:.3f} ({m.other_moved_count}) | "
                       f"{m.left_behind_max * m.height:.3f} ({m.left_behind_count}) | {m.worst_stretch:.1f}x | {m.stretch_floor:.2f}x | "
                       f"{100 * m.misbound:.2f} % | {seconds:.2f} |")
     sys.stdout.flush()
@@ -109,20 +121,21 @@ def measure_family(args, modes) -> None:
           "worst edge stretch | stretch floor (bodies > 3x) | misbound | failing bodies |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for mode in modes:
-        rows = {pose: [] for pose in POSES}
+        rows = {}
         for b in bodies:
-            results, _ = measure(b, mode, "bone", args.device)
-            for pose, m in results.items():
-                rows[pose].append((m.other_moved_max, m.other_moved_count, m.left_behind_max, m.left_behind_count,
+            results, _ = measure(b, mode, "bone", args.device, relax=args.seam_relax)
+            for key, m in results.items():
+                rows.setdefault(key, []).append((m.other_moved_max, m.other_moved_count, m.left_behind_max, m.left_behind_count,
                                    m.worst_stretch, m.misbound, m.stretch_floor))
-        for pose, values in rows.items():
+        for key, values in rows.items():
+            pose, row_mode = (key, mode) if isinstance(key, str) else (key[0], mode + "+relax")
             v = np.array(values)
             counted = (v[:, 1] > 0) | (v[:, 3] > 0)
             failing = int((counted | (v[:, 4] > 3.0)).sum())
             cells = [f"{v[:, k].max():.3g} / {np.median(v[:, k]):.3g}" for k in range(4)]
             for k in (1, 3):
                 cells[k] += f" ({int(v[:, k].sum())})"
-            print(f"| {mode} | {pose} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} | "
+            print(f"| {row_mode} | {pose} | {cells[0]} | {cells[1]} | {cells[2]} | {cells[3]} | "
                   f"{v[:, 4].max():.1f}x / {np.median(v[:, 4]):.1f}x | "
                   f"{v[:, 6].max():.2f}x / {np.median(v[:, 6]):.2f}x ({int((v[:, 6] > 3.0).sum())}) | "
                   f"{100 * v[:, 5].max():.2f} % / {100 * np.median(v[:, 5]):.2f} % | "

@@ -21,6 +21,11 @@ past ``--threshold``. Variants:
   the smoothing zones of the joints that turn this frame are solved so that every edge keeps the
   deformed vector it has (seam edges: the target) in least squares (edge weights 1 / rest length), the
   rest of the mesh held where the deformation put it. One sparse factorisation per set of turning joints.
+- ``gradient-all``: the same with every joint's zone free, one factorisation (rejected: the correction
+  spreads through still zones into still limbs);
+- ``relax``: what landed, ``warpdeform.deform.SeamRelaxation``: each joint's zone solved alone, its
+  neighbours held, the seams between two zones shared by the joints' turning angles and ramped in over
+  the first 10 degrees of a joint's turn; one factorisation for every pose.
 
 Prints, per body and pose, the worst edge stretch before and after and the counts of limb_motion (other
 limbs' vertices moving, moved limb's vertices left behind, beyond 1e-3 of the height).
@@ -45,14 +50,13 @@ from binding_bodies import POSES
 from common import machine
 
 from warpdeform.binding import bind
-from warpdeform.deform import AttachmentDeformer
+from warpdeform.deform import AttachmentDeformer, SeamRelaxation
 from warpdeform.device import init_warp
 from warpdeform.quality import limb_motion, limb_pose, smoothing_zone_mask
 from warpdeform.rigs import random_body
 
-VARIANTS = ("nearest-zone", "nearest-both", "lbs-diffused", "harmonic", "harmonic-wide", "gradient", "gradient-all", "gradient-joint")
+VARIANTS = ("nearest-zone", "nearest-both", "lbs-diffused", "harmonic", "harmonic-wide", "gradient", "gradient-all", "relax")
 PROBE_ANGLE = np.radians(60.0)
-TURN_RAMP = np.radians(10.0)  # gradient-joint: a zone is relaxed fully once its joint turns this far
 
 
 def mesh_edges(triangles) -> np.ndarray:
@@ -292,78 +296,24 @@ def gradient_blend(rig, binding, edges, influence, every_zone=False):
     return apply
 
 
-def zone_owner(binding, skeleton, influence) -> np.ndarray:
-    """Per vertex, the articulation joint whose smoothing zone holds it (the nearer along its bone where
-    two do), or -1."""
-    bones = binding.bones
-    t = binding.vertex_t.astype(np.float64)
-    length = bones.bone_length[binding.vertex_bone]
-    owner = np.full(len(t), -1)
-    best = np.full(len(t), np.inf)
-    for end, distance in ((bones.bone_joint[binding.vertex_bone], t * length),
-                          (bones.bone_child[binding.vertex_bone], (1.0 - t) * length)):
-        valid = end >= 0
-        articulation = np.zeros(len(t), bool)
-        articulation[valid] = skeleton.joint_parent[end[valid]] >= 0
-        inside = articulation & (distance < np.where(valid, influence[np.maximum(end, 0)], 0.0)) & (distance < best)
-        owner[inside], best[inside] = end[inside], distance[inside]
-    return owner
 
-
-def joint_gradient_blend(rig, binding, edges, influence):
-    """Per-joint gradient correction: each joint's zone solved alone (neighbouring zones held), a seam
-    edge between two zones shared by the joints' turning angles this frame; one factorisation."""
-    rest = np.asarray(rig.points, np.float64)
-    n = len(rest)
-    skeleton = rig.skeleton()
-    rest_vector = rest[edges[:, 0]] - rest[edges[:, 1]]
-    weight = 1.0 / np.maximum(np.linalg.norm(rest_vector, axis=1), 1e-9)
-    seam = binding.vertex_bone[edges[:, 0]] != binding.vertex_bone[edges[:, 1]]
-    owner = zone_owner(binding, skeleton, influence)
-    members = np.nonzero(owner >= 0)[0]
-    row = np.full(n, -1)
-    row[members] = np.arange(len(members))
-    a, b = edges[:, 0], edges[:, 1]
-    degree = np.zeros(n)
-    np.add.at(degree, a, weight)
-    np.add.at(degree, b, weight)
-    within = (owner[a] >= 0) & (owner[a] == owner[b])
-    matrix = sp.coo_matrix((np.r_[degree[members], -weight[within], -weight[within]],
-                            (np.r_[np.arange(len(members)), row[a[within]], row[b[within]]],
-                             np.r_[np.arange(len(members)), row[b[within]], row[a[within]]])),
-                           shape=(len(members),) * 2).tocsc()
-    solve = spla.factorized(matrix) if len(members) else None
+def relax_blend(rig, binding):
+    """The landed form (warpdeform.deform.SeamRelaxation, ``bake --seam-relax``) run on a CPU deformer."""
+    deformer = AttachmentDeformer(rig.skeleton(), binding, device="cpu")
+    relax = SeamRelaxation(deformer, rig.triangles)
 
     def apply(posed, rotation, pose):
-        if solve is None:
-            return posed
-        angle = joint_angles(skeleton, pose)
-        target = np.einsum("nij,nj->ni", 0.5 * (rotation[a] + rotation[b]), rest_vector)
-        mismatch = np.where(seam[:, None], target - (posed[a] - posed[b]), 0.0) * weight[:, None]
-        turn_a = np.where(owner[a] >= 0, angle[np.maximum(owner[a], 0)], 0.0)
-        turn_b = np.where(owner[b] >= 0, angle[np.maximum(owner[b], 0)], 0.0)
-        across = (owner[a] >= 0) & (owner[b] >= 0) & (owner[a] != owner[b])
-        total = turn_a + turn_b
-        safe = np.where(total > 0, total, 1.0)
-        ramp_a = np.clip(turn_a / TURN_RAMP, 0.0, 1.0)
-        ramp_b = np.clip(turn_b / TURN_RAMP, 0.0, 1.0)
-        share_a = ramp_a * np.where(across, turn_a / safe, 1.0)
-        share_b = ramp_b * np.where(across, turn_b / safe, 1.0)
-        divergence = np.zeros((n, 3))
-        np.add.at(divergence, a, share_a[:, None] * mismatch)
-        np.add.at(divergence, b, -share_b[:, None] * mismatch)
-        out = posed.copy()
-        out[members] += np.stack([solve(divergence[members, k]) for k in range(3)], axis=1)
-        return out
+        deformer.deform(pose)
+        relax.apply(deformer.points, pose)
+        return deformer.download().astype(np.float64)
     return apply
-
 
 def make_blend(variant, rig, binding, edges, probe, influence):
     """The blend of ``variant`` (one of :data:`VARIANTS`): a function (posed, rotations, pose) -> points."""
     if variant.startswith("nearest"):
         return nearest_blend(rig, binding, edges, probe, influence, 2.0, both_sides=variant == "nearest-both")
-    if variant == "gradient-joint":
-        return joint_gradient_blend(rig, binding, edges, influence)
+    if variant == "relax":
+        return relax_blend(rig, binding)
     if variant.startswith("gradient"):
         return gradient_blend(rig, binding, edges, influence, every_zone=variant == "gradient-all")
     if variant == "lbs-diffused":
@@ -403,7 +353,7 @@ def main(argv=None) -> None:
         binding = bind(rig.points, rig.triangles, skeleton, driving_joints=rig.driving_joints("bone"), device="cpu")
         influence = AttachmentDeformer(skeleton, binding, device="cpu").joint_influence
         edges = mesh_edges(rig.triangles)
-        probe = Probe(rig, binding, edges) if any(not v.startswith("gradient") for v in variants) else None
+        probe = Probe(rig, binding, edges) if any(not v.startswith("gradient") and v != "relax" for v in variants) else None
         poses = {name: limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in rotations.items()})
                  for name, rotations in POSES.items()}
         for variant in ["none", *variants]:

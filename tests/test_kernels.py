@@ -13,7 +13,15 @@ from reference_deform import (
     vertex_normals,
 )
 from reference_rig import joint_dual_quaternions, joint_frames, pose_bone_ends, skinning_matrices
-from tolerances import EXACT, FLOAT64_ROUNDING_ATOL, HOST_ATOL, KERNEL_ATOL, KERNEL_RTOL, NORMAL_ATOL, SIN_COS_ATOL
+from tolerances import (
+    EXACT,
+    FLOAT64_ROUNDING_ATOL,
+    HOST_ATOL,
+    KERNEL_ATOL,
+    KERNEL_RTOL,
+    NORMAL_ATOL,
+    SIN_COS_ATOL,
+)
 
 from warpdeform.device import column_matrices, launch_range, warp_mat44
 from warpdeform.kernels.binding.projection import project_closest_bone_kernel
@@ -25,7 +33,12 @@ from warpdeform.kernels.deform.geometry import (
     gather_normal_kernel,
 )
 from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel, skin_dqs_kernel
-from warpdeform.kernels.math import closest_t_on_segment, quat_from_axis_angle_fast, segment_overshoot, sin_cos
+from warpdeform.kernels.math import (
+    closest_t_on_segment,
+    quat_from_axis_angle_fast,
+    segment_overshoot,
+    sin_cos,
+)
 from warpdeform.kernels.rig.pose import (
     pose_bone_ends_kernel,
     pose_dual_quaternion_kernel,

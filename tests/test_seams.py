@@ -18,6 +18,7 @@ from warpdeform.binding import bind
 from warpdeform.cli import main
 from warpdeform.deform import AttachmentDeformer, SeamRelaxation, make_deformer
 from warpdeform.deform.seams import TURN_RAMP, joint_turn_angles, mesh_edges
+from warpdeform.deform.seams import zone_owner as owner_of
 from warpdeform.device import to_host, warp_mat44
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
 from warpdeform.quality import limb_motion, limb_pose
@@ -111,9 +112,7 @@ def _pose(rig, skeleton, name):
 @pytest.mark.parametrize("seed", [0, 4])
 def test_zone_owner_matches_a_per_vertex_loop(family, seed):
     """Verify zone_owner against a loop over vertices with the deformer's clamped zone fractions."""
-    from warpdeform.deform.seams import zone_owner as owner_of
-
-    rig, skeleton, binding = family[seed]
+    _rig, skeleton, binding = family[seed]
     influence = AttachmentDeformer(skeleton, binding, device="cpu").joint_influence
     bones = binding.bones
     expected = zone_owner(binding.vertex_bone, binding.vertex_t.astype(np.float64), bones.bone_joint, bones.bone_child,
