@@ -17,6 +17,7 @@ chunk-frames = 12
 [defaults]
 method = "attach"
 smoothing = "s1"
+seam-relax = true
 
 [[shots]]
 input = "sh010/hero.usda"
@@ -51,6 +52,9 @@ def test_manifest_resolves_shots_paths_defaults_and_joint_options(tmp_path):
     assert hero.method == "attach" and crowd.method == "lbs"
     assert hero.settings == AttachmentSettings(smoothing="s1", split_twist=False, crease_width=0.25,
                                                influence={"elbow": 0.3})
+    # seam-relax, like the joint options, is an attach default: the lbs shot does not inherit it.
+    assert hero.seam_relax and "--seam-relax" in hero.bake_argv
+    assert not crowd.seam_relax and "--seam-relax" not in crowd.bake_argv
     assert "--no-twist-split" in hero.bake_argv and ["--influence", "elbow=0.3"] == list(
         hero.bake_argv[hero.bake_argv.index("--influence"):][:2])
 
@@ -70,6 +74,10 @@ BAD = {
     "influence bad": ("[[shots]]\ninput='a.usda'\noutput='b.usdc'\ninfluence={elbow=-1}\n", "--influence 'elbow=-1.0'"),
     "joint option with lbs": ("[[shots]]\ninput='a.usda'\noutput='b.usdc'\nmethod='lbs'\nsquash=true\n",
                               "--squash does nothing with --method lbs"),
+    "seam relax with lbs": ("[[shots]]\ninput='a.usda'\noutput='b.usdc'\nmethod='dqs'\nseam-relax=true\n",
+                            "--seam-relax does nothing with --method dqs"),
+    "seam relax as text": ("[[shots]]\ninput='a.usda'\noutput='b.usdc'\nseam-relax='on'\n",
+                           "shots[0].seam-relax: expected true or false"),
     "empty frames": ("[[shots]]\ninput='a.usda'\noutput='b.usdc'\nframes=' '\n", "shots[0].frames: expected a non-empty"),
     "shared output": ("[[shots]]\ninput='a.usda'\noutput='b.usdc'\n[[shots]]\ninput='c.usda'\noutput='b.usdc'\n",
                       "shots[1].output: '"),

@@ -281,3 +281,24 @@ def test_seam_relax_with_weights_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seam-relax" in err[0], err
     assert not output.exists()
+
+
+def test_relaxed_bake_in_clips_equals_the_single_layer(tmp_path):
+    """Verify a seam-relaxed bake of a two-rig stage written as value clips of 2 samples composes to the
+    single-layer bake bit for bit (every mesh relaxed, each alone and a frame at a time), and that the
+    relaxation changed both rigs' points."""
+    from meshes import write_two_rig_stage
+    from test_bake_clips import assert_same_composed_values
+
+    source = write_two_rig_stage(tmp_path / "two.usda")
+    single, clips, plain = (str(tmp_path / name) for name in ("single.usdc", "clips.usdc", "plain.usdc"))
+    report = bake(source, single, device="cpu", seam_relax=True)
+    bake(source, clips, device="cpu", seam_relax=True, clip_frames=2)
+    bake(source, plain, device="cpu")
+    assert assert_same_composed_values(single, clips) > 0
+    relaxed_stage, plain_stage = Usd.Stage.Open(single), Usd.Stage.Open(plain)
+    for mesh in report.meshes:
+        attribute = relaxed_stage.GetAttributeAtPath(f"{mesh['path']}.points")
+        other = plain_stage.GetAttributeAtPath(f"{mesh['path']}.points")
+        gap = max(np.abs(np.asarray(attribute.Get(t)) - np.asarray(other.Get(t))).max() for t in attribute.GetTimeSamples())
+        assert gap > 1e-4, mesh["path"]

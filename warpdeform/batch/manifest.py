@@ -19,10 +19,11 @@ Format (every key but ``input`` and ``output`` optional; paths relative to the m
     influence = {elbow = 0.3}         # joint options under their CLI names (also "elbow=0.3" strings)
     crease-width = 0.35
     no-twist-split = true
+    seam-relax = true                 # the bake's --seam-relax (attach only)
 
 The joint options are the ``bake`` command's, spelled without the ``--``: ``smoothing``, ``profile``,
 ``no-twist-split``, ``no-length-adjust``, ``crease-width``, ``concave-clamp``, ``squash``, ``influence``;
-and ``max-samples``. Each shot is checked by the ``bake`` command's own parser (the same choices and
+and ``max-samples`` and ``seam-relax``. Each shot is checked by the ``bake`` command's own parser (the same choices and
 ranges), so a shot means exactly what ``warpdeform bake`` would do with those options. Unknown keys
 are refused (a misspelt option must not be silently ignored); so are two shots with one output or one
 name. Whether a shot's input exists and reads is left to the run: a bad shot fails alone there.
@@ -57,8 +58,11 @@ JOINT_KEYS = {
 }
 """Joint options a shot may set, by their CLI names, with the TOML type each takes."""
 
+ATTACH_KEYS = ("bind", "seam-relax")
+"""Shot keys besides the joint options that only ``attach`` shots take (not inherited by lbs/dqs shots)."""
+
 SHOT_KEYS = {"name": str, "input": str, "output": str, "frames": str, "method": str, "bind": str,
-             "max-samples": int, **JOINT_KEYS}
+             "max-samples": int, "seam-relax": bool, **JOINT_KEYS}
 """Every key of a ``[[shots]]`` table (``[defaults]`` takes the same but ``name``, ``input``, ``output``)."""
 
 _TOP_KEYS = ("shots", "defaults", "chunk-frames")
@@ -76,6 +80,7 @@ class Shot:
         bind: a bind mode, or None (stored binding, else the default mode).
         settings: the joint options as :class:`~warpdeform.types.AttachmentSettings`.
         max_samples: the most time samples per mesh (the bake's limit).
+        seam_relax: the bake's ``--seam-relax``.
         bake_argv: the equivalent ``warpdeform bake`` arguments (after ``bake``), for farm templates.
         index: the shot's position in the manifest.
     """
@@ -90,6 +95,7 @@ class Shot:
     max_samples: int
     bake_argv: tuple[str, ...]
     index: int = 0
+    seam_relax: bool = False
 
 
 @dataclass(frozen=True)
@@ -158,7 +164,7 @@ def manifest_from_dict(data: dict, *, label: str = "manifest.toml") -> Manifest:
         if merged.get("method", "attach") != "attach":
             # Joint options and bind modes of the defaults are attach's: an lbs/dqs shot takes none of them
             # (set on the shot itself, they are refused as the bake refuses them).
-            merged = {k: v for k, v in merged.items() if k in shot or (k not in JOINT_KEYS and k != "bind")}
+            merged = {k: v for k, v in merged.items() if k in shot or (k not in JOINT_KEYS and k not in ATTACH_KEYS)}
         shots.append(_resolve_shot(name, where, folder, index, merged))
     for kind in ("output", "name"):
         seen: dict[str, int] = {}
@@ -220,7 +226,7 @@ def _resolve_shot(name: str, where: str, folder: str, index: int, shot: dict) ->
             if key == "crease-width" and not math.isfinite(float(value)):
                 raise InputError(f"{name}: {where}.crease-width: expected a finite number, got {value!r}")
             argv += [f"--{key}", str(value)]
-    for key in ("no-twist-split", "no-length-adjust", "concave-clamp", "squash"):
+    for key in ("no-twist-split", "no-length-adjust", "concave-clamp", "squash", "seam-relax"):
         if shot.get(key):
             argv.append(f"--{key}")
     for item in _influence_items(name, where, shot.get("influence", [])):
@@ -240,7 +246,7 @@ def _resolve_shot(name: str, where: str, folder: str, index: int, shot: dict) ->
     default_name = stem[: stem.index(".")] if "." in stem else stem
     return Shot(name=shot.get("name", default_name), input=input_path, output=output_path,
                 frames=shot.get("frames"), method=args.method, bind=args.bind, settings=settings,
-                max_samples=args.max_samples, bake_argv=tuple(argv), index=index)
+                max_samples=args.max_samples, bake_argv=tuple(argv), index=index, seam_relax=args.seam_relax)
 
 
 def _without_prog(message: str) -> str:

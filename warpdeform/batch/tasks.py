@@ -174,7 +174,7 @@ def run_chunk(plan: ShotPlan, index: int, device: str | None = None, binding: di
         record["device"] = _device(device)
         bake(source, path, time_codes=chunk.clip_times, history=plan.times[: chunk.first], method=shot.method,
              settings=shot.settings, bind_mode=bind_mode, device=record["device"], force=True,
-             max_samples=shot.max_samples,
+             max_samples=shot.max_samples, seam_relax=shot.seam_relax,
              clip_data={_BATCH_KEY: {"fingerprint": chunk.fingerprint, "shot": shot.name, "chunk": index}})
     except InputError as error:
         record.update(status="failed", reason=f"shot {shot.name}: {error}")
