@@ -3,7 +3,14 @@
 Per grid spacing: the relaxation's set-up (seam lists, zone owners, one sparse LU) and its per-frame time
 beside the attachment deformation's own and the standard peer's (``UsdSkel.SkinPointsLBS``, parallel,
 with the body's one-joint-per-bone weights), all measured in this run on this machine, at the two-limb
-test pose (hip 50, other arm 70 degrees). Prints ``name.metric value`` lines.
+test pose (hip 50, other arm 70 degrees: two zones solved) and with every joint turned 20 degrees about
+a random axis (every zone solved, what an animation's frames cost). Prints ``name.metric value`` lines.
+
+On the shared assets (``WARPDEFORM_ASSETS``; skipped when unset): over each mesh's whole animation, the
+worst edge stretch (posed / rest edge length, the mesh frame's scale divided out) of the deformation
+alone and relaxed, the largest relaxation move (of the rest bounding-box diagonal), the largest
+frame-to-frame step of either (a relaxation that switched on or off between frames would jump), and the
+per-frame times.
 
     python bench/bench_seams.py [--spacings 0.05,0.032,0.016] [--device cpu] [--repeats 5] [--calls 10]
 """
@@ -11,6 +18,7 @@ test pose (hip 50, other arm 70 degrees). Prints ``name.metric value`` lines.
 from __future__ import annotations
 
 import argparse
+import glob
 import os
 import sys
 import time
@@ -23,10 +31,12 @@ from binding_bodies import POSES
 from common import fmt_ms, machine, measure, usdskel_lbs_peer
 
 from warpdeform.binding import bind
-from warpdeform.deform import AttachmentDeformer, SeamRelaxation
+from warpdeform.deform import AttachmentDeformer, SeamRelaxation, make_deformer
+from warpdeform.deform.seams import mesh_edges
 from warpdeform.device import init_warp
 from warpdeform.quality import limb_motion, limb_pose
 from warpdeform.rigs import issue9_body
+from warpdeform.usd import SkelStage
 
 
 def main(argv=None) -> None:
@@ -41,8 +51,59 @@ def main(argv=None) -> None:
     small = issue9_body(0.12)  # loads the kernels' modules, so that set-up times leave out compilation
     SeamRelaxation(AttachmentDeformer(small.skeleton(), bind(small.points, small.triangles, small.skeleton(),
                                                              device=args.device), device=args.device), small.triangles)
-    for spacing in (float(s) for s in args.spacings.split(",")):
+    for spacing in (float(s) for s in args.spacings.split(",") if s):
         measure_spacing(spacing, args)
+    folder = os.environ.get("WARPDEFORM_ASSETS")
+    if folder:
+        for path in sorted(glob.glob(os.path.join(folder, "*.usd*"))):
+            measure_asset(path, args)
+
+
+def measure_asset(path: str, args) -> None:
+    source = SkelStage(path)
+    stage = source.stage
+    frames = np.arange(stage.GetStartTimeCode(), stage.GetEndTimeCode() + 0.5, 1.0)
+    name = os.path.splitext(os.path.basename(path))[0]
+    for r, rig in enumerate(source.rigs):
+        for m, mesh in enumerate(rig.meshes):
+            deformer = make_deformer("attach", rig.skeleton, mesh, device=args.device)
+            relax = SeamRelaxation(deformer, mesh.triangles())
+            edges = mesh_edges(mesh.triangles())
+            rest = mesh.points.astype(np.float64)
+            rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+            keep = rest_length > 1e-9 * rest_length.max()
+            worst = np.zeros(2)
+            step = np.zeros(2)
+            moved = 0.0
+            seconds = np.zeros(2)
+            previous = None
+            for t in frames:
+                pose, to_mesh = source.joint_transforms(r, t), source.skel_to_mesh(r, m, t)
+                started = time.perf_counter()
+                deformer.deform(pose, to_mesh)
+                plain = deformer.download().astype(np.float64)
+                middle = time.perf_counter()
+                relax.apply(deformer.points, pose, to_mesh)
+                relaxed = deformer.download().astype(np.float64)
+                seconds += (middle - started, time.perf_counter() - middle)
+                scale = float(np.cbrt(abs(np.linalg.det(to_mesh[:3, :3]))))
+                for k, points in enumerate((plain, relaxed)):
+                    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+                    worst[k] = max(worst[k], float((length[keep] / (rest_length[keep] * scale)).max()))
+                    if previous is not None:
+                        step[k] = max(step[k], float(np.linalg.norm(points - previous[k], axis=1).max()))
+                moved = max(moved, float(np.abs(relaxed - plain).max()))
+                previous = (plain, relaxed)
+            diagonal = float(np.linalg.norm(rest.max(0) - rest.min(0)))
+            label = f"seams.asset.{name}.{m}"
+            print(f"# {name} {mesh.path}: {mesh.point_count} points, {len(frames)} frames, "
+                  f"{len(relax.seam_edges)} seam edges, {len(relax.zone_vertices)} zone vertices")
+            print(f"{label}.worst_stretch {worst[0]:.3f} {worst[1]:.3f}")
+            print(f"{label}.max_move_of_diagonal {moved / diagonal:.4f}")
+            print(f"{label}.max_frame_step_of_diagonal {step[0] / diagonal:.4f} {step[1] / diagonal:.4f}")
+            print(f"{label}.deform_ms {seconds[0] * 1e3 / len(frames):.3f}")
+            print(f"{label}.relax_ms {seconds[1] * 1e3 / len(frames):.3f}")
+            sys.stdout.flush()
 
 
 def measure_spacing(spacing: float, args) -> None:
@@ -54,7 +115,20 @@ def measure_spacing(spacing: float, args) -> None:
     started = time.perf_counter()
     relax = SeamRelaxation(deformer, rig.triangles)
     setup = time.perf_counter() - started
-    pose = limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in POSES["hip 50, arm 70"].items()})
+    two_limbs = limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in POSES["hip 50, arm 70"].items()})
+    rng = np.random.default_rng(0)
+    every = limb_pose(skeleton, {j: (rng.normal(size=3), np.radians(20.0)) for j in range(skeleton.joint_count)
+                                 if skeleton.joint_parent[j] >= 0})
+    print(f"# {n} vertices (spacing {spacing}), {len(relax.zone_vertices)} in zones, {len(relax.seam_edges)} seam "
+          f"edges, set-up {setup:.3f} s")
+    print(f"seams.{n}.setup_s {setup:.3f}")
+    for label, pose in (("two_limbs", two_limbs), ("every_joint", every)):
+        measure_pose(f"seams.{n}.{label}", rig, binding, deformer, relax, pose, args)
+
+
+def measure_pose(name, rig, binding, deformer, relax, pose, args) -> None:
+    """The per-frame times at ``pose``: the deformation alone, with the relaxation, and the peer."""
+    skeleton = rig.skeleton()
     deformer.deform(pose)
     relax.apply(deformer.points, pose)  # compile and warm up
 
@@ -77,18 +151,13 @@ def measure_spacing(spacing: float, args) -> None:
     relax.apply(deformer.points, pose)
     before = limb_motion(rig, binding, pose)
     after = limb_motion(rig, binding, pose, posed=deformer.download())
-    name = f"seams.{n}"
-    print(f"# {n} vertices (spacing {spacing}), {len(relax.zone_vertices)} in zones, {len(relax.seam_edges)} seam edges")
-    print(f"# deform {fmt_ms(plain_stats)}; deform + relax {fmt_ms(relaxed_stats)}; UsdSkel LBS {fmt_ms(peer)}")
-    print(f"{name}.setup_s {setup:.3f}")
+    print(f"# {name}: deform {fmt_ms(plain_stats)}; deform + relax {fmt_ms(relaxed_stats)}; UsdSkel LBS {fmt_ms(peer)}")
     print(f"{name}.deform_ms {plain_stats['median'] * 1e3:.3f}")
     print(f"{name}.deform_relax_ms {relaxed_stats['median'] * 1e3:.3f}")
     print(f"{name}.relax_ms {(relaxed_stats['median'] - plain_stats['median']) * 1e3:.3f}")
     print(f"{name}.usdskel_lbs_ms {peer['median'] * 1e3:.3f}")
     print(f"{name}.deform_relax_vs_usdskel_lbs {peer['median'] / relaxed_stats['median']:.3f}")
     print(f"{name}.worst_stretch {before.worst_stretch:.2f} {after.worst_stretch:.2f}")
-    print(f"{name}.other_left_behind {before.other_moved_count},{before.left_behind_count} "
-          f"{after.other_moved_count},{after.left_behind_count}")
     sys.stdout.flush()
 
 

@@ -138,13 +138,13 @@ def test_turn_angles_measure_the_joint_rotation(family):
 
 
 @pytest.mark.parametrize("seed,pose_name", [(0, "hip flexed 60"), (4, "hip 50, arm 70")])
-def test_relaxation_matches_the_dense_reference(family, seed, pose_name):
+def test_relaxation_matches_the_dense_reference(family, seed, pose_name, device):
     """Verify a whole relaxation (frames, divergence, solve, add) against the float64 reference: zone
     owners by loop, divergence by loop over edges with the shares of SeamRelaxation.entry_weights'
     rule, dense solve; in a moved, scaled mesh frame. Tolerance KERNEL_ATOL on unit-height bodies (the
-    float32 divergence is the error: 3e-7 measured)."""
+    float32 divergence is the error: 3e-7 measured). On every test device (the solve stays on the host)."""
     rig, skeleton, binding = family[seed]
-    deformer = AttachmentDeformer(skeleton, binding, device="cpu")
+    deformer = AttachmentDeformer(skeleton, binding, device=device)
     relax = SeamRelaxation(deformer, rig.triangles)
     pose = _pose(rig, skeleton, pose_name)
     to_mesh = rotation_matrix([0, 1, 0], 0.4) @ np.diag([2.0, 2.0, 2.0, 1.0]) @ translation_matrix([1.0, 0.0, -3.0])
@@ -302,3 +302,43 @@ def test_relaxed_bake_in_clips_equals_the_single_layer(tmp_path):
         other = plain_stage.GetAttributeAtPath(f"{mesh['path']}.points")
         gap = max(np.abs(np.asarray(attribute.Get(t)) - np.asarray(other.Get(t))).max() for t in attribute.GetTimeSamples())
         assert gap > 1e-4, mesh["path"]
+
+
+ASSET_STRETCH_RATIO = {"CesiumMan.usdz": 0.35, "RiggedFigure.usdz": 0.65, "RiggedSimple.usdz": 1.0}
+"""Bounds on relaxed / plain worst edge stretch over each asset's animation (measured 2026-12-24,
+bench/bench_seams.py: CesiumMan 8.32x -> 2.31x, RiggedFigure 2.05x -> 1.15x, RiggedSimple 1.034x ->
+1.025x)."""
+
+
+def test_shared_assets_relax_without_popping(shared_asset):
+    """Verify on each shared asset's whole animation (artists' rigs, not built for this method): the
+    relaxed deformation's worst edge stretch is at most ASSET_STRETCH_RATIO of the plain one's, and its
+    largest frame-to-frame vertex step is no larger than the plain deformation's (within 2 %): the
+    correction switches on and off with the joints' turning without jumps."""
+    import os
+
+    source = SkelStage(shared_asset)
+    stage = source.stage
+    rig, mesh = source.rigs[0], source.rigs[0].meshes[0]
+    deformer = make_deformer("attach", rig.skeleton, mesh, device="cpu")
+    relax = SeamRelaxation(deformer, mesh.triangles())
+    edges = mesh_edges(mesh.triangles())
+    rest = mesh.points.astype(np.float64)
+    rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    keep = rest_length > 1e-9 * rest_length.max()
+    worst, step, previous = np.zeros(2), np.zeros(2), None
+    for t in np.arange(stage.GetStartTimeCode(), stage.GetEndTimeCode() + 0.5, 1.0):
+        pose, to_mesh = source.joint_transforms(0, t), source.skel_to_mesh(0, 0, t)
+        plain = deformer.deform(pose, to_mesh).numpy().astype(np.float64)
+        relax.apply(deformer.points, pose, to_mesh)
+        relaxed = deformer.download().astype(np.float64)
+        scale = float(np.cbrt(abs(np.linalg.det(to_mesh[:3, :3]))))
+        for k, points in enumerate((plain, relaxed)):
+            length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+            worst[k] = max(worst[k], float((length[keep] / (rest_length[keep] * scale)).max()))
+            if previous is not None:
+                step[k] = max(step[k], float(np.linalg.norm(points - previous[k], axis=1).max()))
+        previous = (plain, relaxed)
+    name = os.path.basename(shared_asset)
+    assert worst[1] <= ASSET_STRETCH_RATIO[name] * worst[0] + 1e-6, (name, worst)
+    assert step[1] <= 1.02 * step[0], (name, step)

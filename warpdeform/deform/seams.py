@@ -14,19 +14,29 @@ those targets; every other vertex stays where the deformer put it:
 whose normal equations are L_ZZ c_Z = div_Z (L the weighted graph Laplacian, div_i the weighted sum of
 i's seam mismatches g_ik - (p_i - p_k)).
 
-Each joint's zone is solved alone, its neighbouring zones held: one vertex belongs to the nearest joint
-whose zone holds it (``zone owner``), the Laplacian keeps only the edges inside one owner's zone (one
-sparse factorisation at set-up, block-diagonal), and a seam edge between two zones gives each side the
-share of the mismatch its joint's turning angle has this frame. A still joint's zone therefore gets no
-correction, and one that turns corrects its own seams: measured on the issue's body family, the
-criteria's counts are unchanged while the worst edge stretch drops (docs/BINDING.md, "Seam
-relaxation"). Solving all zones as one system lets the correction leak through still zones into still
-limbs (thousands of vertices measured), which is why the zones are separate.
+Each joint's zone is solved alone, its neighbouring zones held: a vertex belongs to the nearer joint
+whose zone (as the deformer clamps it, at most half a bone) holds it (:func:`zone_owner`), the Laplacian
+keeps only the edges inside one owner's zone (one sparse factorisation at set-up, block-diagonal), and
+a vertex's seam mismatches count in proportion to its joint's turning angle this frame
+(:func:`joint_turn_angles`), ramped in over the first :data:`TURN_RAMP` and, on a seam between two
+zones, shared by the two joints' angles. A still joint's zone therefore stays where the deformer put
+it, and the correction grows continuously as a joint starts to turn (no free set switching per
+frame). Measured on issue 9's body family, the criteria's counts are unchanged while the worst edge
+stretch drops (docs/BINDING.md, "Seam relaxation"). Two alternatives measured worse: all zones solved as
+one system lets the correction of a turning joint's seams spread through still zones into still limbs
+(thousands of vertices); the unclamped zones (a whole short connector in the hip's zone) move torso
+vertices at the connector's far end.
 
 Per frame: the attachment frames of the seam vertices (the deformer's recorded rotation launch), the
 divergence per free seam vertex (``gather_seam_divergence_kernel``), a host solve of three right-hand
-sides (SciPy's sparse LU; the only per-frame download, k x 3 floats), and one upload and launch adding
+sides in the zones of the joints that turn (SciPy's sparse LU, one per zone; the only per-frame
+download, k x 3 floats), and one upload and launch adding
 the correction (``add_vertex_offsets_kernel``).
+
+Limits: the targets turn rest vectors and do not stretch them, so at the seams of a bone that the pose
+stretches (sketched stretch, ``squash``) the relaxation pulls towards rest lengths; thickness and bulge
+controls are likewise not in the targets. Vertices of a separate shell bound wholly inside one zone have
+nothing to be relaxed against and are held.
 """
 
 from __future__ import annotations
@@ -176,7 +186,13 @@ class SeamRelaxation:
             (np.r_[degree[members], -weight[within], -weight[within]],
              (np.r_[np.arange(m), row[a[within]], row[b[within]]], np.r_[np.arange(m), row[b[within]], row[a[within]]])),
             shape=(m, m)).tocsc()
-        self._solve = spla.factorized(laplacian)
+        # One LU per joint's zone (the matrix is block-diagonal by owner): a frame solves only the zones
+        # of joints that turn, whose right-hand sides are the only non-zero ones.
+        member_owner = owner[members]
+        self._blocks = []
+        for joint in np.unique(member_owner):
+            rows = np.nonzero(member_owner == joint)[0]
+            self._blocks.append((int(joint), rows, spla.splu(laplacian[rows][:, rows].tocsc())))
         self._row = row
 
         # CSR over the free seam vertices of their incident seam edges (both directions).
@@ -225,7 +241,9 @@ class SeamRelaxation:
         of the edge, ramp(theta_own) (1 within a zone or against a vertex outside every zone; across two
         zones, theta_own / (theta_own + theta_other)), where theta is a joint's turning angle
         (:func:`joint_turn_angles`) and ramp(theta) = min(1, theta / :data:`TURN_RAMP`)."""
-        angle = joint_turn_angles(self._skeleton, joint_skel)
+        return self._weights_at(joint_turn_angles(self._skeleton, joint_skel))
+
+    def _weights_at(self, angle: np.ndarray) -> np.ndarray:
         own, other = self._entry_joints
         across = (other >= 0) & (other != own)
         turn_own = angle[own]
@@ -253,13 +271,19 @@ class SeamRelaxation:
         if self._transform is None or not np.array_equal(matrix, self._transform):
             self._transform = np.array(matrix)
             self._gather.set_param("output_transform", warp_mat44(matrix))
-        self._weight.upload(self.entry_weights(joint_skel).astype(np.float32))
+        turn = joint_turn_angles(self._skeleton, joint_skel)
+        if not any(turn[joint] > 0.0 for joint, _, _ in self._blocks):
+            return points  # no zone's joint turns: every correction is zero
+        self._weight.upload(self._weights_at(turn).astype(np.float32))
         self._rotations_command.launch()
         self._gather.launch()
         divergence = self._divergence.numpy().astype(np.float64)
         rhs = np.zeros((len(self.zone_vertices), 3))
         rhs[self._row[self.seam_vertices]] = divergence
-        correction = np.stack([self._solve(rhs[:, axis]) for axis in range(3)], axis=1)
+        correction = np.zeros_like(rhs)
+        for joint, rows, factor in self._blocks:
+            if turn[joint] > 0.0:
+                correction[rows] = factor.solve(rhs[rows])
         self._correction.upload(correction.astype(np.float32))
         self._add.launch()
         return points
