@@ -158,6 +158,8 @@ def measure_pose(name, rig, binding, deformer, relax, pose, args) -> None:
     print(f"{name}.usdskel_lbs_ms {peer['median'] * 1e3:.3f}")
     print(f"{name}.deform_relax_vs_usdskel_lbs {peer['median'] / relaxed_stats['median']:.3f}")
     print(f"{name}.worst_stretch {before.worst_stretch:.2f} {after.worst_stretch:.2f}")
+    print(f"{name}.other_moved_left_behind {before.other_moved_count},{before.left_behind_count} "
+          f"{after.other_moved_count},{after.left_behind_count}")
     sys.stdout.flush()
 
 
