@@ -45,3 +45,38 @@ def check_visibility_kernel(
     k = wp.tid()
     i = query_vertex[k]
     query_visible[k] = sees_vertex(surface, query_origin[k], vertex_position[i], i, epsilon)
+
+
+@wp.kernel
+def count_ray_crossings_kernel(
+    surface: SurfaceQuery,
+    query_vertex: wp.array[wp.int32],
+    query_origin: wp.array[wp.vec3],
+    query_direction: wp.array[wp.vec3],
+    step: float,
+    max_crossings: int,
+    # outputs
+    query_crossings: wp.array[wp.int32],
+    query_first: wp.array[float],
+):
+    # Faces of the vertex's component that the ray origin + s direction (s > 0, unit direction) crosses,
+    # counted up to max_crossings (the parity says whether the origin is inside a closed component), and
+    # the distance to the first (-1 when none). Each hit is stepped past by ``step``.
+    k = wp.tid()
+    component = surface.vertex_component[query_vertex[k]]
+    query_crossings[k] = 0
+    query_first[k] = -1.0
+    if component < 0:
+        return
+    direction = query_direction[k]
+    origin = query_origin[k]
+    count = int(0)
+    for _ in range(max_crossings):
+        query = wp.mesh_query_ray(surface.component_mesh[component], origin, direction, 1.0e30)
+        if not query.result:
+            break
+        if count == 0:
+            query_first[k] = query.t
+        count += 1
+        origin = origin + (query.t + step) * direction
+    query_crossings[k] = count

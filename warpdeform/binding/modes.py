@@ -153,7 +153,7 @@ def _bind(points: np.ndarray, skeleton: Skeleton, mode: str, driving_joints, top
 
     with phase("bones"):
         bones, tolerance = build_bones(points, skeleton, driving_joints=driving_joints, sees=visibility.sees,
-                                       device=device)
+                                       crossings=visibility.ray_crossings, device=device)
     with phase("state"):
         state = BindingState(points, skeleton, bones, tolerance, topology, visibility)
     with phase("project"):

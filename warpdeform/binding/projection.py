@@ -106,6 +106,7 @@ def build_bones(
     *,
     driving_joints: np.ndarray | None = None,
     sees=None,
+    crossings=None,
     device=None,
 ) -> tuple[Bones, float]:
     """The bones vertices may bind to: joint pairs and leaf extensions (rules in :mod:`warpdeform.rig`).
@@ -121,6 +122,10 @@ def build_bones(
         sees: optional visibility test ``sees(origins (k, 3), vertices (k,)) -> (k,) bool``
             (:meth:`warpdeform.binding.Visibility.sees`); when given, only vertices that a leaf joint sees size its extension,
             so a hand hanging beside the hip does not aim its extension at the torso.
+        crossings: optional ray test ``crossings(origins, directions, vertices, step) -> (count, first)``
+            (:meth:`warpdeform.binding.Visibility.ray_crossings`); when given, a leaf extension whose tail
+            would lie outside the mesh while its joint lies inside ends inside, short of where its axis
+            leaves the surface (:func:`_tails_inside`).
         device: Warp device for the projection kernel.
 
     Returns:
@@ -156,6 +161,9 @@ def build_bones(
     bounds = np.searchsorted(beyond_leaf[order], np.stack([leaves, np.asarray(leaves) + 1]) if leaves else np.zeros((2, 0)))
     leaf_tail = np.array([leaf_extension(skeleton, j, points[order[bounds[0, k]:bounds[1, k]]])
                           for k, j in enumerate(leaves)]).reshape(-1, 3)
+    if crossings is not None and leaves:
+        leaf_tail = _tails_inside(skeleton, leaves, leaf_tail, [order[bounds[0, k]:bounds[1, k]] for k in range(len(leaves))],
+                                  points, crossings, scale)
 
     leaf_index = np.asarray(leaves, dtype=np.int32)
     bones = Bones(
@@ -173,6 +181,36 @@ def build_bones(
     if not bones.bone_candidate.any():
         raise InputError(f"skeleton {skeleton.path}: no bone of positive length ends at a joint weighted on the mesh")
     return bones, tolerance
+
+
+LEAF_INSIDE_MARGIN = 0.05
+"""A leaf tail clamped inside the mesh ends this fraction of the joint's distance to the surface short of it."""
+
+
+def _tails_inside(skeleton, leaves, leaf_tail, beyond, points, crossings, scale) -> np.ndarray:
+    """Leaf tails moved back inside the mesh: a tail is sized by the farthest projection of the vertices
+    beyond its joint, which on a slanted end (a foot's sole, a fingertip) lies beyond where the axis
+    leaves the surface. Such a tail is outside the mesh, so the vertices there cannot see their own bone
+    and the visibility test hands them to any bone they see through the air (the other foot's tail,
+    2 units away on issue 9's body at 100 k vertices). Where the joint is inside its component (an odd
+    number of crossings along the axis) and the axis leaves it before the tail, the tail moves to
+    (1 - :data:`LEAF_INSIDE_MARGIN`) of the way to the exit. A joint outside the mesh (or an open mesh
+    whose parity says so) keeps its tail."""
+    origin = skeleton.joint_position[np.asarray(leaves)]
+    axis = leaf_tail - origin
+    reach = np.linalg.norm(axis, axis=1)
+    rows = [k for k in range(len(leaves)) if reach[k] > 0.0 and len(beyond[k])]
+    if not rows:
+        return leaf_tail
+    direction = axis[rows] / reach[rows, None]
+    # The ray is cast against the component of the vertex farthest along the axis (the tail's own).
+    farthest = [int(beyond[k][np.argmax((points[beyond[k]] - origin[k]) @ d)]) for k, d in zip(rows, direction, strict=True)]
+    count, first = crossings(origin[rows], direction, farthest, 1e-6 * scale)
+    tails = leaf_tail.copy()
+    for row, k in enumerate(rows):
+        if count[row] % 2 == 1 and 0.0 < first[row] < reach[k]:
+            tails[k] = origin[k] + (1.0 - LEAF_INSIDE_MARGIN) * first[row] * direction[row]
+    return tails
 
 
 def bind_closest(

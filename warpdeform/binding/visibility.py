@@ -15,7 +15,7 @@ import warp as wp
 from warpdeform.binding.topology import MeshTopology
 from warpdeform.device import as_device, to_device, to_host
 from warpdeform.device_model import put_surface
-from warpdeform.kernels.binding.visibility import check_visibility_kernel
+from warpdeform.kernels.binding.visibility import check_visibility_kernel, count_ray_crossings_kernel
 
 __all__ = ["VISIBILITY_EPSILON", "Visibility"]
 
@@ -91,3 +91,30 @@ class Visibility:
                           as_device(origins, wp.vec3, self.device), VISIBILITY_EPSILON],
                   outputs=[result], device=self.device)
         return to_host(result) == 1
+
+    def ray_crossings(self, origins, directions, vertices, step: float, max_crossings: int = 64):
+        """Crossings of the rays origin + s direction (s > 0) with the faces of each vertex's own component.
+
+        Args:
+            origins: (k, 3) ray origins.
+            directions: (k, 3) unit directions.
+            vertices: (k,) vertex indices naming the component each ray is cast against.
+            step: distance a ray is moved past each hit before the next query (scene units).
+            max_crossings: most crossings counted per ray.
+
+        Returns:
+            ``(crossings (k,) int, first (k,) float)``: the number of faces crossed (odd: the origin is
+            inside a closed component) and the distance to the first, -1 where there is none.
+        """
+        k = len(vertices)
+        if k == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        crossings = wp.empty(k, dtype=wp.int32, device=self.device)
+        first = wp.empty(k, dtype=float, device=self.device)
+        wp.launch(count_ray_crossings_kernel, dim=k,
+                  inputs=[self.surface, to_device(np.asarray(vertices, np.int32), wp.int32, self.device),
+                          to_device(np.asarray(origins, np.float64).reshape(-1, 3), wp.vec3, self.device),
+                          to_device(np.asarray(directions, np.float64).reshape(-1, 3), wp.vec3, self.device),
+                          float(step), int(max_crossings)],
+                  outputs=[crossings, first], device=self.device)
+        return to_host(crossings).astype(np.int64), to_host(first).astype(np.float64)
