@@ -38,6 +38,7 @@ from warpdeform.binding.influence import (
 )
 from warpdeform.binding.modes import BIND_PHASES, bind, bind_mesh, bind_mesh_with_report, check_mode
 from warpdeform.binding.projection import (
+    LEAF_INSIDE_MARGIN,
     bind_closest,
     build_bones,
     driven_bones,
@@ -57,6 +58,7 @@ __all__ = [
     "DEFAULT_BIND_MODE",
     "GAP_RATIO",
     "INFLUENCE_PER_RADIUS",
+    "LEAF_INSIDE_MARGIN",
     "RADIUS_QUANTILE",
     "TWIST_SPLIT_MAX_ANGLE",
     "VISIBILITY_EPSILON",
