@@ -24,9 +24,16 @@ def zone_owner(vertex_bone, vertex_t, bone_joint, bone_child, bone_length, joint
     return owner
 
 
-def seam_divergence(edges, vertex_bone, owner, rest, rotation, points, linear, entry_share):
+def edge_weight(edges, rest, min_fraction):
+    """w = 1 / max(|d|, min_fraction x the median |d|) per edge: a function (i, k) -> w."""
+    lengths = {(int(i), int(k)): float(np.linalg.norm(rest[i] - rest[k])) for i, k in edges}
+    floor = min_fraction * float(np.median(list(lengths.values())))
+    return lambda i, k: 1.0 / max(lengths[(min(i, k), max(i, k))], floor)
+
+
+def seam_divergence(edges, vertex_bone, owner, rest, rotation, points, linear, entry_share, weight):
     """div_i = sum over seam edges (i, k) of share_i(i, k) w_ik (L (R_i d + R_k d) / 2 - (p_i - p_k)),
-    d = rest_i - rest_k, w = 1 / |d|; ``entry_share(i, k)`` the row's share; row-vector ``linear``."""
+    d = rest_i - rest_k, w = ``weight(i, k)``; ``entry_share(i, k)`` the row's share; row-vector ``linear``."""
     divergence = np.zeros((len(points), 3))
     for i, k in edges:
         if vertex_bone[i] == vertex_bone[k]:
@@ -36,18 +43,18 @@ def seam_divergence(edges, vertex_bone, owner, rest, rotation, points, linear, e
                 continue
             d = rest[a] - rest[b]
             target = 0.5 * (quat_rotate(rotation[a], d) + quat_rotate(rotation[b], d)) @ linear
-            divergence[a] += entry_share(a, b) / np.linalg.norm(d) * (target - (points[a] - points[b]))
+            divergence[a] += entry_share(a, b) * weight(a, b) * (target - (points[a] - points[b]))
     return divergence
 
 
-def relaxed_points(edges, owner, rest, points, divergence):
+def relaxed_points(edges, owner, points, divergence, weight):
     """points + c, c solving the dense normal equations of every zone vertex (edges inside one owner's
     zone coupled, every other edge to a held vertex)."""
     members = np.nonzero(owner >= 0)[0]
     row = {v: r for r, v in enumerate(members)}
     matrix = np.zeros((len(members), len(members)))
     for i, k in edges:
-        w = 1.0 / np.linalg.norm(rest[i] - rest[k])
+        w = weight(i, k)
         for a, b in ((i, k), (k, i)):
             if a in row:
                 matrix[row[a], row[a]] += w

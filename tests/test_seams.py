@@ -10,14 +10,14 @@ import warp as wp
 from meshes import write_chain_stage
 from pxr import Usd, UsdGeom
 from reference_rig import quat_rotate
-from reference_seams import relaxed_points, seam_divergence, zone_owner
+from reference_seams import edge_weight, relaxed_points, seam_divergence, zone_owner
 from tolerances import EXACT, KERNEL_ATOL, KERNEL_RTOL
 
 from warpdeform import bake
 from warpdeform.binding import bind
 from warpdeform.cli import main
 from warpdeform.deform import AttachmentDeformer, SeamRelaxation, make_deformer
-from warpdeform.deform.seams import TURN_RAMP, joint_turn_angles, mesh_edges
+from warpdeform.deform.seams import MIN_EDGE_FRACTION, TURN_RAMP, joint_turn_angles, mesh_edges
 from warpdeform.deform.seams import zone_owner as owner_of
 from warpdeform.device import to_host, warp_mat44
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
@@ -169,8 +169,9 @@ def test_relaxation_matches_the_dense_reference(family, seed, pose_name, device)
 
     edges = mesh_edges(rig.triangles)
     rest = binding.rest_points()
-    divergence = seam_divergence(edges, binding.vertex_bone, owner, rest, rotation, posed, to_mesh[:3, :3], share)
-    expected = relaxed_points(edges, owner, rest, posed, divergence)
+    weight = edge_weight(edges, rest, MIN_EDGE_FRACTION)
+    divergence = seam_divergence(edges, binding.vertex_bone, owner, rest, rotation, posed, to_mesh[:3, :3], share, weight)
+    expected = relaxed_points(edges, owner, posed, divergence, weight)
     assert np.abs(expected - posed).max() > 0.05  # the pose gives the relaxation something to do
     np.testing.assert_allclose(got, expected, rtol=EXACT, atol=KERNEL_ATOL)
 
@@ -342,3 +343,57 @@ def test_shared_assets_relax_without_popping(shared_asset):
     name = os.path.basename(shared_asset)
     assert worst[1] <= ASSET_STRETCH_RATIO[name] * worst[0] + 1e-6, (name, worst)
     assert step[1] <= 1.02 * step[0], (name, step)
+
+
+def test_degenerate_and_odd_meshes(family):
+    """Verify the relaxation on inputs nobody models on purpose: a zero-length seam edge (a duplicated
+    vertex on another bone joined by a degenerate face) gives finite points and no larger worst stretch
+    on the other edges; a mesh without faces, or one whose every vertex hangs from one bone, has nothing
+    to relax (``active`` False, the points untouched); triangles naming a missing vertex and a group
+    deformer are refused."""
+    from dataclasses import replace
+
+    rig, skeleton, binding = family[2]
+    edges = mesh_edges(rig.triangles)
+    seam = edges[binding.vertex_bone[edges[:, 0]] != binding.vertex_bone[edges[:, 1]]]
+    i, k = (int(v) for v in seam[len(seam) // 2])
+    n = len(rig.points)
+    # The duplicate of i sits on i but hangs from k's bone, joined to both by one degenerate face.
+    bone = int(binding.vertex_bone[k])
+    head, tail = binding.bones.bone_head[bone], binding.bones.bone_tail[bone]
+    t = float(np.clip((rig.points[i] - head) @ (tail - head) / ((tail - head) @ (tail - head)), 0.0, 1.0))
+    duplicated = replace(binding, vertex_bone=np.r_[binding.vertex_bone, bone].astype(binding.vertex_bone.dtype),
+                         vertex_t=np.r_[binding.vertex_t, t].astype(binding.vertex_t.dtype),
+                         vertex_offset=np.r_[binding.vertex_offset, [rig.points[i] - (head + t * (tail - head))]])
+    triangles = np.r_[np.asarray(rig.triangles), [[i, n, k]]]
+    deformer = AttachmentDeformer(skeleton, duplicated, device="cpu")
+    relax = SeamRelaxation(deformer, triangles)
+    pose = _pose(rig, skeleton, "hip 50, arm 70")
+    plain = deformer.deform(pose).numpy().astype(np.float64)
+    relax.apply(deformer.points, pose)
+    relaxed = deformer.download().astype(np.float64)
+    assert np.all(np.isfinite(relaxed))
+    rest = duplicated.rest_points()
+    keep = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1) > 0
+
+    def worst(points):
+        e = edges[keep]
+        return (np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
+                / np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)).max()
+
+    assert worst(relaxed) <= worst(plain) * (1.0 + 1e-6)
+
+    faceless = SeamRelaxation(AttachmentDeformer(skeleton, binding, device="cpu"), np.zeros((0, 3), np.int64))
+    assert not faceless.active
+    one_bone = replace(binding, vertex_bone=np.zeros_like(binding.vertex_bone))
+    single = AttachmentDeformer(skeleton, one_bone, device="cpu")
+    before = single.deform(pose).numpy().copy()
+    alone = SeamRelaxation(single, rig.triangles)
+    assert not alone.active
+    alone.apply(single.points, pose)
+    np.testing.assert_array_equal(single.download(), before)
+    with pytest.raises(ValueError, match="name vertex"):
+        SeamRelaxation(AttachmentDeformer(skeleton, binding, device="cpu"), np.array([[0, 1, n + 5]]))
+    group = AttachmentDeformer([skeleton, skeleton], [binding, binding], device="cpu")
+    with pytest.raises(TypeError, match="one-mesh attachment deformer"):
+        SeamRelaxation(group, rig.triangles)

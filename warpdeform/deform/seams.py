@@ -54,7 +54,10 @@ from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
 from warpdeform.types import AttachmentBinding, Skeleton
 
-__all__ = ["TURN_RAMP", "SeamRelaxation", "joint_turn_angles", "mesh_edges", "zone_owner"]
+__all__ = ["MIN_EDGE_FRACTION", "TURN_RAMP", "SeamRelaxation", "joint_turn_angles", "mesh_edges", "zone_owner"]
+
+MIN_EDGE_FRACTION = 1e-2
+"""Rest edges shorter than this fraction of the median edge weigh as if they were that long."""
 
 TURN_RAMP = float(np.radians(10.0))
 """A zone is relaxed in proportion to its joint's turning angle up to this angle (radians), fully beyond:
@@ -149,7 +152,11 @@ class SeamRelaxation:
             raise ValueError(f"triangles name vertex {int(edges.max())} of a {n}-point mesh")
         rest = binding.rest_points()
         a, b = edges[:, 0], edges[:, 1]
-        weight = 1.0 / np.maximum(np.linalg.norm(rest[a] - rest[b], axis=1), 1e-12)
+        length = np.linalg.norm(rest[a] - rest[b], axis=1)
+        # Degenerate (zero-length) edges would weigh 1 / 0: they count as MIN_EDGE_FRACTION of the median
+        # edge, which keeps the blocks' condition near the mesh's own.
+        floor = MIN_EDGE_FRACTION * (float(np.median(length)) if len(length) else 1.0)
+        weight = 1.0 / np.maximum(length, max(floor, 1e-12))
         owner = zone_owner(binding, skeleton, deformer.joint_influence)
         self.vertex_owner = owner
         """Per vertex, the joint whose zone it is solved in, or -1 (never moved), (vertex_count,) int64."""
