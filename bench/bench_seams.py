@@ -34,7 +34,7 @@ from warpdeform.binding import bind
 from warpdeform.deform import AttachmentDeformer, SeamRelaxation, make_deformer
 from warpdeform.deform.seams import mesh_edges
 from warpdeform.device import init_warp
-from warpdeform.quality import limb_motion, limb_pose
+from warpdeform.quality import limb_motion, limb_pose, worst_edge_stretch
 from warpdeform.rigs import issue9_body
 from warpdeform.usd import SkelStage
 
@@ -70,8 +70,6 @@ def measure_asset(path: str, args) -> None:
             relax = SeamRelaxation(deformer, mesh.triangles())
             edges = mesh_edges(mesh.triangles())
             rest = mesh.points.astype(np.float64)
-            rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-            keep = rest_length > 1e-9 * rest_length.max()
             worst = np.zeros(2)
             step = np.zeros(2)
             moved = 0.0
@@ -88,8 +86,7 @@ def measure_asset(path: str, args) -> None:
                 seconds += (middle - started, time.perf_counter() - middle)
                 scale = float(np.cbrt(abs(np.linalg.det(to_mesh[:3, :3]))))
                 for k, points in enumerate((plain, relaxed)):
-                    length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
-                    worst[k] = max(worst[k], float((length[keep] / (rest_length[keep] * scale)).max()))
+                    worst[k] = max(worst[k], worst_edge_stretch(rest, points, edges, scale=scale, min_fraction=1e-9))
                     if previous is not None:
                         step[k] = max(step[k], float(np.linalg.norm(points - previous[k], axis=1).max()))
                 moved = max(moved, float(np.abs(relaxed - plain).max()))

@@ -21,7 +21,7 @@ from warpdeform.deform.seams import MIN_EDGE_FRACTION, TURN_RAMP, joint_turn_ang
 from warpdeform.deform.seams import zone_owner as owner_of
 from warpdeform.device import to_host, warp_mat44
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
-from warpdeform.quality import limb_motion, limb_pose
+from warpdeform.quality import limb_motion, limb_pose, worst_edge_stretch
 from warpdeform.rigs import random_body, rotation_matrix, translation_matrix
 from warpdeform.usd import SkelStage
 
@@ -325,8 +325,6 @@ def test_shared_assets_relax_without_popping(shared_asset):
     relax = SeamRelaxation(deformer, mesh.triangles())
     edges = mesh_edges(mesh.triangles())
     rest = mesh.points.astype(np.float64)
-    rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    keep = rest_length > 1e-9 * rest_length.max()
     worst, step, previous = np.zeros(2), np.zeros(2), None
     for t in np.arange(stage.GetStartTimeCode(), stage.GetEndTimeCode() + 0.5, 1.0):
         pose, to_mesh = source.joint_transforms(0, t), source.skel_to_mesh(0, 0, t)
@@ -335,8 +333,7 @@ def test_shared_assets_relax_without_popping(shared_asset):
         relaxed = deformer.download().astype(np.float64)
         scale = float(np.cbrt(abs(np.linalg.det(to_mesh[:3, :3]))))
         for k, points in enumerate((plain, relaxed)):
-            length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
-            worst[k] = max(worst[k], float((length[keep] / (rest_length[keep] * scale)).max()))
+            worst[k] = max(worst[k], worst_edge_stretch(rest, points, edges, scale=scale, min_fraction=1e-9))
             if previous is not None:
                 step[k] = max(step[k], float(np.linalg.norm(points - previous[k], axis=1).max()))
         previous = (plain, relaxed)
@@ -374,14 +371,7 @@ def test_degenerate_and_odd_meshes(family):
     relaxed = deformer.download().astype(np.float64)
     assert np.all(np.isfinite(relaxed))
     rest = duplicated.rest_points()
-    keep = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1) > 0
-
-    def worst(points):
-        e = edges[keep]
-        return (np.linalg.norm(points[e[:, 0]] - points[e[:, 1]], axis=1)
-                / np.linalg.norm(rest[e[:, 0]] - rest[e[:, 1]], axis=1)).max()
-
-    assert worst(relaxed) <= worst(plain) * (1.0 + 1e-6)
+    assert worst_edge_stretch(rest, relaxed, edges) <= worst_edge_stretch(rest, plain, edges) * (1.0 + 1e-6)
 
     faceless = SeamRelaxation(AttachmentDeformer(skeleton, binding, device="cpu"), np.zeros((0, 3), np.int64))
     assert not faceless.active

@@ -19,6 +19,7 @@ from .limbs import (
     limb_roots,
     limb_stretch_bound,
     stretch_lower_bound,
+    worst_edge_stretch,
 )
 from .pose import (
     PoseMeasure,
@@ -70,4 +71,5 @@ __all__ = [
     "summarise",
     "triangle_volumes",
     "turning_angles",
+    "worst_edge_stretch",
 ]

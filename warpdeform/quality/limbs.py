@@ -24,7 +24,7 @@ from warpdeform.rigs.shapes import rotation_matrix
 from warpdeform.types import AttachmentBinding, AttachmentSettings, Skeleton
 
 __all__ = ["LimbMotion", "StretchBound", "limb_bones", "limb_motion", "limb_pose", "limb_roots", "limb_stretch_bound",
-           "stretch_lower_bound"]
+           "stretch_lower_bound", "worst_edge_stretch"]
 
 RIGID_EPSILON = 1e-9
 """A limb whose root joint's skinning transform differs from the identity by more than this moved."""
@@ -106,6 +106,23 @@ def limb_pose(skeleton: Skeleton, rotations: dict) -> np.ndarray:
     return posed
 
 
+def worst_edge_stretch(rest: np.ndarray, posed: np.ndarray, edges: np.ndarray, *, scale: float = 1.0,
+                       min_fraction: float = 0.0) -> float:
+    """The largest posed / rest length over ``edges`` ((e, 2) vertex indices), the posed lengths divided
+    by ``scale`` (a mesh frame's uniform scale); edges no longer than ``min_fraction`` of the longest
+    rest edge (zero-length ones always) are left out. 1.0 when none is left."""
+    rest = np.asarray(rest, np.float64)
+    posed = np.asarray(posed, np.float64)
+    edges = np.asarray(edges, np.int64).reshape(-1, 2)
+    rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
+    keep = rest_length > (min_fraction * rest_length.max() if len(rest_length) else 0.0)
+    keep &= rest_length > 0
+    if not keep.any():
+        return 1.0
+    posed_length = np.linalg.norm(posed[edges[keep, 0]] - posed[edges[keep, 1]], axis=1)
+    return float((posed_length / (rest_length[keep] * scale)).max())
+
+
 def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: float | None = None,
                 tolerance: float = 1e-3, settings=None, device="cpu", posed: np.ndarray | None = None) -> LimbMotion:
     """Deform ``rig`` with ``binding`` at ``pose`` (:class:`warpdeform.deform.AttachmentDeformer`) and
@@ -155,11 +172,7 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
     other = np.linalg.norm(displacement[still], axis=1)
     behind = np.concatenate([np.zeros(0)] + [np.linalg.norm(displacement[ids] - target, axis=1) for ids, target in groups[1:]])
 
-    edges = _mesh_edges(rig.triangles)
-    rest_length = np.linalg.norm(rest[edges[:, 0]] - rest[edges[:, 1]], axis=1)
-    posed_length = np.linalg.norm(posed[edges[:, 0]] - posed[edges[:, 1]], axis=1)
-    keep = rest_length > 0
-    stretch = float((posed_length[keep] / rest_length[keep]).max()) if keep.any() else 1.0
+    stretch = worst_edge_stretch(rest, posed, _mesh_edges(rig.triangles))
 
     every_root = smoothing_zone_mask(truth, [r for r in roots if r >= 0 and skeleton.joint_parent[r] >= 0])
     outside = labelled & ~every_root
