@@ -42,10 +42,7 @@ nothing to be relaxed against and are held.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 import warp as wp
-from scipy.sparse.csgraph import connected_components
 
 from warpdeform.binding import bone_influence_fractions
 from warpdeform.deform.attach import AttachmentDeformer
@@ -141,6 +138,11 @@ class SeamRelaxation:
     """
 
     def __init__(self, deformer: AttachmentDeformer, triangles: np.ndarray):
+        # SciPy costs ~0.2 s of every command's start: imported here, where it is needed (tests/test_packaging.py).
+        import scipy.sparse as sp
+        import scipy.sparse.linalg as spla
+        from scipy.sparse.csgraph import connected_components
+
         if not isinstance(deformer, AttachmentDeformer) or deformer.mesh_count != 1:
             raise TypeError("seam relaxation needs a one-mesh attachment deformer")
         self.deformer = deformer
