@@ -221,7 +221,6 @@ class SeamRelaxation:
         # the row's vertex is stored per entry as (own joint, other joint) and evaluated per frame.
         self._entry_joints = (owner[start_v], owner[other_v])
         self._entry_weight = edge_w
-        self._entry_rows = np.repeat(np.arange(len(seam_vertex)), counts)
         frame_vertices = np.unique(np.r_[seam_vertex, other_v]).astype(np.int32)
         self._frame_ids = to_device(frame_vertices, wp.int32, device)
         self._rotations_command = deformer.vertex_rotation_command(self._frame_ids)
