@@ -367,6 +367,19 @@ def test_baked_points_render_like_the_live_deformation(chain, tmp_path):
     assert differing < 0.002
 
 
+def test_seam_relaxed_render_draws_the_relaxed_bake(chain, tmp_path):
+    """Verify ``render --seam-relax`` draws what ``bake --seam-relax`` writes (the relaxed bake rendered
+    with --method baked gives the same picture), and that it differs from the plain picture where the
+    elbow bends."""
+    baked = str(tmp_path / "chain.relaxed.usda")
+    wd.bake(chain, baked, frames="1:3", device="cpu", seam_relax=True)
+    relaxed = wd.render(chain, frames="3", size=SIZE, device="cpu", seam_relax=True)
+    stored = wd.render(baked, frames="3", size=SIZE, method="baked", device="cpu")
+    plain = wd.render(chain, frames="3", size=SIZE, device="cpu")
+    assert (np.abs(relaxed.astype(int) - stored.astype(int)).sum(axis=2) > 24).mean() < 0.002
+    assert (np.abs(relaxed.astype(int) - plain.astype(int)).sum(axis=2) > 24).mean() > 0.0
+
+
 # -- refusals -----------------------------------------------------------------------------------
 
 
@@ -414,6 +427,7 @@ REFUSALS = [
     (["--method", "wave"], "out.png", "invalid choice"),
     (["--turntable", "-1"], "out.gif", "--turntable -1"),
     (["--frames", "1:"], "out.gif", "END is missing"),
+    (["--seam-relax", "--method", "lbs"], "out.png", "--seam-relax does nothing with --method lbs"),
 ]
 
 

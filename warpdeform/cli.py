@@ -356,6 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="none (clay), bone (the binding's bone per vertex) or metric:NAME with NAME one of "
                         "edge-strain (%%), distance-to-lbs (scene units), bulge (%%), volume (%%); README.md defines them")
     render.add_argument("--skeleton", action="store_true", help="overlay bones and joints")
+    render.add_argument("--seam-relax", action="store_true",
+                        help="attach: relax the bone seams after the deformation, as bake --seam-relax does")
     render.add_argument("--turntable", metavar="N", type=int, default=0,
                         help="N views of one frame, turned about the up axis (.gif/.mp4)")
     render.add_argument("--device", default="cpu", type=_nonempty, help="Warp device: cpu or cuda:0")
@@ -639,6 +641,7 @@ def _render(args) -> int:
         output_path = default_render_path(input_path, animated=animated, folder=folder)
     pictures = render(input_path, output_path, frames=args.frames, camera=args.camera, size=args.size,
                       method=args.method, color=args.color, skeleton=args.skeleton, turntable=args.turntable,
+                      seam_relax=args.seam_relax,
                       device=args.device, force=args.force)
     if not args.quiet:
         count = 1 if pictures.ndim == 3 else len(pictures)

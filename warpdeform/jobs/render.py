@@ -117,6 +117,7 @@ def render(
     turntable: int = 0,
     device: str | None = None,
     force: bool = False,
+    seam_relax: bool = False,
 ) -> np.ndarray:
     """Render ``input_path``'s meshes; returns the picture(s) and writes ``output`` when given.
 
@@ -142,6 +143,8 @@ def render(
         turntable: N > 0 renders N views of one frame turned about the up axis (``.gif`` / ``.mp4``).
         device: Warp device for deformation and metrics; None is Warp's default.
         force: replace an existing ``output``.
+        seam_relax: ``attach`` only: relax each mesh's bone seams after the deformation, as ``bake
+            --seam-relax`` does (:class:`~warpdeform.deform.SeamRelaxation`); metrics measure the relaxed points.
 
     Returns:
         (H, W, 3) uint8 for one picture, (frames, H, W, 3) uint8 for an animation or turntable.
@@ -161,6 +164,8 @@ def render(
         raise InputError(f"--turntable {turntable!r}: expected a whole number of views") from None
     if turntable < 0 or turntable > MAX_RENDER_FRAMES:
         raise InputError(f"--turntable {turntable}: expected 0 (off) to {MAX_RENDER_FRAMES} views")
+    if seam_relax and method != "attach":
+        raise InputError(f"--seam-relax does nothing with --method {method} (it relaxes attachment deformation)")
     if skeleton and method == "baked":
         raise InputError("--skeleton does nothing with --method baked (it shows the stage's points, no rig)")
     from warpdeform.pictures.metrics import METRICS
@@ -184,7 +189,7 @@ def render(
     if method == "baked":
         scene = _BakedScene(input_path, device)
     else:
-        scene = _RigScene(input_path, method, device, color_mode, metric_name, skeleton)
+        scene = _RigScene(input_path, method, device, color_mode, metric_name, skeleton, seam_relax=seam_relax)
     info = scene.info
 
     if frames is None and not (animated_output and not turntable):
@@ -356,8 +361,9 @@ def _write_pictures(output: str, images: list[np.ndarray], fps: float) -> None:
 class _RigScene:
     """A UsdSkel stage deformed live with one method."""
 
-    def __init__(self, input_path, method, device, color_mode, metric_name, skeleton):
+    def __init__(self, input_path, method, device, color_mode, metric_name, skeleton, *, seam_relax=False):
         job = start_job(input_path, device=device)
+        self.seam_relax = seam_relax
         self.source, self.device = job.source, job.device
         self.stage = self.source.stage
         self.info = self.source.info
@@ -379,7 +385,7 @@ class _RigScene:
         """Every mesh's world-space points (and colours) at every time, and the bones per time."""
         from pxr import Usd, UsdGeom
 
-        from warpdeform.deform import make_deformer, mesh_binding
+        from warpdeform.deform import SeamRelaxation, make_deformer, mesh_binding
         from warpdeform.pictures.metrics import METRICS, VertexMetrics
 
         source, device = self.source, self.device
@@ -408,6 +414,7 @@ class _RigScene:
                     raise InputError(f"{self.path}: mesh {mesh.path} has no skin weights, so there is no LBS to "
                                      "measure metric:distance-to-lbs against")
                 deformer = make_deformer(self.method, rig.skeleton, mesh, binding=binding, device=device)
+                relax = SeamRelaxation(deformer, mesh.triangles()) if self.seam_relax else None
                 lbs = (make_deformer("lbs", rig.skeleton, mesh, device=device)
                        if spec is not None and spec.needs_lbs and self.method != "lbs" else None)
                 frames = _MeshFrames(path=mesh.path, triangles=mesh.triangles())
@@ -420,6 +427,8 @@ class _RigScene:
                                             rig.skeleton.joint_parent, device=device)
                 for ti, pose in enumerate(poses):
                     deformer.deform(pose, None, controls[ti])
+                    if relax is not None:
+                        relax.apply(deformer.points, pose)
                     posed = deformer.download().astype(np.float64)
                     if measure is not None:
                         reference = None
