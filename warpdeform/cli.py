@@ -225,8 +225,8 @@ def _refuse_unused_options(args) -> None:
         unused = (given_joint_options(args) + (["--bind"] if args.bind is not None else [])
                   + (["--seam-relax"] if args.seam_relax else []))
         if unused:
-            raise InputError(f"{unused[0]} does nothing with --method {args.method} (joint options and --bind "
-                             "apply to --method attach)")
+            raise InputError(f"{unused[0]} does nothing with --method {args.method} (joint options, --bind and "
+                             "--seam-relax apply to --method attach)")
     if args.command == "compare":
         methods = _methods(args.methods)
         if "attach" not in methods:
