@@ -395,3 +395,30 @@ def test_sculpt_layer_stores_a_displacement_that_bakes_back(chain_stage, method)
     with pytest.raises(InputError, match="displacement must be finite with shape"):
         sculpt_layer(source, displacement[:5], str(folder / "never.usda"), name="x", time=EDIT_TIME, method=method)
     assert not (folder / "never.usda").exists()
+
+
+def test_edits_layer_on_top_of_the_seam_relaxation(chain_stage):
+    """Verify a bake with ``seam_relax`` and a stored edit writes the relaxed deformation plus the edit:
+    the edited minus the relaxed-only bake is exactly the edit's L R delta (the edit is layered on top
+    of the relaxed points, not relaxed itself), and outside its vertices the two bakes are bit-equal."""
+    folder, source = chain_stage
+    edited_path, edit = _edited_stage(folder, source, "attach")
+    relaxed_out, both_out = str(folder / "relaxed.usdc"), str(folder / "relaxed_edited.usdc")
+    bake(source, relaxed_out, method="attach", device="cpu", frames="1:5x1", force=True, seam_relax=True)
+    bake(edited_path, both_out, method="attach", device="cpu", frames="1:5x1", force=True, seam_relax=True)
+    plain_out = str(folder / "plain_for_relax.usdc")
+    bake(source, plain_out, method="attach", device="cpu", frames="1:5x1", force=True)
+    # The relaxation moves the edited vertices (so layering on top of it is what is checked).
+    assert np.abs(_baked_points(relaxed_out, 5.0) - _baked_points(plain_out, 5.0))[edit.vertices].max() > 1e-4
+    stage = SkelStage(source)
+    deformer = make_deformer("attach", stage.rigs[0].skeleton, stage.rigs[0].meshes[0], device="cpu")
+    outside = np.setdiff1d(np.arange(deformer.vertex_count), edit.vertices)
+    for time in TIMES:
+        relaxed, both = _baked_points(relaxed_out, time), _baked_points(both_out, time)
+        np.testing.assert_array_equal(both[outside], relaxed[outside])
+        to_mesh = stage.skel_to_mesh(0, 0, time)
+        deformer.deform(stage.joint_transforms(0, time), to_mesh)
+        frames = _matrices(vertex_rotations(deformer).numpy()[edit.vertices])
+        in_skel = (both[edit.vertices].astype(np.float64) - relaxed[edit.vertices]) @ np.linalg.inv(to_mesh[:3, :3])
+        np.testing.assert_allclose(np.einsum("kji,kj->ki", frames, in_skel), edit.offsets, rtol=EXACT,
+                                   atol=EDIT_BAKE_ATOL)
