@@ -47,7 +47,7 @@ import warp as wp
 from warpdeform.binding import bone_influence_fractions
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import IDENTITY
-from warpdeform.device import RangeLaunch, Staging, to_device, warp_mat44
+from warpdeform.device import RangeLaunch, Staging, to_device, to_host, warp_mat44
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
 from warpdeform.types import AttachmentBinding, Skeleton
 
@@ -285,7 +285,7 @@ class SeamRelaxation:
         self._weight.upload(self._weights_at(turn).astype(np.float32))
         self._rotations_command.launch()
         self._gather.launch()
-        divergence = self._divergence.numpy().astype(np.float64)
+        divergence = to_host(self._divergence, np.float64)
         rhs = np.zeros((len(self.zone_vertices), 3))
         rhs[self._row[self.seam_vertices]] = divergence
         correction = np.zeros_like(rhs)
