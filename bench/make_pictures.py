@@ -1,6 +1,6 @@
-"""Regenerate the README's pictures in ``docs/pictures/`` with the project's own commands.
+"""Regenerate the README's and docs/BINDING.md's pictures in ``docs/pictures/`` with the project's own commands.
 
-Each picture is made by ``warpdeform.cli.main`` with exactly the argv that README.md writes under it
+Each picture is made by ``warpdeform.cli.main`` with exactly the argv that README.md (or docs/BINDING.md) writes under it
 (run from the checkout's root, so the relative paths mean the same), plus ``--force`` so a rerun
 replaces the committed picture. Images are PNG, about 1270 pixels wide; the script checks each stays
 under ``MAX_BYTES`` so the repository stays small.
@@ -35,6 +35,11 @@ def commands(assets: str) -> dict[str, list[str]]:
                    f"{PICTURES}/viewer.png", "--color", "bone"],
         "cesiumman_binding": ["bind", cesium, "-o", "{tmp}/CesiumMan.binding.usda", "--report",
                               "--picture", f"{PICTURES}/cesiumman_binding.png"],
+        # Frame 23: the animation's worst edge stretch without relaxation (bench/bench_seams.py).
+        "cesiumman_strain": ["render", cesium, "-o", f"{PICTURES}/cesiumman_strain.png", "--frames", "23",
+                             "--color", "metric:edge-strain", "--size", "960x720"],
+        "cesiumman_strain_relaxed": ["render", cesium, "-o", f"{PICTURES}/cesiumman_strain_relaxed.png", "--frames",
+                                     "23", "--color", "metric:edge-strain", "--size", "960x720", "--seam-relax"],
     }
 
 
@@ -63,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             argv_run = [item.replace("{tmp}", tmp) for item in readme_argv] + ["--force"]
             print("warpdeform " + " ".join(readme_argv), flush=True)
-            option = {"compare": "--sheet", "view": "--screenshot"}.get(readme_argv[0], "--picture")
+            option = {"compare": "--sheet", "view": "--screenshot", "render": "-o"}.get(readme_argv[0], "--picture")
             status = cli_main(argv_run)
             path = readme_argv[readme_argv.index(option) + 1]
             if status != 0 or not os.path.exists(path):
