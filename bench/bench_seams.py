@@ -45,6 +45,9 @@ def main(argv=None) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--calls", type=int, default=10)
+    parser.add_argument("--orderings", action="store_true",
+                        help="also time SuperLU orderings on each body's zone blocks (same run): the default "
+                        "COLAMD against the symmetric mode SeamRelaxation uses")
     args = parser.parse_args(argv)
     init_warp()
     print(f"# bench_seams: {machine()}; device {args.device}")
@@ -112,6 +115,8 @@ def measure_spacing(spacing: float, args) -> None:
     started = time.perf_counter()
     relax = SeamRelaxation(deformer, rig.triangles)
     setup = time.perf_counter() - started
+    if args.orderings:
+        compare_orderings(f"seams.{n}", deformer, rig.triangles, args)
     two_limbs = limb_pose(skeleton, {rig.joint(leaf): turn for leaf, turn in POSES["hip 50, arm 70"].items()})
     rng = np.random.default_rng(0)
     every = limb_pose(skeleton, {j: (rng.normal(size=3), np.radians(20.0)) for j in range(skeleton.joint_count)
@@ -121,6 +126,38 @@ def measure_spacing(spacing: float, args) -> None:
     print(f"seams.{n}.setup_s {setup:.3f}")
     for label, pose in (("two_limbs", two_limbs), ("every_joint", every)):
         measure_pose(f"seams.{n}.{label}", rig, binding, deformer, relax, pose, args)
+
+
+def compare_orderings(name, deformer, triangles, args) -> None:
+    """Factor and solve time (three right-hand sides, every zone block) per SuperLU ordering, on the
+    blocks SeamRelaxation builds (captured while it factors them)."""
+    import scipy.sparse.linalg as spla
+
+    blocks = []
+    factor = spla.splu
+
+    def capture(matrix, **options):
+        blocks.append(matrix.tocsc())
+        return factor(matrix, **options)
+
+    spla.splu = capture
+    try:
+        SeamRelaxation(deformer, triangles)
+    finally:
+        spla.splu = factor
+    rng = np.random.default_rng(0)
+    rhs = [rng.normal(size=(b.shape[0], 3)) for b in blocks]
+    for label, options in (("colamd", {}), ("symmetric_mmd", dict(permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                                                   options={"SymmetricMode": True}))):
+        started = time.perf_counter()
+        factors = [factor(b, **options) for b in blocks]
+        factored = time.perf_counter() - started
+        stats = measure(lambda factors=factors: [f.solve(x) for f, x in zip(factors, rhs, strict=True)],
+                        repeats=args.repeats, calls=args.calls)
+        fill = sum(f.L.nnz + f.U.nnz for f in factors)
+        print(f"{name}.lu_{label}.factor_s {factored:.3f}")
+        print(f"{name}.lu_{label}.solve_all_ms {stats['median'] * 1e3:.3f}")
+        print(f"{name}.lu_{label}.fill {fill}")
 
 
 def measure_pose(name, rig, binding, deformer, relax, pose, args) -> None:

@@ -201,7 +201,11 @@ class SeamRelaxation:
         self._blocks = []
         for joint in np.unique(member_owner):
             rows = np.nonzero(member_owner == joint)[0]
-            self._blocks.append((int(joint), rows, spla.splu(laplacian[rows][:, rows].tocsc())))
+            # The blocks are symmetric positive definite: SuperLU's symmetric mode (minimum degree on
+            # A + A^T, diagonal pivots) fills 35 % less than its default and solves 26 % faster
+            # (bench/RESULTS.md, "Seam relaxation").
+            self._blocks.append((int(joint), rows, spla.splu(laplacian[rows][:, rows].tocsc(), permc_spec="MMD_AT_PLUS_A",
+                                                             diag_pivot_thresh=0.0, options={"SymmetricMode": True})))
         self._row = row
 
         # CSR over the free seam vertices of their incident seam edges (both directions).
