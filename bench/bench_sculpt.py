@@ -118,7 +118,7 @@ def main() -> None:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    from warpdeform.sketch.surface import mesh_edges
+    from warpdeform.binding import mesh_edges
 
     handles, targets, _ = handles_and_targets(points, camera, mapping)
     edges = mesh_edges(faces)

@@ -30,9 +30,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from binding_bodies import POSES
 from common import fmt_ms, machine, measure, usdskel_lbs_peer
 
-from warpdeform.binding import bind
+from warpdeform.binding import bind, mesh_edges
 from warpdeform.deform import AttachmentDeformer, SeamRelaxation, make_deformer
-from warpdeform.deform.seams import mesh_edges
 from warpdeform.device import init_warp
 from warpdeform.quality import limb_motion, limb_pose, worst_edge_stretch
 from warpdeform.rigs import issue9_body

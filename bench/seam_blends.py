@@ -49,7 +49,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from binding_bodies import POSES
 from common import machine
 
-from warpdeform.binding import bind
+from warpdeform.binding import bind, mesh_edges
 from warpdeform.deform import AttachmentDeformer, SeamRelaxation
 from warpdeform.device import init_warp
 from warpdeform.quality import limb_motion, limb_pose, smoothing_zone_mask
@@ -57,11 +57,6 @@ from warpdeform.rigs import random_body
 
 VARIANTS = ("nearest-zone", "nearest-both", "lbs-diffused", "harmonic", "harmonic-wide", "gradient", "gradient-all", "relax")
 PROBE_ANGLE = np.radians(60.0)
-
-
-def mesh_edges(triangles) -> np.ndarray:
-    tris = np.asarray(triangles, np.int64)
-    return np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
 
 
 def quat_matrices(q: np.ndarray) -> np.ndarray:

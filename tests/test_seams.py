@@ -14,10 +14,10 @@ from reference_seams import edge_weight, relaxed_points, seam_divergence, zone_o
 from tolerances import EXACT, KERNEL_ATOL, KERNEL_RTOL
 
 from warpdeform import bake
-from warpdeform.binding import bind
+from warpdeform.binding import bind, mesh_edges
 from warpdeform.cli import main
 from warpdeform.deform import AttachmentDeformer, SeamRelaxation, make_deformer
-from warpdeform.deform.seams import MIN_EDGE_FRACTION, TURN_RAMP, joint_turn_angles, mesh_edges
+from warpdeform.deform.seams import MIN_EDGE_FRACTION, TURN_RAMP, joint_turn_angles
 from warpdeform.deform.seams import zone_owner as owner_of
 from warpdeform.device import to_host, warp_mat44
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel

@@ -48,7 +48,7 @@ from warpdeform.binding.projection import (
 )
 from warpdeform.binding.report import GAP_RATIO, BindingReport, binding_report
 from warpdeform.binding.state import BindingState
-from warpdeform.binding.topology import MeshTopology, bone_adjacency, bone_hops
+from warpdeform.binding.topology import MeshTopology, bone_adjacency, bone_hops, mesh_edges
 from warpdeform.binding.visibility import VISIBILITY_EPSILON, Visibility
 from warpdeform.types import BIND_MODES, DEFAULT_BIND_MODE
 
@@ -88,6 +88,7 @@ __all__ = [
     "finish_binding",
     "joint_parent_bones",
     "joint_radius",
+    "mesh_edges",
     "project_closest",
     "side_branch_children",
     "smoothing_zone_mask",

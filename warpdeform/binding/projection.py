@@ -159,11 +159,10 @@ def build_bones(
     # The points beyond each leaf, grouped with one sort instead of a mask per leaf.
     order = np.argsort(beyond_leaf, kind="stable")
     bounds = np.searchsorted(beyond_leaf[order], np.stack([leaves, np.asarray(leaves) + 1]) if leaves else np.zeros((2, 0)))
-    leaf_tail = np.array([leaf_extension(skeleton, j, points[order[bounds[0, k]:bounds[1, k]]])
-                          for k, j in enumerate(leaves)]).reshape(-1, 3)
+    beyond = [order[bounds[0, k]:bounds[1, k]] for k in range(len(leaves))]
+    leaf_tail = np.array([leaf_extension(skeleton, j, points[beyond[k]]) for k, j in enumerate(leaves)]).reshape(-1, 3)
     if crossings is not None and leaves:
-        leaf_tail = _tails_inside(skeleton, leaves, leaf_tail, [order[bounds[0, k]:bounds[1, k]] for k in range(len(leaves))],
-                                  points, crossings, scale)
+        leaf_tail = _tails_inside(skeleton, leaves, leaf_tail, beyond, points, crossings, scale)
 
     leaf_index = np.asarray(leaves, dtype=np.int32)
     bones = Bones(

@@ -1,7 +1,8 @@
 """Connectivity: the mesh's (CSR arrays built on the device) and the bones' (shared joints).
 
 Owns: :class:`MeshTopology` (vertex -> faces, vertex -> neighbours, undirected edges; built by the
-kernels of ``kernels/binding/topology.py``), :func:`bone_adjacency` and :func:`bone_hops`. Imports
+kernels of ``kernels/binding/topology.py``), :func:`mesh_edges` (the same edges on the host, for host
+code that has no topology at hand), :func:`bone_adjacency` and :func:`bone_hops`. Imports
 ``device``, ``device_model``, ``types`` and the kernels.
 """
 
@@ -24,7 +25,18 @@ from warpdeform.kernels.binding.topology import (
 from warpdeform.kernels.records import MeshAdjacency
 from warpdeform.types import Bones
 
-__all__ = ["MeshTopology", "bone_adjacency", "bone_hops"]
+__all__ = ["MeshTopology", "bone_adjacency", "bone_hops", "mesh_edges"]
+
+
+def mesh_edges(triangles) -> np.ndarray:
+    """The sorted unique undirected edges of triangles ((m, 3) vertex indices), (e, 2) int64, the smaller
+    index first (host NumPy)."""
+    faces = np.asarray(triangles, np.int64).reshape(-1, 3)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    # One int64 key per edge: a 1-D unique is several times faster than np.unique(axis=0).
+    count = int(faces.max()) + 1 if len(faces) else 1
+    keys = np.unique(edges[:, 0] * count + edges[:, 1])
+    return np.stack([keys // count, keys % count], axis=1)
 
 
 @dataclass

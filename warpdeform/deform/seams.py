@@ -44,14 +44,15 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warpdeform.binding import bone_influence_fractions
+from warpdeform.binding import bone_influence_fractions, mesh_edges
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import IDENTITY
 from warpdeform.device import RangeLaunch, Staging, to_device, to_host, warp_mat44
+from warpdeform.errors import InputError
 from warpdeform.kernels.deform.seams import add_vertex_offsets_kernel, gather_seam_divergence_kernel
 from warpdeform.types import AttachmentBinding, Skeleton
 
-__all__ = ["MIN_EDGE_FRACTION", "TURN_RAMP", "SeamRelaxation", "joint_turn_angles", "mesh_edges", "zone_owner"]
+__all__ = ["MIN_EDGE_FRACTION", "TURN_RAMP", "SeamRelaxation", "check_seam_relax", "joint_turn_angles", "zone_owner"]
 
 MIN_EDGE_FRACTION = 1e-2
 """Rest edges shorter than this fraction of the median edge weigh as if they were that long."""
@@ -62,11 +63,11 @@ a still joint's zone is held (relaxing it lets the correction of a turning neigh
 into still limbs), and the correction grows continuously as a joint starts to turn."""
 
 
-def mesh_edges(triangles: np.ndarray) -> np.ndarray:
-    """The unique undirected edges of a triangle mesh, (edge_count, 2) int64, each as (low, high)."""
-    tris = np.asarray(triangles, np.int64).reshape(-1, 3)
-    pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
-    return np.unique(np.sort(pairs, axis=1), axis=0)
+def check_seam_relax(method: str) -> None:
+    """Raise :class:`~warpdeform.errors.InputError` (one line) when ``--seam-relax`` is asked of a method
+    other than ``attach``, whose attachment frames it relaxes."""
+    if method != "attach":
+        raise InputError(f"--seam-relax does nothing with --method {method} (it relaxes attachment deformation)")
 
 
 def zone_owner(binding: AttachmentBinding, skeleton: Skeleton, influence: np.ndarray) -> np.ndarray:
@@ -128,8 +129,8 @@ def joint_turn_angles(skeleton: Skeleton, joint_skel: np.ndarray) -> np.ndarray:
 class SeamRelaxation:
     """The seam relaxation of one mesh's :class:`AttachmentDeformer`, applied to its output every frame.
 
-    Built once (set-up: the seam edges, the zone owners and one sparse LU of the zones' Laplacian; the
-    device lists and the recorded launches). :meth:`apply` relaxes the deformer's output in place.
+    Built once (set-up: the seam edges, the zone owners and one sparse LU per zone of the zones'
+    Laplacian; the device lists and the recorded launches). :meth:`apply` relaxes the deformer's output in place.
 
     Args:
         deformer: a one-mesh attachment deformer.
@@ -160,32 +161,27 @@ class SeamRelaxation:
         floor = MIN_EDGE_FRACTION * (float(np.median(length)) if len(length) else 1.0)
         weight = 1.0 / np.maximum(length, max(floor, 1e-12))
         owner = zone_owner(binding, skeleton, deformer.joint_influence)
+        is_seam = binding.vertex_bone[a] != binding.vertex_bone[b]
+        degree = np.bincount(a, weight, n) + np.bincount(b, weight, n)
+        within = (owner[a] >= 0) & (owner[a] == owner[b])
+        if is_seam.any() and (owner >= 0).any():
+            # A zone's block is singular where a connected part of it has no edge leaving it (a separate
+            # shell bound wholly inside one zone): such parts have nothing to be relaxed against and are held.
+            parts = sp.coo_matrix((np.ones(int(within.sum())), (a[within], b[within])), shape=(n, n))
+            _, part = connected_components(parts, directed=False)
+            leaving = np.bincount(part[a[~within]], minlength=n) + np.bincount(part[b[~within]], minlength=n)
+            owner = np.where(leaving[part] > 0, owner, -1)
+            within = (owner[a] >= 0) & (owner[a] == owner[b])
         self.vertex_owner = owner
         """Per vertex, the joint whose zone it is solved in, or -1 (never moved), (vertex_count,) int64."""
-        self.zone_vertices = np.nonzero(owner >= 0)[0]
+        members = self.zone_vertices = np.nonzero(owner >= 0)[0]
         """The vertices the relaxation may move, (m,) int64."""
-        self.seam_edges = edges[binding.vertex_bone[a] != binding.vertex_bone[b]]
+        self.seam_edges = edges[is_seam]
         """Edges between two bones, (seam_count, 2) int64."""
         self._skeleton = skeleton
         self._transform: np.ndarray | None = None
-        members = self.zone_vertices
-        self.active = len(members) > 0 and len(self.seam_edges) > 0
-        """False where there is nothing to relax (no zone vertex or no seam): :meth:`apply` returns at once."""
-        if not self.active:
-            return
-
-        degree = np.bincount(a, weight, n) + np.bincount(b, weight, n)
-        within = (owner[a] >= 0) & (owner[a] == owner[b])
-        # A zone's block is singular where a connected part of it has no edge leaving it (a separate
-        # shell bound wholly inside one zone): such parts have nothing to be relaxed against and are held.
-        parts = sp.coo_matrix((np.ones(int(within.sum())), (a[within], b[within])), shape=(n, n))
-        _, part = connected_components(parts, directed=False)
-        leaving = np.bincount(part[a[~within]], minlength=n) + np.bincount(part[b[~within]], minlength=n)
-        owner = np.where(leaving[part] > 0, owner, -1)
-        self.vertex_owner = owner
-        members = self.zone_vertices = np.nonzero(owner >= 0)[0]
-        within = (owner[a] >= 0) & (owner[a] == owner[b])
-        self.active = len(members) > 0 and bool(np.any(owner[self.seam_edges] >= 0))
+        self.active = bool(np.any(owner[self.seam_edges] >= 0))
+        """False where there is nothing to relax (no seam edge touches a zone): :meth:`apply` returns at once."""
         if not self.active:
             return
         row = np.full(n, -1, np.int64)
@@ -210,7 +206,7 @@ class SeamRelaxation:
 
         # CSR over the free seam vertices of their incident seam edges (both directions).
         seam = self.seam_edges
-        seam_weight = weight[binding.vertex_bone[a] != binding.vertex_bone[b]]
+        seam_weight = weight[is_seam]
         start_v = np.r_[seam[:, 0], seam[:, 1]]
         other_v = np.r_[seam[:, 1], seam[:, 0]]
         edge_w = np.r_[seam_weight, seam_weight]

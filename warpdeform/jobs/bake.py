@@ -22,6 +22,7 @@ import numpy as np
 
 from warpdeform import __version__
 from warpdeform.deform import Deformer, MeshGeometry, SeamRelaxation, group_key, make_deformer, mesh_binding
+from warpdeform.deform.seams import check_seam_relax
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
 from warpdeform.jobs.times import DEFAULT_MAX_SAMPLES, check_clip_frames, job_times, parse_size, plan_output
@@ -150,8 +151,8 @@ def bake(
     """
     started = _time.perf_counter()
     method = Method.parse(method, "--method").value
-    if seam_relax and method != "attach":
-        raise InputError(f"--seam-relax does nothing with --method {method} (it relaxes attachment deformation)")
+    if seam_relax:
+        check_seam_relax(method)
     bind_mode = BindMode.parse(bind_mode, "--bind").value if bind_mode is not None else None
     check_clip_frames(clip_frames)
     budget = parse_size(max_memory) if max_memory is not None else None

@@ -164,8 +164,10 @@ def render(
         raise InputError(f"--turntable {turntable!r}: expected a whole number of views") from None
     if turntable < 0 or turntable > MAX_RENDER_FRAMES:
         raise InputError(f"--turntable {turntable}: expected 0 (off) to {MAX_RENDER_FRAMES} views")
-    if seam_relax and method != "attach":
-        raise InputError(f"--seam-relax does nothing with --method {method} (it relaxes attachment deformation)")
+    if seam_relax:
+        from warpdeform.deform.seams import check_seam_relax
+
+        check_seam_relax(method)
     if skeleton and method == "baked":
         raise InputError("--skeleton does nothing with --method baked (it shows the stage's points, no rig)")
     from warpdeform.pictures.metrics import METRICS

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from warpdeform.quality.zones import smoothing_zone_mask
+from warpdeform.binding import mesh_edges, smoothing_zone_mask
 from warpdeform.rigs.shapes import rotation_matrix
 from warpdeform.types import AttachmentBinding, AttachmentSettings, Skeleton
 
@@ -172,7 +172,7 @@ def limb_motion(rig, binding: AttachmentBinding, pose: np.ndarray, *, height: fl
     other = np.linalg.norm(displacement[still], axis=1)
     behind = np.concatenate([np.zeros(0)] + [np.linalg.norm(displacement[ids] - target, axis=1) for ids, target in groups[1:]])
 
-    stretch = worst_edge_stretch(rest, posed, _mesh_edges(rig.triangles))
+    stretch = worst_edge_stretch(rest, posed, mesh_edges(rig.triangles))
 
     every_root = smoothing_zone_mask(truth, [r for r in roots if r >= 0 and skeleton.joint_parent[r] >= 0])
     outside = labelled & ~every_root
@@ -192,12 +192,6 @@ def _moved_limbs(skeleton: Skeleton, roots: np.ndarray, pose: np.ndarray) -> tup
     skinning = np.einsum("jab,jbc->jac", np.linalg.inv(skeleton.joint_bind), pose)
     moved = [k for k, r in enumerate(roots) if r >= 0 and np.abs(skinning[r] - np.eye(4)).max() > RIGID_EPSILON]
     return skinning, moved
-
-
-def _mesh_edges(triangles) -> np.ndarray:
-    """The unique edges (e, 2) int64 (smaller index first) of a triangle mesh."""
-    tris = np.asarray(triangles, np.int64)
-    return np.unique(np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1), axis=0)
 
 
 def _truth_binding(rig, binding: AttachmentBinding, joint_influence: np.ndarray) -> tuple[AttachmentBinding, np.ndarray]:
@@ -251,7 +245,7 @@ def stretch_lower_bound(points, triangles, groups, tolerance: float) -> StretchB
     from scipy.sparse.csgraph import dijkstra
 
     points = np.asarray(points, np.float64)
-    edges = _mesh_edges(triangles)
+    edges = mesh_edges(triangles)
     length = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
     n = len(points)
     graph = coo_matrix((np.r_[length, length], (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),

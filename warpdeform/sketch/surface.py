@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdeform.binding.topology import mesh_edges
 from warpdeform.device import to_host
 from warpdeform.errors import InputError
 from warpdeform.sketch.camera import SketchCamera
@@ -459,16 +460,6 @@ def handles_and_targets(points, camera: SketchCamera, mapping: StrokeMapping
 
 
 # ---------------------------------------------------------------------------------------------- ROI
-
-
-def mesh_edges(faces) -> np.ndarray:
-    """(e, 2) int64 sorted unique undirected edges of triangles (m, 3)."""
-    faces = np.asarray(faces, np.int64)
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    # One int64 key per edge: a 1-D unique is several times faster than np.unique(axis=0).
-    count = int(faces.max()) + 1 if len(faces) else 1
-    keys = np.unique(edges[:, 0] * count + edges[:, 1])
-    return np.stack([keys // count, keys % count], axis=1)
 
 
 @dataclass(frozen=True)
