@@ -83,6 +83,22 @@ def test_arm_raise_moves_no_chest_vertex(body, painting):
     assert arm.misbound == 0.0
 
 
+def test_finer_issue_body_keeps_the_inner_thigh_on_the_thigh():
+    """Verify the issue's body at 41.5 k vertices (spacing 0.025), where the crotch's fillet resolves
+    finely: a 60-degree hip flexion and the two-limb pose leave no inner-thigh vertex behind and move no
+    torso vertex. Before issue 9's seventh session 11 inner-thigh vertices (0.53 units below the pelvis)
+    stayed with the torso (0.56 units) in both poses: the first envelope round moved them onto the thigh,
+    but the pelvis -> hip connector's first bins then lost the torso's circle (the round had taken the
+    samples that covered it), scored the cap from the spine's offset axis with the torso's radius, and
+    took them back. Such a bin now keeps its previous centre when its samples still lie on that circle."""
+    rig = issue9_body(0.025)
+    binding = _bind(rig, "bone")
+    for motion in (_motion(rig, binding, "hipL", [1, 0, 0]), _two_limbs(rig, binding)):
+        assert motion.left_behind_count == 0
+        assert motion.other_moved_count == 0
+        assert motion.misbound == 0.0
+
+
 @pytest.fixture(scope="module")
 def family():
     """The default binding's metrics on the randomised family, per seed: (hip flex, arm raise, both a hip

@@ -49,6 +49,7 @@ from warpdeform.binding.envelope import (
     CENTRE_MIN_SAMPLES,
     CENTRE_ROUNDNESS,
     CENTRE_SIBLING_ANGLE,
+    OPEN_HEAD_BACKWARD_ANGLE,
     SIDE_BRANCH_BINS,
 )
 from warpdeform.device import launch_range, resolve_device, to_device
@@ -482,6 +483,63 @@ def test_bone_centre_profile_extends_a_centre_over_partial_and_empty_bins():
     centre = bone_centre_profile(bones, moved, sampled, vertex_t, attach)
     assert not centre[0, 0].any()
     np.testing.assert_allclose(centre[0, 1:], np.broadcast_to([0.0, 0.15, 0.0], (bins - 1, 3)), atol=KERNEL_ATOL)
+
+
+def test_bone_centre_profile_keeps_a_previous_centre_its_samples_still_lie_on():
+    """Verify a bin whose samples no longer fix a centre (only an arc of the limb left, as after a
+    projection round took the rest to other bones) keeps the previous round's centre when its samples lie
+    on that circle, a wrong previous centre is not kept, and a bin that fits its own centre ignores the
+    previous one. Without ``previous`` the arcs give no centre at all (no bin fits, so nothing extends)."""
+    points, bones, vertex_bone, vertex_t, attach = _offset_limb((0.15, 0.0))
+    angle = np.arctan2(points[:, 2], points[:, 1] - 0.15)
+    arc = vertex_bone.copy()
+    arc[angle > 0] = -1  # every bin of both bones: one side only
+    assert not bone_centre_profile(bones, points, arc, vertex_t, attach).any()
+    truth = np.broadcast_to([0.0, 0.15, 0.0], (bones.bone_count, int(RADIUS_BINS), 3))
+    kept = bone_centre_profile(bones, points, arc, vertex_t, attach, previous=truth)
+    np.testing.assert_allclose(kept, truth, atol=KERNEL_ATOL)
+    wrong = np.broadcast_to([0.0, -0.2, 0.0], truth.shape)
+    assert not bone_centre_profile(bones, points, arc, vertex_t, attach, previous=wrong).any()
+    # Full sections fit their own centre whatever the previous round had.
+    own = bone_centre_profile(bones, points, vertex_bone, vertex_t, attach, previous=wrong)
+    np.testing.assert_allclose(own, truth, atol=KERNEL_ATOL)
+
+
+def test_bone_open_ends_closes_a_head_with_a_backward_sibling():
+    """Verify bone_open_ends against a per-bone loop on issue 9's body and R4: a head is open when no
+    candidate bone ends at its joint and no sibling leaves that joint within OPEN_HEAD_BACKWARD_ANGLE of
+    the reversed axis; a tail when no candidate bone leaves its joint. Issue 9's two hip connectors leave
+    the root pelvis in opposite directions, so their heads are closed, while the spine's (the torso's
+    lower cap lies past it) stays open."""
+    for rig in (issue9_body(0.12), _coarse_armpit()):
+        skeleton = rig.skeleton()
+        bones, _ = build_bones(rig.points, skeleton)
+        got = bone_open_ends(bones, skeleton)
+        for b in range(bones.bone_count):
+            u = bones.bone_tail[b] - bones.bone_head[b]
+            u = u / np.linalg.norm(u)
+            head_open = True
+            tail_open = True
+            for c in range(bones.bone_count):
+                if not bones.bone_candidate[c]:
+                    continue
+                if bones.bone_child[c] == bones.bone_joint[b]:
+                    head_open = False
+                if c != b and bones.bone_joint[c] == bones.bone_joint[b]:
+                    w = bones.bone_tail[c] - bones.bone_head[c]
+                    if np.dot(u, w / np.linalg.norm(w)) <= -np.cos(np.radians(OPEN_HEAD_BACKWARD_ANGLE)):
+                        head_open = False
+                if bones.bone_child[b] >= 0 and bones.bone_joint[c] == bones.bone_child[b]:
+                    tail_open = False
+                if bones.bone_child[b] < 0:
+                    tail_open = True
+            assert got[b] == int(head_open) | (int(tail_open) << 1), bones.bone_name[b]
+    rig = issue9_body(0.12)
+    bones, _ = build_bones(rig.points, rig.skeleton())
+    got = bone_open_ends(bones, rig.skeleton())
+    named = dict(zip(bones.bone_name, got))
+    assert named["pelvis -> pelvis/hipL"] & 1 == 0 and named["pelvis -> pelvis/hipR"] & 1 == 0
+    assert named["pelvis -> pelvis/spine"] & 1 == 1
 
 
 def test_cap_side_branches_matches_reference():

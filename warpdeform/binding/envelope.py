@@ -74,6 +74,13 @@ session capped the first 2; capping all 4 then, with the trunk's centre still on
 vertices behind in 2 bodies of the randomised family; with neither the trunk's radius nor its centre on
 the clavicle, none)."""
 
+OPEN_HEAD_BACKWARD_ANGLE = 45.0
+"""Degrees: a bone's head is not open (:func:`bone_open_ends`) when another candidate bone leaves the same
+joint within this angle of the bone's reversed axis. Two hip connectors leaving a root pelvis in opposite
+directions each had an open head, so the right one's envelope, carrying the torso's centre and radius,
+reached past the pelvis into the left crotch and took its fillet (issue 9's body 39 at spacing 0.05: a
+left-thigh vertex then stayed behind through the repair)."""
+
 CENTRE_MIN_SAMPLES = 12
 """Fewest samples of a (bone, t bin) for a centre fit."""
 
@@ -82,7 +89,7 @@ CENTRE_MIN_OCTANTS = 6
 cross-section (a limb's side shared with another bone) does not fix its centre."""
 
 
-def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> np.ndarray:
+def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, previous=None) -> np.ndarray:
     """Cross-section centre of each bone's limb per bin of t, relative to the bone's axis, (bone_count,
     RADIUS_BINS, 3) float64: an algebraic (Kasa) circle fit, in the plane across the bone, of the
     sampled vertices' offsets from their attachments. 0 (the axis) where the fit is not trusted: fewer
@@ -106,6 +113,8 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
         points: (vertex_count, 3) rest positions.
         vertex_bone: (vertex_count,) the sampled bone per vertex (-1: not sampled).
         vertex_t, attach: (vertex_count,) t and (vertex_count, 3) attachment points of that binding.
+        previous: optional (bone_count, RADIUS_BINS, 3) centres of the previous round (0: none); see
+            :func:`_keep_previous_centres`.
     """
     bins, count = int(RADIUS_BINS), bones.bone_count
     centre = np.zeros((count, bins, 3))
@@ -170,6 +179,9 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach) -> 
     bone_of_group = np.repeat(np.arange(count), bins)
     world = cx[:, None] * e1[bone_of_group] + cy[:, None] * e2[bone_of_group]
     fitted = _extend_centres(world, fitted, offset, group, m["n"], u, bones, fits, bins)
+    if previous is not None:
+        fitted = _keep_previous_centres(world, fitted, np.asarray(previous, np.float64).reshape(-1, 3), offset, group,
+                                        m["n"], fits[bone_of_group])
     centre.reshape(-1, 3)[fitted] = world[fitted]
     return centre
 
@@ -179,13 +191,23 @@ def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     bone vertices may not bind to); bit 2: its tail is open (no candidate bone leaves its tail joint: a
     leaf extension, or a joint whose own bones take no vertices). Envelopes extend past open ends only,
     so the cap beyond an unweighted neck or ankle leaf stays with the bone below it instead of scoring
-    as if another bone continued there (issue 9's bodies: 312 -> 182 chest vertices off the clavicle)."""
+    as if another bone continued there (issue 9's bodies: 312 -> 182 chest vertices off the clavicle).
+    A head with a sibling leaving its joint backwards (:data:`OPEN_HEAD_BACKWARD_ANGLE`: the other hip
+    connector at a root pelvis) is not open."""
     candidate = bones.bone_candidate != 0
     ends_at = np.zeros(skeleton.joint_count + 1, bool)  # index -1 (a leaf's missing child) reads False
     ends_at[bones.bone_child[candidate & (bones.bone_child >= 0)]] = True
     leaves = np.zeros(skeleton.joint_count + 1, bool)
     leaves[bones.bone_joint[candidate]] = True
     head_open = ~ends_at[bones.bone_joint]
+    # A head is not open where a sibling leaves the joint backwards (within OPEN_HEAD_BACKWARD_ANGLE of
+    # the bone's reversed axis): past the head lies that sibling's limb, not this bone's cap.
+    axis = bones.bone_tail - bones.bone_head
+    length = np.linalg.norm(axis, axis=1, keepdims=True)
+    u = np.divide(axis, length, out=np.zeros_like(axis), where=length > 0)
+    joint = np.asarray(bones.bone_joint)
+    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(bones.bone_count, dtype=bool)
+    head_open &= ~(sibling & (u @ u.T <= -np.cos(np.radians(OPEN_HEAD_BACKWARD_ANGLE)))).any(axis=1)
     tail_open = ~leaves[bones.bone_child]
     return (head_open.astype(np.int32) | (tail_open.astype(np.int32) << 1)).astype(np.int32)
 
@@ -243,6 +265,32 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
             if known.any():
                 profile[b] = profile[known].mean(axis=0)
     return np.nan_to_num(profile, nan=0.0)
+
+
+def _keep_previous_centres(world, fitted, previous, offset, group, samples, fits) -> np.ndarray:
+    """Give each (bone, bin) group without a trusted fit of its own the centre it had in the previous
+    round when its samples still lie on that circle (the RMS deviation of their distances from it within
+    :data:`CENTRE_ROUNDNESS` of their mean; a group without samples keeps it). A round's projection takes
+    vertices off a bin, and with them the coverage its fit needed: on issue 9's body at 100 k vertices
+    the pelvis -> hip connectors' first bins, which see the torso's lower cap, fitted the torso's circle
+    from the plain projection's samples but not from the second round's (only the cap's lower arc was
+    left), lost their centre, scored the inner thigh from the spine's offset axis and took 11 of its
+    vertices back from the thigh. Applied after :func:`_extend_centres`, so a kept centre does not travel
+    to the neighbouring bins (travelling, a connector's kept torso centre reached the bin at its hip end on
+    the randomised family's body 17, and a chest vertex followed the raised arm). ``world`` (groups, 3)
+    is modified in place; returns the new trust mask.
+    """
+    groups = len(fitted)
+    held = ~fitted & fits & (np.linalg.norm(previous, axis=1) > 0)
+    if not held.any():
+        return fitted
+    n = np.maximum(samples, 1)
+    distance = np.linalg.norm(offset - previous[group], axis=1)
+    mean = np.bincount(group, weights=distance, minlength=groups) / n
+    rms = np.sqrt(np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=groups) / n)
+    held &= rms <= CENTRE_ROUNDNESS * mean  # no samples: 0 <= 0
+    world[held] = previous[held]
+    return fitted | held
 
 
 def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits, bins: int) -> np.ndarray:

@@ -208,7 +208,7 @@ class BindingState:
         plain = to_host(self._plain_bone)
         sampled = np.where(to_host(self.vertex_bone) == plain, plain, -1)
         self.set_centre(bone_centre_profile(self.bones, self.points, sampled, to_host(self.vertex_t),
-                                            to_host(self.attach, np.float64)))
+                                            to_host(self.attach, np.float64), previous=self.centre_host))
         wp.launch(measure_envelope_samples_kernel, dim=self.vertex_count,
                   inputs=[self.visibility.points, self.attach, self.vertex_bone, self.vertex_t, self._plain_bone,
                           self.device_bones.bone_centre, self.device_bones.bone_open_end],
