@@ -44,12 +44,17 @@ edges rise least (0.628 % -> 0.668 %). A bone whose bins agree on the centre may
 (:data:`CENTRE_CONSISTENT_OFFSET`); lowering this floor itself to 0.15 or 0.2 r for every bin nearly
 doubled the creature's torn edges (156 -> 283 at spacing 0.04)."""
 
-CENTRE_CONSISTENT_OFFSET = 0.15
+CENTRE_CONSISTENT_OFFSET = 0.05
 """Smallest centre offset, relative to the radius, used on a bone where :data:`CENTRE_CONSISTENT_BINS`
 bins that pass every other gate have centres within :data:`CENTRE_CONSISTENCY` radii of their mean: an
 off-centre spine (issue 9's random bodies place it 0-0.45 torso radii towards the back) is the same
-offset in every bin, where noise is not. Measured: with it, no torso vertex of the randomised family's
-crotch follows a flexed hip (2 bodies before), the creature's torn edges stay 156."""
+offset in every bin, where noise is not. The floor equals that agreement: an offset smaller than the
+bins' allowed disagreement cannot be told from the axis. Measured (issue 9's seventh session; 0.15 r
+before): body 45's spine sits 0.12 r off its torso's axis, its five torso bins fit round (RMS 0.002 r)
+and agree within 0.01 r, but had no centre, so the chest's side under a deep shoulder scored nearer the
+upper arm and the repair put 12 of its vertices on the clavicle. Over the family at spacing 0.05 the
+vertices of other limbs that move fall from 3 / 21 / 16 to 0 / 4 / 2 (hip, arm, both) and those left
+behind from 3 to 0; R3-R6, the creature and the shared assets bind as before."""
 
 CENTRE_CONSISTENT_BINS = 2
 """Bins that must agree for :data:`CENTRE_CONSISTENT_OFFSET`."""
