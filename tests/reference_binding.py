@@ -363,11 +363,16 @@ def project_visible(points, head, tail, radius, open_end, candidate, candidate_c
             out_ambiguous[i] |= abs(chosen_t - 0.5) < 1e-5  # the half, decided in float32
             if plain != best[2] and adjacent[best[2], plain] and towards:
                 a, t = closest_point_on_segment(v, head[plain], tail[plain])
-                seen, unsure = sees(a, i)
-                out_ambiguous[i] |= unsure
-                if not seen:
-                    best = None
-                    ranked = [(0.0, plain, a, t)]
+                # The hidden nearest bone's own attachment must lie in its half at the shared joint too.
+                plain_at_tail = bone_child[plain] >= 0 and bone_child[plain] in (bone_joint[chosen], bone_child[chosen])
+                plain_at_head = bone_joint[plain] in (bone_joint[chosen], bone_child[chosen])
+                out_ambiguous[i] |= abs(t - 0.5) < 1e-5
+                if (plain_at_tail and t >= 0.5) or (plain_at_head and t <= 0.5):
+                    seen, unsure = sees(a, i)
+                    out_ambiguous[i] |= unsure
+                    if not seen:
+                        best = None
+                        ranked = [(0.0, plain, a, t)]
         if best is not None:
             # Two visible bones equal in score and overshoot within the tolerance: rank order decides.
             out_ambiguous[i] |= any(other != best[2] and abs(sc - best[0]) < tie_tolerance + 1e-5

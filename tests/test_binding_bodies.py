@@ -99,6 +99,21 @@ def test_finer_issue_body_keeps_the_inner_thigh_on_the_thigh():
         assert motion.misbound == 0.0
 
 
+def test_hidden_connector_far_from_the_hip_does_not_keep_the_thigh():
+    """Verify body 129 at spacing 0.05 (a seed no change was developed on) keeps its inner thigh on the
+    thigh when the hip flexes, alone and with the other arm. Before issue 9's seventh session one
+    inner-thigh vertex (0.47 below the pelvis) stayed behind by 0.12 of the height: it sees its thigh
+    (t 0.47) and scores best there, but its nearest bone, the pelvis -> hip connector, is hidden, and the
+    keep-across-joint rule kept the connector because the thigh's attachment lies in the thigh's half at
+    the hip, though the connector's own attachment lies at its pelvis end (t 0.21). Both attachments must
+    now lie beside the shared joint."""
+    rig = random_body(129, 0.05)
+    binding = _bind(rig, "bone")
+    for motion in (_motion(rig, binding, "hipL", [1, 0, 0]), _two_limbs(rig, binding)):
+        assert motion.left_behind_count == 0
+        assert motion.other_moved_count == 0
+
+
 @pytest.fixture(scope="module")
 def family():
     """The default binding's metrics on the randomised family, per seed: (hip flex, arm raise, both a hip

@@ -180,7 +180,8 @@ def project_visible_bone_kernel(
                 and towards_shared_joint(bones, best_bone, plain, best_t) != 0):
             found = attachment_on_bone(v, bones.bone_head[plain], bones.bone_tail[plain])
             attach = wp.vec3(found[0], found[1], found[2])
-            if sees_vertex(surface, attach, v, i, epsilon) == 0:
+            # Both attachments beside the shared joint (a fold across it), not one at the far end of its bone.
+            if towards_shared_joint(bones, plain, best_bone, found[3]) != 0 and sees_vertex(surface, attach, v, i, epsilon) == 0:
                 best_bone = -1
                 nearest_bone = plain
                 nearest_t = found[3]

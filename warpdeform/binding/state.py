@@ -182,8 +182,8 @@ class BindingState:
         """Visible projection with the current envelopes (METHOD.md 5.2; radius 0 = plain): each vertex
         takes the best-scoring bone, among the :attr:`candidate_bones` best, whose attachment sees it (none
         visible: the best, flagged in :attr:`vertex_visible`). With ``keep_across_joint``, a hidden nearest
-        bone that shares a joint with the chosen one is kept when the chosen attachment lies in its half at
-        that joint (visibility decides between limbs only)."""
+        bone that shares a joint with the chosen one is kept when both attachments lie in their bones'
+        halves at that joint (visibility decides between limbs only)."""
         launch_range(
             project_visible_bone_kernel, self.vertex_count,
             inputs=[self.visibility.surface, self.visibility.points, self.device_bones, int(keep_across_joint),
