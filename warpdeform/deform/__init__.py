@@ -7,7 +7,7 @@ meshes a bake groups: ``group_key``); the optional seam relaxation after attachm
 
 from .attach import AttachmentDeformer, GroupBinding, bone_influence_fractions, resolve_influence
 from .base import IDENTITY, Deformer, JointPoseInputs, MeshRanges
-from .factory import group_key, make_deformer, mesh_binding
+from .factory import binding_input_key, group_key, make_deformer, mesh_binding
 from .geometry import MeshGeometry, geometry_key, normal_groups
 from .seams import SeamRelaxation
 from .skinning import DualQuaternionDeformer, LinearBlendDeformer
@@ -23,6 +23,7 @@ __all__ = [
     "MeshGeometry",
     "MeshRanges",
     "SeamRelaxation",
+    "binding_input_key",
     "bone_influence_fractions",
     "geometry_key",
     "group_key",

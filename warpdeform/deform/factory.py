@@ -3,9 +3,12 @@ compare and the Python API)."""
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 
-from warpdeform.binding import bind_mesh
+import numpy as np
+
+from warpdeform.binding import bind_mesh, driving_joints
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import Deformer, as_members
 from warpdeform.deform.geometry import geometry_key
@@ -20,16 +23,21 @@ from warpdeform.types import (
     SkinnedMesh,
 )
 
-__all__ = ["group_key", "make_deformer", "mesh_binding"]
+__all__ = ["binding_input_key", "group_key", "make_deformer", "mesh_binding"]
 
 
 def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = None, *,
-                 device=None) -> tuple[AttachmentBinding, str]:
+                 device=None, shared: dict | None = None) -> tuple[AttachmentBinding, str]:
     """The binding attachment deformation uses for ``mesh``, and where it came from.
 
     With ``bind_mode`` None: the binding stored on the mesh (``"stored"``), else a fresh bind with
     :data:`~warpdeform.types.DEFAULT_BIND_MODE`; a stored binding that no longer fits the mesh is refused.
     With a mode: a fresh bind with that mode, whatever is stored.
+
+    ``shared``: a dict a caller keeps across meshes (one bake's). A fresh bind is looked up in it by
+    everything the bind reads (:func:`binding_input_key`) and stored there, so the characters of a crowd
+    that reference one asset bind once: the binding is deterministic, so the result is the one each would
+    get alone. The dict holds the bindings; callers must not modify a returned binding.
 
     Raises:
         InputError: the stored binding does not fit (``mesh.binding_problem``) and no mode was given.
@@ -39,7 +47,32 @@ def mesh_binding(mesh: SkinnedMesh, skeleton: Skeleton, bind_mode: str | None = 
     if bind_mode is None and mesh.binding is not None:
         return mesh.binding, "stored"
     mode = bind_mode or DEFAULT_BIND_MODE
-    return bind_mesh(mesh, skeleton, mode=mode, device=device), mode
+    if shared is None:
+        return bind_mesh(mesh, skeleton, mode=mode, device=device), mode
+    key = binding_input_key(mesh, skeleton, mode)
+    binding = shared.get(key)
+    if binding is None:
+        binding = shared[key] = bind_mesh(mesh, skeleton, mode=mode, device=device)
+    return binding, mode
+
+
+def binding_input_key(mesh: SkinnedMesh, skeleton: Skeleton, mode: str) -> bytes:
+    """A digest of everything :func:`~warpdeform.binding.bind_mesh` reads: the mode, the mesh's bind-pose
+    points in skeleton space, its faces, which joints carry weight on it, and the skeleton's joints (names,
+    parents, bind and rest transforms, authored influence lengths). Meshes with equal keys bind alike."""
+    digest = hashlib.blake2b(digest_size=32)
+    digest.update(mode.encode())
+    used = driving_joints(mesh, skeleton.joint_count)
+    arrays = [mesh.points_skel, mesh.face_vertex_counts, mesh.face_vertex_indices,
+              np.zeros(0) if used is None else used, skeleton.joint_parent, skeleton.joint_bind,
+              np.zeros(0) if skeleton.joint_rest is None else skeleton.joint_rest,
+              np.zeros(0) if skeleton.joint_influence is None else skeleton.joint_influence]
+    for array in arrays:
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype.str}{array.shape}".encode())
+        digest.update(array.tobytes())
+    digest.update("\0".join(skeleton.joint_names).encode())
+    return digest.digest()
 
 
 def make_deformer(

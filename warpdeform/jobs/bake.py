@@ -69,6 +69,9 @@ class BakeReport:
     """The folder holding the value clips (``<output>.clips``), or None."""
     settings: dict = field(default_factory=dict)
     """Attachment settings used (``attach`` only)."""
+    bind_count: int = 0
+    """Fresh binds the bake ran (``attach`` without stored bindings): meshes whose bind inputs are equal,
+    such as a crowd's references to one asset, share one (``warpdeform.deform.binding_input_key``)."""
     warnings: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
@@ -196,10 +199,12 @@ def bake(
         jobs = []  # per mesh, in the stage's order: (rig index, mesh index, mesh)
         groups: list[_MeshGroup] = []
         grouped: dict[tuple, list] = {}  # group key -> the (job, binding) of its meshes
+        fresh_bindings: dict[bytes, object] = {}  # meshes that bind alike (a crowd's copies of one asset) bind once
         block = block_frame_count([mesh for rig in source.rigs for mesh in rig.meshes], len(times))
         for r, rig in enumerate(source.rigs):
             for m, mesh in enumerate(rig.meshes):
-                binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device)
+                binding, binding_source = (mesh_binding(mesh, rig.skeleton, bind_mode, device=warp_device,
+                                                        shared=fresh_bindings)
                                            if method == "attach" else (None, None))
                 # Stored surface edits (SKETCH.md 6.6), checked here, before any output exists. A mesh with
                 # edits or seam relaxation deforms alone and a frame at a time (both act on one frame's points).
@@ -229,6 +234,7 @@ def bake(
                 })
                 report.point_count += mesh.point_count
                 setup_bar.update(1)
+        report.bind_count = len(fresh_bindings)
         for members in grouped.values():
             rigs = [jobs[job][0] for job, _ in members]
             meshes = [jobs[job][2] for job, _ in members]
