@@ -485,6 +485,25 @@ def test_bone_centre_profile_extends_a_centre_over_partial_and_empty_bins():
     np.testing.assert_allclose(centre[0, 1:], np.broadcast_to([0.0, 0.15, 0.0], (bins - 1, 3)), atol=KERNEL_ATOL)
 
 
+def test_octant_matches_the_arctangent():
+    """Verify the centre fit's sector test (binding.envelope._octant, comparisons instead of an arctangent)
+    against floor((atan2(dy, dx) + pi) / (pi / 4)) clipped to 7: exactly on 200 000 random offsets, on
+    the eight boundary rays (both signs of zero included) and at the centre. Offsets one component
+    of which is below 1e-16 of the other are where the two can differ (the arctangent rounds them onto the
+    axis); the fit's samples never sit that close to an axis through a fitted centre."""
+    from warpdeform.binding.envelope import _octant
+
+    def reference(dx, dy):
+        return np.minimum(((np.arctan2(dy, dx) + np.pi) / (0.25 * np.pi)).astype(np.int64), 7)
+
+    rng = np.random.default_rng(4)
+    dx, dy = rng.normal(size=200_000), rng.normal(size=200_000)
+    np.testing.assert_array_equal(_octant(dx, dy), reference(dx, dy))
+    values = np.array([0.0, -0.0, 1.0, -1.0, 2.5, -2.5])
+    bx, by = (grid.ravel() for grid in np.meshgrid(values, values))
+    np.testing.assert_array_equal(_octant(bx, by), reference(bx, by))
+
+
 def test_bone_centre_profile_keeps_a_previous_centre_its_samples_still_lie_on():
     """Verify a bin whose samples no longer fix a centre (only an arc of the limb left, as after a
     projection round took the rest to other bones) keeps the previous round's centre when its samples lie

@@ -138,15 +138,19 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
     keep[keep] = fits[vertex_bone[keep]]
     if not keep.any():
         return centre
-    b = vertex_bone[keep]
+    sample = np.flatnonzero(keep)
+    b = vertex_bone[sample]
     # A frame across each bone: e1 = u x (the world axis least aligned with u), e2 = u x e1.
     pick = np.eye(3)[np.argmin(np.abs(u), axis=1)]
     e1 = np.cross(u, pick)
     e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-300)
     e2 = np.cross(u, e1)
-    offset = np.asarray(points, np.float64)[keep] - np.asarray(attach, np.float64)[keep]
-    x, y = np.einsum("ij,ij->i", offset, e1[b]), np.einsum("ij,ij->i", offset, e2[b])
-    group = b * bins + np.minimum((vertex_t[keep] * bins).astype(np.int64), bins - 1)
+    # Index arrays and per-component products: boolean masks and gathered (n, 3) frames were the fit's
+    # largest costs (issue 9's seventh session, 100 k samples).
+    offset = np.asarray(points, np.float64).take(sample, axis=0) - np.asarray(attach, np.float64).take(sample, axis=0)
+    x = offset[:, 0] * e1[b, 0] + offset[:, 1] * e1[b, 1] + offset[:, 2] * e1[b, 2]
+    y = offset[:, 0] * e2[b, 0] + offset[:, 1] * e2[b, 1] + offset[:, 2] * e2[b, 2]
+    group = b * bins + np.minimum((vertex_t[sample] * bins).astype(np.int64), bins - 1)
     groups = count * bins
     # Kasa fit: x^2 + y^2 + D x + E y + F = 0 in least squares, from the groups' moments.
     z = x * x + y * y
@@ -169,7 +173,7 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
     residual = np.hypot(dx, dy) - radius[group]
     rms = np.sqrt(np.bincount(group, weights=residual * residual, minlength=groups) / np.maximum(m["n"], 1))
     fitted &= rms <= CENTRE_ROUNDNESS * np.maximum(radius, 1e-300)
-    octant = np.minimum(((np.arctan2(dy, dx) + np.pi) / (0.25 * np.pi)).astype(np.int64), 7)
+    octant = _octant(dx, dy)
     covered = np.bincount(group * 8 + octant, minlength=groups * 8).reshape(groups, 8) > 0
     fitted &= covered.sum(axis=1) >= CENTRE_MIN_OCTANTS
     # The offset floor: CENTRE_MIN_OFFSET radii, or CENTRE_CONSISTENT_OFFSET where at least
@@ -270,6 +274,22 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
             if known.any():
                 profile[b] = profile[known].mean(axis=0)
     return np.nan_to_num(profile, nan=0.0)
+
+
+def _octant(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """The 45-degree sector of each (dx, dy), ``floor((atan2(dy, dx) + pi) / (pi / 4))`` clipped to 7, by
+    comparisons: the arctangent was a fifth of the centre fit's time at 100 k samples. Points exactly on
+    a sector boundary go where the arctangent sends them (the upper sector; signed zeros as atan2 reads
+    them). They differ only where one component is below ~1e-16 of the other, which the arctangent
+    rounds onto the axis (``tests/test_binding_kernels.py::test_octant_matches_the_arctangent``)."""
+    ax, ay = np.abs(dx), np.abs(dy)
+    lower = np.where(dx < 0, np.where(ay >= ax, 1, 0), np.where(ay > ax, 2, 3))
+    upper = np.where(dx > 0, np.where(ay >= ax, 5, 4), np.where(ay > ax, 6, 7))
+    octant = np.where(dy < 0, lower, upper)
+    # On the x axis the signs of zero decide, as in atan2: +-0 -> 4 towards +x, +pi (7) or -pi (0) towards -x.
+    on_axis = dy == 0
+    octant = np.where(on_axis & np.signbit(dx), np.where(np.signbit(dy), 0, 7), octant)
+    return np.where(on_axis & ~np.signbit(dx), 4, octant)
 
 
 def _keep_previous_centres(world, fitted, previous, offset, group, samples, fits) -> np.ndarray:
