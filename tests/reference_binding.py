@@ -302,13 +302,14 @@ def cap_side_branches(head, tail, candidate, bone_joint, bone_child, radius, sib
 
 
 def project_visible(points, head, tail, radius, open_end, candidate, candidate_count, tie_tolerance, sees,
-                    adjacent=None, centre=None, bone_joint=None, bone_child=None):
+                    adjacent=None, centre=None, bone_joint=None, bone_child=None, far_ratio=np.inf):
     """Per vertex (bone, t, attachment, visible, margin, ambiguous): the best-scoring visible bone among the
     ``candidate_count`` best by envelope score (ties: within the tolerance, least overshoot); none
     visible: the best-scoring one, flagged. ``sees(attachment, k)`` -> (visible, ambiguous) for vertex k.
     With ``adjacent`` (bone adjacency), a chosen bone that shares a joint with a hidden nearest bone (plain
     distance, lowest index on ties) gives way to it, flagged, when the chosen attachment lies in the
-    chosen bone's half at that shared joint (``bone_joint``/``bone_child`` given with ``adjacent``)."""
+    chosen bone's half at that shared joint (``bone_joint``/``bone_child`` given with ``adjacent``), and
+    the best-scoring bone is kept when the chosen one's attachment is more than ``far_ratio`` times as far."""
     n = len(points)
     out_bone = np.zeros(n, np.int64)
     out_t, out_margin = np.zeros(n), np.zeros(n)
@@ -343,6 +344,13 @@ def project_visible(points, head, tail, radius, open_end, candidate, candidate_c
                 best = (score, overshoot, b, a, t)
             else:
                 second = min(second, score)
+        if best is not None and adjacent is not None and best[2] != ranked[0][1]:
+            # A visible bone far_ratio times as far as the best-scoring (hidden) one gives way to it.
+            chosen_distance = np.linalg.norm(v - best[3])
+            top_distance = np.linalg.norm(v - ranked[0][2])
+            out_ambiguous[i] |= abs(chosen_distance - far_ratio * top_distance) < 1e-5 * max(chosen_distance, 1.0)
+            if chosen_distance > far_ratio * top_distance:
+                best = None
         if best is not None and adjacent is not None:
             # The nearest bone as closest projection picks it: ties within the tolerance by overshoot.
             plain, plain_key = None, None

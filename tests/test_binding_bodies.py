@@ -114,6 +114,21 @@ def test_hidden_connector_far_from_the_hip_does_not_keep_the_thigh():
         assert motion.other_moved_count == 0
 
 
+def test_t_pose_fingers_painted_per_limb_stay_on_the_arm():
+    """Verify issue 9's body in a T-pose with three fingers, painted one joint per limb (the fingers and
+    hand carry no weight, so the forearm, open past the wrist, is their only bone): raising the arm and the
+    two-limb pose move no other limb's vertex and leave no arm vertex behind. Before issue 9's seventh
+    session 36 torso vertices moved and 11 fingertip vertices stayed behind at this grid (73 / 52 at
+    26 k): the gaps between the fingers hide the fingertips from the forearm while the chest's bone sees
+    them through the inside of the arm. A visible bone more than FAR_VISIBLE_RATIO times as far as the
+    best-scoring hidden one is no longer taken."""
+    rig = issue9_body(0.05, pose="T", fingers=3)
+    binding = _bind(rig, "limb")
+    for motion in (_motion(rig, binding, "shoulderL", [0, 0, 1]), _two_limbs(rig, binding)):
+        assert motion.other_moved_count == 0
+        assert motion.left_behind_count == 0
+
+
 @pytest.fixture(scope="module")
 def family():
     """The default binding's metrics on the randomised family, per seed: (hip flex, arm raise, both a hip

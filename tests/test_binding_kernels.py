@@ -52,6 +52,7 @@ from warpdeform.binding.envelope import (
     OPEN_HEAD_BACKWARD_ANGLE,
     SIDE_BRANCH_BINS,
 )
+from warpdeform.binding.state import FAR_VISIBLE_RATIO
 from warpdeform.device import launch_range, resolve_device, to_device
 from warpdeform.kernels.binding.refine import smooth_attachments_kernel
 from warpdeform.kernels.records import RADIUS_BINS
@@ -162,7 +163,7 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
                                    lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component,
                                                                 vertex_component, a, vertices[k], VISIBILITY_EPSILON),
                                    ref.bone_adjacency(bones.bone_joint, bones.bone_child) if keep_across_joint else None,
-                                   centre, bones.bone_joint, bones.bone_child)
+                                   centre, bones.bone_joint, bones.bone_child, FAR_VISIBLE_RATIO)
     bone, t, attach, visible, margin, ambiguous = expected
     clear = ~ambiguous
     assert clear.mean() >= 1 - AMBIGUOUS_FRACTION

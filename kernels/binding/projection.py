@@ -101,6 +101,7 @@ def project_visible_bone_kernel(
     candidate_count: int,
     tie_tolerance: float,
     epsilon: float,
+    far_ratio: float,
     # outputs
     result: VertexBinding,
     vertex_visible: wp.array[wp.int32],
@@ -174,6 +175,12 @@ def project_visible_bone_kernel(
                     best_attach = attach
                 else:
                     second_score = wp.min(second_score, pick_score)
+    if keep_across_joint != 0 and best_bone >= 0 and best_bone != nearest_bone:
+        # A visible bone far_ratio times as far as the best-scoring hidden one is no choice between near
+        # limbs: the hidden one is kept (a fingertip hidden from its forearm by the gap between fingers
+        # sees the chest's bone through the inside of a T-pose arm).
+        if best_distance > far_ratio * wp.length(v - nearest_attach):
+            best_bone = -1
     if keep_across_joint != 0 and best_bone >= 0:
         plain = closest_bone(v, bones.bone_head, bones.bone_tail, bones.bone_candidate, tie_tolerance)  # as closest projection
         if (plain != best_bone and bones.bone_adjacent[best_bone, plain] != 0

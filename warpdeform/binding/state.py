@@ -44,6 +44,16 @@ __all__ = [
     "LaplacianSteps",
 ]
 
+FAR_VISIBLE_RATIO = 3.0
+"""With ``keep_across_joint``, a visible bone whose attachment is more than this many times as far from the
+vertex as the best-scoring bone's (hidden) is not taken: the vertex keeps the best-scoring bone, flagged
+invisible. Measured on issue 9's body in a T-pose with three fingers, painted one joint per limb (the
+fingers carry no weight, so the forearm, open past the wrist, is their only bone): the gaps between the
+fingers hide the fingertips from the forearm, while the chest's bone sees them through the inside of the
+arm; raising the arm left 52 fingertip vertices behind (and moved 73 torso vertices), now 0 and 0. At 2x
+the family's two-limb pose moved 20 hip-cap vertices of body 14 onto a hanging forearm (visibility's own
+case); from 3x the family, R3-R6, the creature and the shared assets bind bit-identically."""
+
 CANDIDATE_BONES = 4
 """Bones tried per vertex by visible projection, best envelope score first."""
 PIN_MARGIN = 0.5
@@ -187,7 +197,7 @@ class BindingState:
         launch_range(
             project_visible_bone_kernel, self.vertex_count,
             inputs=[self.visibility.surface, self.visibility.points, self.device_bones, int(keep_across_joint),
-                    self.candidate_bones, self.tolerance, VISIBILITY_EPSILON],
+                    self.candidate_bones, self.tolerance, VISIBILITY_EPSILON, FAR_VISIBLE_RATIO],
             outputs=[self.current, self.vertex_visible, self.vertex_margin],
             device=self.device,
         )
