@@ -94,6 +94,30 @@ CENTRE_MIN_OCTANTS = 6
 cross-section (a limb's side shared with another bone) does not fix its centre."""
 
 
+def _bone_directions(bones: Bones) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per bone its unit axis (bone_count, 3) (0 for zero length) and length (bone_count,), and the
+    (bone_count, bone_count) mask of candidate siblings: other candidate bones leaving the same joint."""
+    axis = bones.bone_tail - bones.bone_head
+    length = np.linalg.norm(axis, axis=1)
+    u = np.divide(axis, length[:, None], out=np.zeros_like(axis), where=length[:, None] > 0)
+    joint = np.asarray(bones.bone_joint)
+    candidate = np.asarray(bones.bone_candidate) != 0
+    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(bones.bone_count, dtype=bool)
+    return u, length, sibling
+
+
+def _circle_spread(centre, offset, group, samples) -> tuple[np.ndarray, np.ndarray]:
+    """Per group, the mean and the RMS deviation of its samples' distances from the group's proposed
+    ``centre`` (groups, 3); a group lies on that circle when the RMS is within CENTRE_ROUNDNESS of the
+    mean (a group without samples: 0 <= 0)."""
+    groups = len(centre)
+    n = np.maximum(samples, 1)
+    distance = np.linalg.norm(offset - centre[group], axis=1)
+    mean = np.bincount(group, weights=distance, minlength=groups) / n
+    rms = np.sqrt(np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=groups) / n)
+    return mean, rms
+
+
 def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, previous=None) -> np.ndarray:
     """Cross-section centre of each bone's limb per bin of t, relative to the bone's axis, (bone_count,
     RADIUS_BINS, 3) float64: an algebraic (Kasa) circle fit, in the plane across the bone, of the
@@ -126,13 +150,9 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
     vertex_bone = np.asarray(vertex_bone, np.int64)
     vertex_t = np.asarray(vertex_t, np.float64)
     candidate = np.asarray(bones.bone_candidate) != 0
-    axis = bones.bone_tail - bones.bone_head
-    length = np.linalg.norm(axis, axis=1, keepdims=True)
-    u = np.divide(axis, length, out=np.zeros_like(axis), where=length > 0)
-    joint = np.asarray(bones.bone_joint)
-    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(count, dtype=bool)
+    u, length, sibling = _bone_directions(bones)
     alongside = (sibling & (u @ u.T >= np.cos(np.radians(CENTRE_SIBLING_ANGLE)))).any(axis=1)
-    fits = candidate & (length[:, 0] > 0) & ~alongside
+    fits = candidate & (length > 0) & ~alongside
     fits[list(side_branch_children(bones))] = False
     keep = (vertex_bone >= 0) & (vertex_t > 0.0) & (vertex_t < 1.0)
     keep[keep] = fits[vertex_bone[keep]]
@@ -211,11 +231,7 @@ def bone_open_ends(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     head_open = ~ends_at[bones.bone_joint]
     # A head is not open where a sibling leaves the joint backwards (within OPEN_HEAD_BACKWARD_ANGLE of
     # the bone's reversed axis): past the head lies that sibling's limb, not this bone's cap.
-    axis = bones.bone_tail - bones.bone_head
-    length = np.linalg.norm(axis, axis=1, keepdims=True)
-    u = np.divide(axis, length, out=np.zeros_like(axis), where=length > 0)
-    joint = np.asarray(bones.bone_joint)
-    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(bones.bone_count, dtype=bool)
+    u, _, sibling = _bone_directions(bones)
     head_open &= ~(sibling & (u @ u.T <= -np.cos(np.radians(OPEN_HEAD_BACKWARD_ANGLE)))).any(axis=1)
     tail_open = ~leaves[bones.bone_child]
     return (head_open.astype(np.int32) | (tail_open.astype(np.int32) << 1)).astype(np.int32)
@@ -305,15 +321,11 @@ def _keep_previous_centres(world, fitted, previous, offset, group, samples, fits
     the randomised family's body 17, and a chest vertex followed the raised arm). ``world`` (groups, 3)
     is modified in place; returns the new trust mask.
     """
-    groups = len(fitted)
     held = ~fitted & fits & (np.linalg.norm(previous, axis=1) > 0)
     if not held.any():
         return fitted
-    n = np.maximum(samples, 1)
-    distance = np.linalg.norm(offset - previous[group], axis=1)
-    mean = np.bincount(group, weights=distance, minlength=groups) / n
-    rms = np.sqrt(np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=groups) / n)
-    held &= rms <= CENTRE_ROUNDNESS * mean  # no samples: 0 <= 0
+    mean, rms = _circle_spread(previous, offset, group, samples)
+    held &= rms <= CENTRE_ROUNDNESS * mean
     world[held] = previous[held]
     return fitted | held
 
@@ -365,12 +377,10 @@ def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits
     down = child_of[bone_of_group[last]]
     from_child[last] = np.where(down >= 0, down * bins, -1)
     sources += [from_parent, from_child]
-    candidate = np.asarray(bones.bone_candidate) != 0
-    sibling = (joint[:, None] == joint[None, :]) & candidate[None, :] & ~np.eye(count, dtype=bool)
+    _, _, sibling = _bone_directions(bones)
     narrow = (sibling & (u @ u.T >= np.cos(np.radians(CENTRE_EXTEND_SIBLING_ANGLE)))).any(axis=1)
     eligible = (fits & ~narrow)[bone_of_group]
     trusted = fitted & fits[bone_of_group]
-    n = np.maximum(samples, 1)
     axis = u[bone_of_group]
     for _ in range(groups):
         best_rms = np.full(groups, np.inf)
@@ -382,10 +392,8 @@ def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits
                 continue
             proposed = np.where(ok[:, None], world[np.maximum(source, 0)], 0.0)
             proposed -= np.einsum("ij,ij->i", proposed, axis)[:, None] * axis  # across the receiving bone
-            distance = np.linalg.norm(offset - proposed[group], axis=1)
-            mean = np.bincount(group, weights=distance, minlength=groups) / n
-            rms = np.sqrt(np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=groups) / n)
-            ok &= rms <= CENTRE_ROUNDNESS * mean  # no samples: 0 <= 0
+            mean, rms = _circle_spread(proposed, offset, group, samples)
+            ok &= rms <= CENTRE_ROUNDNESS * mean
             better = ok & (rms < best_rms)
             best_rms[better] = rms[better]
             best[better] = proposed[better]
@@ -408,9 +416,7 @@ def side_branch_children(bones: Bones) -> dict[int, np.ndarray]:
     """
     count = bones.bone_count
     candidate = np.asarray(bones.bone_candidate) != 0
-    axis = bones.bone_tail - bones.bone_head
-    length = np.linalg.norm(axis, axis=1)
-    u = np.divide(axis, length[:, None], out=np.zeros_like(axis), where=length[:, None] > 0)
+    u, length, _ = _bone_directions(bones)
     joint, child = np.asarray(bones.bone_joint), np.asarray(bones.bone_child)
     usable = candidate & (length > 0)
     cos_limit = np.cos(np.radians(CENTRE_SIBLING_ANGLE))
