@@ -300,6 +300,28 @@ def _baked_points(path, time):
     return np.array(UsdGeom.Mesh(stage.GetPrimAtPath("/Rig/Tube")).GetPointsAttr().Get(time), dtype=np.float32)
 
 
+def _assert_edit_layered(source, method, base_out, edited_out, edit) -> list[np.ndarray]:
+    """Assert that on every frame of TIMES the edited bake equals the base bake outside the edit's
+    vertices bit for bit, and that on them (edited - base), taken back into skeleton space and into each
+    vertex's frame R^T L^-1 of ``method``'s deformer, is the stored offset. Returns the per-frame
+    mesh-space displacements of the edited vertices."""
+    stage = SkelStage(source)
+    deformer = make_deformer(method, stage.rigs[0].skeleton, stage.rigs[0].meshes[0], device="cpu")
+    outside = np.setdiff1d(np.arange(deformer.vertex_count), edit.vertices)
+    moved = []
+    for time in TIMES:
+        base, edited = _baked_points(base_out, time), _baked_points(edited_out, time)
+        np.testing.assert_array_equal(edited[outside], base[outside])
+        to_mesh = stage.skel_to_mesh(0, 0, time)
+        deformer.deform(stage.joint_transforms(0, time), to_mesh)
+        frames = _matrices(vertex_rotations(deformer).numpy()[edit.vertices])
+        in_skel = (edited[edit.vertices].astype(np.float64) - base[edit.vertices]) @ np.linalg.inv(to_mesh[:3, :3])
+        local = np.einsum("kji,kj->ki", frames, in_skel)
+        np.testing.assert_allclose(local, edit.offsets, rtol=EXACT, atol=EDIT_BAKE_ATOL)
+        moved.append(edited[edit.vertices] - base[edit.vertices])
+    return moved
+
+
 @pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])
 def test_baked_edit_keeps_its_shape_in_the_limbs_frame(chain_stage, method):
     """Verify a bake applies the stored edit on every frame: read back in that frame's vertex frames,
@@ -311,20 +333,7 @@ def test_baked_edit_keeps_its_shape_in_the_limbs_frame(chain_stage, method):
     bake(source, plain_out, method=method, device="cpu", frames="1:5x1", force=True)
     report = bake(edited_path, edited_out, method=method, device="cpu", frames="1:5x1", force=True)
     assert report.meshes[0]["edits"] == ["elbow_bump"]
-    stage = SkelStage(source)
-    deformer = make_deformer(method, stage.rigs[0].skeleton, stage.rigs[0].meshes[0], device="cpu")
-    outside = np.setdiff1d(np.arange(deformer.vertex_count), edit.vertices)
-    moved = []
-    for time in TIMES:
-        plain, edited = _baked_points(plain_out, time), _baked_points(edited_out, time)
-        np.testing.assert_array_equal(edited[outside], plain[outside])
-        to_mesh = stage.skel_to_mesh(0, 0, time)
-        deformer.deform(stage.joint_transforms(0, time), to_mesh)
-        frames = _matrices(vertex_rotations(deformer).numpy()[edit.vertices])
-        in_skel = (edited[edit.vertices].astype(np.float64) - plain[edit.vertices]) @ np.linalg.inv(to_mesh[:3, :3])
-        local = np.einsum("kji,kj->ki", frames, in_skel)
-        np.testing.assert_allclose(local, edit.offsets, rtol=EXACT, atol=EDIT_BAKE_ATOL)
-        moved.append(edited[edit.vertices] - plain[edit.vertices])
+    moved = _assert_edit_layered(source, method, plain_out, edited_out, edit)
     # The mesh-space displacement itself turns with the forearm (so the check above is not vacuous).
     assert np.abs(moved[-1] - moved[0]).max() > 0.05
 
@@ -410,15 +419,4 @@ def test_edits_layer_on_top_of_the_seam_relaxation(chain_stage):
     bake(source, plain_out, method="attach", device="cpu", frames="1:5x1", force=True)
     # The relaxation moves the edited vertices (so layering on top of it is what is checked).
     assert np.abs(_baked_points(relaxed_out, 5.0) - _baked_points(plain_out, 5.0))[edit.vertices].max() > 1e-4
-    stage = SkelStage(source)
-    deformer = make_deformer("attach", stage.rigs[0].skeleton, stage.rigs[0].meshes[0], device="cpu")
-    outside = np.setdiff1d(np.arange(deformer.vertex_count), edit.vertices)
-    for time in TIMES:
-        relaxed, both = _baked_points(relaxed_out, time), _baked_points(both_out, time)
-        np.testing.assert_array_equal(both[outside], relaxed[outside])
-        to_mesh = stage.skel_to_mesh(0, 0, time)
-        deformer.deform(stage.joint_transforms(0, time), to_mesh)
-        frames = _matrices(vertex_rotations(deformer).numpy()[edit.vertices])
-        in_skel = (both[edit.vertices].astype(np.float64) - relaxed[edit.vertices]) @ np.linalg.inv(to_mesh[:3, :3])
-        np.testing.assert_allclose(np.einsum("kji,kj->ki", frames, in_skel), edit.offsets, rtol=EXACT,
-                                   atol=EDIT_BAKE_ATOL)
+    _assert_edit_layered(source, "attach", relaxed_out, both_out, edit)
