@@ -54,6 +54,7 @@ from warpdeform.binding.envelope import (
 )
 from warpdeform.binding.state import FAR_VISIBLE_RATIO
 from warpdeform.device import launch_range, resolve_device, to_device
+from warpdeform.kernels.binding.envelope import circle_octant
 from warpdeform.kernels.binding.refine import smooth_attachments_kernel
 from warpdeform.kernels.records import RADIUS_BINS
 from warpdeform.rigs import armpit, creature, issue9_body, multi_component
@@ -486,23 +487,105 @@ def test_bone_centre_profile_extends_a_centre_over_partial_and_empty_bins():
     np.testing.assert_allclose(centre[0, 1:], np.broadcast_to([0.0, 0.15, 0.0], (bins - 1, 3)), atol=KERNEL_ATOL)
 
 
-def test_octant_matches_the_arctangent():
-    """Verify the centre fit's sector test (binding.envelope._octant, comparisons instead of an arctangent)
-    against floor((atan2(dy, dx) + pi) / (pi / 4)) clipped to 7: exactly on 200 000 random offsets, on
-    the eight boundary rays (both signs of zero included) and at the centre. Offsets one component
-    of which is below 1e-16 of the other are where the two can differ (the arctangent rounds them onto the
-    axis); the fit's samples never sit that close to an axis through a fitted centre."""
-    from warpdeform.binding.envelope import _octant
+@wp.kernel(module="unique", enable_backward=False)
+def _octant_kernel(dx: wp.array[wp.float64], dy: wp.array[wp.float64], octant: wp.array[wp.int32]):
+    """A test harness for the centre fit's sector function (not product code)."""
+    i = wp.tid()
+    octant[i] = circle_octant(dx[i], dy[i])
+
+
+def test_circle_octant_matches_the_arctangent(device):
+    """Verify the centre fit's sector test (kernels.binding.envelope.circle_octant, comparisons instead of
+    an arctangent) against floor((atan2(dy, dx) + pi) / (pi / 4)) clipped to 7: exactly on 200 000 random
+    offsets and on the eight boundary rays and the centre with positive zeros (signed zeros read as +0;
+    atan2 sends (-1, -0) to sector 0). Offsets one component of which is below 1e-16 of the other are
+    where the two can differ (the arctangent rounds them onto the axis); the fit's samples never sit that
+    close to an axis through a fitted centre."""
 
     def reference(dx, dy):
         return np.minimum(((np.arctan2(dy, dx) + np.pi) / (0.25 * np.pi)).astype(np.int64), 7)
 
+    def octant(dx, dy):
+        out = wp.empty(len(dx), dtype=wp.int32, device=device)
+        wp.launch(_octant_kernel, dim=len(dx), inputs=[wp.array(dx, dtype=wp.float64, device=device),
+                                                       wp.array(dy, dtype=wp.float64, device=device)],
+                  outputs=[out], device=device)
+        return out.numpy()
+
     rng = np.random.default_rng(4)
     dx, dy = rng.normal(size=200_000), rng.normal(size=200_000)
-    np.testing.assert_array_equal(_octant(dx, dy), reference(dx, dy))
-    values = np.array([0.0, -0.0, 1.0, -1.0, 2.5, -2.5])
+    np.testing.assert_array_equal(octant(dx, dy), reference(dx, dy))
+    values = np.array([0.0, 1.0, -1.0, 2.5, -2.5])
     bx, by = (grid.ravel() for grid in np.meshgrid(values, values))
-    np.testing.assert_array_equal(_octant(bx, by), reference(bx, by))
+    np.testing.assert_array_equal(octant(bx, by), reference(bx, by))
+
+
+def test_centre_sample_kernels_match_numpy_per_group(device):
+    """Verify the centre fit's device steps (``_CentreSamples``: sampling, the stable sort by group, the
+    per-group Kasa fit with its RMS and sector count, and the spreads about proposed centres) against a
+    per-group NumPy least-squares circle (``np.linalg.lstsq``) and distances, on noisy circles of random
+    centre, radius and arc per bin, with unsampled vertices, vertices off their plain bone and t at the
+    bone's ends mixed in. Tolerance KERNEL_ATOL on positions, RMS and means (float64 sums)."""
+    from warpdeform.binding.envelope import _CentreSamples
+
+    rng = np.random.default_rng(11)
+    bones = Bones(bone_joint=np.array([0, 1], np.int32), bone_child=np.array([1, 2], np.int32),
+                  bone_head=np.array([[0.0, 0, 0], [1.0, 0, 0]]), bone_tail=np.array([[1.0, 0, 0], [2.0, 0, 0]]),
+                  bone_candidate=np.array([1, 1], np.int32), bone_name=["a", "b"])
+    bins = int(RADIUS_BINS)
+    groups = 2 * bins
+    count = 4000
+    vertex_bone = rng.integers(-1, 2, count).astype(np.int32)
+    plain = np.where(rng.random(count) < 0.9, vertex_bone, 1 - np.maximum(vertex_bone, 0)).astype(np.int32)
+    vertex_t = rng.random(count).astype(np.float32)
+    vertex_t[:40] = 0.0
+    vertex_t[40:80] = 1.0
+    group = np.maximum(vertex_bone, 0) * bins + np.minimum((vertex_t * bins).astype(int), bins - 1)
+    centre = rng.uniform(-0.2, 0.2, (groups, 2))
+    radius = rng.uniform(0.1, 0.5, groups)
+    arc = rng.uniform(0.5, 2.0, groups) * np.pi  # some bins see only an arc
+    angle = rng.random(count) * arc[group]
+    r = radius[group] * (1.0 + rng.normal(0.0, 0.02, count))
+    x_axis = np.maximum(vertex_bone, 0) + vertex_t
+    attach = np.c_[x_axis, np.zeros(count), np.zeros(count)].astype(np.float32)
+    # The frame across +x: e1 = x x (world axis least aligned = y) = z, e2 = x x z = -y.
+    e1 = np.array([[0.0, 0, 1], [0.0, 0, 1]])
+    e2 = np.array([[0.0, -1, 0], [0.0, -1, 0]])
+    px, py = centre[group, 0] + r * np.cos(angle), centre[group, 1] + r * np.sin(angle)
+    points = attach.astype(np.float64) + px[:, None] * e1[0] + py[:, None] * e2[0]
+    sampled = _CentreSamples(bones, wp.array(points, dtype=wp.vec3d, device=device),
+                             wp.array(vertex_bone, dtype=wp.int32, device=device),
+                             wp.array(plain, dtype=wp.int32, device=device),
+                             wp.array(vertex_t, dtype=float, device=device), wp.array(attach, dtype=wp.vec3, device=device),
+                             np.array([True, True]), e1, e2, device)
+    keep = (vertex_bone >= 0) & (vertex_bone == plain) & (vertex_t > 0) & (vertex_t < 1)
+    np.testing.assert_array_equal(sampled.samples, np.bincount(group[keep], minlength=groups))
+    circle, rms, octants = sampled.fit_circles()
+    for g in range(groups):
+        mine = keep & (group == g)
+        x, y = px[mine], py[mine]
+        (d, e, f), *_ = np.linalg.lstsq(np.c_[x, y, np.ones_like(x)], -(x * x + y * y), rcond=None)
+        cx, cy = -d / 2, -e / 2
+        rad = np.sqrt(cx * cx + cy * cy - f)
+        np.testing.assert_allclose(circle[g], [cx, cy, rad], atol=KERNEL_ATOL)
+        residual = np.hypot(x - cx, y - cy) - rad
+        assert rms[g] == pytest.approx(np.sqrt(np.mean(residual ** 2)), abs=KERNEL_ATOL)
+        sectors = np.minimum(((np.arctan2(y - cy, x - cx) + np.pi) / (0.25 * np.pi)).astype(int), 7)
+        assert octants[g] == len(np.unique(sectors))
+    assert octants.min() < 8 and octants.max() == 8  # arcs and whole circles both present
+    # Spreads about two sets of proposals, half the groups active.
+    proposal = rng.uniform(-0.3, 0.3, (2, groups, 3))
+    active = rng.random((2, groups)) < 0.5
+    mean, deviation = sampled.spread(proposal, active)
+    offset = points - attach
+    for k in range(2):
+        for g in range(groups):
+            if not active[k, g]:
+                assert mean[k, g] == 0.0 and deviation[k, g] == 0.0
+                continue
+            distance = np.linalg.norm(offset[keep & (group == g)] - proposal[k, g], axis=1)
+            assert mean[k, g] == pytest.approx(distance.mean(), abs=KERNEL_ATOL)
+            assert deviation[k, g] == pytest.approx(distance.std(), abs=KERNEL_ATOL)
 
 
 def test_bone_centre_profile_keeps_a_previous_centre_its_samples_still_lie_on():

@@ -2,8 +2,9 @@
 minus the radius there and a thin limb whose axis is nearer does not take the side of a thick torso.
 
 Owns: :func:`bone_open_ends` (where envelopes may extend past a bone's end), :func:`bone_centre_profile`
-(where the limb's cross-section centre is, when the bone is off-centre in it), :func:`bone_radius_profile`
-(the fit, sort-and-quantile kernels of ``kernels/binding/envelope.py``), :func:`side_branch_children`
+(where the limb's cross-section centre is, when the bone is off-centre in it: per-group circle fits over
+samples sorted by group, kernels of ``kernels/binding/envelope.py``), :func:`bone_radius_profile`
+(the fit, sort-and-quantile kernels of the same module), :func:`side_branch_children`
 (which bones are side branches: a clavicle beside the neck), :func:`cap_side_branches` (side branches no
 wider than the limb they lead to) and :data:`RADIUS_QUANTILE`.
 Imports ``device``, ``types``, :mod:`warpdeform.binding.topology` and the kernels.
@@ -15,10 +16,14 @@ import numpy as np
 import warp as wp
 
 from warpdeform.binding.topology import bone_adjacency
-from warpdeform.device import resolve_device, to_device, to_host
+from warpdeform.device import as_device, resolve_device, to_device, to_host
 from warpdeform.kernels.binding.envelope import (
+    emit_centre_keys_kernel,
     emit_radius_groups_kernel,
     emit_radius_keys_kernel,
+    fit_group_circles_kernel,
+    gather_centre_samples_kernel,
+    measure_group_spread_kernel,
     pick_group_quantile_kernel,
 )
 from warpdeform.kernels.records import RADIUS_BINS
@@ -106,19 +111,60 @@ def _bone_directions(bones: Bones) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return u, length, sibling
 
 
-def _circle_spread(centre, offset, group, samples) -> tuple[np.ndarray, np.ndarray]:
-    """Per group, the mean and the RMS deviation of its samples' distances from the group's proposed
-    ``centre`` (groups, 3); a group lies on that circle when the RMS is within CENTRE_ROUNDNESS of the
-    mean (a group without samples: 0 <= 0)."""
-    groups = len(centre)
-    n = np.maximum(samples, 1)
-    distance = np.linalg.norm(offset - centre[group], axis=1)
-    mean = np.bincount(group, weights=distance, minlength=groups) / n
-    rms = np.sqrt(np.bincount(group, weights=(distance - mean[group]) ** 2, minlength=groups) / n)
-    return mean, rms
+class _CentreSamples:
+    """The centre fit's samples on the device, sorted by (bone, t bin) group: each group's samples are
+    contiguous and in vertex order, so per-group sums run in a fixed order (deterministic on every
+    device, and the same sums NumPy's ``bincount`` forms)."""
+
+    def __init__(self, bones: Bones, points, vertex_bone, plain_bone, vertex_t, attach, fits, e1, e2, device):
+        bins = int(RADIUS_BINS)
+        self.device = device
+        self.groups = groups = bones.bone_count * bins
+        n = len(vertex_bone)
+        key = wp.empty(2 * n, dtype=wp.int32, device=device)
+        vertex = wp.empty(2 * n, dtype=wp.int32, device=device)
+        count = wp.zeros(groups + 1, dtype=wp.int32, device=device)
+        wp.launch(emit_centre_keys_kernel, dim=n,
+                  inputs=[vertex_bone, plain_bone, vertex_t, to_device(fits.astype(np.int32), wp.int32, device), groups],
+                  outputs=[key, vertex, count], device=device)
+        wp.utils.radix_sort_pairs(key, vertex, n)
+        self.start = wp.empty_like(count)
+        wp.utils.array_scan(count, self.start, inclusive=False)
+        self.count = count
+        self.offset = wp.empty(n, dtype=wp.vec3d, device=device)
+        self.x = wp.empty(n, dtype=wp.float64, device=device)
+        self.y = wp.empty(n, dtype=wp.float64, device=device)
+        wp.launch(gather_centre_samples_kernel, dim=n,
+                  inputs=[key, vertex, points, attach, to_device(e1, wp.vec3d, device), to_device(e2, wp.vec3d, device),
+                          groups],
+                  outputs=[self.offset, self.x, self.y], device=device)
+        self.samples = to_host(count)[:groups].astype(np.float64)
+
+    def fit_circles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per group (cx, cy, radius) (groups, 3) of its Kasa circle (0 where singular), the RMS of its
+        samples' distances from that circle (groups,) and the sectors around the centre they cover."""
+        circle = wp.empty(self.groups, dtype=wp.vec3d, device=self.device)
+        rms = wp.empty(self.groups, dtype=wp.float64, device=self.device)
+        octants = wp.empty(self.groups, dtype=wp.int32, device=self.device)
+        wp.launch(fit_group_circles_kernel, dim=self.groups, inputs=[self.start, self.count, self.x, self.y],
+                  outputs=[circle, rms, octants], device=self.device)
+        return to_host(circle), to_host(rms), to_host(octants)
+
+    def spread(self, centre: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per proposal and group where ``active`` (k, groups), the mean and the RMS deviation of the
+        group's samples' distances from the proposed ``centre`` (k, groups, 3); a group lies on that
+        circle when the RMS is within CENTRE_ROUNDNESS of the mean (a group without samples: 0 <= 0)."""
+        mean = wp.empty(active.shape, dtype=wp.float64, device=self.device)
+        rms = wp.empty(active.shape, dtype=wp.float64, device=self.device)
+        wp.launch(measure_group_spread_kernel, dim=active.shape,
+                  inputs=[self.start, self.count, self.offset, to_device(centre, wp.vec3d, self.device),
+                          to_device(active.astype(np.int32), wp.int32, self.device)],
+                  outputs=[mean, rms], device=self.device)
+        return to_host(mean), to_host(rms)
 
 
-def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, previous=None) -> np.ndarray:
+def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, previous=None, *, plain_bone=None,
+                        device=None) -> np.ndarray:
     """Cross-section centre of each bone's limb per bin of t, relative to the bone's axis, (bone_count,
     RADIUS_BINS, 3) float64: an algebraic (Kasa) circle fit, in the plane across the bone, of the
     sampled vertices' offsets from their attachments. 0 (the axis) where the fit is not trusted: fewer
@@ -138,64 +184,49 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
     that circle (:func:`_extend_centres`): the bins of a limb's side the legs or arms cover, and bins
     without samples, follow the rest of the limb.
 
+    The per-sample work (the groups' moments, roundness, sectors and the extensions' spreads) runs in the
+    kernels of ``kernels/binding/envelope.py``, one thread per group summing its samples in vertex order
+    (deterministic); the gates work on the bone_count x RADIUS_BINS groups on the host.
+
     Args:
-        points: (vertex_count, 3) rest positions.
+        points: (vertex_count, 3) rest positions (float64; a ``wp.vec3d`` array on ``device`` is used as is).
         vertex_bone: (vertex_count,) the sampled bone per vertex (-1: not sampled).
-        vertex_t, attach: (vertex_count,) t and (vertex_count, 3) attachment points of that binding.
+        vertex_t, attach: (vertex_count,) t and (vertex_count, 3) attachment points of that binding (read
+            as float32, as a binding stores them).
         previous: optional (bone_count, RADIUS_BINS, 3) centres of the previous round (0: none); see
             :func:`_keep_previous_centres`.
+        plain_bone: optional (vertex_count,) bones; a vertex samples only when its bone equals this one
+            (the envelope fit's plain projection). Host arrays or Warp arrays on ``device``.
     """
+    device = resolve_device(device)
     bins, count = int(RADIUS_BINS), bones.bone_count
     centre = np.zeros((count, bins, 3))
-    vertex_bone = np.asarray(vertex_bone, np.int64)
-    vertex_t = np.asarray(vertex_t, np.float64)
+    if len(vertex_t) == 0 or count == 0:
+        return centre
     candidate = np.asarray(bones.bone_candidate) != 0
     u, length, sibling = _bone_directions(bones)
     alongside = (sibling & (u @ u.T >= np.cos(np.radians(CENTRE_SIBLING_ANGLE)))).any(axis=1)
     fits = candidate & (length > 0) & ~alongside
     fits[list(side_branch_children(bones))] = False
-    keep = (vertex_bone >= 0) & (vertex_t > 0.0) & (vertex_t < 1.0)
-    keep[keep] = fits[vertex_bone[keep]]
-    if not keep.any():
-        return centre
-    sample = np.flatnonzero(keep)
-    b = vertex_bone[sample]
     # A frame across each bone: e1 = u x (the world axis least aligned with u), e2 = u x e1.
     pick = np.eye(3)[np.argmin(np.abs(u), axis=1)]
     e1 = np.cross(u, pick)
     e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-300)
     e2 = np.cross(u, e1)
-    # Index arrays and per-component products: boolean masks and gathered (n, 3) frames were the fit's
-    # largest costs (issue 9's seventh session, 100 k samples).
-    offset = np.asarray(points, np.float64).take(sample, axis=0) - np.asarray(attach, np.float64).take(sample, axis=0)
-    x = offset[:, 0] * e1[b, 0] + offset[:, 1] * e1[b, 1] + offset[:, 2] * e1[b, 2]
-    y = offset[:, 0] * e2[b, 0] + offset[:, 1] * e2[b, 1] + offset[:, 2] * e2[b, 2]
-    group = b * bins + np.minimum((vertex_t[sample] * bins).astype(np.int64), bins - 1)
-    groups = count * bins
-    # Kasa fit: x^2 + y^2 + D x + E y + F = 0 in least squares, from the groups' moments.
-    z = x * x + y * y
-    m = {name: np.bincount(group, weights=w, minlength=groups) for name, w in
-         (("n", np.ones_like(x)), ("x", x), ("y", y), ("xx", x * x), ("xy", x * y), ("yy", y * y),
-          ("xz", x * z), ("yz", y * z), ("z", z))}
-    normal = np.stack([np.stack([m["xx"], m["xy"], m["x"]], -1), np.stack([m["xy"], m["yy"], m["y"]], -1),
-                       np.stack([m["x"], m["y"], m["n"]], -1)], -2)
-    rhs = -np.stack([m["xz"], m["yz"], m["z"]], -1)
-    fitted = m["n"] >= CENTRE_MIN_SAMPLES
-    fitted &= np.abs(np.linalg.det(normal)) > 1e-300
-    solution = np.zeros((groups, 3))
-    if fitted.any():
-        solution[fitted] = np.linalg.solve(normal[fitted], rhs[fitted][..., None])[..., 0]
-    cx, cy = -0.5 * solution[:, 0], -0.5 * solution[:, 1]
-    radius = np.sqrt(np.maximum(cx * cx + cy * cy - solution[:, 2], 0.0))
-    fitted &= radius > 0
-    # Roundness and coverage, per sample around its group's centre.
-    dx, dy = x - cx[group], y - cy[group]
-    residual = np.hypot(dx, dy) - radius[group]
-    rms = np.sqrt(np.bincount(group, weights=residual * residual, minlength=groups) / np.maximum(m["n"], 1))
+    vertex_bone = as_device(np.asarray(vertex_bone, np.int32) if not isinstance(vertex_bone, wp.array) else vertex_bone,
+                            wp.int32, device)
+    plain = vertex_bone if plain_bone is None else as_device(
+        np.asarray(plain_bone, np.int32) if not isinstance(plain_bone, wp.array) else plain_bone, wp.int32, device)
+    sampled = _CentreSamples(bones, as_device(points, wp.vec3d, device), vertex_bone, plain,
+                             as_device(vertex_t, float, device), as_device(attach, wp.vec3, device), fits, e1, e2, device)
+    samples = sampled.samples
+    if not samples.any():
+        return centre
+    circle, rms, octants = sampled.fit_circles()
+    cx, cy, radius = circle[:, 0], circle[:, 1], circle[:, 2]
+    fitted = (samples >= CENTRE_MIN_SAMPLES) & (radius > 0)
     fitted &= rms <= CENTRE_ROUNDNESS * np.maximum(radius, 1e-300)
-    octant = _octant(dx, dy)
-    covered = np.bincount(group * 8 + octant, minlength=groups * 8).reshape(groups, 8) > 0
-    fitted &= covered.sum(axis=1) >= CENTRE_MIN_OCTANTS
+    fitted &= octants >= CENTRE_MIN_OCTANTS
     # The offset floor: CENTRE_MIN_OFFSET radii, or CENTRE_CONSISTENT_OFFSET where at least
     # CENTRE_CONSISTENT_BINS bins of the bone that pass the other gates agree on the centre.
     offset_r = np.hypot(cx, cy) / np.maximum(radius, 1e-300)
@@ -207,10 +238,10 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
     fitted &= (offset_r >= CENTRE_MIN_OFFSET) | (np.repeat(consistent, bins) & (offset_r >= CENTRE_CONSISTENT_OFFSET))
     bone_of_group = np.repeat(np.arange(count), bins)
     world = cx[:, None] * e1[bone_of_group] + cy[:, None] * e2[bone_of_group]
-    fitted = _extend_centres(world, fitted, offset, group, m["n"], u, bones, fits, bins)
+    fitted = _extend_centres(world, fitted, sampled, u, bones, fits, bins)
     if previous is not None:
-        fitted = _keep_previous_centres(world, fitted, np.asarray(previous, np.float64).reshape(-1, 3), offset, group,
-                                        m["n"], fits[bone_of_group])
+        fitted = _keep_previous_centres(world, fitted, np.asarray(previous, np.float64).reshape(-1, 3), sampled,
+                                        fits[bone_of_group])
     centre.reshape(-1, 3)[fitted] = world[fitted]
     return centre
 
@@ -292,23 +323,7 @@ def bone_radius_profile(bones: Bones, vertex_bone, vertex_t, vertex_distance, *,
     return np.nan_to_num(profile, nan=0.0)
 
 
-def _octant(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """The 45-degree sector of each (dx, dy), ``floor((atan2(dy, dx) + pi) / (pi / 4))`` clipped to 7, by
-    comparisons: the arctangent was a fifth of the centre fit's time at 100 k samples. Points exactly on
-    a sector boundary go where the arctangent sends them (the upper sector; signed zeros as atan2 reads
-    them). They differ only where one component is below ~1e-16 of the other, which the arctangent
-    rounds onto the axis (``tests/test_binding_kernels.py::test_octant_matches_the_arctangent``)."""
-    ax, ay = np.abs(dx), np.abs(dy)
-    lower = np.where(dx < 0, np.where(ay >= ax, 1, 0), np.where(ay > ax, 2, 3))
-    upper = np.where(dx > 0, np.where(ay >= ax, 5, 4), np.where(ay > ax, 6, 7))
-    octant = np.where(dy < 0, lower, upper)
-    # On the x axis the signs of zero decide, as in atan2: +-0 -> 4 towards +x, +pi (7) or -pi (0) towards -x.
-    on_axis = dy == 0
-    octant = np.where(on_axis & np.signbit(dx), np.where(np.signbit(dy), 0, 7), octant)
-    return np.where(on_axis & ~np.signbit(dx), 4, octant)
-
-
-def _keep_previous_centres(world, fitted, previous, offset, group, samples, fits) -> np.ndarray:
+def _keep_previous_centres(world, fitted, previous, sampled: _CentreSamples, fits) -> np.ndarray:
     """Give each (bone, bin) group without a trusted fit of its own the centre it had in the previous
     round when its samples still lie on that circle (the RMS deviation of their distances from it within
     :data:`CENTRE_ROUNDNESS` of their mean; a group without samples keeps it). A round's projection takes
@@ -324,13 +339,13 @@ def _keep_previous_centres(world, fitted, previous, offset, group, samples, fits
     held = ~fitted & fits & (np.linalg.norm(previous, axis=1) > 0)
     if not held.any():
         return fitted
-    mean, rms = _circle_spread(previous, offset, group, samples)
-    held &= rms <= CENTRE_ROUNDNESS * mean
+    mean, rms = sampled.spread(previous[None], held[None])
+    held &= rms[0] <= CENTRE_ROUNDNESS * mean[0]
     world[held] = previous[held]
     return fitted | held
 
 
-def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits, bins: int) -> np.ndarray:
+def _extend_centres(world, fitted, sampled: _CentreSamples, u, bones: Bones, fits, bins: int) -> np.ndarray:
     """Give each (bone, bin) group without a trusted centre of its own the centre of a trusted neighbour
     whose circle its samples lie on: the RMS deviation of their distances from that centre within
     :data:`CENTRE_ROUNDNESS` of their mean (a group without samples has nothing against it). Neighbours:
@@ -347,8 +362,7 @@ def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits
     Args:
         world: (bone_count * bins, 3) the fitted centres in skeleton space (modified in place).
         fitted: (bone_count * bins,) bool, the groups whose own fit is trusted.
-        offset, group: per sample, v - a (3,) and its group.
-        samples: (bone_count * bins,) sample counts.
+        sampled: the samples, whose spreads about the proposed centres decide.
         u: (bone_count, 3) unit bone axes (0 for zero length).
         fits: (bone_count,) bool, bones that may have a centre.
 
@@ -383,20 +397,25 @@ def _extend_centres(world, fitted, offset, group, samples, u, bones: Bones, fits
     trusted = fitted & fits[bone_of_group]
     axis = u[bone_of_group]
     for _ in range(groups):
-        best_rms = np.full(groups, np.inf)
-        best = np.zeros((groups, 3))
-        for source in sources:
+        # Every source's proposals at once: one launch and one readback per pass.
+        active = np.zeros((len(sources), groups), bool)
+        proposed = np.zeros((len(sources), groups, 3))
+        for k, source in enumerate(sources):
             ok = (source >= 0) & ~trusted & eligible
             ok[ok] = trusted[source[ok]]
-            if not ok.any():
-                continue
-            proposed = np.where(ok[:, None], world[np.maximum(source, 0)], 0.0)
-            proposed -= np.einsum("ij,ij->i", proposed, axis)[:, None] * axis  # across the receiving bone
-            mean, rms = _circle_spread(proposed, offset, group, samples)
-            ok &= rms <= CENTRE_ROUNDNESS * mean
-            better = ok & (rms < best_rms)
-            best_rms[better] = rms[better]
-            best[better] = proposed[better]
+            active[k] = ok
+            proposed[k] = np.where(ok[:, None], world[np.maximum(source, 0)], 0.0)
+            proposed[k] -= np.einsum("ij,ij->i", proposed[k], axis)[:, None] * axis  # across the receiving bone
+        if not active.any():
+            break
+        mean, rms = sampled.spread(proposed, active)
+        best_rms = np.full(groups, np.inf)
+        best = np.zeros((groups, 3))
+        for k in range(len(sources)):
+            ok = active[k] & (rms[k] <= CENTRE_ROUNDNESS * mean[k])
+            better = ok & (rms[k] < best_rms)
+            best_rms[better] = rms[k][better]
+            best[better] = proposed[k][better]
         take = np.isfinite(best_rms)
         if not take.any():
             break
@@ -420,14 +439,16 @@ def side_branch_children(bones: Bones) -> dict[int, np.ndarray]:
     joint, child = np.asarray(bones.bone_joint), np.asarray(bones.bone_child)
     usable = candidate & (length > 0)
     cos_limit = np.cos(np.radians(CENTRE_SIBLING_ANGLE))
+    # parent[b, p]: usable bone p ends at b's head joint; a branch has exactly one such parent.
+    parent = (child[None, :] == joint[:, None]) & usable[None, :] & usable[:, None]
+    single = parent.sum(axis=1) == 1
+    p = np.argmax(parent, axis=1)
+    turns = np.einsum("ij,ij->i", u, u[p]) < cos_limit  # not the trunk's own continuation
+    # Another usable bone leaving the same joint continues the parent (not R4's chest, where none does).
+    others = (joint[:, None] == joint[None, :]) & usable[None, :] & ~np.eye(count, dtype=bool)
+    continued = (others & ((u[p] @ u.T) >= cos_limit)).any(axis=1)
     branches = {}
-    for b in np.flatnonzero(usable):
-        parents = np.flatnonzero((child == joint[b]) & usable)
-        if len(parents) != 1 or u[b] @ u[parents[0]] >= cos_limit:
-            continue  # a root's bone, or the trunk's own continuation
-        others = np.flatnonzero((joint == joint[b]) & usable & (np.arange(count) != b))
-        if not len(others) or (u[others] @ u[parents[0]]).max() < cos_limit:
-            continue  # nothing continues the trunk through this joint (R4's chest)
+    for b in np.flatnonzero(single & turns & continued):
         branches[int(b)] = np.flatnonzero((joint == child[b]) & usable) if child[b] >= 0 else np.zeros(0, np.int64)
     return branches
 

@@ -148,6 +148,7 @@ class BindingState:
         self._smoothed = wp.empty(n, dtype=wp.vec3, device=device)
         self._smoothed_b = wp.empty(n, dtype=wp.vec3, device=device)
         self._plain_bone = None
+        self._points_f64 = None  # the rest positions in float64 for the centre fit, uploaded on first use
 
     @property
     def vertex_bone(self) -> wp.array:
@@ -215,10 +216,11 @@ class BindingState:
             self._plain_bone = wp.clone(self.vertex_bone)
         distance = wp.empty(self.vertex_count, dtype=float, device=self.device)
         sample_bone = wp.empty(self.vertex_count, dtype=wp.int32, device=self.device)
-        plain = to_host(self._plain_bone)
-        sampled = np.where(to_host(self.vertex_bone) == plain, plain, -1)
-        self.set_centre(bone_centre_profile(self.bones, self.points, sampled, to_host(self.vertex_t),
-                                            to_host(self.attach, np.float64), previous=self.centre_host))
+        if self._points_f64 is None:
+            self._points_f64 = to_device(np.asarray(self.points, np.float64), wp.vec3d, self.device)
+        self.set_centre(bone_centre_profile(self.bones, self._points_f64, self.vertex_bone, self.vertex_t, self.attach,
+                                            previous=self.centre_host, plain_bone=self._plain_bone,
+                                            device=self.device))
         wp.launch(measure_envelope_samples_kernel, dim=self.vertex_count,
                   inputs=[self.visibility.points, self.attach, self.vertex_bone, self.vertex_t, self._plain_bone,
                           self.device_bones.bone_centre, self.device_bones.bone_open_end],
