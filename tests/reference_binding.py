@@ -538,10 +538,11 @@ def mesh_topology(vertex_count, triangles):
             np.array([v for row in rows for v in row], np.int64), np.array(edges, np.int64).reshape(-1, 2))
 
 
-def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
+def twist_split_joints(bones, skeleton, max_angle_degrees=45.0, side_branch_angle=45.0):
     """Joints whose twist is spread along their parent bone: they have a parent bone (a candidate pair
     bone ending at them), and either no candidate bone of their own of positive length or one within
-    ``max_angle_degrees`` of the parent bone at rest."""
+    ``max_angle_degrees`` of the parent bone at rest, and that parent bone is not a side branch
+    (:func:`side_branches` with ``side_branch_angle``)."""
     splits = np.zeros(skeleton.joint_count, bool)
     for j in range(skeleton.joint_count):
         parents = [b for b in range(bones.bone_count) if bones.bone_child[b] == j and bones.bone_candidate[b]]
@@ -559,6 +560,11 @@ def twist_split_joints(bones, skeleton, max_angle_degrees=45.0):
                     splits[j] = True
         if own == 0:
             splits[j] = True
+    # Not at the end of a side branch (a clavicle beside the neck).
+    for b in side_branches(bones.bone_head, bones.bone_tail, bones.bone_candidate, bones.bone_joint, bones.bone_child,
+                           side_branch_angle):
+        if bones.bone_child[b] >= 0:
+            splits[bones.bone_child[b]] = False
     return splits
 
 

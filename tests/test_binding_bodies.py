@@ -158,7 +158,8 @@ def test_family_binds_every_body_to_its_limbs(family):
     session; since it (spines 0.05-0.15 torso radii off centre keep their centre where their bins agree)
     one armpit vertex of body 42 sits on the clavicle's end and stays behind (0.069 of the height): the
     torso's side now scores better on the torso, and the repair resolves the armpit's seam on the arm's
-    side there."""
+    side there; since issue 9's eighth session it lags 0.085 of the height (the shoulder's twist is no
+    longer spread along the clavicle it is bound to: binding.twist_split_joints)."""
     assert max(hip.misbound for hip, _, _ in family) <= FAMILY_MISBOUND_MAX
     assert sum(hip.left_behind_count for hip, _, _ in family) <= FAMILY_BEHIND_VERTICES
     assert sum(hip.left_behind_count > 0 for hip, _, _ in family) <= FAMILY_BEHIND_BODIES
@@ -176,8 +177,9 @@ def test_family_other_limbs_mostly_still(family):
     and are capped in every bin (33, 125), and the envelope fit leaves out the vertices clamped past an
     open end, the cap beyond the unweighted neck, which had shrunk the torso's top bin); 23, 32 and 0.098
     since the seventh (a spine 0.05-0.15 torso radii off centre keeps its centre where its bins agree:
-    the chest's side under a deep shoulder no longer scores nearer the upper arm). The arm case stays
-    open: 23 bodies."""
+    the chest's side under a deep shoulder no longer scores nearer the upper arm); 21, 29 and 0.091 since
+    the eighth (no twist spread along a side branch: binding.twist_split_joints). The arm case stays
+    open: 21 bodies."""
     assert sum(hip.other_moved_count > 0 for hip, _, _ in family) <= FAMILY_HIP_MOVING_BODIES
     assert sum(hip.other_moved_count for hip, _, _ in family) <= FAMILY_HIP_MOVING_VERTICES
     assert sum(arm.other_moved_count > 0 for _, arm, _ in family) <= FAMILY_ARM_MOVING_BODIES
@@ -190,10 +192,11 @@ def test_family_two_limbs_at_once(family):
     arm raised 70 at once. Measured before issue 9's fourth session / now: other limbs' vertices moving
     352 in 34 bodies / 20 in 11 (worst 0.114 / 0.106 of the height), left behind 9 in 5 bodies / 7 in 4
     (worst 0.122 both); since issue 9's seventh session 10 moving in 6 bodies, 5 left behind in 3 (worst
-    0.106 and 0.122). Open, like the single-limb cases."""
+    0.106 and 0.122); since the eighth 4 moving in 2 bodies (the right shoulder's twist no longer spread
+    along its clavicle, down to the chest). Open, like the single-limb cases."""
     both = [two for _, _, two in family]
-    assert sum(m.other_moved_count for m in both) <= 10
-    assert sum(m.other_moved_count > 0 for m in both) <= 6
+    assert sum(m.other_moved_count for m in both) <= 4
+    assert sum(m.other_moved_count > 0 for m in both) <= 2
     assert max(m.other_moved_max for m in both) <= 0.1064
     assert sum(m.left_behind_count for m in both) <= 5
     assert sum(m.left_behind_count > 0 for m in both) <= 3
@@ -240,6 +243,25 @@ def test_fine_grid_crotch_stays_with_the_torso(seed):
     assert hip.left_behind_count == 0
 
 
+def test_arm_raise_does_not_twist_the_chest_along_the_clavicle():
+    """Verify that on the family's body 43 at spacing 0.05 a 60-degree arm raise moves no torso vertex and
+    that neither shoulder spreads its twist along its clavicle (a side branch leaving the chest beside
+    the neck), while both elbows still spread theirs along the upper arm. Before issue 9's eighth session
+    the T-pose arm continued the sloping clavicle within 45 degrees, so the shoulder's twist about the
+    clavicle's axis was spread down the clavicle and turned the chest vertex bound to it at t 0.08 by
+    0.0043 of the height (counted from 1e-3)."""
+    from warpdeform.binding import twist_split_joints
+
+    rig = random_body(43, 0.05)
+    binding = _bind(rig, "bone")
+    splits = twist_split_joints(binding.bones, rig.skeleton())
+    assert not splits[rig.joint("shoulderL")] and not splits[rig.joint("shoulderR")]
+    assert splits[rig.joint("elbowL")] and splits[rig.joint("elbowR")]
+    arm = _motion(rig, binding, "shoulderL", [0, 0, 1])
+    assert arm.other_moved_count == 0
+    assert arm.left_behind_count == 0
+
+
 # Measured values (see the tests' docstrings): the runs are deterministic on the CPU, so the bounds are
 # the figures themselves, rounded up in the last digit; each fails on the binding before this session.
 FAMILY_MISBOUND_MAX = 0.00147
@@ -248,11 +270,11 @@ FAMILY_BEHIND_BODIES = 1
 FAMILY_BEHIND_MAX = 0.1240
 FAMILY_HIP_MOVING_BODIES = 0
 FAMILY_HIP_MOVING_VERTICES = 0
-FAMILY_ARM_MOVING_BODIES = 23
-FAMILY_ARM_MOVING_VERTICES = 32
+FAMILY_ARM_MOVING_BODIES = 21
+FAMILY_ARM_MOVING_VERTICES = 29
 FAMILY_ARM_BEHIND_VERTICES = 1
-FAMILY_ARM_BEHIND_MAX = 0.0688
-FAMILY_ARM_OTHER_MAX = 0.0984
+FAMILY_ARM_BEHIND_MAX = 0.0852
+FAMILY_ARM_OTHER_MAX = 0.0911
 
 
 FAMILY_FLOOR_ABOVE_3X = (1, 6, 7)

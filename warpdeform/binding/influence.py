@@ -4,13 +4,15 @@ Owns: :func:`joint_parent_bones`, :func:`twist_split_joints` (METHOD.md 3.4), :f
 and :func:`joint_radius` (METHOD.md 3.3), :func:`bone_influence_fractions` (the share of each bone a
 joint's smoothing zone covers, which the deformer and the binding report use), :func:`smoothing_zone_mask`
 (which vertices those zones hold), :func:`distal_partners`,
-and :func:`partition_median`, the window median they use. Host NumPy only; imports ``types``.
+and :func:`partition_median`, the window median they use. Host NumPy only; imports ``types`` and
+:mod:`warpdeform.binding.envelope` (which bones are side branches).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from warpdeform.binding.envelope import side_branch_children
 from warpdeform.types import AttachmentBinding, Bones, Skeleton
 
 __all__ = [
@@ -52,6 +54,12 @@ def twist_split_joints(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     vertices (the torso's top, the pelvis): so a joint with a parent bone splits unless it has bones of
     its own and none of them is within :data:`TWIST_SPLIT_MAX_ANGLE` of the parent bone. A joint with no
     bone of its own (nothing of this mesh beyond it: a sleeve's wrist) splits, as a forearm should.
+    A joint whose parent bone is a side branch
+    (:func:`~warpdeform.binding.envelope.side_branch_children`: the shoulder at the end of a clavicle
+    that leaves the chest beside the neck) does not split: the clavicle's head lies in the torso, and a
+    T-pose arm's raise, whose twist about a sloping clavicle was spread down to the chest, turned issue 9's
+    body 43's torso vertex bound at t 0.08 by 0.004 of the height (joint-local smoothing still blends the
+    twist inside the shoulder's zone).
     """
     parent_bone = joint_parent_bones(bones, skeleton)
     axis = bones.bone_tail - bones.bone_head
@@ -62,6 +70,8 @@ def twist_split_joints(bones: Bones, skeleton: Skeleton) -> np.ndarray:
     for j in np.flatnonzero(parent_bone >= 0):
         own = (bones.bone_joint == j) & (bones.bone_candidate != 0) & (length > 0)
         splits[j] = bool(not own.any() or (unit[own] @ unit[parent_bone[j]]).max() >= threshold)
+    side_child = bones.bone_child[list(side_branch_children(bones))]
+    splits[side_child[side_child >= 0]] = False
     return splits
 
 
