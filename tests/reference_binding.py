@@ -464,12 +464,14 @@ def repair_adjacency(points, triangles, face_component, vertex_component, neighb
     """One repair round. Proposal: a vertex on a violation picks the bone of C leaving the fewest excess
     skeleton hops to its neighbours' bones (best envelope score, then lowest index, among equals) if fewer
     than now and visible; its gain is twice the hops removed, plus 1 when the picked bone has the same
-    driving joint (``bone_joint``) as the vertex's. A proposal is taken when no neighbour has a larger
-    gain, or an equal one and a lower index. Returns (bone, t, attachment, taken)."""
+    driving joint (``bone_joint``) as the vertex's; its loss is the picked bone's envelope score minus the
+    current bone's. A proposal is taken when no neighbour has a larger gain, or an equal one and a smaller
+    loss, or equal both and a lower index. Returns (bone, t, attachment, taken)."""
     n = len(points)
     hops = bone_hops(adjacent)
     proposal = {}
     gain = np.zeros(n, np.int64)
+    loss = np.zeros(n)
     for i in range(n):
         bone = vertex_bone[i]
         current = _excess_hops(bone, i, vertex_bone, neighbours, hops)
@@ -491,10 +493,12 @@ def repair_adjacency(points, triangles, face_component, vertex_component, neighb
             proposal[i] = pick
             # Twice the hops removed, plus 1 when the move keeps the vertex's driving joint.
             gain[i] = 2 * (current - pick[0][0]) + int(bone_joint is not None and bone_joint[pick[1]] == bone_joint[bone])
+            loss[i] = pick[0][1] - envelope_score(radius, centre, open_end, bone, v, np.asarray(attach[i], float), vertex_t[i])
     bone_out, t_out, attach_out = np.array(vertex_bone), np.array(vertex_t, float), np.array(attach, float)
     taken = np.zeros(n, np.int64)
     for i, pick in proposal.items():
-        if all(not (gain[j] > gain[i] or (gain[j] == gain[i] and j < i)) for j in neighbours[i]):
+        if all(not (gain[j] > gain[i] or (gain[j] == gain[i] and (loss[j] < loss[i] or (loss[j] == loss[i] and j < i))))
+               for j in neighbours[i]):
             bone_out[i], attach_out[i], t_out[i], taken[i] = pick[1], pick[2], pick[3], 1
     return bone_out, t_out, attach_out, taken
 

@@ -162,6 +162,7 @@ def propose_adjacency_repair_kernel(
     # outputs
     proposal: VertexBinding,
     gain_out: wp.array[wp.int32],
+    loss_out: wp.array[float],
 ):
     # A vertex with a neighbour on a bone that is not adjacent to its own (METHOD.md 5.5's adjacency
     # violation) proposes the candidate bone of C that leaves the fewest excess skeleton hops to its
@@ -169,12 +170,14 @@ def propose_adjacency_repair_kernel(
     # vertex: a torso vertex beside a thigh vertex proposes the pelvis -> hip bone between them; between
     # two fingers, whose bones are three hops apart, each side steps one connector towards the other.
     # ``gain_out``: twice the hops the move removes, plus 1 when the move keeps the vertex's driving joint
-    # (0: no proposal); apply_adjacency_repair_kernel decides which proposals are taken.
+    # (0: no proposal); ``loss_out``: the picked bone's envelope score minus the current bone's (what the
+    # move costs the vertex); apply_adjacency_repair_kernel decides which proposals are taken.
     i = first_vertex + wp.tid()
     bone = current.vertex_bone[i]
     t = current.vertex_t[i]
     attach = current.vertex_attach[i]
     gain = int(0)
+    loss = float(0.0)
     excess = count_excess_hops(bone, i, current.vertex_bone, mesh, bones)
     if excess > 0:
         v = vertex_position[i]
@@ -209,10 +212,13 @@ def propose_adjacency_repair_kernel(
             if bones.bone_joint[pick] == bones.bone_joint[current.vertex_bone[i]]:
                 keeps = 1
             gain = 2 * gain + keeps
+            loss = pick_score - envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end,
+                                               current.vertex_bone[i], v, current.vertex_attach[i], current.vertex_t[i])
     proposal.vertex_bone[i] = bone
     proposal.vertex_t[i] = t
     proposal.vertex_attach[i] = attach
     gain_out[i] = gain
+    loss_out[i] = loss
 
 
 @wp.kernel
@@ -220,21 +226,26 @@ def apply_adjacency_repair_kernel(
     first_vertex: int,
     mesh: MeshAdjacency,
     gain: wp.array[wp.int32],
+    loss: wp.array[float],
     proposal: VertexBinding,
     current: VertexBinding,
     # outputs
     result: VertexBinding,
     moved_out: wp.array[wp.int32],
 ):
-    # A proposal is taken only if no mesh neighbour has a better one (larger gain, then lower index): no
-    # two neighbours move at once, so each round removes violations and the repair cannot oscillate.
+    # A proposal is taken only if no mesh neighbour has a better one (larger gain, then smaller loss, then
+    # lower index): no two neighbours move at once, so each round removes violations and the repair cannot
+    # oscillate. The loss decides the armpit's seam, where a torso vertex and an arm vertex beside it
+    # offer to take the clavicle between their bones with equal gains: the one the clavicle fits better
+    # (the fillet's vertex, not the torso's side) moves. The index alone decided before issue 9's eighth
+    # session: fifty unseen bodies (seeds 100-149, spacing 0.05) raising an arm moved 6 torso vertices, now 0.
     i = first_vertex + wp.tid()
     g = gain[i]
     take = g > 0
     if take:
         for k in range(mesh.neighbour_start[i], mesh.neighbour_start[i + 1]):
             j = mesh.neighbour[k]
-            if gain[j] > g or (gain[j] == g and j < i):
+            if gain[j] > g or (gain[j] == g and (loss[j] < loss[i] or (loss[j] == loss[i] and j < i))):
                 take = False
     if take:
         result.vertex_bone[i] = proposal.vertex_bone[i]

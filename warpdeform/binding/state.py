@@ -144,6 +144,7 @@ class BindingState:
         self.vertex_margin = wp.zeros(n, dtype=float, device=device)
         self._flag = wp.empty(n, dtype=wp.int32, device=device)
         self._gain = wp.empty(n, dtype=wp.int32, device=device)
+        self._loss = wp.empty(n, dtype=float, device=device)
         self._moved = wp.empty(n, dtype=float, device=device)
         self._smoothed = wp.empty(n, dtype=wp.vec3, device=device)
         self._smoothed_b = wp.empty(n, dtype=wp.vec3, device=device)
@@ -236,12 +237,12 @@ class BindingState:
             propose_adjacency_repair_kernel, n,
             [self.visibility.surface, self.visibility.points, self.mesh, self.device_bones, VISIBILITY_EPSILON,
              self.current],
-            [self._proposal, self._gain], self.device)
+            [self._proposal, self._gain, self._loss], self.device)
         for round_index in range(max_rounds):
             propose.set_param("current", self.current)
             propose.launch()
             launch_range(apply_adjacency_repair_kernel, n,
-                         inputs=[self.mesh, self._gain, self._proposal, self.current],
+                         inputs=[self.mesh, self._gain, self._loss, self._proposal, self.current],
                          outputs=[self._next, self._flag], device=self.device)
             self._swap()
             if not to_host(self._flag).any():
