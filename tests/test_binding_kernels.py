@@ -640,7 +640,7 @@ def test_bone_open_ends_closes_a_head_with_a_backward_sibling():
     rig = issue9_body(0.12)
     bones, _ = build_bones(rig.points, rig.skeleton())
     got = bone_open_ends(bones, rig.skeleton())
-    named = dict(zip(bones.bone_name, got))
+    named = dict(zip(bones.bone_name, got, strict=True))
     assert named["pelvis -> pelvis/hipL"] & 1 == 0 and named["pelvis -> pelvis/hipR"] & 1 == 0
     assert named["pelvis -> pelvis/spine"] & 1 == 1
 
