@@ -53,7 +53,8 @@ def read_skinned_mesh(
     points = points.astype(np.float32)
     if not all_finite(points):
         raise InputError(f"{where}: points contain NaN or inf")
-    if len(points) > 1 and not np.ptp(points, axis=0).any():
+    # (points == first point) in one pass: a per-axis np.ptp over axis 0 costs ~90 ms at 1 M points.
+    if len(points) > 1 and (points == points[0]).all():
         # Every size the deformers and metrics scale by (bounding diagonal, bone radii) would be zero.
         raise InputError(f"{where}: all {len(points)} points coincide (the mesh has no extent)")
     counts = checked_array(mesh.GetFaceVertexCountsAttr(), "int[]", where)
