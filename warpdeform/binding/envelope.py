@@ -213,10 +213,11 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
     e1 = np.cross(u, pick)
     e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-300)
     e2 = np.cross(u, e1)
-    vertex_bone = as_device(np.asarray(vertex_bone, np.int32) if not isinstance(vertex_bone, wp.array) else vertex_bone,
-                            wp.int32, device)
-    plain = vertex_bone if plain_bone is None else as_device(
-        np.asarray(plain_bone, np.int32) if not isinstance(plain_bone, wp.array) else plain_bone, wp.int32, device)
+    def bones_on_device(values):
+        return as_device(values if isinstance(values, wp.array) else np.asarray(values, np.int32), wp.int32, device)
+
+    vertex_bone = bones_on_device(vertex_bone)
+    plain = vertex_bone if plain_bone is None else bones_on_device(plain_bone)
     sampled = _CentreSamples(bones, as_device(points, wp.vec3d, device), vertex_bone, plain,
                              as_device(vertex_t, float, device), as_device(attach, wp.vec3, device), fits, e1, e2, device)
     samples = sampled.samples
