@@ -529,9 +529,7 @@ def test_centre_sample_kernels_match_numpy_per_group(device):
     from warpdeform.binding.envelope import _CentreSamples
 
     rng = np.random.default_rng(11)
-    bones = Bones(bone_joint=np.array([0, 1], np.int32), bone_child=np.array([1, 2], np.int32),
-                  bone_head=np.array([[0.0, 0, 0], [1.0, 0, 0]]), bone_tail=np.array([[1.0, 0, 0], [2.0, 0, 0]]),
-                  bone_candidate=np.array([1, 1], np.int32), bone_name=["a", "b"])
+    # Two bones along +x, (0, 0, 0) -> (1, 0, 0) -> (2, 0, 0): a vertex's attachment is (bone + t, 0, 0).
     bins = int(RADIUS_BINS)
     groups = 2 * bins
     count = 4000
@@ -553,7 +551,7 @@ def test_centre_sample_kernels_match_numpy_per_group(device):
     e2 = np.array([[0.0, -1, 0], [0.0, -1, 0]])
     px, py = centre[group, 0] + r * np.cos(angle), centre[group, 1] + r * np.sin(angle)
     points = attach.astype(np.float64) + px[:, None] * e1[0] + py[:, None] * e2[0]
-    sampled = _CentreSamples(bones, wp.array(points, dtype=wp.vec3d, device=device),
+    sampled = _CentreSamples(wp.array(points, dtype=wp.vec3d, device=device),
                              wp.array(vertex_bone, dtype=wp.int32, device=device),
                              wp.array(plain, dtype=wp.int32, device=device),
                              wp.array(vertex_t, dtype=float, device=device), wp.array(attach, dtype=wp.vec3, device=device),

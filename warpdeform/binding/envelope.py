@@ -116,10 +116,9 @@ class _CentreSamples:
     contiguous and in vertex order, so per-group sums run in a fixed order (deterministic on every
     device, and the same sums NumPy's ``bincount`` forms)."""
 
-    def __init__(self, bones: Bones, points, vertex_bone, plain_bone, vertex_t, attach, fits, e1, e2, device):
-        bins = int(RADIUS_BINS)
+    def __init__(self, points, vertex_bone, plain_bone, vertex_t, attach, fits, e1, e2, device):
         self.device = device
-        self.groups = groups = bones.bone_count * bins
+        self.groups = groups = len(fits) * int(RADIUS_BINS)
         n = len(vertex_bone)
         key = wp.empty(2 * n, dtype=wp.int32, device=device)
         vertex = wp.empty(2 * n, dtype=wp.int32, device=device)
@@ -218,7 +217,7 @@ def bone_centre_profile(bones: Bones, points, vertex_bone, vertex_t, attach, pre
 
     vertex_bone = bones_on_device(vertex_bone)
     plain = vertex_bone if plain_bone is None else bones_on_device(plain_bone)
-    sampled = _CentreSamples(bones, as_device(points, wp.vec3d, device), vertex_bone, plain,
+    sampled = _CentreSamples(as_device(points, wp.vec3d, device), vertex_bone, plain,
                              as_device(vertex_t, float, device), as_device(attach, wp.vec3, device), fits, e1, e2, device)
     samples = sampled.samples
     if not samples.any():

@@ -149,7 +149,7 @@ class BindingState:
         self._smoothed = wp.empty(n, dtype=wp.vec3, device=device)
         self._smoothed_b = wp.empty(n, dtype=wp.vec3, device=device)
         self._plain_bone = None
-        self._points_f64 = None  # the rest positions in float64 for the centre fit, uploaded on first use
+        self._points_f64 = to_device(np.asarray(points, np.float64), wp.vec3d, device)  # the centre fit reads float64
 
     @property
     def vertex_bone(self) -> wp.array:
@@ -217,8 +217,6 @@ class BindingState:
             self._plain_bone = wp.clone(self.vertex_bone)
         distance = wp.empty(self.vertex_count, dtype=float, device=self.device)
         sample_bone = wp.empty(self.vertex_count, dtype=wp.int32, device=self.device)
-        if self._points_f64 is None:
-            self._points_f64 = to_device(np.asarray(self.points, np.float64), wp.vec3d, self.device)
         self.set_centre(bone_centre_profile(self.bones, self._points_f64, self.vertex_bone, self.vertex_t, self.attach,
                                             previous=self.centre_host, plain_bone=self._plain_bone,
                                             device=self.device))
