@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import reference_binding as ref
 import warp as wp
+from meshes import chain_skeleton, sphere_mesh
 from tolerances import (
     DOUBTFUL_CUT_VERTICES,
     EXACT,
@@ -55,6 +56,7 @@ from warpdeform.binding.envelope import (
 from warpdeform.binding.state import FAR_VISIBLE_RATIO
 from warpdeform.device import launch_range, resolve_device, to_device
 from warpdeform.kernels.binding.envelope import circle_octant
+from warpdeform.kernels.binding.projection import RANKED_BONES
 from warpdeform.kernels.binding.refine import smooth_attachments_kernel
 from warpdeform.kernels.records import RADIUS_BINS
 from warpdeform.rigs import armpit, creature, issue9_body, multi_component
@@ -174,6 +176,94 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     finite = clear & (margin < 1e30)
     np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL, atol=MARGIN_ATOL)
+
+
+def test_visible_projection_ranks_past_its_first_pass(device):
+    """Verify project_visible_bone_kernel equals the reference where the chosen bone lies past the bones its
+    first pass ranks (RANKED_BONES): a sphere whose vertices on +x face ten leaf bones behind it (x = -3,
+    radii that rank them first, all hidden by the sphere) before the visible bones inside it."""
+    points, triangles = sphere_mesh(rings=12, segments=16)
+    points = points + np.random.default_rng(2).uniform(-0.003, 0.003, points.shape)  # off the grazing planes
+    angle = np.linspace(0.0, 2 * np.pi, 10, endpoint=False)
+    tips = np.column_stack([np.full(10, -3.0), 0.6 * np.cos(angle), 0.6 * np.sin(angle)])
+    skeleton = chain_skeleton(np.concatenate([[[-10.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]], tips]),
+                              parents=[-1, 0, 1] + [0] * 10)
+    topology = MeshTopology.build(len(points), triangles)
+    face_component, vertex_component = ref.components(len(points), triangles)
+    rig = type("Scene", (), {"points": points, "triangles": triangles})
+    state, bones, tolerance = _state(rig, skeleton, topology, device)
+    behind = np.isin(bones.bone_child, np.arange(3, 13))
+    assert behind.sum() == 10 and bones.bone_count - 10 >= 2 and RANKED_BONES < 10
+    radius = np.where(behind[:, None], 8.0 + 0.1 * np.arange(bones.bone_count)[:, None], 0.0) * np.ones(int(RADIUS_BINS))
+    centre = np.zeros((bones.bone_count, int(RADIUS_BINS), 3))
+    state.candidate_bones = bones.bone_count
+    state.set_radius(radius)
+    state.project(keep_across_joint=False)
+    vertices = np.flatnonzero(points[:, 0] > 0.4)
+    expected = ref.project_visible(points[vertices], bones.bone_head, bones.bone_tail, radius, state.open_end_host,
+                                   bones.bone_candidate, bones.bone_count, tolerance,
+                                   lambda a, k: ref.sees_vertex(points, triangles, face_component, vertex_component, a,
+                                                                vertices[k], VISIBILITY_EPSILON),
+                                   None, centre)
+    bone, t, attach, visible, margin, ambiguous = expected
+    clear = ~ambiguous
+    assert clear.mean() >= 1 - AMBIGUOUS_FRACTION
+    assert (visible[clear] == 1).all() and not behind[bone[clear]].any()
+    ranks = [_rank(points[i], bones, radius, centre, state.open_end_host, b) for i, b in zip(vertices, bone, strict=True)]
+    assert min(ranks) >= 10  # every choice lies past the first pass's ranking
+    np.testing.assert_array_equal(state.vertex_bone.numpy()[vertices][clear], bone[clear])
+    np.testing.assert_array_equal(state.vertex_visible.numpy()[vertices][clear], visible[clear])
+    np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    finite = clear & (margin < 1e30)
+    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL,
+                               atol=MARGIN_ATOL)
+
+
+def _rank(v, bones, radius, centre, open_end, chosen) -> int:
+    """The place of bone ``chosen`` in vertex ``v``'s ranking of the candidate bones by (envelope score, index)."""
+    order = sorted((ref.envelope_score(radius, centre, open_end, b, v,
+                                       *ref.closest_point_on_segment(v, bones.bone_head[b], bones.bone_tail[b])), b)
+                   for b in np.flatnonzero(bones.bone_candidate))
+    return [b for _, b in order].index(chosen)
+
+
+def test_remembered_rays_leave_projections_exact(device, scene):
+    """Verify a projection after earlier ones (whose rays the state remembers per vertex and bone) gives
+    the bits a fresh state's projection gives, and that every remembered ray's outcome is the
+    brute-force ray cast's from that bone's attachment."""
+    rig, skeleton, topology, face_component, vertex_component = scene
+    rng = np.random.default_rng(23)
+    warm, bones, _ = _state(rig, skeleton, topology, device)
+    fresh, _, _ = _state(rig, skeleton, topology, device)
+    shape = (bones.bone_count, int(RADIUS_BINS))
+    warm.project(keep_across_joint=False)
+    warm.set_radius(rng.uniform(0.2, 1.2, shape))
+    warm.project(keep_across_joint=True)
+    radius, centre = rng.uniform(0.2, 1.2, shape), rng.uniform(-0.3, 0.3, (*shape, 3))
+    for state in (warm, fresh):
+        state.set_radius(radius)
+        state.set_centre(centre)
+        state.project(keep_across_joint=True)
+    for name in ("vertex_bone", "vertex_t", "attach", "vertex_visible", "vertex_margin"):
+        np.testing.assert_array_equal(getattr(warm, name).numpy(), getattr(fresh, name).numpy(), err_msg=name)
+    cache = warm._seen_cache.numpy()
+    assert (cache[:, 1] >= 0).mean() > 0.5  # most vertices cast two rays or more
+    vertices = _queries(rig, 150, 5)
+    checked = hidden = 0
+    for i in vertices:
+        for entry in cache[i][cache[i] >= 0]:
+            b, seen = divmod(int(entry), 2)
+            a, _ = ref.closest_point_on_segment(rig.points[i], bones.bone_head[b], bones.bone_tail[b])
+            visible, ambiguous = ref.sees_vertex(rig.points, rig.triangles, face_component, vertex_component, a, i,
+                                                 VISIBILITY_EPSILON)
+            if not ambiguous:
+                assert seen == visible, (i, b)
+                checked += 1
+                hidden += seen == 0
+    assert checked > 200
+    if rig.name == "armpit":
+        assert hidden > 10  # remembered outcomes of both kinds
 
 
 def test_smoothing_kernel_matches_reference(device):

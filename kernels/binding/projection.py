@@ -14,7 +14,7 @@ bisector instead of by bone order); remaining ties go to the lowest bone index.
 import warp as wp
 
 from warpdeform.kernels.binding.envelope import envelope_score
-from warpdeform.kernels.binding.visibility import sees_vertex
+from warpdeform.kernels.binding.visibility import sees_vertex_from_bone
 from warpdeform.kernels.math import beats, closest_t_on_segment, distance_to_segment, segment_overshoot
 from warpdeform.kernels.records import DeviceBones, SurfaceQuery, VertexBinding
 
@@ -91,6 +91,14 @@ def towards_shared_joint(bones: DeviceBones, b: int, other: int, t: float) -> in
     return 0
 
 
+_RANKED = 8
+RANKED_BONES = wp.constant(_RANKED)
+"""Candidate bones project_visible_bone_kernel ranks in its first pass over the bones (each bone's score
+computed once; the binding's CANDIDATE_BONES is 4)."""
+RankedScores = wp.types.vector(length=_RANKED, dtype=wp.float32)
+RankedBones = wp.types.vector(length=_RANKED, dtype=wp.int32)
+
+
 @wp.kernel
 def project_visible_bone_kernel(
     first_vertex: int,
@@ -106,6 +114,7 @@ def project_visible_bone_kernel(
     result: VertexBinding,
     vertex_visible: wp.array[wp.int32],
     vertex_margin: wp.array[float],
+    seen_cache: wp.array2d[wp.int32],
 ):
     # METHOD.md 5.2: among the ``candidate_count`` best bones, the best whose attachment sees the vertex
     # (ties as in closest projection); none visible: the best, flagged. A bone's score is its distance
@@ -120,6 +129,7 @@ def project_visible_bone_kernel(
     # a belt over a shirt). An attachment at the chosen bone's other end is not beside that joint: issue
     # 9's crotch, where the bottom of the torso's cap is hidden from the thigh it is nearest to and sees
     # the pelvis -> hip connector at the pelvis (t ~ 0), stays on the connector.
+    # ``seen_cache`` (in and out): the rays this vertex's earlier projections cast (sees_vertex_from_bone).
     i = first_vertex + wp.tid()
     v = vertex_position[i]
     previous_score = float(-3.0e38)
@@ -134,19 +144,48 @@ def project_visible_bone_kernel(
     nearest_t = float(0.0)
     nearest_attach = wp.vec3(0.0, 0.0, 0.0)
     second_score = float(3.0e38)
-    for _rank in range(candidate_count):
+    # The RANKED_BONES best candidates by (score, index), from one pass over the bones: a rank past them
+    # (candidate_count larger) scans the bones again for the next after the last one ranked.
+    ranked_score = RankedScores()
+    ranked_bone = RankedBones()
+    ranked = int(0)
+    bone_count = bones.bone_head.shape[0]
+    for b in range(bone_count):
+        if bones.bone_candidate[b] != 0:
+            found_b = attachment_on_bone(v, bones.bone_head[b], bones.bone_tail[b])
+            s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, b, v,
+                               wp.vec3(found_b[0], found_b[1], found_b[2]), found_b[3])
+            # Bones arrive in index order, so a score tied with a ranked one goes after it.
+            if ranked < RANKED_BONES or s < ranked_score[RANKED_BONES - 1]:
+                k = wp.min(ranked, RANKED_BONES - 1)
+                shifting = int(1)
+                while shifting != 0 and k > 0:
+                    if s < ranked_score[k - 1]:
+                        ranked_score[k] = ranked_score[k - 1]
+                        ranked_bone[k] = ranked_bone[k - 1]
+                        k -= 1
+                    else:
+                        shifting = 0
+                ranked_score[k] = s
+                ranked_bone[k] = b
+                ranked = wp.min(ranked + 1, RANKED_BONES)
+    for rank in range(candidate_count):
         # The next-best candidate, ordered by (score, index).
         pick = int(-1)
         pick_score = float(3.0e38)
-        for b in range(bones.bone_head.shape[0]):
-            if bones.bone_candidate[b] != 0:
-                found_b = attachment_on_bone(v, bones.bone_head[b], bones.bone_tail[b])
-                s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, b, v,
-                                   wp.vec3(found_b[0], found_b[1], found_b[2]), found_b[3])
-                later = s > previous_score or (s == previous_score and b > previous_bone)
-                if later and (s < pick_score or (s == pick_score and b < pick)):
-                    pick = b
-                    pick_score = s
+        if rank < ranked:
+            pick = ranked_bone[rank]
+            pick_score = ranked_score[rank]
+        elif ranked == RANKED_BONES:
+            for b in range(bone_count):
+                if bones.bone_candidate[b] != 0:
+                    found_b = attachment_on_bone(v, bones.bone_head[b], bones.bone_tail[b])
+                    s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, b, v,
+                                       wp.vec3(found_b[0], found_b[1], found_b[2]), found_b[3])
+                    later = s > previous_score or (s == previous_score and b > previous_bone)
+                    if later and (s < pick_score or (s == pick_score and b < pick)):
+                        pick = b
+                        pick_score = s
         if pick < 0:
             break  # every candidate bone ranked
         if best_bone >= 0 and second_score < 3.0e38 and pick_score > best_score + tie_tolerance:
@@ -162,7 +201,7 @@ def project_visible_bone_kernel(
                 nearest_bone = pick
                 nearest_t = found[3]
                 nearest_attach = attach
-            if sees_vertex(surface, attach, v, i, epsilon) != 0:
+            if sees_vertex_from_bone(surface, attach, v, i, epsilon, pick, seen_cache) != 0:
                 overshoot = segment_overshoot(v, bones.bone_head[pick], bones.bone_tail[pick])
                 if best_bone < 0 or beats(pick_score, overshoot, best_score, best_overshoot, tie_tolerance):
                     if best_bone >= 0:
@@ -188,7 +227,8 @@ def project_visible_bone_kernel(
             found = attachment_on_bone(v, bones.bone_head[plain], bones.bone_tail[plain])
             attach = wp.vec3(found[0], found[1], found[2])
             # Both attachments beside the shared joint (a fold across it), not one at the far end of its bone.
-            if towards_shared_joint(bones, plain, best_bone, found[3]) != 0 and sees_vertex(surface, attach, v, i, epsilon) == 0:
+            if (towards_shared_joint(bones, plain, best_bone, found[3]) != 0
+                    and sees_vertex_from_bone(surface, attach, v, i, epsilon, plain, seen_cache) == 0):
                 best_bone = -1
                 nearest_bone = plain
                 nearest_t = found[3]

@@ -31,6 +31,35 @@ def sees_vertex(surface: SurfaceQuery, origin: wp.vec3, target: wp.vec3, target_
     return 0
 
 
+@wp.func
+def sees_vertex_from_bone(
+    surface: SurfaceQuery,
+    origin: wp.vec3,
+    target: wp.vec3,
+    target_vertex: int,
+    epsilon: float,
+    bone: int,
+    seen_cache: wp.array2d[wp.int32],
+) -> int:
+    """:func:`sees_vertex` for the ray from ``bone``'s attachment ``origin`` of the vertex, remembered in the
+    vertex's row of ``seen_cache`` (entries ``2 * bone + seen``, -1 empty, filled from the left): the ray
+    depends only on the vertex and the bone, so later projections of one bind (new envelopes, same bones
+    and surface) reuse it instead of casting it again. A full row casts without remembering. Only the
+    vertex's own thread touches its row."""
+    slot = int(-1)
+    for k in range(seen_cache.shape[1]):
+        entry = seen_cache[target_vertex, k]
+        if entry < 0:
+            slot = k
+            break
+        if entry // 2 == bone:
+            return entry - 2 * bone
+    seen = sees_vertex(surface, origin, target, target_vertex, epsilon)
+    if slot >= 0:
+        seen_cache[target_vertex, slot] = 2 * bone + seen
+    return seen
+
+
 @wp.kernel
 def check_visibility_kernel(
     surface: SurfaceQuery,

@@ -56,6 +56,10 @@ case); from 3x the family, R3-R6, the creature and the shared assets bind bit-id
 
 CANDIDATE_BONES = 4
 """Bones tried per vertex by visible projection, best envelope score first."""
+SEEN_CACHE_SLOTS = 8
+"""Rays from a bone's attachment to a vertex that a state remembers per vertex across its projections
+(``sees_vertex_from_bone``): the candidates and the keep-across-joint check of a few projections. Measured
+on the 250 k-point dense arm (3 projections of the default bind, CPU): 1.03 s of projection before."""
 PIN_MARGIN = 0.5
 """B1 pins a vertex whose runner-up visible bone scores worse by this fraction of its distance
 (METHOD.md's "1.5x farther" when envelopes are 0)."""
@@ -142,6 +146,9 @@ class BindingState:
         self.current, self._next, self._proposal = (alloc_binding(n, device) for _ in range(3))
         self.vertex_visible = wp.zeros(n, dtype=wp.int32, device=device)
         self.vertex_margin = wp.zeros(n, dtype=float, device=device)
+        # Each vertex's rays cast so far (2 * bone + seen, -1 empty): they depend on the vertex and the
+        # bone only, and the bones and the surface are this state's for good.
+        self._seen_cache = wp.full((n, SEEN_CACHE_SLOTS), -1, dtype=wp.int32, device=device)
         self._flag = wp.empty(n, dtype=wp.int32, device=device)
         self._gain = wp.empty(n, dtype=wp.int32, device=device)
         self._loss = wp.empty(n, dtype=float, device=device)
@@ -200,7 +207,7 @@ class BindingState:
             project_visible_bone_kernel, self.vertex_count,
             inputs=[self.visibility.surface, self.visibility.points, self.device_bones, int(keep_across_joint),
                     self.candidate_bones, self.tolerance, VISIBILITY_EPSILON, FAR_VISIBLE_RATIO],
-            outputs=[self.current, self.vertex_visible, self.vertex_margin],
+            outputs=[self.current, self.vertex_visible, self.vertex_margin, self._seen_cache],
             device=self.device,
         )
 
