@@ -203,8 +203,7 @@ def test_group_extents_are_each_meshs_sequential_bounds():
 def test_group_normals_are_each_meshs_own():
     """Verify a group's normals (faces, corners and smoothing groups offset into one set of arrays) are, per
     mesh, the bits of the mesh's own geometry: the packaged arm's faceVarying arm twice, and its
-    vertex-normal bracelet with the finger's mesh (no authored normals: per point, +z where none); in two
-    passes and in one (fuse_normals)."""
+    vertex-normal bracelet with the finger's mesh (no authored normals: per point, +z where none)."""
     import warp as wp
 
     from warpdeform.deform import MeshGeometry
@@ -215,16 +214,14 @@ def test_group_normals_are_each_meshs_own():
     finger = SkelStage(str(EXAMPLES / "finger.usda")).rigs[0].meshes
     rng = np.random.default_rng(2)
     for meshes in ([arm[0], arm[0]], [arm[1], *finger]):
+        geometry = MeshGeometry(meshes, device, with_normals=True, frames=2)
         posed = [(m.points[None] + 0.1 * rng.normal(size=(2, m.point_count, 3))).astype(np.float32) for m in meshes]
         block = np.concatenate([np.concatenate([p[f] for p in posed]) for f in range(2)])
-        # The one-pass normals (CUDA's default) give the two passes' bits as well.
-        for fuse in (False, True):
-            geometry = MeshGeometry(meshes, device, with_normals=True, frames=2, fuse_normals=fuse)
-            normals = geometry.block_normals(wp.array(block, dtype=wp.vec3, device=device), 2).copy()
-            for k, (mesh, p) in enumerate(zip(meshes, posed, strict=True)):
-                alone = MeshGeometry(mesh, device, with_normals=True, frames=2)
-                expected = alone.block_normals(wp.array(p.reshape(-1, 3), dtype=wp.vec3, device=device), 2)
-                assert normals[:, geometry.elements.rows(k)].tobytes() == expected.tobytes(), (fuse, k)
+        normals = geometry.block_normals(wp.array(block, dtype=wp.vec3, device=device), 2).copy()
+        for k, (mesh, p) in enumerate(zip(meshes, posed, strict=True)):
+            alone = MeshGeometry(mesh, device, with_normals=True, frames=2)
+            expected = alone.block_normals(wp.array(p.reshape(-1, 3), dtype=wp.vec3, device=device), 2)
+            assert normals[:, geometry.elements.rows(k)].tobytes() == expected.tobytes(), k
 
 
 @pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])

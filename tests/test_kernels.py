@@ -31,7 +31,6 @@ from warpdeform.kernels.deform.geometry import (
     compute_face_normal_kernel,
     expand_normal_kernel,
     gather_normal_kernel,
-    make_gather_polygon_normal_kernel,
 )
 from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel, skin_dqs_kernel
 from warpdeform.kernels.math import (
@@ -416,22 +415,6 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     for f, points in enumerate(frames):
         np.testing.assert_allclose(normals.numpy()[f * n:(f + 1) * n], vertex_normals(points, counts, indices, left_handed),
                                    rtol=EXACT, atol=NORMAL_ATOL)
-    # The one-pass form: the same faces' normals summed in the same order, so the two passes' bits.
-    fused = wp.empty(2 * n, dtype=wp.vec3, device=device)
-    wp.launch(
-        make_gather_polygon_normal_kernel(True), dim=(2, n),
-        inputs=[0, wp.array(np.concatenate(frames), dtype=wp.vec3, device=device), n,
-                wp.array(face_start, dtype=wp.int32, device=device), wp.array(indices, dtype=wp.int32, device=device),
-                -1.0 if left_handed else 1.0, wp.array(start, dtype=wp.int32, device=device),
-                wp.array(face_of_corner[order].astype(np.int32), dtype=wp.int32, device=device),
-                wp.zeros(n, dtype=wp.vec3, device=device)],
-        outputs=[fused], device=device,
-    )
-    for f, points in enumerate(frames):
-        np.testing.assert_allclose(fused.numpy()[f * n:(f + 1) * n], vertex_normals(points, counts, indices, left_handed),
-                                   rtol=EXACT, atol=NORMAL_ATOL)
-    if not wp.get_device(device).is_cuda:  # CUDA may contract the two forms' products differently
-        assert fused.numpy().tobytes() == normals.numpy().tobytes()
 
 
 def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
@@ -443,14 +426,6 @@ def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):
     out = wp.empty(2, dtype=wp.vec3, device=device)
     wp.launch(gather_normal_kernel, dim=(1, 2),
               inputs=[0, face_normal, 2, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
-              outputs=[out], device=device)
-    np.testing.assert_array_equal(out.numpy(), fallback)
-    # The one-pass form: two opposite triangles on one element, none on the other.
-    points = wp.array(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32), dtype=wp.vec3, device=device)
-    face_start = wp.array(np.array([0, 3, 6], np.int32), dtype=wp.int32, device=device)
-    corners = wp.array(np.array([0, 1, 2, 0, 2, 1], np.int32), dtype=wp.int32, device=device)
-    wp.launch(make_gather_polygon_normal_kernel(False), dim=2,
-              inputs=[0, points, 3, face_start, corners, 1.0, start, faces, wp.array(fallback, dtype=wp.vec3, device=device)],
               outputs=[out], device=device)
     np.testing.assert_array_equal(out.numpy(), fallback)
 

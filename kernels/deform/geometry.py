@@ -15,26 +15,6 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
-@wp.func
-def polygon_normal(
-    points: wp.array[wp.vec3],
-    row: int,
-    face_start: wp.array[wp.int32],
-    face_vertex_indices: wp.array[wp.int32],
-    f: int,
-    orientation_sign: float,
-) -> wp.vec3:
-    """Face ``f``'s area-weighted normal (half the cross products' sum, oriented) by Newell's method about its
-    first corner, for any planar or non-planar polygon; its points from entry ``row`` of ``points``."""
-    start = face_start[f]
-    end = face_start[f + 1]
-    origin = points[row + face_vertex_indices[start]]
-    normal = wp.vec3(0.0, 0.0, 0.0)
-    for c in range(start + 1, end - 1):
-        normal += wp.cross(points[row + face_vertex_indices[c]] - origin, points[row + face_vertex_indices[c + 1]] - origin)
-    return (0.5 * orientation_sign) * normal
-
-
 @functools.cache
 def make_compute_face_normal_kernel(block: bool):
     """``compute_face_normal_kernel`` for a block of frames (``block``: a 2-D launch over (frames, elements)) or for
@@ -51,14 +31,21 @@ def make_compute_face_normal_kernel(block: bool):
         # outputs
         face_normal: wp.array[wp.vec3],
     ):
+        # Newell's method about the first corner: an area-weighted normal of any planar or non-planar polygon.
         if wp.static(block):
             frame, face = wp.tid()
         else:
             face = wp.tid()
             frame = 0
         f = first_face + face
-        face_normal[frame * (face_start.shape[0] - 1) + f] = polygon_normal(
-            points, frame * point_count, face_start, face_vertex_indices, f, orientation_sign)
+        row = frame * point_count
+        start = face_start[f]
+        end = face_start[f + 1]
+        origin = points[row + face_vertex_indices[start]]
+        normal = wp.vec3(0.0, 0.0, 0.0)
+        for c in range(start + 1, end - 1):
+            normal += wp.cross(points[row + face_vertex_indices[c]] - origin, points[row + face_vertex_indices[c + 1]] - origin)
+        face_normal[frame * (face_start.shape[0] - 1) + f] = (0.5 * orientation_sign) * normal
 
     return compute_face_normal_kernel
 
@@ -106,49 +93,6 @@ def make_gather_normal_kernel(block: bool):
 
 gather_normal_kernel = make_gather_normal_kernel(True)
 """The block form (2-D launches)."""
-
-
-@functools.cache
-def make_gather_polygon_normal_kernel(block: bool):
-    """``gather_polygon_normal_kernel`` for a block of frames (``block``: a 2-D launch over (frames, elements))
-    or for one frame (frame 0, a 1-D launch, without the 2-D index's cost)."""
-
-    @wp.kernel(module="unique", enable_backward=False)
-    def gather_polygon_normal_kernel(
-        first_element: int,
-        points: wp.array[wp.vec3],
-        point_count: int,
-        face_start: wp.array[wp.int32],
-        face_vertex_indices: wp.array[wp.int32],
-        orientation_sign: float,
-        element_face_start: wp.array[wp.int32],
-        element_face: wp.array[wp.int32],
-        fallback_normal: wp.array[wp.vec3],
-        # outputs
-        element_normal: wp.array[wp.vec3],
-    ):
-        # compute_face_normal_kernel and gather_normal_kernel in one pass: each normal element computes its
-        # faces' normals itself (a face once per corner, for a point's normals) instead of reading them back,
-        # which on a GPU costs less than writing and reading the face normals; the same polygon_normal summed
-        # in the same order, so the same bits. On the CPU the two passes are faster (MeshGeometry picks).
-        if wp.static(block):
-            frame, element = wp.tid()
-        else:
-            element = wp.tid()
-            frame = 0
-        e = first_element + element
-        row = frame * point_count
-        normal = wp.vec3(0.0, 0.0, 0.0)
-        for k in range(element_face_start[e], element_face_start[e + 1]):
-            normal += polygon_normal(points, row, face_start, face_vertex_indices, element_face[k], orientation_sign)
-        out = frame * (element_face_start.shape[0] - 1) + e
-        length = wp.length(normal)
-        if length > 0.0:
-            element_normal[out] = normal / length
-        else:
-            element_normal[out] = fallback_normal[e]
-
-    return gather_polygon_normal_kernel
 
 
 @functools.cache

@@ -26,7 +26,6 @@ from warpdeform.kernels.deform.geometry import (
     make_compute_face_normal_kernel,
     make_expand_normal_kernel,
     make_gather_normal_kernel,
-    make_gather_polygon_normal_kernel,
 )
 from warpdeform.types import SkinnedMesh
 
@@ -135,15 +134,9 @@ class MeshGeometry:
     mesh or a group (``mesh`` a sequence): the meshes' points, faces and normal elements one after
     another, as a group's deformer lays out its points (:class:`~warpdeform.deform.MeshRanges`). A
     group's meshes all author normals in one way or none (``with_normals``, and their normals all
-    faceVarying or none) and have one orientation.
+    faceVarying or none) and have one orientation."""
 
-    ``fuse_normals``: each normal element computes its faces' normals itself in one pass
-    (``gather_polygon_normal_kernel``) instead of a face pass and a gather pass; the same bits. Default: on
-    CUDA, where it saves the face normals' write and read, and not on the CPU, where the two passes take
-    half the time (measured: 9.8 against 20.5 ms a frame for 250 k points of quads, 2 threads)."""
-
-    def __init__(self, mesh: SkinnedMesh | Sequence[SkinnedMesh], device, *, with_normals: bool, frames: int = 1,
-                 fuse_normals: bool | None = None):
+    def __init__(self, mesh: SkinnedMesh | Sequence[SkinnedMesh], device, *, with_normals: bool, frames: int = 1):
         meshes = [mesh] if isinstance(mesh, SkinnedMesh) else list(mesh)
         if len({geometry_key(m)[1:] for m in meshes}) != 1:
             raise ValueError("a group's meshes must share their orientation and whether their normals are faceVarying")
@@ -163,8 +156,6 @@ class MeshGeometry:
         self._orientation_sign = -1.0 if meshes[0].left_handed else 1.0
         self.elements = MeshRanges([0] * self.mesh_count)
         """Each mesh's normal elements in a frame's rows (none without normals)."""
-        self.fuse_normals = False
-        """Whether the normals are computed in one pass (see the class docstring)."""
         if with_normals:
             # Each mesh's normal_groups, their faces, groups and elements offset into the group's rows.
             each = [normal_groups(m) for m in meshes]
@@ -188,7 +179,7 @@ class MeshGeometry:
             self._fallback = to_device(np.concatenate([_fallback_normals(m, count)
                                                        for m, count in zip(meshes, np.diff(self.elements.starts), strict=True)]),
                                        wp.vec3, device)
-            self.fuse_normals = bool(device.is_cuda if fuse_normals is None else fuse_normals)
+            self._face_normal = wp.empty(self.face_count * frames, dtype=wp.vec3, device=device)
             self._normals = Readback(self.element_count * frames, wp.vec3, device)
             self._expand_command = None
             if element_group is not None:
@@ -204,28 +195,24 @@ class MeshGeometry:
                     device=device,
                     frames=launch_frames,
                 )
-            # A group's sum falls back to zero (expand_normal_kernel then takes each corner's own fallback).
-            group_fallback = (self._fallback if element_group is None
-                              else wp.zeros(group_count, dtype=wp.vec3, device=device))
-            group_output = self._normals.array if element_group is None else group_normal
-            face_inputs = [self._points_in, point_count, self._face_start, self._face_vertex_indices,
-                           self._orientation_sign]
-            if self.fuse_normals:
-                self._normal_commands = [RangeLaunch(
-                    make_gather_polygon_normal_kernel(block), group_count,
-                    inputs=[*face_inputs, self._element_face_start, self._element_face, group_fallback],
-                    outputs=[group_output], device=device, frames=launch_frames,
-                )]
-            else:
-                face_normal = wp.empty(self.face_count * frames, dtype=wp.vec3, device=device)
-                self._normal_commands = [
-                    RangeLaunch(make_compute_face_normal_kernel(block), self.face_count, inputs=face_inputs,
-                                outputs=[face_normal], device=device, frames=launch_frames),
-                    RangeLaunch(make_gather_normal_kernel(block), group_count,
-                                inputs=[face_normal, self.face_count, self._element_face_start, self._element_face,
-                                        group_fallback],
-                                outputs=[group_output], device=device, frames=launch_frames),
-                ]
+            self._face_command = RangeLaunch(
+                make_compute_face_normal_kernel(block),
+                self.face_count,
+                inputs=[self._points_in, point_count, self._face_start, self._face_vertex_indices,
+                        self._orientation_sign],
+                outputs=[self._face_normal],
+                device=device,
+                frames=launch_frames,
+            )
+            self._gather_command = RangeLaunch(
+                make_gather_normal_kernel(block),
+                group_count,
+                inputs=[self._face_normal, self.face_count, self._element_face_start, self._element_face,
+                        self._fallback if element_group is None else wp.zeros(group_count, dtype=wp.vec3, device=device)],
+                outputs=[self._normals.array if element_group is None else group_normal],
+                device=device,
+                frames=launch_frames,
+            )
         # Extents: per-part bounds of _EXTENT_CHUNK points (CPU: parts on every core; CUDA: more, smaller
         # parts, so the threads cover the card), each mesh's parts from its first point, folded per mesh on
         # the host (see _fold): no reset copies, no atomics, and the same bits on every device and for any
@@ -262,10 +249,10 @@ class MeshGeometry:
         """Launch the normals of ``frames`` frames of posed points without reading them back: the device
         array (block_frames * element_count,) wp.vec3, frame k's from entry k * element_count."""
         self._check(points, frames)
-        commands = list(self._normal_commands)
+        commands = [self._face_command, self._gather_command]
         if self._expand_command is not None:
             commands.append(self._expand_command)
-        self._normal_commands[0].set_param("points", points)
+        self._face_command.set_param("points", points)
         for command in commands:
             command.set_frames(frames)
             command.launch()
