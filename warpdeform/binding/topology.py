@@ -93,7 +93,12 @@ class MeshTopology:
         # vertex -> neighbours and edges: sort both directions of every side, keep the first of each run.
         keys = wp.empty(12 * m, dtype=wp.int64, device=device)
         wp.launch(emit_half_edge_keys_kernel, dim=(m, 3), inputs=[triangles_d, n], outputs=[keys], device=device)
-        wp.utils.radix_sort_pairs(keys, wp.zeros(12 * m, dtype=wp.int32, device=device), 6 * m)
+        if device.is_cuda:
+            wp.utils.radix_sort_pairs(keys, wp.zeros(12 * m, dtype=wp.int32, device=device), 6 * m)
+        else:
+            # Only the keys' order matters: NumPy sorts them in the array's own memory 4x faster than Warp's
+            # CPU radix sort of (key, value) pairs (0.05 against 0.22 s for 3 M keys, 2 cores).
+            keys.numpy()[: 6 * m].sort()
         keep = wp.empty(6 * m, dtype=wp.int32, device=device)
         wp.launch(mark_distinct_half_edges_kernel, dim=6 * m, inputs=[keys, n], outputs=[keep], device=device)
         position = wp.empty(6 * m, dtype=wp.int32, device=device)
