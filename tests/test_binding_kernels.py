@@ -220,6 +220,45 @@ def test_visible_projection_ranks_past_its_first_pass(device):
                                atol=MARGIN_ATOL)
 
 
+def test_visible_projection_on_many_bones_matches_reference(device):
+    """Verify project_visible_bone_kernel equals the reference with envelopes on a 51-joint creature, where
+    its first pass ranks eight bones and leaves the others unscored when they cannot beat the eighth."""
+    rig = creature(0.14)
+    rig.points = rig.points + np.random.default_rng(1).uniform(-0.0014, 0.0014, rig.points.shape)  # see _coarse_armpit
+    skeleton = rig.skeleton()
+    topology = MeshTopology.build(len(rig.points), rig.triangles)
+    face_component, vertex_component = ref.components(len(rig.points), rig.triangles)
+    state, bones, tolerance = _state(rig, skeleton, topology, device)
+    assert bones.bone_count > 2 * RANKED_BONES
+    rng = np.random.default_rng(31)
+    # Radii up to 3 units (the creature is 7 across) reorder the bones far from their distances, so the
+    # eighth ranked and the bones left unscored are decided by the envelopes, not by plain distance.
+    radius = rng.uniform(0.0, 3.0, (bones.bone_count, int(RADIUS_BINS)))
+    centre = rng.uniform(-0.3, 0.3, (bones.bone_count, int(RADIUS_BINS), 3))
+    state.set_radius(radius)
+    state.set_centre(centre)
+    state.project(keep_across_joint=True)
+    vertices = _queries(rig, 150, 8)
+    bone, t, attach, visible, margin, ambiguous = ref.project_visible(
+        rig.points[vertices], bones.bone_head, bones.bone_tail, radius, state.open_end_host, bones.bone_candidate,
+        state.candidate_bones, tolerance,
+        lambda a, k: ref.sees_vertex(rig.points, rig.triangles, face_component, vertex_component, a, vertices[k],
+                                     VISIBILITY_EPSILON),
+        ref.bone_adjacency(bones.bone_joint, bones.bone_child), centre, bones.bone_joint, bones.bone_child,
+        FAR_VISIBLE_RATIO)
+    clear = ~ambiguous
+    # Joints shared by three to five bones tie attachments clamped there (equal plain distances), which the
+    # reference flags at the candidate cut: more queries are skipped than on the scenes.
+    assert clear.sum() >= 100
+    np.testing.assert_array_equal(state.vertex_bone.numpy()[vertices][clear], bone[clear])
+    np.testing.assert_array_equal(state.vertex_visible.numpy()[vertices][clear], visible[clear])
+    np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    finite = clear & (margin < 1e30)
+    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL,
+                               atol=MARGIN_ATOL)
+
+
 def _rank(v, bones, radius, centre, open_end, chosen) -> int:
     """The place of bone ``chosen`` in vertex ``v``'s ranking of the candidate bones by (envelope score, index)."""
     order = sorted((ref.envelope_score(radius, centre, open_end, b, v,

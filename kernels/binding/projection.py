@@ -105,6 +105,7 @@ def project_visible_bone_kernel(
     surface: SurfaceQuery,
     vertex_position: wp.array[wp.vec3],
     bones: DeviceBones,
+    bone_reach: wp.array[float],
     keep_across_joint: int,
     candidate_count: int,
     tie_tolerance: float,
@@ -129,7 +130,9 @@ def project_visible_bone_kernel(
     # a belt over a shirt). An attachment at the chosen bone's other end is not beside that joint: issue
     # 9's crotch, where the bottom of the torso's cap is hidden from the thigh it is nearest to and sees
     # the pelvis -> hip connector at the pelvis (t ~ 0), stays on the connector.
-    # ``seen_cache`` (in and out): the rays this vertex's earlier projections cast (sees_vertex_from_bone).
+    # ``bone_reach``: how far below |v - a| a bone's envelope score can go (its largest radius, at least 0,
+    # plus its largest centre offset). ``seen_cache`` (in and out): the rays this vertex's earlier
+    # projections cast (sees_vertex_from_bone).
     i = first_vertex + wp.tid()
     v = vertex_position[i]
     previous_score = float(-3.0e38)
@@ -153,8 +156,15 @@ def project_visible_bone_kernel(
     for b in range(bone_count):
         if bones.bone_candidate[b] != 0:
             found_b = attachment_on_bone(v, bones.bone_head[b], bones.bone_tail[b])
-            s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, b, v,
-                               wp.vec3(found_b[0], found_b[1], found_b[2]), found_b[3])
+            a_b = wp.vec3(found_b[0], found_b[1], found_b[2])
+            if ranked == RANKED_BONES:
+                # No envelope scores below |v - a| - reach (less a margin for rounding): a bone that cannot
+                # beat the last one ranked is not scored.
+                distance_b = wp.length(v - a_b)
+                reach = bone_reach[b]
+                if distance_b - reach - 1.0e-5 * (distance_b + reach) >= ranked_score[RANKED_BONES - 1]:
+                    continue
+            s = envelope_score(bones.bone_radius, bones.bone_centre, bones.bone_open_end, b, v, a_b, found_b[3])
             # Bones arrive in index order, so a score tied with a ranked one goes after it.
             if ranked < RANKED_BONES or s < ranked_score[RANKED_BONES - 1]:
                 k = wp.min(ranked, RANKED_BONES - 1)

@@ -203,9 +203,14 @@ class BindingState:
         visible: the best, flagged in :attr:`vertex_visible`). With ``keep_across_joint``, a hidden nearest
         bone that shares a joint with the chosen one is kept when both attachments lie in their bones'
         halves at that joint (visibility decides between limbs only)."""
+        # Per bone, how far its envelope can bring a score below the plain distance (radius 0 at a closed
+        # end, so never less than 0; the interpolated radius and centre are convex combinations of bins').
+        reach = self.radius_host.max(axis=1, initial=0.0) + np.sqrt((self.centre_host ** 2).sum(axis=2)).max(
+            axis=1, initial=0.0)
         launch_range(
             project_visible_bone_kernel, self.vertex_count,
-            inputs=[self.visibility.surface, self.visibility.points, self.device_bones, int(keep_across_joint),
+            inputs=[self.visibility.surface, self.visibility.points, self.device_bones,
+                    to_device(reach, float, self.device), int(keep_across_joint),
                     self.candidate_bones, self.tolerance, VISIBILITY_EPSILON, FAR_VISIBLE_RATIO],
             outputs=[self.current, self.vertex_visible, self.vertex_margin, self._seen_cache],
             device=self.device,
