@@ -170,12 +170,18 @@ def test_visible_projection_matches_reference(device, scene, envelopes, candidat
     bone, t, attach, visible, margin, ambiguous = expected
     clear = ~ambiguous
     assert clear.mean() >= 1 - AMBIGUOUS_FRACTION
+    _assert_projection(state, vertices, clear, bone, t, attach, visible, margin)
+
+
+def _assert_projection(state, vertices, clear, bone, t, attach, visible, margin) -> None:
+    """The state's projection of ``vertices`` equals the reference's where the reference is ``clear``."""
     np.testing.assert_array_equal(state.vertex_bone.numpy()[vertices][clear], bone[clear])
     np.testing.assert_array_equal(state.vertex_visible.numpy()[vertices][clear], visible[clear])
     np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     finite = clear & (margin < 1e30)
-    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL, atol=MARGIN_ATOL)
+    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL,
+                               atol=MARGIN_ATOL)
 
 
 def test_visible_projection_ranks_past_its_first_pass(device):
@@ -211,13 +217,7 @@ def test_visible_projection_ranks_past_its_first_pass(device):
     assert (visible[clear] == 1).all() and not behind[bone[clear]].any()
     ranks = [_rank(points[i], bones, radius, centre, state.open_end_host, b) for i, b in zip(vertices, bone, strict=True)]
     assert min(ranks) >= 10  # every choice lies past the first pass's ranking
-    np.testing.assert_array_equal(state.vertex_bone.numpy()[vertices][clear], bone[clear])
-    np.testing.assert_array_equal(state.vertex_visible.numpy()[vertices][clear], visible[clear])
-    np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    finite = clear & (margin < 1e30)
-    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL,
-                               atol=MARGIN_ATOL)
+    _assert_projection(state, vertices, clear, bone, t, attach, visible, margin)
 
 
 def test_visible_projection_on_many_bones_matches_reference(device):
@@ -250,13 +250,7 @@ def test_visible_projection_on_many_bones_matches_reference(device):
     # Joints shared by three to five bones tie attachments clamped there (equal plain distances), which the
     # reference flags at the candidate cut: more queries are skipped than on the scenes.
     assert clear.sum() >= 100
-    np.testing.assert_array_equal(state.vertex_bone.numpy()[vertices][clear], bone[clear])
-    np.testing.assert_array_equal(state.vertex_visible.numpy()[vertices][clear], visible[clear])
-    np.testing.assert_allclose(state.vertex_t.numpy()[vertices][clear], t[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    np.testing.assert_allclose(state.attach.numpy()[vertices][clear], attach[clear], rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
-    finite = clear & (margin < 1e30)
-    np.testing.assert_allclose(state.vertex_margin.numpy()[vertices][finite], margin[finite], rtol=MARGIN_RTOL,
-                               atol=MARGIN_ATOL)
+    _assert_projection(state, vertices, clear, bone, t, attach, visible, margin)
 
 
 def _rank(v, bones, radius, centre, open_end, chosen) -> int:
