@@ -58,8 +58,9 @@ CANDIDATE_BONES = 4
 """Bones tried per vertex by visible projection, best envelope score first."""
 SEEN_CACHE_SLOTS = 8
 """Rays from a bone's attachment to a vertex that a state remembers per vertex across its projections
-(``sees_vertex_from_bone``): the candidates and the keep-across-joint check of a few projections. Measured
-on the 250 k-point dense arm (3 projections of the default bind, CPU): 1.03 s of projection before."""
+(``sees_vertex_from_bone``): the candidates and the keep-across-joint check of a few projections. On the
+250 k-point dense arm (the default bind's 3 projections, CPU) remembering them took the projections from
+1.03 to 0.54 s."""
 PIN_MARGIN = 0.5
 """B1 pins a vertex whose runner-up visible bone scores worse by this fraction of its distance
 (METHOD.md's "1.5x farther" when envelopes are 0)."""
