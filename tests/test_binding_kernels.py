@@ -261,6 +261,24 @@ def _rank(v, bones, radius, centre, open_end, chosen) -> int:
     return [b for _, b in order].index(chosen)
 
 
+def test_projection_without_runner_up_binds_the_same(device, scene):
+    """Verify a projection that does not look for the runner-up bone (the modes that read no margin) binds
+    every vertex as one that does, with envelopes, casting fewer rays."""
+    rig, skeleton, topology, _, _ = scene
+    rng = np.random.default_rng(41)
+    states = [_state(rig, skeleton, topology, device)[0] for _ in range(2)]
+    shape = (states[0].bones.bone_count, int(RADIUS_BINS))
+    radius, centre = rng.uniform(0.2, 1.2, shape), rng.uniform(-0.3, 0.3, (*shape, 3))
+    for state, runner_up in zip(states, (True, False), strict=True):
+        state.set_radius(radius)
+        state.set_centre(centre)
+        state.project(keep_across_joint=True, runner_up=runner_up)
+    for name in ("vertex_bone", "vertex_t", "attach", "vertex_visible"):
+        np.testing.assert_array_equal(getattr(states[0], name).numpy(), getattr(states[1], name).numpy(), err_msg=name)
+    rays = [(state._seen_cache.numpy() >= 0).sum() for state in states]
+    assert rays[1] < rays[0]
+
+
 def test_remembered_rays_leave_projections_exact(device, scene):
     """Verify a projection after earlier ones (whose rays the state remembers per vertex and bone) gives
     the bits a fresh state's projection gives, and that every remembered ray's outcome is the

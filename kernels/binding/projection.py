@@ -107,6 +107,7 @@ def project_visible_bone_kernel(
     bones: DeviceBones,
     bone_reach: wp.array[float],
     keep_across_joint: int,
+    runner_up: int,
     candidate_count: int,
     tie_tolerance: float,
     epsilon: float,
@@ -131,8 +132,10 @@ def project_visible_bone_kernel(
     # 9's crotch, where the bottom of the torso's cap is hidden from the thigh it is nearest to and sees
     # the pelvis -> hip connector at the pelvis (t ~ 0), stays on the connector.
     # ``bone_reach``: how far below |v - a| a bone's envelope score can go (its largest radius, at least 0,
-    # plus its largest centre offset). ``seen_cache`` (in and out): the rays this vertex's earlier
-    # projections cast (sees_vertex_from_bone).
+    # plus its largest centre offset). ``runner_up`` 0: the ranks stop once no later candidate can beat the
+    # best, without casting a ray for the runner-up (``vertex_margin`` is then not measured; the binding is
+    # the same). ``seen_cache`` (in and out): the rays this vertex's earlier projections cast
+    # (sees_vertex_from_bone).
     i = first_vertex + wp.tid()
     v = vertex_position[i]
     previous_score = float(-3.0e38)
@@ -198,7 +201,7 @@ def project_visible_bone_kernel(
                         pick_score = s
         if pick < 0:
             break  # every candidate bone ranked
-        if best_bone >= 0 and second_score < 3.0e38 and pick_score > best_score + tie_tolerance:
+        if best_bone >= 0 and (runner_up == 0 or second_score < 3.0e38) and pick_score > best_score + tie_tolerance:
             # Ranks ascend: no later candidate can beat the best (not even on the tie rule) or lower the
             # runner-up, so the remaining ranks (and their rays) would change nothing.
             break

@@ -157,7 +157,8 @@ def _bind(points: np.ndarray, skeleton: Skeleton, mode: str, driving_joints, top
     with phase("state"):
         state = BindingState(points, skeleton, bones, tolerance, topology, visibility)
     with phase("project"):
-        state.project(keep_across_joint=mode != "visibility")
+        # Only B1's pins (smooth) read the runner-up's margin; other modes skip its rays.
+        state.project(keep_across_joint=mode != "visibility", runner_up=mode == "smooth")
     if mode == "visibility":
         return finish()
     if mode == "contract":
@@ -178,7 +179,7 @@ def _bind(points: np.ndarray, skeleton: Skeleton, mode: str, driving_joints, top
         with phase("envelopes"):
             state.fit_envelopes()
         with phase("project"):
-            state.project(keep_across_joint=True)
+            state.project(keep_across_joint=True, runner_up=mode == "smooth")
     if mode == "envelope":
         return finish()
     if mode == "repair":

@@ -120,8 +120,8 @@ class BindingState:
     Attributes:
         candidate_bones: bones :meth:`project` tries per vertex (may be changed between projections).
         vertex_visible: (vertex_count,) int32 after :meth:`project`: 1 where the chosen attachment sees the vertex.
-        vertex_margin: (vertex_count,) float after :meth:`project`: how much worse the runner-up visible
-            bone scores, over the chosen distance.
+        vertex_margin: (vertex_count,) float after :meth:`project` with ``runner_up``: how much worse the
+            runner-up visible bone scores, over the chosen distance.
         open_end_host: :func:`~warpdeform.binding.bone_open_ends` of the bones.
         radius_host: the current envelopes, (bone_count, RADIUS_BINS) float64 (0: plain distance).
     """
@@ -198,12 +198,14 @@ class BindingState:
     def _swap(self) -> None:
         self.current, self._next = self._next, self.current
 
-    def project(self, keep_across_joint: bool = False) -> None:
+    def project(self, keep_across_joint: bool = False, *, runner_up: bool = True) -> None:
         """Visible projection with the current envelopes (METHOD.md 5.2; radius 0 = plain): each vertex
         takes the best-scoring bone, among the :attr:`candidate_bones` best, whose attachment sees it (none
         visible: the best, flagged in :attr:`vertex_visible`). With ``keep_across_joint``, a hidden nearest
         bone that shares a joint with the chosen one is kept when both attachments lie in their bones'
-        halves at that joint (visibility decides between limbs only)."""
+        halves at that joint (visibility decides between limbs only). Without ``runner_up`` the runner-up
+        visible bone is not looked for (one ray fewer for most vertices; the binding is the same) and
+        :attr:`vertex_margin` is left unmeasured."""
         # Per bone, how far its envelope can bring a score below the plain distance (radius 0 at a closed
         # end, so never less than 0; the interpolated radius and centre are convex combinations of bins').
         reach = self.radius_host.max(axis=1, initial=0.0) + np.sqrt((self.centre_host ** 2).sum(axis=2)).max(
@@ -211,7 +213,7 @@ class BindingState:
         launch_range(
             project_visible_bone_kernel, self.vertex_count,
             inputs=[self.visibility.surface, self.visibility.points, self.device_bones,
-                    to_device(reach, float, self.device), int(keep_across_joint),
+                    to_device(reach, float, self.device), int(keep_across_joint), int(runner_up),
                     self.candidate_bones, self.tolerance, VISIBILITY_EPSILON, FAR_VISIBLE_RATIO],
             outputs=[self.current, self.vertex_visible, self.vertex_margin, self._seen_cache],
             device=self.device,
