@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from warpdeform.device import resolve_device, to_device, to_host
+from warpdeform.device import resolve_device, sort_keys, to_device, to_host
 from warpdeform.device_model import put_adjacency
 from warpdeform.kernels.binding.topology import (
     compact_edges_kernel,
@@ -93,12 +93,7 @@ class MeshTopology:
         # vertex -> neighbours and edges: sort both directions of every side, keep the first of each run.
         keys = wp.empty(12 * m, dtype=wp.int64, device=device)
         wp.launch(emit_half_edge_keys_kernel, dim=(m, 3), inputs=[triangles_d, n], outputs=[keys], device=device)
-        if device.is_cuda:
-            wp.utils.radix_sort_pairs(keys, wp.zeros(12 * m, dtype=wp.int32, device=device), 6 * m)
-        else:
-            # Only the keys' order matters: NumPy sorts them in the array's own memory 4x faster than Warp's
-            # CPU radix sort of (key, value) pairs (0.05 against 0.22 s for 3 M keys, 2 cores).
-            keys.numpy()[: 6 * m].sort()
+        sort_keys(keys, 6 * m)
         keep = wp.empty(6 * m, dtype=wp.int32, device=device)
         wp.launch(mark_distinct_half_edges_kernel, dim=6 * m, inputs=[keys, n], outputs=[keep], device=device)
         position = wp.empty(6 * m, dtype=wp.int32, device=device)
