@@ -156,9 +156,9 @@ def _bind(points: np.ndarray, skeleton: Skeleton, mode: str, driving_joints, top
                                        crossings=visibility.ray_crossings, device=device)
     with phase("state"):
         state = BindingState(points, skeleton, bones, tolerance, topology, visibility)
+    runner_up = mode == "smooth"  # only B1's pins read the runner-up's margin; other modes skip its rays
     with phase("project"):
-        # Only B1's pins (smooth) read the runner-up's margin; other modes skip its rays.
-        state.project(keep_across_joint=mode != "visibility", runner_up=mode == "smooth")
+        state.project(keep_across_joint=mode != "visibility", runner_up=runner_up)
     if mode == "visibility":
         return finish()
     if mode == "contract":
@@ -179,7 +179,7 @@ def _bind(points: np.ndarray, skeleton: Skeleton, mode: str, driving_joints, top
         with phase("envelopes"):
             state.fit_envelopes()
         with phase("project"):
-            state.project(keep_across_joint=True, runner_up=mode == "smooth")
+            state.project(keep_across_joint=True, runner_up=runner_up)
     if mode == "envelope":
         return finish()
     if mode == "repair":
