@@ -157,11 +157,16 @@ def main() -> int:
     parser.add_argument("--heavy-repeats", type=int, default=1, help="repeats of the crowd and big cases")
     parser.add_argument("--author-thread", action="store_true",
                         help="author on the bake's writer thread (warpdeform.jobs.bake.AUTHOR_IN_THREAD)")
+    parser.add_argument("--flat-normals", action="store_true",
+                        help="write faceVarying normals flat, one per corner (warpdeform.deform.geometry.INDEXED_NORMALS off)")
     args = parser.parse_args()
     init_warp()
     if args.author_thread:
         importlib.import_module("warpdeform.jobs.bake").AUTHOR_IN_THREAD = True
-    print(f"# machine: {machine()}; device: {args.device}; writer thread: {args.author_thread}")
+    if args.flat_normals:
+        importlib.import_module("warpdeform.deform.geometry").INDEXED_NORMALS = False
+    print(f"# machine: {machine()}; device: {args.device}; writer thread: {args.author_thread}; "
+          f"faceVarying normals: {'flat' if args.flat_normals else 'indexed'}")
     run_bake_inputs(run_case, args)
     return 0
 

@@ -19,6 +19,10 @@ match) and are then read back with ``Sdf`` and compared spec by spec:
   normals are unit vectors and are reported absolute), and how many values (points) are exactly equal;
 - everything else in the layer (prim specs, other attributes and their metadata, relationship targets,
   layer metadata) must be identical; a missing or extra spec or time sample is a difference.
+- an indexed primvar (``primvars:normals`` with an array default on ``primvars:normals:indices``, as
+  bakes write faceVarying normals since the twenty-seventh stop) is compared flattened, value per
+  corner, so an indexed output compares with a flat one as a consumer reads both; the ``:indices``
+  specs themselves (values or blocks) are not compared.
 
 A bake that fails in both versions with the same exit status counts as equal (reported as such); one
 that fails in only one version, or with different statuses, is a difference.
@@ -171,7 +175,29 @@ def read_layer(path: str) -> dict:
                 "targets": [str(p) for p in targets.explicitItems] + [f"+{p}" for p in targets.prependedItems]
                 + [f"+{p}" for p in targets.appendedItems] + [f"-{p}" for p in targets.deletedItems],
             }
+    _flatten_indexed(content)
     return content
+
+
+def _flatten_indexed(content: dict) -> None:
+    """Indexed primvars' values as their corners' (``value[indices]``, as ``ComputeFlattened`` reads them),
+    the ``:indices`` specs dropped: an indexed layer then compares with a flat one value for value."""
+    import numpy as np
+
+    attributes = content["attributes"]
+    for key in [k for k in attributes if k.endswith(":indices")]:
+        spec = attributes.pop(key)
+        values = attributes.get(key[: -len(":indices")])
+        default = spec["values"].get("default")
+        try:
+            indices = np.asarray(default, dtype=np.int64) if default is not None else None
+        except (TypeError, ValueError):  # a value block: the values are flat
+            indices = None
+        if values is None or indices is None or indices.ndim != 1:
+            continue
+        for t, array in values["arrays"].items():
+            if array is not None:
+                values["arrays"][t] = array[indices] if len(indices) and indices.max() < len(array) else None
 
 
 def _diagonal(points) -> float:

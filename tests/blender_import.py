@@ -1,7 +1,8 @@
 """Run by Blender's Python (bpy): import a USD file and dump what Blender plays.
 
 Usage: BLENDER_PYTHON blender_import.py FILE.usd OUT.npz FRAME [FRAME ...]
-Writes, per mesh object, its modifier types and world-space vertex positions at each frame.
+Writes, per mesh object, its modifier types and, at each frame, its world-space vertex positions and its
+corner normals (object space, Blender's corner order).
 """
 
 import sys
@@ -26,5 +27,6 @@ for obj in scene.objects:
         local = np.array([v.co[:] for v in mesh.vertices], dtype=np.float64)
         world = np.array(evaluated.matrix_world, dtype=np.float64)
         result[f"{obj.name}:{frame}"] = local @ world[:3, :3].T + world[:3, 3]
+        result[f"{obj.name}:{frame}:normals"] = np.array([c.vector[:] for c in mesh.corner_normals], dtype=np.float64)
         evaluated.to_mesh_clear()
 np.savez(out, **result)

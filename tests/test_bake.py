@@ -84,28 +84,93 @@ def test_validation_adds_no_issue(baked_example):
 
 
 def test_normals_are_recomputed_not_stale(baked_example):
-    """Verify faceVarying (indexed) and vertex normals are recomputed from the baked points."""
+    """Verify faceVarying (indexed) and vertex normals are recomputed from the baked points; the arm's
+    faceVarying primvar is written indexed, one value per smoothing group each frame and the corners'
+    indices once."""
     _, output, _ = baked_example
     stage = Usd.Stage.Open(output)
     arm = UsdGeom.Mesh(stage.GetPrimAtPath("/TwistingArm/Arm"))
     primvar = UsdGeom.PrimvarsAPI(arm.GetPrim()).GetPrimvar("normals")
-    assert not primvar.IsIndexed()  # source indices are blocked: flat per-corner values
     assert primvar.GetInterpolation() == "faceVarying"
     assert arm.GetNormalsAttr().Get(12.0) is None  # the weaker normals attribute is blocked too
     counts = np.array(arm.GetFaceVertexCountsAttr().Get())
     indices = np.array(arm.GetFaceVertexIndicesAttr().Get())
+    assert primvar.IsIndexed() and primvar.GetIndicesAttr().GetNumTimeSamples() == 0
+    normal_index = np.array(primvar.GetIndices())
+    assert len(normal_index) == counts.sum() and normal_index.min() == 0
+    # 1 944 smoothing groups for 7 536 corners: every value is used, none twice.
+    assert len(primvar.Get(12.0)) == normal_index.max() + 1 == len(np.unique(normal_index)) < len(normal_index) / 3
     rest_source = Usd.Stage.Open(stage.GetRootLayer().subLayerPaths[0] if os.path.isabs(stage.GetRootLayer().subLayerPaths[0])
                                  else os.path.join(os.path.dirname(output), stage.GetRootLayer().subLayerPaths[0]))
     rest_corner = np.array(UsdGeom.PrimvarsAPI(rest_source.GetPrimAtPath("/TwistingArm/Arm")).GetPrimvar("normals").ComputeFlattened())
     for time in (1.0, 24.5):
         points = np.array(arm.GetPointsAttr().Get(time), dtype=float)
         expected = corner_normals(points, counts, indices, rest_corner)
-        np.testing.assert_allclose(np.array(primvar.Get(time)), expected, rtol=EXACT, atol=NORMAL_ATOL)
+        np.testing.assert_allclose(np.array(primvar.ComputeFlattened(time)), expected, rtol=EXACT, atol=NORMAL_ATOL)
     bracelet = UsdGeom.Mesh(stage.GetPrimAtPath("/TwistingArm/Bracelet"))
     points = np.array(bracelet.GetPointsAttr().Get(30.0), dtype=float)
     expected = vertex_normals(points, np.array(bracelet.GetFaceVertexCountsAttr().Get()),
                               np.array(bracelet.GetFaceVertexIndicesAttr().Get()))
     np.testing.assert_allclose(np.array(bracelet.GetNormalsAttr().Get(30.0)), expected, rtol=EXACT, atol=NORMAL_ATOL)
+
+
+def _example_with_normals(path: str, how: str) -> str:
+    """The packaged example flattened into ``path`` with the arm's faceVarying normals authored ``how``:
+    ``indexed`` (as packaged), ``flat`` (primvars:normals, one value per corner) or ``attribute`` (the
+    plain ``normals`` attribute, which cannot be indexed)."""
+    from warpdeform.cli import example_path
+
+    layer = Usd.Stage.Open(example_path()).Flatten()
+    stage = Usd.Stage.Open(layer)
+    arm = UsdGeom.Mesh(stage.GetPrimAtPath("/TwistingArm/Arm"))
+    primvar = UsdGeom.PrimvarsAPI(arm.GetPrim()).GetPrimvar("normals")
+    corner = primvar.ComputeFlattened()
+    if how != "indexed":
+        primvar.BlockIndices()
+        primvar.Set(corner)
+    if how == "attribute":
+        arm.GetPrim().RemoveProperty("primvars:normals")
+        arm.GetPrim().RemoveProperty("primvars:normals:indices")
+        arm.CreateNormalsAttr(corner)
+        arm.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying)
+    layer.Export(path)
+    return path
+
+
+@pytest.mark.parametrize("how", ["indexed", "flat", "attribute"])
+def test_indexed_normals_read_as_the_flat_bake(tmp_path, monkeypatch, how):
+    """Verify a bake writing faceVarying normals indexed gives, through ComputeFlattened, the flat bake's
+    normals bit for bit at every time, for an indexed and a flat ``primvars:normals`` source, and that a
+    plain ``normals`` attribute is written flat (it cannot be indexed)."""
+    import warpdeform.deform.geometry as geometry
+
+    source = _example_with_normals(str(tmp_path / f"arm_{how}.usda"), how)
+    outputs = {}
+    for indexed in (True, False):
+        monkeypatch.setattr(geometry, "INDEXED_NORMALS", indexed)
+        outputs[indexed] = str(tmp_path / f"arm_{how}_{indexed}.usdc")
+        bake(source, outputs[indexed], method="attach")
+    stages = {k: Usd.Stage.Open(v) for k, v in outputs.items()}
+    normals = {}
+    for indexed, stage in stages.items():
+        prim = stage.GetPrimAtPath("/TwistingArm/Arm")
+        if how == "attribute":
+            assert not UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals").HasAuthoredValue()
+            normals[indexed] = UsdGeom.Mesh(prim).GetNormalsAttr()
+            continue
+        primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("normals")
+        assert primvar.IsIndexed() == indexed and primvar.GetInterpolation() == "faceVarying"
+        normals[indexed] = primvar
+    times = stages[False].GetPrimAtPath("/TwistingArm/Arm").GetAttribute("points").GetTimeSamples()
+    assert len(times) == 49
+    for time in times:
+        if how == "attribute":
+            flat, ours = (np.array(normals[k].Get(time)) for k in (False, True))
+        else:
+            flat, ours = (np.array(normals[k].ComputeFlattened(time)) for k in (False, True))
+        assert flat.shape == (7536, 3) and ours.tobytes() == flat.tobytes(), time
+    if how != "attribute":
+        assert os.path.getsize(outputs[True]) < 0.6 * os.path.getsize(outputs[False])
 
 
 def test_lbs_bake_matches_usdskel_bake_skinning(tmp_path):

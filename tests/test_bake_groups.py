@@ -224,6 +224,43 @@ def test_group_normals_are_each_meshs_own():
             assert normals[:, geometry.elements.rows(k)].tobytes() == expected.tobytes(), k
 
 
+def test_indexed_normals_expand_to_the_flat_ones():
+    """Verify indexed faceVarying normals (one per smoothing group; the default for primvars:normals) give,
+    expanded through ``normal_indices``, the flat per-corner normals bit for bit, per mesh of a group and
+    frame of a block; where a group's faces cancel (a frame collapsed to one point) each group takes its
+    first corner's authored normal, each flat corner its own, which differ by under 1e-4."""
+    import warp as wp
+
+    from warpdeform.deform import MeshGeometry, normal_indices
+    from warpdeform.usd import SkelStage
+
+    device = wp.get_device("cpu")
+    arm = SkelStage(example_path()).rigs[0].meshes[0]
+    meshes = [arm, arm]
+    indexed = MeshGeometry(meshes, device, with_normals=True, frames=2)
+    flat = MeshGeometry(meshes, device, with_normals=True, frames=2, indexed=False)
+    assert indexed.indexed and not flat.indexed
+    groups = indexed.elements.total // 2
+    assert flat.elements.total == 2 * 7536 and groups < 7536 / 3
+    rng = np.random.default_rng(3)
+    moved = (arm.points + 0.05 * rng.normal(size=arm.points.shape)).astype(np.float32)
+    collapsed = np.zeros_like(arm.points)
+    block = np.concatenate([moved, moved[::-1].copy(), collapsed, collapsed])
+    points = wp.array(block, dtype=wp.vec3, device=device)
+    ours = indexed.block_normals(points, 2).copy()
+    theirs = flat.block_normals(points, 2).copy()
+    rest = arm.normals.rest_normals
+    for k in range(2):
+        index = indexed.normal_indices(k)
+        assert np.array_equal(index, normal_indices(arm)) and flat.normal_indices(k) is None
+        corner = ours[:, indexed.elements.rows(k)][:, index]
+        assert corner[0].tobytes() == theirs[0, flat.elements.rows(k)].tobytes(), k
+        assert np.array_equal(theirs[1, flat.elements.rows(k)], rest)
+        first = np.array([np.flatnonzero(index == g)[0] for g in range(index.max() + 1)])
+        assert np.array_equal(ours[1, indexed.elements.rows(k)], rest[first])
+        assert np.abs(corner[1] - rest).max() < 1e-4
+
+
 @pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])
 def test_a_group_deformer_gives_each_mesh_its_own_deformers_bits(tmp_path, method):
     """Verify the API: one deformer over two characters' meshes (a 3- and a 4-joint chain, different sizes)

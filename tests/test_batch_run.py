@@ -71,15 +71,17 @@ def shots(tmp_path):
 
 def assert_same_samples(composed_path, single_path) -> int:
     """Every time-sampled attribute of the single bake has, on the composed output, the same time samples
-    and the same value at each, halfway between and outside the range; returns how many were compared."""
+    and the same value at each, halfway between and outside the range, and every other attribute the same
+    value (the normals' indices among them); returns how many sampled attributes were compared."""
     composed, single = Usd.Stage.Open(str(composed_path)), Usd.Stage.Open(str(single_path))
     compared = 0
     for prim in single.Traverse():
         for attr in prim.GetAttributes():
             times = attr.GetTimeSamples()
-            if not times:
-                continue
             other = composed.GetPrimAtPath(prim.GetPath()).GetAttribute(attr.GetName())
+            if not times:
+                assert np.array_equal(np.array(other.Get()), np.array(attr.Get())), attr.GetPath()
+                continue
             assert list(other.GetTimeSamples()) == list(times), attr.GetPath()
             probes = [*times, *[(a + b) / 2.0 for a, b in itertools.pairwise(times)], times[0] - 1.0, times[-1] + 1.0]
             for t in probes:

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Usd
+from pxr import Usd, UsdGeom
+from tolerances import BLENDER_NORMAL_ATOL, EXACT
 from usd_checks import world_points
 
 from warpdeform import bake
@@ -36,7 +37,8 @@ def _similarity_rms(source: np.ndarray, target: np.ndarray) -> float:
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["attach", "lbs"])
 def test_blender_plays_the_bake_once(tmp_path, method):
-    """Verify Blender builds only a mesh cache (no armature modifier) and plays usd-core's points."""
+    """Verify Blender builds only a mesh cache (no armature modifier) and plays usd-core's points and
+    normals (the arm's faceVarying normals written indexed, the bracelet's per vertex)."""
     blender_python = os.environ.get("WARPDEFORM_BLENDER_PYTHON")
     if not blender_python:
         pytest.skip("WARPDEFORM_BLENDER_PYTHON is not set (a Python with bpy 5 installed)")
@@ -56,3 +58,13 @@ def test_blender_plays_the_bake_once(tmp_path, method):
             expected = world_points(stage, mesh_path, float(frame))
             size = size or np.linalg.norm(expected.max(0) - expected.min(0))
             assert _similarity_rms(data[f"{name}:{frame}"], expected) <= 1e-4 * size, (name, frame)
+            mesh = UsdGeom.Mesh(stage.GetPrimAtPath(mesh_path))
+            primvar = UsdGeom.PrimvarsAPI(mesh.GetPrim()).GetPrimvar("normals")
+            if primvar.HasAuthoredValue():
+                assert primvar.GetInterpolation() == "faceVarying" and primvar.IsIndexed()
+                corner = np.array(primvar.ComputeFlattened(float(frame)))
+            else:
+                assert mesh.GetNormalsInterpolation() == "vertex"
+                corner = np.array(mesh.GetNormalsAttr().Get(float(frame)))[np.array(mesh.GetFaceVertexIndicesAttr().Get())]
+            np.testing.assert_allclose(data[f"{name}:{frame}:normals"], corner, rtol=EXACT, atol=BLENDER_NORMAL_ATOL,
+                                       err_msg=f"{name} {frame}")

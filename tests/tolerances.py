@@ -200,3 +200,7 @@ EDIT_SKIN_FRAME_ATOL = 1e-5
 #   7-unit arm agree to float32 rounding.
 VIEWER_CAMERA_PX = 1e-6
 VIEWER_POSE_ATOL = 1e-5
+
+# Blender's corner normals against the USD normals it imported (unit vectors): Blender stores custom
+# normals in its own compressed per-corner space (measured 4.7e-4 on the baked arm).
+BLENDER_NORMAL_ATOL = 2e-3

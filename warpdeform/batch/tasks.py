@@ -232,6 +232,7 @@ def _write_output(plan: ShotPlan, paths: list[str], fingerprint: str) -> None:
     :class:`~warpdeform.usd.layers.BakeLayerWriter`), written to a temporary and renamed."""
     from pxr import Sdf
 
+    from warpdeform.deform.geometry import normal_indices
     from warpdeform.jobs.common import check_output_path
     from warpdeform.usd.clips import clip_folder, stitch_clip_files
     from warpdeform.usd.layers import BakeLayerWriter
@@ -253,7 +254,7 @@ def _write_output(plan: ShotPlan, paths: list[str], fingerprint: str) -> None:
     try:
         for rig in source.rigs:
             for mesh in rig.meshes:
-                writer.add_mesh(mesh)
+                writer.add_mesh(mesh, normal_indices(mesh))  # the chunks' bakes index normals alike
         for r, rig in enumerate(source.rigs):
             if source.root_has_authored_extent(r):
                 writer.add_root_extent(rig.skel_root_path)

@@ -8,7 +8,7 @@ meshes a bake groups: ``group_key``); the optional seam relaxation after attachm
 from .attach import AttachmentDeformer, GroupBinding, bone_influence_fractions, resolve_influence
 from .base import IDENTITY, Deformer, JointPoseInputs, MeshRanges
 from .factory import binding_input_key, group_key, make_deformer, mesh_binding
-from .geometry import MeshGeometry, geometry_key, normal_groups
+from .geometry import MeshGeometry, geometry_key, indexes_normals, normal_groups, normal_indices
 from .seams import SeamRelaxation
 from .skinning import DualQuaternionDeformer, LinearBlendDeformer
 
@@ -27,8 +27,10 @@ __all__ = [
     "bone_influence_fractions",
     "geometry_key",
     "group_key",
+    "indexes_normals",
     "make_deformer",
     "mesh_binding",
     "normal_groups",
+    "normal_indices",
     "resolve_influence",
 ]

@@ -6,7 +6,10 @@ interpolation the source authored, so no stale rest normals survive a bake:
 - ``vertex``/``varying``: one normal per point, summed over the faces around it;
 - ``faceVarying``: one normal per face corner, summed over the faces of the corner's *smoothing group*:
   the corners around the same point whose authored rest normals agree (to 1e-4), so authored hard
-  edges stay hard (summed once per group, then copied to its corners);
+  edges stay hard (summed once per group, then copied to its corners). Where the mesh authors them as
+  ``primvars:normals`` (:func:`indexes_normals`), a bake writes them *indexed* instead: one value per
+  smoothing group each frame and the corners' group indices once (:func:`normal_indices`), the values a
+  consumer reads through ``UsdGeom.Primvar.ComputeFlattened`` being the per-corner normals;
 - ``uniform``: one normal per face.
 """
 
@@ -29,7 +32,7 @@ from warpdeform.kernels.deform.geometry import (
 )
 from warpdeform.types import SkinnedMesh
 
-__all__ = ["MeshGeometry", "geometry_key", "normal_groups"]
+__all__ = ["INDEXED_NORMALS", "MeshGeometry", "geometry_key", "indexes_normals", "normal_groups", "normal_indices"]
 
 _EXTENT_CHUNK = 4096
 _EXTENT_CHUNK_CUDA = 256
@@ -113,12 +116,41 @@ def _fold(parts: np.ndarray, mesh_first_part: np.ndarray, reduce) -> np.ndarray:
     return value.transpose(0, 2, 1)
 
 
-def geometry_key(mesh: SkinnedMesh) -> tuple[bool, bool, bool]:
+INDEXED_NORMALS = True
+"""Bake faceVarying ``primvars:normals`` indexed (:func:`indexes_normals`). The packaged arm's 7 536
+corners share 1 944 smoothing groups, so each frame writes a quarter of the normals, and no kernel copies
+group sums to corners. Off: one flat value per corner every frame, the source's indices blocked."""
+
+
+def indexes_normals(mesh: SkinnedMesh) -> bool:
+    """Whether a bake writes ``mesh``'s normals as an indexed primvar (:data:`INDEXED_NORMALS`): faceVarying
+    normals authored as ``primvars:normals`` (a plain ``normals`` attribute cannot be indexed) and usable as
+    authored (not rewritten as vertex normals)."""
+    normals = mesh.normals
+    return (INDEXED_NORMALS and normals is not None and normals.attribute == "primvars:normals"
+            and normals.interpolation == "faceVarying" and len(normals.rest_normals) > 0)
+
+
+def normal_indices(mesh: SkinnedMesh) -> np.ndarray | None:
+    """Each face corner's smoothing group (:func:`normal_groups`), int32 (corner count,), the
+    ``primvars:normals:indices`` a bake authors where it writes the normals indexed
+    (:func:`indexes_normals`); None where it writes them flat."""
+    return normal_groups(mesh)[2] if indexes_normals(mesh) else None
+
+
+def geometry_key(mesh: SkinnedMesh) -> tuple[bool, bool, bool, bool]:
     """Meshes with equal keys can share one :class:`MeshGeometry` of a bake (``with_normals`` where the
     mesh authors normals): whether it authors normals, whether they are faceVarying (summed per smoothing
-    group, then copied to the corners) and whether it is left-handed."""
+    group), whether they are written indexed (one value per group) and whether it is left-handed."""
     with_normals = mesh.normals is not None
-    return with_normals, with_normals and mesh.normals.interpolation == "faceVarying", bool(mesh.left_handed)
+    return (with_normals, with_normals and mesh.normals.interpolation == "faceVarying", indexes_normals(mesh),
+            bool(mesh.left_handed))
+
+
+def _first_corners(element_group: np.ndarray, group_count: int) -> np.ndarray:
+    """Each group's first element (the lowest index of those whose group it is), (group_count,) int64."""
+    order = np.argsort(element_group, kind="stable")
+    return order[np.searchsorted(element_group[order], np.arange(group_count))]
 
 
 def _fallback_normals(mesh: SkinnedMesh, element_count: int) -> np.ndarray:
@@ -134,12 +166,19 @@ class MeshGeometry:
     mesh or a group (``mesh`` a sequence): the meshes' points, faces and normal elements one after
     another, as a group's deformer lays out its points (:class:`~warpdeform.deform.MeshRanges`). A
     group's meshes all author normals in one way or none (``with_normals``, and their normals all
-    faceVarying or none) and have one orientation."""
+    faceVarying or none, all indexed or none) and have one orientation.
 
-    def __init__(self, mesh: SkinnedMesh | Sequence[SkinnedMesh], device, *, with_normals: bool, frames: int = 1):
+    ``indexed`` (None: :func:`indexes_normals` of the meshes) makes the normals of faceVarying meshes
+    one per smoothing group (:attr:`indexed`; each mesh's corners' groups :meth:`normal_indices`), each
+    group falling back to its first corner's authored normal where its faces cancel; False: one per
+    corner, each falling back to its own."""
+
+    def __init__(self, mesh: SkinnedMesh | Sequence[SkinnedMesh], device, *, with_normals: bool, frames: int = 1,
+                 indexed: bool | None = None):
         meshes = [mesh] if isinstance(mesh, SkinnedMesh) else list(mesh)
         if len({geometry_key(m)[1:] for m in meshes}) != 1:
-            raise ValueError("a group's meshes must share their orientation and whether their normals are faceVarying")
+            raise ValueError("a group's meshes must share their orientation and whether their normals are faceVarying "
+                             "and indexed")
         self.device = device
         self.with_normals = with_normals
         self.points = MeshRanges([m.point_count for m in meshes])
@@ -155,7 +194,11 @@ class MeshGeometry:
         self.face_count = len(counts)
         self._orientation_sign = -1.0 if meshes[0].left_handed else 1.0
         self.elements = MeshRanges([0] * self.mesh_count)
-        """Each mesh's normal elements in a frame's rows (none without normals)."""
+        """Each mesh's normal elements in a frame's rows (none without normals): its points, faces, corners
+        or, where :attr:`indexed`, smoothing groups."""
+        self.indexed = False
+        """Whether the normals are one per smoothing group, indexed by :meth:`normal_indices`."""
+        self._normal_indices = None
         if with_normals:
             # Each mesh's normal_groups, their faces, groups and elements offset into the group's rows.
             each = [normal_groups(m) for m in meshes]
@@ -167,18 +210,25 @@ class MeshGeometry:
             faces_of_groups = np.concatenate([face + faces.starts[m] for m, (_, face, _) in enumerate(each)])
             group_count = group_rows.total
             expands = each[0][2] is not None
+            self.indexed = expands and (indexes_normals(meshes[0]) if indexed is None else bool(indexed))
+            self._normal_indices = [element for _, _, element in each] if self.indexed else None
             element_group = (np.concatenate([element + group_rows.starts[m] for m, (_, _, element) in enumerate(each)])
-                             if expands else None)
-            self.elements = MeshRanges([len(element) if expands else len(start) - 1 for start, _, element in each])
+                             if expands and not self.indexed else None)
+            self.elements = MeshRanges([len(element) if element_group is not None else len(start) - 1
+                                        for start, _, element in each])
             self.element_count = self.elements.total
             corner_points = np.concatenate([m.face_vertex_indices + self.points.starts[k] for k, m in enumerate(meshes)])
             self._face_start = to_device(np.concatenate(([0], np.cumsum(counts))).astype(np.int32), wp.int32, device)
             self._face_vertex_indices = to_device(corner_points.astype(np.int32), wp.int32, device)
             self._element_face_start = to_device(start, wp.int32, device)
             self._element_face = to_device(faces_of_groups.astype(np.int32), wp.int32, device)
-            self._fallback = to_device(np.concatenate([_fallback_normals(m, count)
-                                                       for m, count in zip(meshes, np.diff(self.elements.starts), strict=True)]),
-                                       wp.vec3, device)
+            if self.indexed:
+                # A group's fallback: its first corner's authored normal (its corners' agree to 1e-4).
+                fallback = [m.normals.rest_normals[_first_corners(element, len(start) - 1)]
+                            for m, (start, _, element) in zip(meshes, each, strict=True)]
+            else:
+                fallback = [_fallback_normals(m, count) for m, count in zip(meshes, np.diff(self.elements.starts), strict=True)]
+            self._fallback = to_device(np.concatenate(fallback), wp.vec3, device)
             self._face_normal = wp.empty(self.face_count * frames, dtype=wp.vec3, device=device)
             self._normals = Readback(self.element_count * frames, wp.vec3, device)
             self._expand_command = None
@@ -232,6 +282,11 @@ class MeshGeometry:
         )
         self._parted_meshes = np.flatnonzero(np.diff(self._parts.starts) > 0)
         """The meshes with points (and so extent parts)."""
+
+    def normal_indices(self, k: int) -> np.ndarray | None:
+        """Mesh ``k``'s face corners' normal elements (its smoothing groups, from 0), int32 (corner count,),
+        where :attr:`indexed`; else None."""
+        return self._normal_indices[k] if self._normal_indices is not None else None
 
     def _check(self, points: wp.array, frames: int) -> None:
         if not 1 <= frames <= self.block_frames:

@@ -257,7 +257,9 @@ def bake(
                                 times=tuple(times), clip_frames=plan.clip_frames)
     report.warnings += [f"removed {path}, a temporary left by a run that was killed" for path in writer.removed_stale]
     try:
-        mesh_slots = [writer.add_mesh(mesh) for (_, _, mesh) in jobs]
+        # Each mesh's normals as its geometry computes them: per smoothing group, indexed, or flat.
+        indices = {job: group.geometry.normal_indices(k) for group in groups for k, job in enumerate(group.jobs)}
+        mesh_slots = [writer.add_mesh(mesh, indices[job]) for job, (_, _, mesh) in enumerate(jobs)]
         root_slots = {
             r: writer.add_root_extent(rig.skel_root_path)
             for r, rig in enumerate(source.rigs)

@@ -200,7 +200,9 @@ class WorkEstimate:
     points: int
     """Points over every mesh."""
     output_bytes: int
-    """Bytes of points, normals and extents the output layer will hold, before USD's deduplication."""
+    """Bytes of points, normals and extents the output layer will hold, before USD's deduplication; an
+    upper bound where faceVarying normals are written indexed (counted per corner, not per smoothing
+    group: the count needs no binding or grouping pass)."""
 
     @property
     def point_samples(self) -> int:

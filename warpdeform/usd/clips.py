@@ -173,8 +173,8 @@ class ClipBakeWriter(BakeLayerWriter):
 
     # -- declaring --------------------------------------------------------------------------------
 
-    def add_mesh(self, mesh: SkinnedMesh) -> int:
-        index = super().add_mesh(mesh)
+    def add_mesh(self, mesh: SkinnedMesh, normal_indices: np.ndarray | None = None) -> int:
+        index = super().add_mesh(mesh, normal_indices)
         specs = self._meshes[index]
         self._sample_specs += [(specs.points, Sdf.ValueTypeNames.Point3fArray),
                                (specs.extent, Sdf.ValueTypeNames.Float3Array)]

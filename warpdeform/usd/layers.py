@@ -354,8 +354,11 @@ class BakeLayerWriter(OverLayerWriter):
     def frame_done(self) -> None:
         """Every sample of one time is written (a value-clip writer saves a complete clip here)."""
 
-    def add_mesh(self, mesh: SkinnedMesh) -> int:
-        """Declare the overs of one baked mesh; returns its index for :meth:`write_mesh`."""
+    def add_mesh(self, mesh: SkinnedMesh, normal_indices: np.ndarray | None = None) -> int:
+        """Declare the overs of one baked mesh; returns its index for :meth:`write_mesh`. With
+        ``normal_indices`` (int, one per face corner; the bake's
+        :func:`~warpdeform.deform.geometry.normal_indices`) the mesh's normals are written indexed: these
+        as ``primvars:normals:indices`` (a default, once) and each frame's values one per index."""
         prim_path = Sdf.Path(mesh.path)
         prim = Sdf.CreatePrimInLayer(self.layer, prim_path)
         points = Sdf.AttributeSpec(prim, UsdGeom.Tokens.points, Sdf.ValueTypeNames.Point3fArray)
@@ -365,7 +368,13 @@ class BakeLayerWriter(OverLayerWriter):
             normals = Sdf.AttributeSpec(prim, mesh.normals.attribute, Sdf.ValueTypeNames.Normal3fArray)
             if not len(mesh.normals.rest_normals):  # rewritten as vertex normals (see SkelStage)
                 normals.SetInfo("interpolation", UsdGeom.Tokens.vertex)
-            if mesh.normals.indexed:
+            if normal_indices is not None:
+                if mesh.normals.attribute != "primvars:normals":
+                    raise ValueError(f"{mesh.path}: only primvars:normals can be indexed, not {mesh.normals.attribute}")
+                indices = Sdf.AttributeSpec(prim, mesh.normals.attribute + ":indices", Sdf.ValueTypeNames.IntArray)
+                indices.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(normal_indices, np.int32))
+                self.note_written(4 * len(normal_indices))
+            elif mesh.normals.indexed:
                 # Flat values are written per frame; block the source's indices so they cannot apply.
                 indices = Sdf.AttributeSpec(prim, mesh.normals.attribute + ":indices", Sdf.ValueTypeNames.IntArray)
                 indices.default = Sdf.ValueBlock()
