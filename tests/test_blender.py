@@ -35,15 +35,17 @@ def _similarity_rms(source: np.ndarray, target: np.ndarray) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["attach", "lbs"])
-def test_blender_plays_the_bake_once(tmp_path, method):
+@pytest.mark.parametrize(("method", "clip_frames"), [("attach", None), ("lbs", None), ("attach", 12)])
+def test_blender_plays_the_bake_once(tmp_path, method, clip_frames):
     """Verify Blender builds only a mesh cache (no armature modifier) and plays usd-core's points and
-    normals (the arm's faceVarying normals written indexed, the bracelet's per vertex)."""
+    normals (the arm's faceVarying normals written indexed, the bracelet's per vertex), from one layer
+    and from value clips of 12 samples (frames 1, 13, 25 and 37 each in another clip)."""
     blender_python = os.environ.get("WARPDEFORM_BLENDER_PYTHON")
     if not blender_python:
         pytest.skip("WARPDEFORM_BLENDER_PYTHON is not set (a Python with bpy 5 installed)")
     output = str(tmp_path / "arm.baked.usdc")
-    bake(example_path(), output, method=method)
+    report = bake(example_path(), output, method=method, clip_frames=clip_frames)
+    assert report.clip_count == (0 if clip_frames is None else 5)
     dump = tmp_path / "blender.npz"
     script = Path(__file__).with_name("blender_import.py")
     subprocess.run([blender_python, str(script), output, str(dump), *map(str, FRAMES)], check=True,
