@@ -31,6 +31,7 @@ from warpdeform.kernels.deform.geometry import (
     compute_face_normal_kernel,
     expand_normal_kernel,
     gather_normal_kernel,
+    make_compute_face_normal_kernel,
 )
 from warpdeform.kernels.deform.skinning import make_skin_dqs_kernel, make_skin_lbs_kernel, skin_dqs_kernel
 from warpdeform.kernels.math import (
@@ -415,6 +416,42 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
     for f, points in enumerate(frames):
         np.testing.assert_allclose(normals.numpy()[f * n:(f + 1) * n], vertex_normals(points, counts, indices, left_handed),
                                    rtol=EXACT, atol=NORMAL_ATOL)
+
+
+@pytest.mark.parametrize("corners", [3, 4])
+@pytest.mark.parametrize("block", [True, False])
+def test_unrolled_face_normals_equal_the_polygon_loop(device, corners, block):
+    """Verify the fixed-arity face normal kernels (all triangles, all quads) against the reference and bit
+    for bit against the any-polygon form (its loop for triangles, its quad branch for quads), on random
+    faces (degenerate ones with zero and -0.0 components among them), a block of 3 frames and one frame,
+    both orientations. The bakes' bit-identity to the loop alone is checked end to end by
+    ``bench/check_behaviour.py``."""
+    rng = np.random.default_rng(corners)
+    point_count, face_count, frames = 400, 700, 3 if block else 1
+    points = rng.normal(size=(frames * point_count, 3)).astype(np.float32)
+    points[::7] = 0.0
+    points[1::11] = -0.0
+    indices = rng.integers(0, point_count, size=face_count * corners).astype(np.int32)
+    indices[: 4 * corners] = 0  # four faces with every corner on one point: a zero normal
+    counts = np.full(face_count, corners, np.int32)
+    face_start = wp.array(np.arange(0, face_count * corners + 1, corners, dtype=np.int32), dtype=wp.int32, device=device)
+    arrays = [wp.array(points, dtype=wp.vec3, device=device), point_count, face_start,
+              wp.array(indices, dtype=wp.int32, device=device)]
+    dim = (frames, face_count) if block else face_count
+    for sign in (1.0, -1.0):
+        normals = {}
+        for arity in (0, corners):
+            out = wp.empty(frames * face_count, dtype=wp.vec3, device=device)
+            wp.launch(make_compute_face_normal_kernel(block, arity), dim=dim, inputs=[0, *arrays, sign], outputs=[out],
+                      device=device)
+            normals[arity] = out.numpy()
+        assert normals[corners].tobytes() == normals[0].tobytes()
+        for f in range(frames):
+            np.testing.assert_allclose(normals[corners][f * face_count:(f + 1) * face_count],
+                                       face_normals(points[f * point_count:(f + 1) * point_count], counts, indices, sign < 0),
+                                       rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
+    with pytest.raises(ValueError, match="corners"):
+        make_compute_face_normal_kernel(block, 5)
 
 
 def test_gather_normal_kernel_falls_back_for_degenerate_elements(device):

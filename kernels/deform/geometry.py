@@ -16,9 +16,14 @@ wp.set_module_options({"enable_backward": False})
 
 
 @functools.cache
-def make_compute_face_normal_kernel(block: bool):
+def make_compute_face_normal_kernel(block: bool, corners: int = 0):
     """``compute_face_normal_kernel`` for a block of frames (``block``: a 2-D launch over (frames, elements)) or for
-    one frame (frame 0, a 1-D launch, without the 2-D index's cost)."""
+    one frame (frame 0, a 1-D launch, without the 2-D index's cost). ``corners`` 3 or 4: every face has that
+    many corners (face f's from entry ``corners * f``, ``face_start`` unread) and the fan is unrolled, the
+    same sums in the same order as the loop over any polygon (``corners`` 0), so the same bits in fewer
+    loads and branches."""
+    if corners not in (0, 3, 4):
+        raise ValueError(f"corners must be 0, 3 or 4, got {corners}")
 
     @wp.kernel(module="unique", enable_backward=False)
     def compute_face_normal_kernel(
@@ -39,13 +44,31 @@ def make_compute_face_normal_kernel(block: bool):
             frame = 0
         f = first_face + face
         row = frame * point_count
-        start = face_start[f]
-        end = face_start[f + 1]
-        origin = points[row + face_vertex_indices[start]]
-        normal = wp.vec3(0.0, 0.0, 0.0)
-        for c in range(start + 1, end - 1):
-            normal += wp.cross(points[row + face_vertex_indices[c]] - origin, points[row + face_vertex_indices[c + 1]] - origin)
-        face_normal[frame * (face_start.shape[0] - 1) + f] = (0.5 * orientation_sign) * normal
+        face_total = face_start.shape[0] - 1
+        if wp.static(corners == 0):
+            start = face_start[f]
+            end = face_start[f + 1]
+            origin = points[row + face_vertex_indices[start]]
+            normal = wp.vec3(0.0, 0.0, 0.0)
+            if end - start == 4:  # quads, most faces of most meshes: the loop's two steps unrolled
+                edge2 = points[row + face_vertex_indices[start + 2]] - origin
+                normal = normal + wp.cross(points[row + face_vertex_indices[start + 1]] - origin, edge2)
+                normal = normal + wp.cross(edge2, points[row + face_vertex_indices[start + 3]] - origin)
+            else:
+                for c in range(start + 1, end - 1):
+                    normal += wp.cross(points[row + face_vertex_indices[c]] - origin,
+                                       points[row + face_vertex_indices[c + 1]] - origin)
+            face_normal[frame * face_total + f] = (0.5 * orientation_sign) * normal
+        else:
+            start = wp.static(corners) * f
+            origin = points[row + face_vertex_indices[start]]
+            edge1 = points[row + face_vertex_indices[start + 1]] - origin
+            edge2 = points[row + face_vertex_indices[start + 2]] - origin
+            # The loop's first step adds its term to zero (which turns a -0.0 into +0.0): kept for its bits.
+            normal = wp.vec3(0.0, 0.0, 0.0) + wp.cross(edge1, edge2)
+            if wp.static(corners == 4):
+                normal = normal + wp.cross(edge2, points[row + face_vertex_indices[start + 3]] - origin)
+            face_normal[frame * face_total + f] = (0.5 * orientation_sign) * normal
 
     return compute_face_normal_kernel
 

@@ -245,8 +245,10 @@ class MeshGeometry:
                     device=device,
                     frames=launch_frames,
                 )
+            # Meshes of triangles only or quads only take the unrolled form (same bits).
+            arity = int(counts[0]) if len(counts) and int(counts[0]) in (3, 4) and (counts == counts[0]).all() else 0
             self._face_command = RangeLaunch(
-                make_compute_face_normal_kernel(block),
+                make_compute_face_normal_kernel(block, arity),
                 self.face_count,
                 inputs=[self._points_in, point_count, self._face_start, self._face_vertex_indices,
                         self._orientation_sign],
