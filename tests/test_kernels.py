@@ -421,11 +421,10 @@ def test_face_and_vertex_normal_kernels(device, left_handed):
 @pytest.mark.parametrize("corners", [3, 4])
 @pytest.mark.parametrize("block", [True, False])
 def test_unrolled_face_normals_equal_the_polygon_loop(device, corners, block):
-    """Verify the fixed-arity face normal kernels (all triangles, all quads) against the reference and bit
-    for bit against the any-polygon form (its loop for triangles, its quad branch for quads), on random
-    faces (degenerate ones with zero and -0.0 components among them), a block of 3 frames and one frame,
-    both orientations. The bakes' bit-identity to the loop alone is checked end to end by
-    ``bench/check_behaviour.py``."""
+    """Verify the fixed-arity face normal kernels (all triangles, all quads) and the loop's quad branch
+    against the reference and bit for bit against the plain loop over any polygon, on random faces
+    (degenerate ones with zero and -0.0 components among them), a block of 3 frames and one frame, both
+    orientations."""
     rng = np.random.default_rng(corners)
     point_count, face_count, frames = 400, 700, 3 if block else 1
     points = rng.normal(size=(frames * point_count, 3)).astype(np.float32)
@@ -440,14 +439,15 @@ def test_unrolled_face_normals_equal_the_polygon_loop(device, corners, block):
     dim = (frames, face_count) if block else face_count
     for sign in (1.0, -1.0):
         normals = {}
-        for arity in (0, corners):
+        for arity, quad_branch in ((0, False), (0, True), (corners, False)):
             out = wp.empty(frames * face_count, dtype=wp.vec3, device=device)
-            wp.launch(make_compute_face_normal_kernel(block, arity), dim=dim, inputs=[0, *arrays, sign], outputs=[out],
-                      device=device)
-            normals[arity] = out.numpy()
-        assert normals[corners].tobytes() == normals[0].tobytes()
+            wp.launch(make_compute_face_normal_kernel(block, arity, quad_branch), dim=dim, inputs=[0, *arrays, sign],
+                      outputs=[out], device=device)
+            normals[arity, quad_branch] = out.numpy()
+        assert normals[corners, False].tobytes() == normals[0, False].tobytes()
+        assert normals[0, True].tobytes() == normals[0, False].tobytes()
         for f in range(frames):
-            np.testing.assert_allclose(normals[corners][f * face_count:(f + 1) * face_count],
+            np.testing.assert_allclose(normals[corners, False][f * face_count:(f + 1) * face_count],
                                        face_normals(points[f * point_count:(f + 1) * point_count], counts, indices, sign < 0),
                                        rtol=KERNEL_RTOL, atol=KERNEL_ATOL)
     with pytest.raises(ValueError, match="corners"):

@@ -16,12 +16,13 @@ wp.set_module_options({"enable_backward": False})
 
 
 @functools.cache
-def make_compute_face_normal_kernel(block: bool, corners: int = 0):
+def make_compute_face_normal_kernel(block: bool, corners: int = 0, quad_branch: bool = False):
     """``compute_face_normal_kernel`` for a block of frames (``block``: a 2-D launch over (frames, elements)) or for
     one frame (frame 0, a 1-D launch, without the 2-D index's cost). ``corners`` 3 or 4: every face has that
     many corners (face f's from entry ``corners * f``, ``face_start`` unread) and the fan is unrolled, the
     same sums in the same order as the loop over any polygon (``corners`` 0), so the same bits in fewer
-    loads and branches."""
+    loads and branches; with ``quad_branch`` the loop takes the quads' two steps unrolled (the CPU's
+    faster form; on CUDA, where the pass is bound by memory, it measured no faster)."""
     if corners not in (0, 3, 4):
         raise ValueError(f"corners must be 0, 3 or 4, got {corners}")
 
@@ -50,7 +51,7 @@ def make_compute_face_normal_kernel(block: bool, corners: int = 0):
             end = face_start[f + 1]
             origin = points[row + face_vertex_indices[start]]
             normal = wp.vec3(0.0, 0.0, 0.0)
-            if end - start == 4:  # quads, most faces of most meshes: the loop's two steps unrolled
+            if wp.static(quad_branch) and end - start == 4:  # quads, most faces of most meshes: the loop's two steps
                 edge2 = points[row + face_vertex_indices[start + 2]] - origin
                 normal = normal + wp.cross(points[row + face_vertex_indices[start + 1]] - origin, edge2)
                 normal = normal + wp.cross(edge2, points[row + face_vertex_indices[start + 3]] - origin)

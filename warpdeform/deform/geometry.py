@@ -245,10 +245,13 @@ class MeshGeometry:
                     device=device,
                     frames=launch_frames,
                 )
-            # Meshes of triangles only or quads only take the unrolled form (same bits).
-            arity = int(counts[0]) if len(counts) and int(counts[0]) in (3, 4) and (counts == counts[0]).all() else 0
+            # On the CPU, meshes of triangles only or quads only take the unrolled form and mixed meshes'
+            # quads an unrolled branch (the same bits, 1.3-1.5x faster); CUDA keeps the loop (bound by memory
+            # there: no gain measured on an H200).
+            arity = (int(counts[0]) if not device.is_cuda and len(counts) and int(counts[0]) in (3, 4)
+                     and (counts == counts[0]).all() else 0)
             self._face_command = RangeLaunch(
-                make_compute_face_normal_kernel(block, arity),
+                make_compute_face_normal_kernel(block, arity, quad_branch=not device.is_cuda),
                 self.face_count,
                 inputs=[self._points_in, point_count, self._face_start, self._face_vertex_indices,
                         self._orientation_sign],
