@@ -3,6 +3,7 @@ any block size, per-frame joint controls that change inside a block, twists that
 boundaries, meshes with and without surface edits, every method."""
 
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -76,13 +77,17 @@ def test_controls_change_the_shape_inside_a_block(tmp_path, monkeypatch):
 
 
 def test_block_frame_count_follows_the_memory_budget(monkeypatch):
-    """Verify blocks hold as many frames as fit BLOCK_BYTES of points and normals over all meshes, at least
-    one, at most MAX_BLOCK_FRAMES and the bake's samples."""
-    from warpdeform.jobs.bake import BLOCK_BYTES, MAX_BLOCK_FRAMES, block_frame_count
+    """Verify blocks hold as many frames as fit BLOCK_BYTES of points and normals over all meshes (the arm's
+    indexed faceVarying normals one per smoothing group, the bracelet's one per point), at least one, at
+    most MAX_BLOCK_FRAMES and the bake's samples."""
+    from warpdeform.jobs.bake import BLOCK_BYTES, MAX_BLOCK_FRAMES, block_frame_count, frame_normal_count
 
     source = wd.SkelStage(example_path())
     meshes = [mesh for rig in source.rigs for mesh in rig.meshes]
-    frame_bytes = sum(12 * (m.point_count + (len(m.normals.rest_normals) if m.normals is not None else 0)) for m in meshes)
+    assert [(m.point_count, frame_normal_count(m)) for m in meshes] == [(1896, 1944), (128, 128)]
+    finger = wd.SkelStage(str(Path(example_path()).with_name("finger.usda"))).rigs[0].meshes[0]
+    assert finger.normals is None and frame_normal_count(finger) == 0
+    frame_bytes = 12 * (1896 + 1944 + 128 + 128)
     assert block_frame_count(meshes, 1000) == min(MAX_BLOCK_FRAMES, BLOCK_BYTES // frame_bytes)
     assert block_frame_count(meshes, 5) == 5
     monkeypatch.setattr(sys.modules["warpdeform.jobs.bake"], "BLOCK_BYTES", frame_bytes * 3 + 1)

@@ -21,7 +21,15 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 
 from warpdeform import __version__
-from warpdeform.deform import Deformer, MeshGeometry, SeamRelaxation, group_key, make_deformer, mesh_binding
+from warpdeform.deform import (
+    Deformer,
+    MeshGeometry,
+    SeamRelaxation,
+    group_key,
+    make_deformer,
+    mesh_binding,
+    normal_indices,
+)
 from warpdeform.deform.seams import check_seam_relax
 from warpdeform.errors import InputError
 from warpdeform.jobs.common import default_output_path, progress_bar, start_job
@@ -432,11 +440,22 @@ fit, at most :data:`MAX_BLOCK_FRAMES`."""
 MAX_BLOCK_FRAMES = 64
 
 
+def frame_normal_count(mesh) -> int:
+    """Normal vectors one frame of ``mesh`` holds: its smoothing groups where its normals are written
+    indexed (:func:`~warpdeform.deform.normal_indices`), else one per authored element (per point where they
+    are recomputed as vertex normals), none without normals."""
+    if mesh.normals is None:
+        return 0
+    indices = normal_indices(mesh)
+    if indices is not None:
+        return int(indices.max()) + 1 if len(indices) else 0
+    return len(mesh.normals.rest_normals) or mesh.point_count
+
+
 def block_frame_count(meshes, sample_count: int) -> int:
     """Frames per block for a bake of ``meshes`` (:class:`~warpdeform.types.SkinnedMesh`) over
     ``sample_count`` samples (see :data:`BLOCK_BYTES`)."""
-    frame_bytes = sum(12 * (mesh.point_count + (len(mesh.normals.rest_normals) if mesh.normals is not None else 0))
-                      for mesh in meshes)
+    frame_bytes = sum(12 * (mesh.point_count + frame_normal_count(mesh)) for mesh in meshes)
     return int(max(1, min(MAX_BLOCK_FRAMES, sample_count, BLOCK_BYTES // max(frame_bytes, 1))))
 
 
