@@ -32,7 +32,8 @@ from warpdeform.kernels.deform.geometry import (
 )
 from warpdeform.types import SkinnedMesh
 
-__all__ = ["INDEXED_NORMALS", "MeshGeometry", "geometry_key", "indexes_normals", "normal_groups", "normal_indices"]
+__all__ = ["INDEXED_NORMALS", "MeshGeometry", "geometry_key", "indexes_normals", "lexicographic_groups", "normal_groups",
+           "normal_indices"]
 
 _EXTENT_CHUNK = 4096
 _EXTENT_CHUNK_CUDA = 256
@@ -85,15 +86,46 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
     else:
         # Smoothing group of a corner: same point, same authored normal (quantised to 1e-4).
         key_normal = np.round(mesh.normals.rest_normals.astype(np.float64) * 1e4).astype(np.int64)
-        rows = np.concatenate([point_of_corner[:, None], key_normal], axis=1)
-        _, group = np.unique(rows, axis=0, return_inverse=True)
-        group = group.ravel()
+        group = lexicographic_groups(np.concatenate([point_of_corner[:, None], key_normal], axis=1))
         group_count = int(group.max()) + 1 if len(group) else 0
         result = (*_csr(group, face_of_corner, group_count), group.astype(np.int32))
     if len(_GROUP_CACHE) >= _GROUP_CACHE_SIZE:
         _GROUP_CACHE.pop(next(iter(_GROUP_CACHE)))
     _GROUP_CACHE[key] = result
     return result
+
+
+_KEY_LIMIT = 1 << 62
+"""Distinct values a packed int64 key of :func:`lexicographic_groups` may take."""
+
+
+def lexicographic_groups(rows: np.ndarray) -> np.ndarray:
+    """Each row's group among the distinct rows of ``rows`` ((n, k) integers), numbered in the rows'
+    lexicographic order: ``np.unique(rows, axis=0, return_inverse=True)[1]``, int64 (n,).
+
+    The columns are packed into one int64 key that keeps their lexicographic order (each offset by its
+    minimum and scaled by the span of the columns after it; the key so far, or a column, is replaced by
+    its dense rank where the product would pass 2**62), so a few 1-D sorts replace NumPy's sort of rows
+    (11 s against 0.8 s for 4 M face corners of a million-point mesh)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.ndim != 2:
+        raise ValueError(f"rows must be (n, k), got shape {rows.shape}")
+    if len(rows) == 0:
+        return np.zeros(0, np.int64)
+    key = np.zeros(len(rows), np.int64)
+    key_span = 1
+    for column in rows.T:
+        low = int(column.min())
+        span = int(column.max()) - low + 1
+        if span >= _KEY_LIMIT:  # a column too wide on its own: its dense rank
+            column = np.unique(column, return_inverse=True)[1].ravel().astype(np.int64)
+            low, span = 0, int(column.max()) + 1
+        if key_span * span >= _KEY_LIMIT:  # the key so far as its dense rank (n values at most)
+            key = np.unique(key, return_inverse=True)[1].ravel().astype(np.int64)
+            key_span = int(key.max()) + 1
+        key = key * span + (column - low)
+        key_span *= span
+    return np.unique(key, return_inverse=True)[1].ravel().astype(np.int64)
 
 
 def _fold(parts: np.ndarray, mesh_first_part: np.ndarray, reduce) -> np.ndarray:
