@@ -146,3 +146,25 @@ def test_smoothing_zone_mask_matches_a_per_vertex_loop():
         mask = smoothing_zone_mask(binding, joints)
         np.testing.assert_array_equal(mask, expected)
         assert 0 < mask.sum() < len(mask)
+
+
+def test_vertex_neighbours_list_each_unique_edge_from_both_ends():
+    """Verify the picture metrics' CSR adjacency against a set of edges built triangle by triangle: random
+    triangles with repeated and degenerate ones, an isolated vertex, neighbours in increasing order."""
+    from warpdeform.pictures.metrics import vertex_neighbours
+
+    rng = np.random.default_rng(7)
+    vertex_count = 60
+    triangles = rng.integers(0, vertex_count - 1, size=(150, 3))  # the last vertex is on no triangle
+    triangles[:10] = triangles[10:20]  # repeats
+    triangles[20:25, 1] = triangles[20:25, 0]  # degenerate: two corners on one vertex
+    offsets, neighbours = vertex_neighbours(triangles, vertex_count)
+    expected = [set() for _ in range(vertex_count)]
+    for a, b, c in triangles.tolist():
+        for u, v in ((a, b), (b, c), (c, a)):
+            if u != v:
+                expected[u].add(v)
+                expected[v].add(u)
+    assert offsets.dtype == np.int32 and neighbours.dtype == np.int32 and offsets[-1] == len(neighbours)
+    for vertex in range(vertex_count):
+        assert neighbours[offsets[vertex]:offsets[vertex + 1]].tolist() == sorted(expected[vertex]), vertex

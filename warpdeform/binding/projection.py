@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.binding.influence import default_influence
 from warpdeform.device import launch_range, resolve_device, to_device, to_host
 from warpdeform.errors import InputError
@@ -76,7 +77,7 @@ def driving_joints(mesh: SkinnedMesh, joint_count: int) -> np.ndarray | None:
     if mesh.joint_indices.size == 0:
         return None
     used = mesh.joint_indices[mesh.joint_weights != 0.0]
-    used = np.unique(used[(used >= 0) & (used < joint_count)])
+    used = unique_sorted(used[(used >= 0) & (used < joint_count)])
     return used if len(used) else None
 
 

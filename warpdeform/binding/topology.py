@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.device import resolve_device, sort_keys, to_device, to_host
 from warpdeform.device_model import put_adjacency
 from warpdeform.kernels.binding.topology import (
@@ -35,7 +36,7 @@ def mesh_edges(triangles) -> np.ndarray:
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     # One int64 key per edge: a 1-D unique is several times faster than np.unique(axis=0).
     count = int(faces.max()) + 1 if len(faces) else 1
-    keys = np.unique(edges[:, 0] * count + edges[:, 1])
+    keys = unique_sorted(edges[:, 0] * count + edges[:, 1])
     return np.stack([keys // count, keys % count], axis=1)
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.device import resolve_device, to_device, to_host
 from warpdeform.kernels.pictures.metrics import (
     measure_edge_strain_kernel,
@@ -64,7 +65,11 @@ def vertex_neighbours(triangles: np.ndarray, vertex_count: int) -> tuple[np.ndar
     triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
     edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
     edges = np.concatenate([edges, edges[:, ::-1]])
-    edges = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    # Unique (from, to) pairs in lexicographic order as one int64 key each: a 1-D unique, several times
+    # faster than np.unique(axis=0)'s sort of rows.
+    key = unique_sorted(edges[:, 0] * np.int64(max(vertex_count, 1)) + edges[:, 1])
+    edges = np.stack([key // max(vertex_count, 1), key % max(vertex_count, 1)], axis=1)
     counts = np.bincount(edges[:, 0], minlength=vertex_count)
     offsets = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
     return offsets, edges[:, 1].astype(np.int32)

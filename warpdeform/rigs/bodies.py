@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.rigs.sdf import (
     LabelledRig,
     capsule_distance,
@@ -140,7 +141,7 @@ class Body(LabelledRig):
     def driving_joints(self, painting: str = "bone") -> np.ndarray:
         """The joints with a non-zero weight in ``painting``, as :func:`warpdeform.binding.driving_joints` finds them."""
         indices, weights = self.skin_weights(painting)
-        return np.unique(indices[weights != 0.0])
+        return unique_sorted(indices[weights != 0.0])
 
 
 def body(parameters: BodyParameters | None = None, spacing: float = 0.05, name: str = "body") -> Body:

@@ -1,0 +1,29 @@
+"""Host NumPy helpers (warpdeform.arrays) against the NumPy functions they stand in for."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from warpdeform.arrays import unique_sorted
+
+_VALUES = st.one_of(
+    st.lists(st.integers(-5, 5), max_size=60).map(lambda v: np.array(v, np.int32)),
+    st.lists(st.integers(-(1 << 63), (1 << 63) - 1), max_size=60).map(lambda v: np.array(v, np.int64)),
+    st.lists(st.floats(allow_nan=False, width=64), max_size=60).map(lambda v: np.array(v, np.float64)),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(values=_VALUES)
+def test_unique_sorted_equals_numpys_unique(values):
+    """Verify unique_sorted gives np.unique's values and dtype: repeated small ints, the whole int64 range,
+    floats with infinities and signed zeros, empty and one-element arrays."""
+    got = unique_sorted(values)
+    expected = np.unique(values)
+    assert got.dtype == expected.dtype and got.tobytes() == expected.tobytes()
+
+
+def test_unique_sorted_flattens_like_numpy():
+    """Verify a 2-D input is flattened, as np.unique does without an axis."""
+    values = np.array([[3, 1], [1, 2]], np.int64)
+    assert unique_sorted(values).tolist() == [1, 2, 3]
