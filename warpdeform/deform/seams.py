@@ -44,6 +44,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.binding import bone_influence_fractions, mesh_edges
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import IDENTITY
@@ -221,7 +222,7 @@ class SeamRelaxation:
         # the row's vertex is stored per entry as (own joint, other joint) and evaluated per frame.
         self._entry_joints = (owner[start_v], owner[other_v])
         self._entry_weight = edge_w
-        frame_vertices = np.unique(np.r_[seam_vertex, other_v]).astype(np.int32)
+        frame_vertices = unique_sorted(np.r_[seam_vertex, other_v]).astype(np.int32)
         self._frame_ids = to_device(frame_vertices, wp.int32, device)
         self._rotations_command = deformer.vertex_rotation_command(self._frame_ids)
         rotations = deformer._rotation_array()

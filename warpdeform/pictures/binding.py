@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.binding.report import GAP_RATIO, EdgeMeasure
 from warpdeform.binding.topology import MeshTopology, bone_adjacency
 from warpdeform.device import resolve_device, to_device
@@ -53,11 +54,11 @@ class BindingMarks:
 
     @property
     def violation_vertices(self) -> np.ndarray:
-        return np.unique(self.violation_edges.reshape(-1)).astype(np.int32)
+        return unique_sorted(self.violation_edges.reshape(-1)).astype(np.int32)
 
     @property
     def gap_vertices(self) -> np.ndarray:
-        return np.unique(self.gap_edges.reshape(-1)).astype(np.int32)
+        return unique_sorted(self.gap_edges.reshape(-1)).astype(np.int32)
 
 
 def binding_marks(binding, points_skel, triangles, *, device=None) -> BindingMarks:
@@ -178,7 +179,7 @@ def draw_marks(image: np.ndarray, points, marks: BindingMarks, camera, *, line_w
     radius = line_width / 2.0 + 1.0
     for edges, color in ((marks.gap_edges, GAP_COLOR), (marks.violation_edges, VIOLATION_COLOR)):
         edges = np.asarray(edges).reshape(-1, 2)
-        vertices = [v for v in np.unique(edges.reshape(-1)) if in_front[v]]
+        vertices = [v for v in unique_sorted(edges.reshape(-1)) if in_front[v]]
         segments = [(tuple(pixels[u]), tuple(pixels[v])) for u, v in edges if in_front[u] and in_front[v]]
         for fill, grow in ((HALO_COLOR, 2), (color, 0)):
             for segment in segments:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.deform.attach import AttachmentDeformer
 from warpdeform.deform.base import IDENTITY, Deformer
 from warpdeform.deform.skinning import DualQuaternionDeformer, LinearBlendDeformer
@@ -97,7 +98,7 @@ class SurfaceEditLayer:
             raise InputError(f"{where}: edit '{self.name}' has {len(self.offsets)} offsets for {k} vertices")
         if k and (self.vertices.min() < 0 or self.vertices.max() >= point_count):
             raise InputError(f"{where}: edit '{self.name}' names a vertex outside the mesh's {point_count} points")
-        if len(np.unique(self.vertices)) != k:
+        if len(unique_sorted(self.vertices)) != k:
             raise InputError(f"{where}: edit '{self.name}' lists a vertex more than once")
         weights = [self.weight] + [w for _, w in self.weight_samples]
         if not (np.all(np.isfinite(self.offsets)) and np.all(np.isfinite(weights))):
@@ -261,7 +262,7 @@ class SurfaceEdits:
         self._buffers = []  # the recorded launches hold raw pointers: keep the arrays alive with them
         if not isinstance(deformer, (AttachmentDeformer, LinearBlendDeformer, DualQuaternionDeformer)):
             raise TypeError(f"no vertex frame for a {type(deformer).__name__}")
-        union = np.unique(np.concatenate([layer.vertices for layer in self._active])).astype(np.int32)
+        union = unique_sorted(np.concatenate([layer.vertices for layer in self._active])).astype(np.int32)
         listed = sum(len(layer.vertices) for layer in self._active)
         # The weight-based frames are cheap blends of per-joint rotations: computed inside each apply when
         # the edits barely overlap (each frame is then blended about once); for overlapping edits, and for

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.device import Staging, as_device, launch_range, resolve_device, to_device, to_host, warp_mat44
 from warpdeform.errors import InputError, WarpdeformError
 from warpdeform.kernels.sketch.gbuffer import (
@@ -93,7 +94,7 @@ class SurfacePoints:
         if self.face_vertex_bone is None:
             return np.zeros(0, np.int32)
         bones = self.face_vertex_bone[self.hit].ravel()
-        return np.unique(bones[bones >= 0]).astype(np.int32)
+        return unique_sorted(bones[bones >= 0]).astype(np.int32)
 
     def evaluate(self, points) -> np.ndarray:
         """(k, 3) float64 positions of the hit samples' (face, u, v) on a mesh with ``points`` (n, 3) and the

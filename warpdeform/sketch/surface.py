@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.binding.topology import mesh_edges
 from warpdeform.device import to_host
 from warpdeform.errors import InputError
@@ -101,7 +102,7 @@ class SilhouettePart:
     @property
     def unique_vertices(self) -> np.ndarray:
         """(j,) int32 sorted distinct vertices of the part."""
-        return np.unique(self.vertices).astype(np.int32)
+        return unique_sorted(self.vertices).astype(np.int32)
 
 
 def _depth_threshold(camera: SketchCamera, depth: np.ndarray, extent: float) -> np.ndarray:
@@ -452,7 +453,7 @@ def handles_and_targets(points, camera: SketchCamera, mapping: StrokeMapping
         handles (h,) int32, targets (h, 3) float64 world positions, target_px (h, 2) float64 pixels.
     """
     points = np.asarray(points, np.float64)
-    handles = np.unique(mapping.span_vertices).astype(np.int32)
+    handles = unique_sorted(mapping.span_vertices).astype(np.int32)
     pixels, depth = camera.project(points[handles])
     _, sigma = _closest_on_polyline(pixels, mapping.span)
     target_px = pixels + mapping.stroke_at(sigma) - mapping.span_at(sigma)
@@ -501,7 +502,7 @@ def geodesic_roi(points, faces, handles, radius: float) -> RegionOfInterest:
     inside[handles] = True
     vertices = np.flatnonzero(inside).astype(np.int32)
     boundary = inside[edges[:, 0]] != inside[edges[:, 1]]
-    ring = np.unique(np.where(inside[edges[boundary, 0]], edges[boundary, 0], edges[boundary, 1]))
+    ring = unique_sorted(np.where(inside[edges[boundary, 0]], edges[boundary, 0], edges[boundary, 1]))
     anchors = np.setdiff1d(ring, handles).astype(np.int32)
     d = distance[vertices]
     weight = np.clip(1.0 - (d / radius) ** 2, 0.0, 1.0) ** 2

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, Vt
 
+from warpdeform.arrays import unique_sorted
 from warpdeform.errors import InputError
 from warpdeform.sketch.edits import EDIT_METHODS, SurfaceEditLayer
 
@@ -75,7 +76,7 @@ def read_surface_edits(prim: Usd.Prim, point_count: int, where: str) -> list[Sur
                              f"{len(vertices)} vertices of {attrs['vertices']}")
         if len(vertices) and (vertices.min() < 0 or vertices.max() >= point_count):
             raise InputError(f"{where}: {attrs['vertices']} names a vertex outside the mesh's {point_count} points")
-        if len(np.unique(vertices)) != len(vertices):
+        if len(unique_sorted(vertices)) != len(vertices):
             raise InputError(f"{where}: {attrs['vertices']} lists a vertex more than once")
         if not np.all(np.isfinite(offsets)):
             raise InputError(f"{where}: {attrs['offsets']} contains NaN or inf")
