@@ -27,3 +27,18 @@ def test_unique_sorted_flattens_like_numpy():
     """Verify a 2-D input is flattened, as np.unique does without an axis."""
     values = np.array([[3, 1], [1, 2]], np.int64)
     assert unique_sorted(values).tolist() == [1, 2, 3]
+
+
+_IDS = st.lists(st.integers(0, 30), max_size=50).map(lambda v: np.array(v, np.int64))
+
+
+@settings(max_examples=300, deadline=None)
+@given(first=_IDS, second=_IDS)
+def test_set_operations_equal_numpys(first, second):
+    """Verify difference_sorted, intersection_sorted and union_sorted give np.setdiff1d, np.intersect1d and
+    np.union1d's values on random vertex id lists with repeats (empty lists included)."""
+    from warpdeform.arrays import difference_sorted, intersection_sorted, union_sorted
+
+    assert difference_sorted(first, second).tolist() == np.setdiff1d(first, second).tolist()
+    assert intersection_sorted(first, second).tolist() == np.intersect1d(first, second).tolist()
+    assert union_sorted(first, second).tolist() == np.union1d(first, second).tolist()

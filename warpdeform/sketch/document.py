@@ -48,6 +48,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from warpdeform.arrays import difference_sorted
 from warpdeform.errors import InputError
 from warpdeform.sketch.camera import PROJECTIONS, SketchCamera
 from warpdeform.sketch.chain import DEFAULT_MAX_PX, SELECT_MODES, ChainSelection, select_chain
@@ -772,7 +773,7 @@ def solve_surface_operation(
                             iterations=spec.iterations, tol=spec.tol, max_distance_px=spec.match_max_px)
     except InputError as error:
         raise InputError(f"{label}: {where}.stroke: {error}") from None
-    vertices = np.setdiff1d(edit.roi, edit.anchors).astype(np.int32)  # the ring stays fixed: offset 0
+    vertices = difference_sorted(edit.roi, edit.anchors).astype(np.int32)  # the ring stays fixed: offset 0
     skel = pose.to_skel_transforms(scene.parents)
     # The displacement is in world space and the frames' output transform is skeleton -> world.
     offsets = to_local(scene.deformer(), skel, vertices, edit.displacement[vertices],

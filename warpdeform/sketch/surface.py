@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from warpdeform.arrays import unique_sorted
+from warpdeform.arrays import difference_sorted, intersection_sorted, union_sorted, unique_sorted
 from warpdeform.binding.topology import mesh_edges
 from warpdeform.device import to_host
 from warpdeform.errors import InputError
@@ -376,7 +376,7 @@ def _faceless(roi, faces, constrained) -> np.ndarray:
     on_face = np.zeros(int(max(roi.max(initial=0), faces.max(initial=0))) + 1, bool)
     on_face[faces.ravel()] = True
     free = roi[~on_face[roi]]
-    return np.setdiff1d(free, constrained)
+    return difference_sorted(free, constrained)
 
 
 def _follow_neighbours(displacement, edges, vertices, passes: int = 20) -> None:
@@ -503,7 +503,7 @@ def geodesic_roi(points, faces, handles, radius: float) -> RegionOfInterest:
     vertices = np.flatnonzero(inside).astype(np.int32)
     boundary = inside[edges[:, 0]] != inside[edges[:, 1]]
     ring = unique_sorted(np.where(inside[edges[boundary, 0]], edges[boundary, 0], edges[boundary, 1]))
-    anchors = np.setdiff1d(ring, handles).astype(np.int32)
+    anchors = difference_sorted(ring, handles).astype(np.int32)
     d = distance[vertices]
     weight = np.clip(1.0 - (d / radius) ** 2, 0.0, 1.0) ** 2
     return RegionOfInterest(vertices=vertices, distance=d, weight=weight, anchors=anchors, radius=float(radius))
@@ -565,10 +565,10 @@ class RoiSolver:
         pinned = local[np.asarray(constrained, np.int64)]
         if (pinned < 0).any():
             raise InputError("constrained vertices must lie in the ROI")
-        self.pinned = np.union1d(pinned, np.flatnonzero(~on_face)).astype(np.int32)  # local ids
+        self.pinned = union_sorted(pinned, np.flatnonzero(~on_face)).astype(np.int32)  # local ids
         self.soft = np.zeros(0, np.int64)
         if soft_handles is not None and method == "laplacian":
-            self.soft = np.intersect1d(local[np.asarray(soft_handles, np.int64)], self.pinned)
+            self.soft = intersection_sorted(local[np.asarray(soft_handles, np.int64)], self.pinned)
         self.soft_weight = float(soft_weight)
         started = time.perf_counter()
         self._factor()
@@ -590,8 +590,8 @@ class RoiSolver:
 
         laplacian = igl.cotmatrix(self.rest, self.faces).tocsc()
         system = (laplacian.T @ laplacian).tocsc()
-        hard = np.setdiff1d(self.pinned, self.soft)
-        free = np.setdiff1d(np.arange(len(self.rest)), hard)
+        hard = difference_sorted(self.pinned, self.soft)
+        free = difference_sorted(np.arange(len(self.rest)), hard)
         penalty = np.zeros(len(self.rest))
         penalty[self.soft] = self.soft_weight
         self._free, self._hard = free, hard
