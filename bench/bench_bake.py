@@ -1,7 +1,8 @@
 """Whole bakes: ``warpdeform.bake`` (``warpdeform.jobs.bake``) against ``UsdSkel.BakeSkinning``, in process, warm caches.
 
 Cases: CesiumMan (3273 points, 48 frames) and a dense version of the packaged arm (``--dense-points``,
-default about 250 k points, no authored normals, 48 frames), generated into a temporary folder.
+default about 250 k points, no authored normals unless ``--face-varying``, 48 frames), generated into a
+temporary folder.
 
 Both sides do the full job from a file to a saved file: open the stage, compute every sample, save.
 - peer: a new root layer that sublayers the asset, ``UsdSkel.BakeSkinning(stage.Traverse(), interval)``,
@@ -50,9 +51,12 @@ def peer_bake(asset: str, output: str):
     return stage
 
 
-def dense_arm(folder: str, points: int, *, frames: int | None = None, name: str = "dense_arm") -> str:
+def dense_arm(folder: str, points: int, *, frames: int | None = None, name: str = "dense_arm",
+              face_varying: bool = False) -> str:
     """The packaged arm's skeleton and animation around one dense tube (no normals), written to ``folder``;
-    with ``frames``, the animation stretched over that many frames (the range 1 to ``frames``)."""
+    with ``frames``, the animation stretched over that many frames (the range 1 to ``frames``); with
+    ``face_varying``, faceVarying ``primvars:normals`` (each corner's radial direction, not indexed), as
+    exporters write them for production characters."""
     import numpy as np
 
     from warpdeform.rigs import tube_mesh, twisting_arm
@@ -71,6 +75,11 @@ def dense_arm(folder: str, points: int, *, frames: int | None = None, name: str 
         "name": "Arm", "points": tube, "face_vertex_counts": counts, "face_vertex_indices": indices,
         "joint_indices": np.tile(np.arange(3, dtype=np.int32), (len(tube), 1)), "joint_weights": weights,
     }]
+    if face_varying:
+        radial = tube[indices] * np.array([0.0, 1.0, 1.0])
+        radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-12)
+        spec["meshes"][0].update(normals=radial.astype(np.float32), normals_interpolation="faceVarying",
+                                 normals_primvar=True)
     spec["skeleton_xform"] = None
     spec.pop("comment")
     if frames is not None:
@@ -157,6 +166,8 @@ def main() -> int:
     parser.add_argument("--heavy-repeats", type=int, default=1, help="repeats of the crowd and big cases")
     parser.add_argument("--author-thread", action="store_true",
                         help="author on the bake's writer thread (warpdeform.jobs.bake.AUTHOR_IN_THREAD)")
+    parser.add_argument("--face-varying", action="store_true",
+                        help="the dense and --big-points tubes author faceVarying primvars:normals (one per corner)")
     parser.add_argument("--flat-normals", action="store_true",
                         help="write faceVarying normals flat, one per corner (warpdeform.deform.geometry.INDEXED_NORMALS off)")
     args = parser.parse_args()
@@ -181,14 +192,16 @@ def run_bake_inputs(run_case, args) -> None:
             run_case("cesiumman", os.path.join(folder, "CesiumMan.usdz"), scratch, args)
         else:
             print("# CesiumMan skipped: WARPDEFORM_ASSETS does not point at the shared assets")
+        face_varying = getattr(args, "face_varying", False)
         if args.dense_points:
-            run_case("dense_arm", dense_arm(scratch, args.dense_points), scratch, args)
+            run_case("dense_arm", dense_arm(scratch, args.dense_points, face_varying=face_varying), scratch, args)
         heavy = argparse.Namespace(**{**vars(args), "repeats": getattr(args, "heavy_repeats", 1), "heavy": True})
         if getattr(args, "crowd", 0):
             run_case(f"crowd{args.crowd}", crowd_stage(scratch, args.crowd), scratch, heavy)
         if getattr(args, "big_points", 0):
             run_case(f"big{args.big_points // 1000}k_{args.big_frames}f",
-                     dense_arm(scratch, args.big_points, frames=args.big_frames, name="big_arm"), scratch, heavy)
+                     dense_arm(scratch, args.big_points, frames=args.big_frames, name="big_arm",
+                               face_varying=face_varying), scratch, heavy)
 
 
 def crowd_stage(folder: str, count: int) -> str:
