@@ -106,7 +106,7 @@ def lexicographic_groups(rows: np.ndarray) -> np.ndarray:
     The columns are packed into one int64 key that keeps their lexicographic order (each offset by its
     minimum and scaled by the span of the columns after it; the key so far, or a column, is replaced by
     its dense rank where the product would pass 2**62), so a few 1-D sorts replace NumPy's sort of rows
-    (11 s against 0.8 s for 4 M face corners of a million-point mesh)."""
+    (10.8 s against 1.4 s for the 4 M face corners of a million-point mesh)."""
     rows = np.asarray(rows, dtype=np.int64)
     if rows.ndim != 2:
         raise ValueError(f"rows must be (n, k), got shape {rows.shape}")

@@ -371,6 +371,9 @@ class BakeLayerWriter(OverLayerWriter):
             if normal_indices is not None:
                 if mesh.normals.attribute != "primvars:normals":
                     raise ValueError(f"{mesh.path}: only primvars:normals can be indexed, not {mesh.normals.attribute}")
+                if len(normal_indices) != int(np.sum(mesh.face_vertex_counts)):
+                    raise ValueError(f"{mesh.path}: {len(normal_indices)} normal indices for "
+                                     f"{int(np.sum(mesh.face_vertex_counts))} face corners")
                 indices = Sdf.AttributeSpec(prim, mesh.normals.attribute + ":indices", Sdf.ValueTypeNames.IntArray)
                 indices.default = Vt.IntArray.FromNumpy(np.ascontiguousarray(normal_indices, np.int32))
                 self.note_written(4 * len(normal_indices))
