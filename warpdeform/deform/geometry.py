@@ -40,10 +40,12 @@ _EXTENT_CHUNK_CUDA = 256
 
 
 def _csr(element_of_entry: np.ndarray, face_of_entry: np.ndarray, element_count: int):
+    """CSR (start, face) of the entries by element, and the entries' stable order by element (so
+    ``order[start[e]]`` is element e's first entry)."""
     order = np.argsort(element_of_entry, kind="stable")
     counts = np.bincount(element_of_entry, minlength=element_count)
     start = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
-    return start, face_of_entry[order].astype(np.int32)
+    return start, face_of_entry[order].astype(np.int32), order
 
 
 def normal_groups(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -55,6 +57,12 @@ def normal_groups(mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray
     group (the corners around one point whose authored rest normals agree to 1e-4), whose corners share
     one sum. Identical meshes (a crowd's references to one character) are grouped once.
     """
+    return _groups(mesh)[:3]
+
+
+def _groups(mesh: SkinnedMesh) -> tuple:
+    """:func:`normal_groups` and, for faceVarying normals, each smoothing group's first corner (the lowest
+    corner index in it, int64; None otherwise), from the cache of identical meshes."""
     interpolation = mesh.normals.interpolation if mesh.normals is not None else "vertex"
     if interpolation not in ("uniform", "vertex", "varying", "faceVarying"):
         raise ValueError(f"unsupported normals interpolation {interpolation!r}")
@@ -72,6 +80,7 @@ _GROUP_CACHE_SIZE = 64
 
 
 def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
+    """(group_face_start, group_face, element_group or None, each group's first element or None)."""
     cached = _GROUP_CACHE.get(key)
     if cached is not None:
         return cached
@@ -80,15 +89,16 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
     face_of_corner = np.repeat(np.arange(face_count), counts)
     point_of_corner = mesh.face_vertex_indices.astype(np.int64)
     if interpolation == "uniform":
-        result = (np.arange(face_count + 1, dtype=np.int32), np.arange(face_count, dtype=np.int32), None)
+        result = (np.arange(face_count + 1, dtype=np.int32), np.arange(face_count, dtype=np.int32), None, None)
     elif interpolation in ("vertex", "varying"):
-        result = (*_csr(point_of_corner, face_of_corner, mesh.point_count), None)
+        result = (*_csr(point_of_corner, face_of_corner, mesh.point_count)[:2], None, None)
     else:
         # Smoothing group of a corner: same point, same authored normal (quantised to 1e-4).
         key_normal = np.round(mesh.normals.rest_normals.astype(np.float64) * 1e4).astype(np.int64)
         group = lexicographic_groups(np.concatenate([point_of_corner[:, None], key_normal], axis=1))
         group_count = int(group.max()) + 1 if len(group) else 0
-        result = (*_csr(group, face_of_corner, group_count), group.astype(np.int32))
+        start, face, order = _csr(group, face_of_corner, group_count)
+        result = (start, face, group.astype(np.int32), order[start[:-1]])
     if len(_GROUP_CACHE) >= _GROUP_CACHE_SIZE:
         _GROUP_CACHE.pop(next(iter(_GROUP_CACHE)))
     _GROUP_CACHE[key] = result
@@ -179,12 +189,6 @@ def geometry_key(mesh: SkinnedMesh) -> tuple[bool, bool, bool, bool]:
             bool(mesh.left_handed))
 
 
-def _first_corners(element_group: np.ndarray, group_count: int) -> np.ndarray:
-    """Each group's first element (the lowest index of those whose group it is), (group_count,) int64."""
-    order = np.argsort(element_group, kind="stable")
-    return order[np.searchsorted(element_group[order], np.arange(group_count))]
-
-
 def _fallback_normals(mesh: SkinnedMesh, element_count: int) -> np.ndarray:
     """Each normal element's normal where its faces' sum is zero: the authored rest normal, else +z."""
     if mesh.normals is not None and len(mesh.normals.rest_normals) == element_count:
@@ -233,7 +237,8 @@ class MeshGeometry:
         self._normal_indices = None
         if with_normals:
             # Each mesh's normal_groups, their faces, groups and elements offset into the group's rows.
-            each = [normal_groups(m) for m in meshes]
+            full = [_groups(m) for m in meshes]
+            each = [groups[:3] for groups in full]
             faces = MeshRanges([len(m.face_vertex_counts) for m in meshes])
             group_rows = MeshRanges([len(start) - 1 for start, _, _ in each])
             entries = MeshRanges([len(face) for _, face, _ in each])
@@ -256,8 +261,7 @@ class MeshGeometry:
             self._element_face = to_device(faces_of_groups.astype(np.int32), wp.int32, device)
             if self.indexed:
                 # A group's fallback: its first corner's authored normal (its corners' agree to 1e-4).
-                fallback = [m.normals.rest_normals[_first_corners(element, len(start) - 1)]
-                            for m, (start, _, element) in zip(meshes, each, strict=True)]
+                fallback = [m.normals.rest_normals[groups[3]] for m, groups in zip(meshes, full, strict=True)]
             else:
                 fallback = [_fallback_normals(m, count) for m, count in zip(meshes, np.diff(self.elements.starts), strict=True)]
             self._fallback = to_device(np.concatenate(fallback), wp.vec3, device)
