@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from warpdeform.arrays import unique_sorted
+from warpdeform.arrays import lexicographic_groups, unique_sorted
 
 _VALUES = st.one_of(
     st.lists(st.integers(-5, 5), max_size=60).map(lambda v: np.array(v, np.int32)),
@@ -42,3 +42,15 @@ def test_set_operations_equal_numpys(first, second):
     assert difference_sorted(first, second).tolist() == np.setdiff1d(first, second).tolist()
     assert intersection_sorted(first, second).tolist() == np.intersect1d(first, second).tolist()
     assert union_sorted(first, second).tolist() == np.union1d(first, second).tolist()
+
+
+@settings(max_examples=200, deadline=None)
+@given(rows=st.integers(0, 40).flatmap(lambda n: st.integers(1, 6).flatmap(lambda k: st.lists(
+    st.lists(st.one_of(st.integers(-3, 3), st.integers(-(1 << 62), 1 << 62), st.sampled_from([-(1 << 63), (1 << 63) - 1])),
+             min_size=k, max_size=k), min_size=n, max_size=n).map(lambda r: np.array(r, np.int64).reshape(n, k)))))
+def test_lexicographic_groups_equal_numpys_unique_rows(rows):
+    """Verify the smoothing groups' numbering (packed keys) equals np.unique(rows, axis=0)'s inverse on
+    random integer rows: repeated small values, values across the whole int64 range (the packed key's
+    rank fallbacks), one to six columns, no rows."""
+    expected = np.unique(rows, axis=0, return_inverse=True)[1].ravel() if len(rows) else np.zeros(0, np.int64)
+    assert np.array_equal(lexicographic_groups(rows), expected)

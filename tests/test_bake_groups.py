@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 from meshes import write_chain_stage
 from pxr import Sdf, Usd, UsdGeom, Vt
 from test_bake_clips import assert_same_composed_values
@@ -261,20 +259,6 @@ def test_indexed_normals_expand_to_the_flat_ones():
         first = np.array([np.flatnonzero(index == g)[0] for g in range(index.max() + 1)])
         assert np.array_equal(ours[1, indexed.elements.rows(k)], rest[first])
         assert np.abs(corner[1] - rest).max() < 1e-4
-
-
-@settings(max_examples=200, deadline=None)
-@given(rows=st.integers(0, 40).flatmap(lambda n: st.integers(1, 6).flatmap(lambda k: st.lists(
-    st.lists(st.one_of(st.integers(-3, 3), st.integers(-(1 << 62), 1 << 62), st.sampled_from([-(1 << 63), (1 << 63) - 1])),
-             min_size=k, max_size=k), min_size=n, max_size=n).map(lambda r: np.array(r, np.int64).reshape(n, k)))))
-def test_lexicographic_groups_equal_numpys_unique_rows(rows):
-    """Verify the smoothing groups' numbering (packed keys) equals np.unique(rows, axis=0)'s inverse on
-    random integer rows: repeated small values, values across the whole int64 range (the packed key's
-    rank fallbacks), one to six columns, no rows."""
-    from warpdeform.deform.geometry import lexicographic_groups
-
-    expected = np.unique(rows, axis=0, return_inverse=True)[1].ravel() if len(rows) else np.zeros(0, np.int64)
-    assert np.array_equal(lexicographic_groups(rows), expected)
 
 
 @pytest.mark.parametrize("method", ["attach", "lbs", "dqs"])

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 import warp as wp
 
+from warpdeform.arrays import lexicographic_groups
 from warpdeform.deform.base import MeshRanges
 from warpdeform.device import RangeLaunch, Readback, to_device
 from warpdeform.kernels.deform.geometry import (
@@ -32,7 +33,7 @@ from warpdeform.kernels.deform.geometry import (
 )
 from warpdeform.types import SkinnedMesh
 
-__all__ = ["INDEXED_NORMALS", "MeshGeometry", "geometry_key", "indexes_normals", "lexicographic_groups", "normal_groups",
+__all__ = ["INDEXED_NORMALS", "MeshGeometry", "geometry_key", "indexes_normals", "normal_groups",
            "normal_indices"]
 
 _EXTENT_CHUNK = 4096
@@ -103,39 +104,6 @@ def _normal_groups(key: bytes, mesh: SkinnedMesh, interpolation: str):
         _GROUP_CACHE.pop(next(iter(_GROUP_CACHE)))
     _GROUP_CACHE[key] = result
     return result
-
-
-_KEY_LIMIT = 1 << 62
-"""Distinct values a packed int64 key of :func:`lexicographic_groups` may take."""
-
-
-def lexicographic_groups(rows: np.ndarray) -> np.ndarray:
-    """Each row's group among the distinct rows of ``rows`` ((n, k) integers), numbered in the rows'
-    lexicographic order: ``np.unique(rows, axis=0, return_inverse=True)[1]``, int64 (n,).
-
-    The columns are packed into one int64 key that keeps their lexicographic order (each offset by its
-    minimum and scaled by the span of the columns after it; the key so far, or a column, is replaced by
-    its dense rank where the product would pass 2**62), so a few 1-D sorts replace NumPy's sort of rows
-    (10.8 s against 1.4 s for the 4 M face corners of a million-point mesh)."""
-    rows = np.asarray(rows, dtype=np.int64)
-    if rows.ndim != 2:
-        raise ValueError(f"rows must be (n, k), got shape {rows.shape}")
-    if len(rows) == 0:
-        return np.zeros(0, np.int64)
-    key = np.zeros(len(rows), np.int64)
-    key_span = 1
-    for column in rows.T:
-        low = int(column.min())
-        span = int(column.max()) - low + 1
-        if span >= _KEY_LIMIT:  # a column too wide on its own: its dense rank
-            column = np.unique(column, return_inverse=True)[1].ravel().astype(np.int64)
-            low, span = 0, int(column.max()) + 1
-        if key_span * span >= _KEY_LIMIT:  # the key so far as its dense rank (n values at most)
-            key = np.unique(key, return_inverse=True)[1].ravel().astype(np.int64)
-            key_span = int(key.max()) + 1
-        key = key * span + (column - low)
-        key_span *= span
-    return np.unique(key, return_inverse=True)[1].ravel().astype(np.int64)
 
 
 def _fold(parts: np.ndarray, mesh_first_part: np.ndarray, reduce) -> np.ndarray:
