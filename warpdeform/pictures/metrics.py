@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpdeform.arrays import unique_sorted
+from warpdeform.binding import mesh_edges
 from warpdeform.device import resolve_device, to_device, to_host
 from warpdeform.kernels.pictures.metrics import (
     measure_edge_strain_kernel,
@@ -62,14 +62,12 @@ def vertex_neighbours(triangles: np.ndarray, vertex_count: int) -> tuple[np.ndar
     """CSR adjacency of the mesh's unique edges: ``(offsets (vertex_count + 1,), neighbours)`` int32,
     vertex i's neighbours being ``neighbours[offsets[i]:offsets[i + 1]]`` (each edge listed from both
     ends, once)."""
-    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    edges = np.concatenate([edges, edges[:, ::-1]])
+    edges = mesh_edges(triangles)  # unique undirected edges, sorted, u <= v
     edges = edges[edges[:, 0] != edges[:, 1]]
-    # Unique (from, to) pairs in lexicographic order as one int64 key each: a 1-D unique, several times
-    # faster than np.unique(axis=0)'s sort of rows.
-    key = unique_sorted(edges[:, 0] * np.int64(max(vertex_count, 1)) + edges[:, 1])
-    edges = np.stack([key // max(vertex_count, 1), key % max(vertex_count, 1)], axis=1)
+    edges = np.concatenate([edges, edges[:, ::-1]])
+    count = np.int64(max(vertex_count, 1))
+    key = np.sort(edges[:, 0] * count + edges[:, 1])  # by (from, to): one int64 key a directed edge
+    edges = np.stack([key // count, key % count], axis=1)
     counts = np.bincount(edges[:, 0], minlength=vertex_count)
     offsets = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
     return offsets, edges[:, 1].astype(np.int32)
